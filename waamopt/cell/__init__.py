@@ -1,0 +1,6 @@
+"""The robot cell: data (cell/*.yaml) -> immutable `Cell` with kinematics, pulses, and Drake collision checking."""
+
+from .loader import load_cell
+from .model import Cell, Frame, Group, Joint, Shape
+
+__all__ = ["Cell", "Frame", "Group", "Joint", "Shape", "load_cell"]

@@ -1,0 +1,227 @@
+"""Collision checking of configurations and joint trajectories with Drake's SceneGraph.
+
+The cell is built into one Drake diagram once; the part deposited so far is state passed to each query
+and registered in the checker's context only when it changes. Distances in metres; a negative distance is
+a penetration depth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional, Sequence
+
+import numpy as np
+
+from ..errors import CollisionFound, InvalidInput
+from .drake_plant import build_drake_cell
+from .model import Cell, frozen_array
+
+PART = "part"
+
+
+@dataclass(frozen=True, eq=False)
+class PartGeometry:
+    """The part built so far as boxes in one cell frame (normally the positioner TCP): centres, sizes (m)."""
+
+    frame: str
+    centers: np.ndarray  # (n, 3)
+    sizes: np.ndarray  # (n, 3)
+
+    def __post_init__(self):
+        centers = frozen_array(np.reshape(self.centers, (-1, 3)))
+        sizes = frozen_array(np.reshape(self.sizes, (-1, 3)))
+        if centers.shape != sizes.shape or not (np.all(np.isfinite(centers)) and np.all(sizes > 0)):
+            raise InvalidInput(f"part geometry: need matching (n, 3) centres and positive sizes, got {centers.shape} and {sizes.shape}")
+        object.__setattr__(self, "centers", centers)
+        object.__setattr__(self, "sizes", sizes)
+
+    @classmethod
+    def stacked_layers(cls, frame: str, length: float, width: float, heights: Sequence[float]) -> "PartGeometry":
+        """A straight wall as one box per layer, centred on the frame origin, layers of `heights` (m) upward."""
+        heights = np.asarray(heights, dtype=float)
+        tops = np.cumsum(heights)
+        centers = np.column_stack([np.zeros_like(tops), np.zeros_like(tops), tops - heights / 2])
+        sizes = np.column_stack([np.full_like(tops, length), np.full_like(tops, width), heights])
+        return cls(frame, centers, sizes)
+
+    @property
+    def names(self) -> list[str]:
+        return [f"{PART}.box_{i}" for i in range(len(self.centers))]
+
+
+@dataclass(frozen=True)
+class Proximity:
+    """Two named shapes at signed distance `distance` (m) at trajectory sample `sample` (configuration q)."""
+
+    a: str
+    b: str
+    distance: float
+    sample: int
+    q: np.ndarray
+
+    def __str__(self) -> str:
+        return f"{self.a} vs {self.b} at sample {self.sample} ({self.distance * 1e3:+.1f} mm)"
+
+
+@dataclass(frozen=True)
+class CollisionReport:
+    """Result of a check: every colliding pair (at its first sample) and the closest pair overall.
+
+    `min_distance` is exact below `max_distance`; farther than that it reads `max_distance`.
+    """
+
+    n_samples: int
+    collisions: tuple[Proximity, ...]
+    closest: Optional[Proximity]
+    max_distance: float
+
+    @property
+    def collides(self) -> bool:
+        return bool(self.collisions)
+
+    @property
+    def min_distance(self) -> float:
+        return self.closest.distance if self.closest is not None else self.max_distance
+
+    @property
+    def first_collision(self) -> Optional[Proximity]:
+        return min(self.collisions, key=lambda p: p.sample) if self.collisions else None
+
+    def __str__(self) -> str:
+        if self.collides:
+            pairs = "; ".join(str(p) for p in sorted(self.collisions, key=lambda p: p.sample))
+            return f"collision in {self.n_samples} samples: {pairs}"
+        if self.closest is None:
+            return f"collision-free in {self.n_samples} samples (nothing within {self.max_distance * 1e3:.0f} mm)"
+        return f"collision-free in {self.n_samples} samples; closest {self.closest}"
+
+    def raise_if_colliding(self, where: str = "") -> "CollisionReport":
+        if self.collides:
+            raise CollisionFound(f"{where + ': ' if where else ''}{self}", self)
+        return self
+
+
+def densify(qs: np.ndarray, max_step: float) -> tuple[np.ndarray, np.ndarray]:
+    """Insert linearly interpolated samples so no joint moves more than max_step (rad) between samples.
+
+    Returns the dense samples and, for each, the index of the input sample at or before it.
+    """
+    steps = np.abs(np.diff(qs, axis=0)).max(axis=1) if len(qs) > 1 else np.zeros(0)
+    pieces = np.maximum(1, np.ceil(steps / max_step).astype(int))
+    dense, origin = [qs[:1]], [np.zeros(1, dtype=int)]
+    for i, n in enumerate(pieces):
+        s = np.arange(1, n + 1)[:, None] / n
+        dense.append(qs[i] + s * (qs[i + 1] - qs[i]))
+        origin.append(np.where(s[:, 0] < 1.0, i, i + 1))
+    return np.concatenate(dense), np.concatenate(origin)
+
+
+class CollisionChecker:
+    """Drake collision queries on a cell. One checker per thread (it owns one Drake context).
+
+    `max_distance` (m) bounds the distance search: pairs farther apart are not reported as closest.
+    """
+
+    def __init__(self, cell: Cell, max_distance: float = 0.1):
+        from pydrake.geometry import CollisionFilterDeclaration, GeometrySet
+
+        self.cell = cell
+        self.max_distance = float(max_distance)
+        self.drake = build_drake_cell(cell)
+        self._context = self.drake.diagram.CreateDefaultContext()
+        self._plant_context = self.drake.plant.GetMyMutableContextFromRoot(self._context)
+        self._sg_context = self.drake.scene_graph.GetMyMutableContextFromRoot(self._context)
+        self._query_port = self.drake.scene_graph.get_query_output_port()
+        self._names = dict(self.drake.geometry_names)
+        self._part: Optional[PartGeometry] = None
+        self._part_ids: list = []
+        self._filter = (CollisionFilterDeclaration, GeometrySet)
+
+    # ----- state -----
+    def _set_part(self, part: Optional[PartGeometry]):
+        if part is self._part:
+            return
+        from pydrake.geometry import GeometryInstance, ProximityProperties
+        from pydrake.math import RigidTransform
+        from pydrake.geometry import Box
+
+        sg, source = self.drake.scene_graph, self.drake.plant.get_source_id()
+        for gid in self._part_ids:
+            sg.RemoveGeometry(self._sg_context, source, gid)
+            del self._names[gid]
+        self._part_ids = []
+        self._part = part
+        if part is None or len(part.centers) == 0:
+            return
+        if part.frame not in self.drake.frames:
+            raise InvalidInput(f"part geometry: unknown frame {part.frame!r} (frames: {list(self.cell.frames)})")
+        frame = self.drake.frames[part.frame]
+        frame_id = self.drake.plant.GetBodyFrameIdOrThrow(frame.body().index())
+        X_BF = frame.GetFixedPoseInBodyFrame()
+        for name, center, size in zip(part.names, part.centers, part.sizes):
+            instance = GeometryInstance(X_BF @ RigidTransform(center), Box(*size), name)
+            instance.set_proximity_properties(ProximityProperties())
+            gid = sg.RegisterGeometry(self._sg_context, source, frame_id, instance)
+            self._part_ids.append(gid)
+            self._names[gid] = name
+        # The part rests on the link that carries it: never a collision with that link's own shapes.
+        link = self.cell.frame_specs[part.frame].link
+        carrier = [g for g, l in self.drake.geometry_links.items() if l == link]
+        if carrier:
+            Declaration, GeometrySet = self._filter
+            manager = sg.collision_filter_manager(self._sg_context)
+            manager.Apply(Declaration().ExcludeBetween(GeometrySet(self._part_ids), GeometrySet(carrier)))
+
+    def _query(self, q: np.ndarray):
+        self.drake.plant.SetPositions(self._plant_context, self.drake.to_drake_positions(q))
+        return self._query_port.Eval(self._sg_context)
+
+    def _configs(self, qs) -> np.ndarray:
+        qs = np.asarray(qs, dtype=float)
+        if qs.ndim == 1:
+            qs = qs[None]
+        if qs.ndim != 2 or qs.shape[1] != self.cell.n_joints or len(qs) == 0:
+            raise InvalidInput(f"configurations must have shape (N, {self.cell.n_joints}) with N >= 1, got {np.shape(qs)}")
+        if not np.all(np.isfinite(qs)):
+            bad = int(np.argwhere(~np.isfinite(qs))[0, 0])
+            raise InvalidInput(f"configuration {bad} has a non-finite joint value")
+        return qs
+
+    # ----- queries -----
+    def collides(self, q, part: Optional[PartGeometry] = None) -> bool:
+        """Fast yes/no for one configuration (n_joints,) rad."""
+        self._set_part(part)
+        return bool(self._query(self._configs(q)[0]).HasCollisions())
+
+    def check(self, q, part: Optional[PartGeometry] = None) -> CollisionReport:
+        """Colliding pairs and the closest pair of one configuration (n_joints,) rad."""
+        return self.check_trajectory(self._configs(q)[:1], part=part, max_step=None)
+
+    def check_trajectory(
+        self, qs, part: Optional[PartGeometry] = None, max_step: Optional[float] = np.radians(1.0)
+    ) -> CollisionReport:
+        """Check samples (N, n_joints) rad, interpolated so no joint moves more than `max_step` rad between
+        checks (None: the samples as given). Sample indices in the report refer to the input rows."""
+        qs = self._configs(qs)
+        self._set_part(part)
+        dense, origin = densify(qs, max_step) if max_step is not None and len(qs) > 1 else (qs, np.arange(len(qs)))
+        first: dict[tuple[str, str], Proximity] = {}
+        closest: Optional[Proximity] = None
+        for q, sample in zip(dense, origin):
+            query = self._query(q)
+            pairs = query.ComputeSignedDistancePairwiseClosestPoints(self.max_distance)
+            if not pairs:
+                continue
+            nearest = min(pairs, key=lambda p: p.distance)
+            if closest is None or nearest.distance < closest.distance:
+                closest = self._proximity(nearest, sample, q)
+            for pair in pairs:
+                if pair.distance < 0.0:
+                    key = tuple(sorted((self._names[pair.id_A], self._names[pair.id_B])))
+                    if key not in first:
+                        first[key] = self._proximity(pair, sample, q)
+        return CollisionReport(len(qs), tuple(first.values()), closest, self.max_distance)
+
+    def _proximity(self, pair, sample, q) -> Proximity:
+        a, b = sorted((self._names[pair.id_A], self._names[pair.id_B]))
+        return Proximity(a, b, float(pair.distance), int(sample), frozen_array(q))

@@ -1,0 +1,234 @@
+"""The cell as an immutable typed value: frames, joints, groups, collision shapes, and its kinematics.
+
+Joint vector: the axes of all groups in file order (reference cell: 14 = R1 (6), R2 (6), S1 (2)), radians,
+pulse-sign convention. Poses are 4x4 homogeneous transforms in metres, in the world frame (= R1 robot
+frame, z up).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+from types import MappingProxyType
+from typing import Mapping, Optional
+
+import numpy as np
+
+from ..errors import InvalidInput
+from . import kinematics
+
+WORLD = "world"
+
+
+def frozen_array(values) -> np.ndarray:
+    array = np.array(values, dtype=float)
+    array.flags.writeable = False
+    return array
+
+
+@dataclass(frozen=True, eq=False)
+class Frame:
+    """A named frame: X_WF = X_WP @ X_PF @ Rot(axis, q[joint]) (rotation only for joint frames).
+
+    `link` names the rigid link the frame moves with ("world" for fixed frames).
+    """
+
+    name: str
+    parent: str
+    X_PF: np.ndarray
+    link: str
+    joint: Optional[int] = None
+    axis: Optional[np.ndarray] = None
+    tool_number: Optional[int] = None
+    K: Optional[np.ndarray] = field(default=None, repr=False)
+    K2: Optional[np.ndarray] = field(default=None, repr=False)
+
+    def __post_init__(self):
+        if self.axis is not None:
+            K = kinematics.skew4(self.axis)
+            object.__setattr__(self, "K", frozen_array(K))
+            object.__setattr__(self, "K2", frozen_array(K @ K))
+
+
+@dataclass(frozen=True)
+class Joint:
+    """One axis of the cell: limits in rad, rad/s, rad/s^2; pulses per degree of the controller."""
+
+    group: str
+    name: str
+    index: int
+    lower: float
+    upper: float
+    max_velocity: float
+    max_acceleration: float
+    pulses_per_deg: float
+
+
+@dataclass(frozen=True)
+class Group:
+    """A motion group as the controller names it (R1, R2, S1): its slice of the joint vector."""
+
+    name: str
+    model: str
+    role: str
+    start: int
+    stop: int
+    home: np.ndarray  # rad
+
+    @property
+    def indices(self) -> range:
+        return range(self.start, self.stop)
+
+    @property
+    def dof(self) -> int:
+        return self.stop - self.start
+
+
+@dataclass(frozen=True, eq=False)
+class Shape:
+    """A collision primitive on a frame. Sizes in m: box (lx, ly, lz); cylinder/capsule (radius, length);
+    sphere (radius,). `link` is the rigid link it belongs to (adjacency filtering); `name` is reported."""
+
+    name: str
+    link: str
+    frame: str
+    kind: str
+    size: tuple[float, ...]
+    X_FG: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class Cell:
+    """The robot cell. Built once by `load_cell`, never mutated; joint values are passed in."""
+
+    name: str
+    source: str
+    groups: tuple[Group, ...]
+    joints: tuple[Joint, ...]
+    frame_specs: Mapping[str, Frame]
+    shapes: tuple[Shape, ...]
+    link_parents: Mapping[str, str]  # link -> the link it is jointed to (adjacent pair)
+    allowed_collisions: tuple[tuple[str, str], ...]
+    settings: Mapping[str, object]
+
+    # ----- structure -----
+    @property
+    def frames(self) -> tuple[str, ...]:
+        """Names of every frame of the cell, e.g. 'R1.torch', 'R2.scanner', 'S1.tcp'."""
+        return tuple(self.frame_specs)
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.joints)
+
+    def group(self, name: str) -> Group:
+        for group in self.groups:
+            if group.name == name:
+                return group
+        raise InvalidInput(f"cell {self.name!r}: unknown group {name!r} (groups: {[g.name for g in self.groups]})")
+
+    @cached_property
+    def lower(self) -> np.ndarray:
+        return frozen_array([j.lower for j in self.joints])
+
+    @cached_property
+    def upper(self) -> np.ndarray:
+        return frozen_array([j.upper for j in self.joints])
+
+    @cached_property
+    def max_velocity(self) -> np.ndarray:
+        return frozen_array([j.max_velocity for j in self.joints])
+
+    @cached_property
+    def max_acceleration(self) -> np.ndarray:
+        return frozen_array([j.max_acceleration for j in self.joints])
+
+    @cached_property
+    def home(self) -> np.ndarray:
+        return frozen_array(np.concatenate([g.home for g in self.groups]))
+
+    # ----- kinematics -----
+    def chain(self, frame: str) -> tuple[Frame, ...]:
+        """The frames from the root down to `frame`."""
+        return self._chains[self._frame(frame).name]
+
+    @cached_property
+    def _chains(self) -> Mapping[str, tuple[Frame, ...]]:
+        chains: dict[str, tuple[Frame, ...]] = {}
+        for name, spec in self.frame_specs.items():  # parents come first
+            chains[name] = (chains[spec.parent] if spec.parent != WORLD else ()) + (spec,)
+        return MappingProxyType(chains)
+
+    def _frame(self, frame: str) -> Frame:
+        try:
+            return self.frame_specs[frame]
+        except KeyError:
+            raise InvalidInput(f"cell {self.name!r}: unknown frame {frame!r} (frames: {list(self.frames)})") from None
+
+    def _batch(self, q) -> tuple[np.ndarray, bool]:
+        q = np.asarray(q, dtype=float)
+        single = q.ndim == 1
+        q2 = q.reshape(1, -1) if single else q
+        if q2.ndim != 2 or q2.shape[1] != self.n_joints:
+            raise InvalidInput(f"joint vector must have shape ({self.n_joints},) or (N, {self.n_joints}), got {q.shape}")
+        return q2, single
+
+    def pose(self, q, frame: str) -> np.ndarray:
+        """World pose (4x4, m) of `frame` at joint values q (n_joints,) or batched (N, n_joints) -> (N, 4, 4)."""
+        q2, single = self._batch(q)
+        X = kinematics.fold(self.chain(frame), q2, kinematics.NumpyOps)[-1]
+        X = np.array(X)  # a fixed frame broadcasts; hand out a fresh array
+        return X[0] if single else X
+
+    def jacobian(self, q, frame: str) -> np.ndarray:
+        """Geometric Jacobian (6, n_joints) of `frame` in world, rows (angular; linear velocity of its origin)."""
+        q2, single = self._batch(q)
+        chain = self.chain(frame)
+        J = kinematics.geometric_jacobian(chain, kinematics.fold(chain, q2, kinematics.NumpyOps), self.n_joints)
+        return J[0] if single else J
+
+    def pose_expression(self, q, frame: str):
+        """World pose of `frame` as a 4x4 CasADi expression of the symbolic joint column q (n_joints)."""
+        return kinematics.fold(self.chain(frame), q, kinematics.CasadiOps())[-1]
+
+    def casadi_pose(self, frame: str):
+        """CasADi Function q (n_joints) -> 4x4 world pose of `frame` (built once per frame)."""
+        import casadi
+
+        name = self._frame(frame).name
+        if name not in self._casadi_cache:
+            q = casadi.SX.sym("q", self.n_joints)
+            X = self.pose_expression(q, name)
+            self._casadi_cache[name] = casadi.Function(f"X_W_{name.replace('.', '_')}", [q], [X], ["q"], ["X"])
+        return self._casadi_cache[name]
+
+    @cached_property
+    def _casadi_cache(self) -> dict:
+        return {}
+
+    # ----- controller units -----
+    def _pulse_ratios(self, group: str, values) -> tuple[np.ndarray, np.ndarray]:
+        g = self.group(group)
+        values = np.asarray(values, dtype=float)
+        if values.shape[-1:] != (g.dof,):
+            raise InvalidInput(f"group {group} has {g.dof} axes; got values of shape {values.shape}")
+        ratios = np.array([self.joints[i].pulses_per_deg for i in g.indices])
+        return values, ratios
+
+    def to_pulses(self, group: str, q_group) -> np.ndarray:
+        """Joint angles (rad) of one group -> controller pulse counts (int64), round to nearest."""
+        q, ratios = self._pulse_ratios(group, q_group)
+        if not np.all(np.isfinite(q)):
+            raise InvalidInput(f"group {group}: joint angles must be finite, got {q}")
+        return np.rint(np.degrees(q) * ratios).astype(np.int64)
+
+    def from_pulses(self, group: str, pulses) -> np.ndarray:
+        """Controller pulse counts of one group -> joint angles (rad)."""
+        p, ratios = self._pulse_ratios(group, pulses)
+        return np.radians(p / ratios)
+
+    def within_limits(self, q, tol: float = 0.0) -> np.ndarray:
+        """True where every axis of q (n_joints or (N, n_joints)) is inside [lower - tol, upper + tol]."""
+        q2, single = self._batch(q)
+        ok = np.all((q2 >= self.lower - tol) & (q2 <= self.upper + tol), axis=1)
+        return ok[0] if single else ok

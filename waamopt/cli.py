@@ -1,0 +1,132 @@
+"""The `waamopt` command. Exit codes: 0 ok, 1 a check failed (e.g. a collision), 2 bad input."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Optional, Sequence
+
+import numpy as np
+
+from .errors import InvalidInput, WaamError
+
+EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+def cell_summary(cell, report) -> dict:
+    """Groups, axes with limits, frames, home pose and its collision check, as plain data."""
+    groups = []
+    for g in cell.groups:
+        axes = [
+            {
+                "name": j.name,
+                "index": j.index,
+                "lower_deg": round(float(np.degrees(j.lower)), 6),
+                "upper_deg": round(float(np.degrees(j.upper)), 6),
+                "max_vel_deg_s": round(float(np.degrees(j.max_velocity)), 6),
+                "max_acc_rad_s2": j.max_acceleration,
+                "pulses_per_deg": j.pulses_per_deg,
+            }
+            for j in cell.joints[g.start : g.stop]
+        ]
+        groups.append({"name": g.name, "model": g.model, "role": g.role, "axes": axes,
+                       "home_deg": np.degrees(g.home).round(6).tolist()})
+    tools = {
+        name: {
+            "tool_number": spec.tool_number,
+            "home_position_mm": (cell.pose(cell.home, name)[:3, 3] * 1e3).round(3).tolist(),
+            "home_z_axis": cell.pose(cell.home, name)[:3, 2].round(6).tolist(),
+        }
+        for name, spec in cell.frame_specs.items()
+        if spec.tool_number is not None
+    }
+
+    def pair(p):
+        return {"a": p.a, "b": p.b, "distance_mm": round(p.distance * 1e3, 3)}
+
+    return {
+        "name": cell.name,
+        "source": cell.source,
+        "n_joints": cell.n_joints,
+        "groups": groups,
+        "frames": list(cell.frames),
+        "tools": tools,
+        "home_check": {
+            "collides": report.collides,
+            "min_distance_mm": round(report.min_distance * 1e3, 3),
+            "closest": pair(report.closest) if report.closest else None,
+            "collisions": [pair(p) for p in report.collisions],
+        },
+    }
+
+
+def format_cell_summary(s: dict) -> str:
+    lines = [f"cell {s['name']}  ({s['source']})", f"{s['n_joints']} axes in groups:"]
+    for g in s["groups"]:
+        first, last = g["axes"][0]["index"], g["axes"][-1]["index"]
+        lines.append(f"  {g['name']:<3} {g['model']} [{g['role']}], axes {first}-{last}, home {g['home_deg']} deg")
+        for a in g["axes"]:
+            lines.append(
+                f"      {a['name']:<7} [{a['lower_deg']:8.1f}, {a['upper_deg']:7.1f}] deg  "
+                f"{a['max_vel_deg_s']:6.1f} deg/s  {a['max_acc_rad_s2']:6.2f} rad/s^2  {a['pulses_per_deg']:.6f} pulses/deg"
+            )
+    lines.append("frames: " + ", ".join(s["frames"]))
+    for name, t in s["tools"].items():
+        lines.append(f"  tool {name} (#{t['tool_number']}) at home: {t['home_position_mm']} mm, z axis {t['home_z_axis']}")
+    check = s["home_check"]
+    if check["collides"]:
+        pairs = "; ".join(f"{p['a']} vs {p['b']} ({p['distance_mm']:+.1f} mm)" for p in check["collisions"])
+        lines.append(f"home pose: COLLISION: {pairs}")
+    elif check["closest"]:
+        c = check["closest"]
+        lines.append(f"home pose: collision-free; closest {c['a']} vs {c['b']} at {c['distance_mm']:.1f} mm")
+    else:
+        lines.append(f"home pose: collision-free; nothing within {check['min_distance_mm']:.0f} mm")
+    return "\n".join(lines)
+
+
+def cmd_cell(args) -> int:
+    from .cell import load_cell
+    from .cell.collision import CollisionChecker
+
+    cell = load_cell(args.cell_file)
+    report = CollisionChecker(cell, max_distance=1.0).check(cell.home)
+    summary = cell_summary(cell, report)
+    print(json.dumps(summary, indent=2) if args.json else format_cell_summary(summary))
+    return EXIT_CHECK_FAILED if report.collides else EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="waamopt",
+        description="Plan robotic wire-arc additive manufacturing (scan-n-print) on a multi-robot cell.",
+        epilog="Exit codes: 0 ok, 1 a check failed (e.g. a collision), 2 bad input.",
+    )
+    parser.add_argument("--version", action="version", version=f"waamopt {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    cell = sub.add_parser("cell", help="summarise a cell file and collision-check its home pose",
+                          description="Summarise a cell (groups, axes, limits, frames, tools) and check its home pose for collisions.")
+    cell.add_argument("cell_file", nargs="?", default=None, help="cell YAML file (default: the bundled reference cell)")
+    cell.add_argument("--json", action="store_true", help="print the summary as JSON")
+    cell.set_defaults(run=cmd_cell)
+    return parser
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.run(args)
+    except InvalidInput as exc:
+        print(f"waamopt: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except WaamError as exc:
+        print(f"waamopt: {exc}", file=sys.stderr)
+        return EXIT_CHECK_FAILED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

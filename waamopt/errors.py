@@ -1,0 +1,33 @@
+"""One exception tree for waamopt: every message says what went wrong and where."""
+
+from __future__ import annotations
+
+
+class WaamError(Exception):
+    """Base class of every error waamopt raises on purpose."""
+
+
+class InvalidInput(WaamError, ValueError):
+    """A file, argument or value is malformed or out of range."""
+
+
+class CellFileError(InvalidInput):
+    """A cell file is malformed; the message names the file and the key."""
+
+    def __init__(self, path: object, key: str, problem: str):
+        self.path = str(path)
+        self.key = key
+        self.problem = problem
+        super().__init__(f"{self.path}: {key}: {problem}")
+
+
+class Unreachable(WaamError):
+    """A pose cannot be reached within the joint limits."""
+
+
+class CollisionFound(WaamError):
+    """A configuration or trajectory collides; carries the collision report."""
+
+    def __init__(self, message: str, report: object = None):
+        super().__init__(message)
+        self.report = report
