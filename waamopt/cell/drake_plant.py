@@ -78,13 +78,12 @@ def build_drake_cell(cell: Cell) -> DrakeCell:
         ids_by_link.setdefault(shape.link, []).append(gid)
     plant.Finalize()
 
+    # Adjacent links (by link); allowed pairs (by shape name, else by link name).
     manager = scene_graph.collision_filter_manager()
-    pairs = [(link, parent) for link, parent in cell.link_parents.items() if parent != WORLD]
-    pairs += list(cell.allowed_collisions)
     ids_by_name = {n: [g] for g, n in names.items()}
-    for a, b in pairs:
-        ga = ids_by_link.get(a) or ids_by_name.get(a, [])
-        gb = ids_by_link.get(b) or ids_by_name.get(b, [])
+    pairs = [(ids_by_link[a], ids_by_link.get(p, [])) for a, p in cell.link_parents.items() if p != WORLD and a in ids_by_link]
+    pairs += [tuple(ids_by_name.get(n) or ids_by_link[n] for n in pair) for pair in cell.allowed_collisions]
+    for ga, gb in pairs:
         if ga and gb:
             manager.Apply(CollisionFilterDeclaration().ExcludeBetween(GeometrySet(ga), GeometrySet(gb)))
 

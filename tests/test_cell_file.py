@@ -1,0 +1,167 @@
+"""The cell file format: invalid files name the file and the key; other cells need no code changes."""
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from waamopt.cell import load_cell
+from waamopt.errors import CellFileError, InvalidInput
+from waamopt.resources import data_path
+
+REFERENCE = data_path("cell", "rpi_testbed.yaml")
+
+
+def reference_data():
+    return yaml.safe_load(REFERENCE.read_text())
+
+
+def write(tmp_path: Path, data, name="cell.yaml") -> Path:
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def group(data, name):
+    return next(g for g in data["groups"] if g["name"] == name)
+
+
+def expect_error(tmp_path, data, key_pattern, problem_pattern):
+    path = write(tmp_path, data)
+    with pytest.raises(CellFileError) as info:
+        load_cell(path)
+    err = info.value
+    assert err.path == str(path) and str(path) in str(err)
+    assert re.fullmatch(key_pattern, err.key), err.key
+    assert re.search(problem_pattern, err.problem), err.problem
+
+
+def test_missing_key(tmp_path):
+    data = reference_data()
+    del group(data, "R2")["joints"][3]["pulses_per_deg"]
+    expect_error(tmp_path, data, r"groups\[1\]\.joints\[3\]\.pulses_per_deg", "[Ff]ield required")
+
+
+def test_non_unit_axis(tmp_path):
+    data = reference_data()
+    group(data, "R1")["joints"][1]["axis"] = [0, 2, 0]
+    expect_error(tmp_path, data, r"groups\[0\]\.joints\[1\]\.axis", "not a unit vector")
+
+
+def test_lower_limit_above_upper(tmp_path):
+    data = reference_data()
+    group(data, "S1")["joints"][0]["lower_deg"] = 100
+    expect_error(tmp_path, data, r"groups\[2\]\.joints\[0\]", "lower_deg 100.* not below upper_deg 95")
+
+
+def test_unknown_frame_name(tmp_path):
+    data = reference_data()
+    group(data, "R1")["tools"]["torch"]["parent"] = "torch_bdy"
+    expect_error(tmp_path, data, r"groups\[0\]\.tools\.torch\.parent", "unknown frame 'torch_bdy'")
+
+
+def test_unknown_obstacle_frame(tmp_path):
+    data = reference_data()
+    data["obstacles"][0]["frame"] = "floor2"
+    expect_error(tmp_path, data, r"obstacles\[0\]\.frame", "unknown frame 'floor2'")
+
+
+def test_misspelt_key_is_not_ignored(tmp_path):
+    data = reference_data()
+    group(data, "R1")["joints"][0]["max_vel_deg"] = 1.0
+    expect_error(tmp_path, data, r"groups\[0\]\.joints\[0\]\.max_vel_deg", "[Ee]xtra")
+
+
+def test_not_a_rotation(tmp_path):
+    data = reference_data()
+    group(data, "R2")["base"]["rotation"] = [[1, 0, 0], [0, 1, 0], [0, 0, -1]]
+    expect_error(tmp_path, data, r"groups\[1\]\.base\.rotation", "not a rotation")
+
+
+def test_wrong_number_of_offsets(tmp_path):
+    data = reference_data()
+    group(data, "R1")["offsets_mm"].pop()
+    expect_error(tmp_path, data, r"groups\[0\]", "offsets_mm needs 7")
+
+
+def test_home_outside_limits(tmp_path):
+    data = reference_data()
+    group(data, "S1")["home_deg"] = [-15, 400]
+    expect_error(tmp_path, data, r"groups\[2\]\.home_deg", "outside the joint limits")
+
+
+def test_unknown_allowed_collision(tmp_path):
+    data = reference_data()
+    data["allowed_collisions"].append(["R1.link_9", "S1.table"])
+    expect_error(tmp_path, data, r"allowed_collisions\[\d+\]", "unknown shape or link 'R1.link_9'")
+
+
+def test_malformed_yaml_and_missing_file(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\ngroups: [\n")
+    with pytest.raises(CellFileError, match=r"bad\.yaml: line \d+"):
+        load_cell(bad)
+    with pytest.raises(CellFileError, match="cannot read"):
+        load_cell(tmp_path / "nope.yaml")
+    assert issubclass(CellFileError, InvalidInput)
+
+
+def test_unsafe_yaml_tags_are_refused(tmp_path):
+    path = tmp_path / "evil.yaml"
+    path.write_text("name: !!python/object/apply:os.system ['echo hi']\ngroups: []\n")
+    with pytest.raises(CellFileError, match="not valid YAML"):
+        load_cell(path)
+
+
+def test_calibrated_base_pose_swaps_in(tmp_path, cell):
+    data = reference_data()
+    base = group(data, "R2")["base"]
+    base.pop("rotation")
+    base["rpy_deg"] = [0, 0, 180]
+    base["translation_mm"] = [2703.65, -422.32, 76.34]
+    calibrated = load_cell(write(tmp_path, data))
+    q = cell.home
+    np.testing.assert_allclose(calibrated.pose(q, "R2.base")[:3, 3], [2.70365, -0.42232, 0.07634])
+    np.testing.assert_allclose(calibrated.pose(q, "R1.torch"), cell.pose(q, "R1.torch"))
+    moved = np.linalg.norm(calibrated.pose(q, "R2.scanner")[:3, 3] - cell.pose(q, "R2.scanner")[:3, 3])
+    assert 0.03 < moved < 0.1
+
+
+def test_another_cell_without_code_changes(tmp_path):
+    """A different cell: one 3-axis planar arm on a 1-axis turntable, with its own names and tool."""
+    data = {
+        "name": "mini",
+        "groups": [
+            {
+                "name": "R1",
+                "base": {"translation_mm": [0, 0, 100]},
+                "joints": [
+                    {"name": f"J{i}", "axis": [0, 0, 1], "lower_deg": -90, "upper_deg": 90,
+                     "max_vel_deg_s": 100, "max_acc_rad_s2": 5, "pulses_per_deg": 1000}
+                    for i in range(3)
+                ],
+                "offsets_mm": [[0, 0, 0], [300, 0, 0], [200, 0, 0], [100, 0, 0]],
+                "tools": {"pen": {"translation_mm": [0, 0, -50], "tool_number": 2}},
+                "links": [{"name": n, "collision": [{"sphere": {"radius_mm": 20}}]} for n in ("base", "a", "b", "c")],
+            },
+            {
+                "name": "S1",
+                "role": "positioner",
+                "base": {"translation_mm": [800, 0, 0]},
+                "joints": [{"name": "turn", "axis": [0, 0, 1], "lower_deg": -360, "upper_deg": 360,
+                            "max_vel_deg_s": 90, "max_acc_rad_s2": 5, "pulses_per_deg": 500}],
+                "offsets_mm": [[0, 0, 0], [0, 0, 200]],
+                "tools": {"tcp": {"translation_mm": [0, 0, 10]}},
+            },
+        ],
+    }
+    mini = load_cell(write(tmp_path, data))
+    assert mini.n_joints == 4 and "R1.pen" in mini.frames and "R1.c" in mini.frames
+    q = np.radians([90, 0, 0, 0])
+    np.testing.assert_allclose(mini.pose(q, "R1.pen")[:3, 3], [0, 0.6, 0.05], atol=1e-12)
+    np.testing.assert_allclose(mini.pose(q, "S1.tcp")[:3, 3], [0.8, 0, 0.21], atol=1e-12)
+    from waamopt.cell.collision import CollisionChecker
+
+    assert not CollisionChecker(mini).collides(np.zeros(4))

@@ -1,0 +1,140 @@
+import numpy as np
+import pytest
+
+from conftest import solve_torch_pose
+from waamopt.cell.collision import PartGeometry, densify
+from waamopt.errors import CollisionFound, InvalidInput
+
+DEG = np.pi / 180
+# R1 with its torch pushed 40 mm below the top of the build plate (found by IK, see solve_torch_pose).
+R1_INTO_POSITIONER_DEG = [-20.8, 50.5, 28.7, 23.8, -67.7, -93.1]
+
+
+def into_positioner(cell):
+    q = cell.home.copy()
+    q[:6] = np.radians(R1_INTO_POSITIONER_DEG)
+    return q
+
+
+def test_home_is_free(cell, checker):
+    report = checker.check(cell.home)
+    assert not report.collides and report.min_distance > 0.03  # torch to forearm: 41 mm
+    assert not checker.collides(cell.home)
+
+
+def test_r1_driven_into_the_positioner_collides(cell, checker):
+    q = into_positioner(cell)
+    assert checker.collides(q)
+    report = checker.check(q)
+    pairs = {(p.a, p.b) for p in report.collisions}
+    assert ("R1.torch", "S1.plate") in pairs
+    assert report.min_distance < -0.005
+    assert "R1.torch vs S1.plate" in str(report)
+    with pytest.raises(CollisionFound, match="R1.torch vs S1.plate") as info:
+        report.raise_if_colliding("layer 3")
+    assert info.value.report is report
+
+
+def test_r1_forearm_into_the_ground_names_the_link(cell, checker):
+    q = cell.home.copy()
+    q[1] = 150 * DEG  # L forward: the forearm sweeps down towards the floor
+    q[2] = -80 * DEG
+    report = checker.check(q)
+    assert report.collides
+    assert any(p.a.startswith("R1.") or p.b.startswith("R1.") for p in report.collisions)
+
+
+def test_trajectory_reports_the_first_colliding_sample(cell, checker):
+    start, stop = cell.home, into_positioner(cell)
+    qs = start + np.linspace(0, 1, 200)[:, None] * (stop - start)
+    report = checker.check_trajectory(qs)
+    assert report.collides and report.n_samples == 200
+    first = report.first_collision
+    assert 0 < first.sample < 199
+    assert not checker.collides(qs[first.sample - 1]) or first.sample == 1
+    assert checker.collides(qs[min(first.sample + 1, 199)])
+    free = checker.check_trajectory(qs[: first.sample - 1])
+    assert not free.collides and free.min_distance >= 0
+
+
+def test_dense_sampling_catches_a_collision_between_samples(cell, checker):
+    """R1 swings its joint S from one side of the positioner to the other, the torch low: both end points
+    are free, the middle of the swing passes through the table."""
+    a, b = into_positioner(cell), into_positioner(cell)
+    a[0] -= 40 * DEG
+    b[0] += 40 * DEG
+    assert not checker.collides(a) and not checker.collides(b)
+    assert not checker.check_trajectory(np.array([a, b]), max_step=None).collides
+    report = checker.check_trajectory(np.array([a, b]), max_step=1 * DEG)
+    assert report.collides and report.first_collision.sample == 0  # reported on the segment's first sample
+    assert any("S1." in p.a + p.b for p in report.collisions)
+
+
+def test_adjacent_links_are_filtered_but_obstacles_are_not(cell, checker):
+    insp = checker.drake.scene_graph.model_inspector()
+    ids = {name: gid for gid, name in checker.drake.geometry_names.items()}
+    assert insp.CollisionFiltered(ids["R1.link_1"], ids["R1.link_2"])
+    assert insp.CollisionFiltered(ids["R1.link_1"], ids["R1.base"])
+    assert not insp.CollisionFiltered(ids["R1.link_1"], ids["obstacle.welder"])
+    assert not insp.CollisionFiltered(ids["R1.link_3"], ids["R1.link_5"])
+    assert not insp.CollisionFiltered(ids["R1.torch"], ids["R1.link_4"])
+    assert not insp.CollisionFiltered(ids["R1.torch"], ids["R2.scanner"])
+
+
+def wall(cell, n_layers=10, layer_height=0.002):
+    return PartGeometry.stacked_layers("S1.tcp", 0.065, 0.004, [layer_height] * n_layers)
+
+
+def test_torch_welding_on_top_of_the_part_is_free_but_plunging_collides(cell, checker):
+    part = wall(cell)
+    X_WS = cell.pose(cell.home, "S1.tcp")
+    top = X_WS[:3, 3] + X_WS[:3, 2] * (part.centers[-1, 2] + part.sizes[-1, 2] / 2)
+    q_weld = solve_torch_pose(cell, into_positioner(cell), top + [0, 0, 0.002], np.array([0, 0, -1.0]))
+    assert not checker.collides(q_weld, part=part)
+    q_plunge = solve_torch_pose(cell, q_weld, top - [0, 0, 0.040], np.array([0, 0, -1.0]))
+    report = checker.check(q_plunge, part=part)
+    assert report.collides
+    names = {n for p in report.collisions for n in (p.a, p.b)}
+    assert "R1.torch" in names and any(n.startswith("part.box_") for n in names)
+    # the same pose without the part does not collide with the part: the part is state, not cell
+    assert not any(n.startswith("part.") for p in checker.check(q_plunge).collisions for n in (p.a, p.b))
+
+
+def test_part_on_the_table_does_not_collide_with_its_carrier(cell, checker):
+    report = checker.check(cell.home, part=wall(cell, n_layers=30))
+    assert not report.collides
+
+
+def test_part_moves_with_the_positioner(cell, checker):
+    """A tall part hits the torch at home only when the table is rotated under it."""
+    part = PartGeometry("S1.tcp", [[0.0, 0.0, 0.3]], [0.05, 0.05, 0.6])
+    X_WS = cell.pose(cell.home, "S1.tcp")
+    tcp = X_WS[:3, 3] + [0.0, 0.0, 0.15]
+    q = solve_torch_pose(cell, into_positioner(cell), tcp + [0.0, 0.12, 0.0], np.array([0, 0, -1.0]))
+    assert not checker.collides(q, part=part)
+    shifted = PartGeometry("S1.tcp", [[0.0, -0.12, 0.3]], [0.05, 0.05, 0.6])
+    shifted_world = (X_WS @ np.r_[shifted.centers[0], 1.0])[:3]
+    assert np.linalg.norm(shifted_world[:2] - (tcp + [0, 0.12, 0])[:2]) < 0.2
+    assert checker.collides(q, part=shifted) or checker.check(q, part=shifted).min_distance < 0.05
+
+
+def test_densify_bounds_the_step_and_keeps_the_samples():
+    qs = np.array([[0.0, 0.0], [0.1, -0.05], [0.1, -0.05], [0.4, 0.0]])
+    dense, origin = densify(qs, 0.02)
+    assert np.abs(np.diff(dense, axis=0)).max() <= 0.02 + 1e-12
+    for i, q in enumerate(qs):
+        assert any(np.allclose(d, q) for d in dense[origin == i])
+    assert np.all(np.diff(origin) >= 0) and origin[-1] == 3
+
+
+def test_bad_configurations_are_clear_errors(cell, checker):
+    with pytest.raises(InvalidInput, match="shape"):
+        checker.check(np.zeros(6))
+    q = cell.home.copy()
+    q[3] = np.nan
+    with pytest.raises(InvalidInput, match="non-finite"):
+        checker.check_trajectory(np.array([cell.home, q]))
+    with pytest.raises(InvalidInput, match="unknown frame"):
+        checker.check(cell.home, part=PartGeometry("S9.tcp", [[0, 0, 0]], [[1, 1, 1]]))
+    with pytest.raises(InvalidInput, match="positive sizes"):
+        PartGeometry("S1.tcp", [[0, 0, 0]], [[0.1, 0.0, 0.1]])
