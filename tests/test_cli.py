@@ -1,0 +1,53 @@
+import json
+import subprocess
+import sys
+
+import yaml
+
+from waamopt.cli import main
+from waamopt.resources import data_path
+
+
+def test_cell_summary_text(capsys):
+    assert main(["cell"]) == 0
+    out = capsys.readouterr().out
+    assert "R1" in out and "MA2010" in out and "S1.tcp" in out
+    assert "home pose: collision-free" in out
+
+
+def test_cell_summary_json(capsys):
+    assert main(["cell", str(data_path("cell", "rpi_testbed.yaml")), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["n_joints"] == 14
+    assert [g["name"] for g in summary["groups"]] == ["R1", "R2", "S1"]
+    r1_s = summary["groups"][0]["axes"][0]
+    assert (r1_s["lower_deg"], r1_s["upper_deg"], r1_s["max_vel_deg_s"]) == (-180.0, 180.0, 197.0)
+    torch = summary["tools"]["R1.torch"]
+    assert torch["home_position_mm"][0] == 1815.908
+    assert summary["home_check"]["collides"] is False and summary["home_check"]["min_distance_mm"] > 0
+
+
+def test_bad_cell_file_exits_2_with_the_key(tmp_path, capsys):
+    data = yaml.safe_load(data_path("cell", "rpi_testbed.yaml").read_text())
+    data["groups"][0]["joints"][0]["axis"] = [1, 1, 0]
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump(data))
+    assert main(["cell", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "bad.yaml" in err and "groups[0].joints[0].axis" in err and "unit vector" in err
+
+
+def test_colliding_home_exits_1(tmp_path, capsys):
+    data = yaml.safe_load(data_path("cell", "rpi_testbed.yaml").read_text())
+    data["groups"][0]["home_deg"] = [-20.8, 50.5, 28.7, 23.8, -67.7, -93.1]  # torch in the build plate
+    path = tmp_path / "colliding.yaml"
+    path.write_text(yaml.safe_dump(data))
+    assert main(["cell", str(path)]) == 1
+    assert "COLLISION" in capsys.readouterr().out
+
+
+def test_installed_command_runs():
+    done = subprocess.run([sys.executable, "-m", "waamopt.cli", "--help"], capture_output=True, text=True)
+    assert done.returncode == 0 and "cell" in done.stdout
+    done = subprocess.run([sys.executable, "-m", "waamopt.cli", "cell", "/no/such.yaml"], capture_output=True, text=True)
+    assert done.returncode == 2 and "cannot read" in done.stderr
