@@ -1,0 +1,87 @@
+"""Values passed between the planning stages: speed profiles along a path and joint paths.
+
+A `JointPath` is geometric (joint values at path positions s); `retiming.Trajectory` is the same path in
+time and has the same call interface: path.at(s) -> q, trajectory.at(t) -> q.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from .cell.model import frozen_array
+from .errors import InvalidInput
+
+
+@dataclass(frozen=True, eq=False)
+class SpeedProfile:
+    """Commanded torch speed relative to the part, piecewise constant along the path.
+
+    breaks (m+1,) m: increasing path positions, breaks[0] = 0, breaks[-1] = path length;
+    speeds (m,) m/s: speed on [breaks[k], breaks[k+1]).
+    """
+
+    breaks: np.ndarray
+    speeds: np.ndarray
+
+    def __post_init__(self):
+        breaks, speeds = frozen_array(self.breaks), frozen_array(self.speeds)
+        if breaks.ndim != 1 or speeds.shape != (len(breaks) - 1,) or len(speeds) < 1:
+            raise InvalidInput(f"speed profile: need m+1 breaks for m >= 1 speeds, got {breaks.shape} and {speeds.shape}")
+        if np.any(np.diff(breaks) <= 0) or abs(breaks[0]) > 1e-12:
+            raise InvalidInput("speed profile: breaks must start at 0 and increase")
+        if not np.all(np.isfinite(speeds)) or np.any(speeds <= 0):
+            bad = int(np.argmax(~np.isfinite(speeds) | (speeds <= 0)))
+            raise InvalidInput(f"speed profile: segment {bad} has speed {speeds[bad]} (must be finite and > 0)")
+        object.__setattr__(self, "breaks", breaks)
+        object.__setattr__(self, "speeds", speeds)
+
+    @classmethod
+    def constant(cls, length: float, speed: float) -> "SpeedProfile":
+        return cls(np.array([0.0, float(length)]), np.array([float(speed)]))
+
+    @property
+    def length(self) -> float:
+        return float(self.breaks[-1])
+
+    def at(self, s) -> np.ndarray:
+        """Commanded speed (m/s) at path positions s (m)."""
+        k = np.clip(np.searchsorted(self.breaks, s, side="right") - 1, 0, len(self.speeds) - 1)
+        return self.speeds[k]
+
+
+@dataclass(frozen=True, eq=False)
+class JointPath:
+    """Joint values of the whole cell along a path.
+
+    s (n,) m: path position of each sample (arclength of the tool point relative to the part for weld and
+    scan paths; a normalised 0..1 parameter for free moves); q (n, n_joints) rad: full joint vectors (the
+    groups that do not move are held at their parked values); `groups`: the groups that move.
+    `kind`: "weld", "scan", "approach", "retract" or "move". `layer`: the layer index (-1 for none).
+    """
+
+    kind: str
+    layer: int
+    s: np.ndarray
+    q: np.ndarray
+    groups: tuple[str, ...]
+    speeds: Optional[SpeedProfile] = None
+
+    def __post_init__(self):
+        s, q = frozen_array(self.s), frozen_array(self.q)
+        if s.ndim != 1 or q.ndim != 2 or len(s) != len(q) or len(s) < 2:
+            raise InvalidInput(f"joint path ({self.kind}, layer {self.layer}): need n >= 2 samples, got s {s.shape}, q {q.shape}")
+        if np.any(np.diff(s) <= 0):
+            raise InvalidInput(f"joint path ({self.kind}, layer {self.layer}): s must increase (sample {int(np.argmin(np.diff(s)))})")
+        if not np.all(np.isfinite(q)):
+            raise InvalidInput(f"joint path ({self.kind}, layer {self.layer}): non-finite joint value")
+        object.__setattr__(self, "s", s)
+        object.__setattr__(self, "q", q)
+
+    def at(self, s) -> np.ndarray:
+        """Joint values at path positions s (linear between samples), shape (len(s), n_joints) or (n_joints,)."""
+        s_arr = np.atleast_1d(np.asarray(s, dtype=float))
+        out = np.column_stack([np.interp(s_arr, self.s, self.q[:, j]) for j in range(self.q.shape[1])])
+        return out[0] if np.ndim(s) == 0 else out

@@ -1,0 +1,64 @@
+"""A layer: one curve to weld, with a build direction and the height to deposit at every point."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..cell.model import frozen_array
+from ..errors import InvalidInput
+
+
+@dataclass(frozen=True, eq=False)
+class Layer:
+    """One layer of a sliced part, in the part frame (= positioner TCP frame once placed), SI units.
+
+    points (n, 3) m: the weld curve in travel order; normals (n, 3): unit build direction at each point
+    (the direction this layer grows the part in, which the positioner turns against gravity);
+    thickness (n,) m: the height this layer deposits at each point (measured along the normal).
+    `closed`: the curve is a loop (the last point connects to the first); `helical`: one continuous path
+    over many turns (continuous mode); `base`: a base layer (welded before the part proper).
+    """
+
+    index: int
+    points: np.ndarray
+    normals: np.ndarray
+    thickness: np.ndarray
+    closed: bool = False
+    helical: bool = False
+    base: bool = False
+
+    def __post_init__(self):
+        points = frozen_array(self.points)
+        normals = frozen_array(self.normals)
+        thickness = frozen_array(self.thickness)
+        n = len(points)
+        if n < 2 or points.shape != (n, 3) or normals.shape != (n, 3) or thickness.shape != (n,):
+            raise InvalidInput(
+                f"layer {self.index}: need >= 2 points with matching normals and thickness, got "
+                f"{points.shape}, {normals.shape}, {thickness.shape}"
+            )
+        if not (np.all(np.isfinite(points)) and np.all(np.isfinite(normals)) and np.all(np.isfinite(thickness))):
+            raise InvalidInput(f"layer {self.index}: non-finite point, normal or thickness")
+        if np.any(np.abs(np.linalg.norm(normals, axis=1) - 1.0) > 1e-6):
+            raise InvalidInput(f"layer {self.index}: normals must be unit vectors")
+        if np.any(thickness <= 0):
+            raise InvalidInput(f"layer {self.index}: thickness must be positive (point {int(np.argmin(thickness))})")
+        for name, value in (("points", points), ("normals", normals), ("thickness", thickness)):
+            object.__setattr__(self, name, value)
+
+    @property
+    def segment_lengths(self) -> np.ndarray:
+        """(n-1,) m, or (n,) for a closed curve (the last segment returns to the first point)."""
+        pts = np.vstack([self.points, self.points[:1]]) if self.closed else self.points
+        return np.linalg.norm(np.diff(pts, axis=0), axis=1)
+
+    @property
+    def arclength(self) -> np.ndarray:
+        """(n,) m: path position of each point from the first."""
+        return np.concatenate([[0.0], np.cumsum(self.segment_lengths[: len(self.points) - 1])])
+
+    @property
+    def length(self) -> float:
+        return float(self.segment_lengths.sum())
