@@ -1,0 +1,299 @@
+"""Gravity-aligned redundancy resolution with CasADi/IPOPT: tool paths -> joint paths.
+
+Weld (R1 + S1, 8 dof): the torch TCP on the path relative to the part, the torch axis along gravity and the
+local build direction against gravity (each within a tolerance), joint limits with a margin, joint speeds
+within their limits at the commanded torch speed; the free roll about the torch axis and what the
+positioner leaves are spent on smooth joint motion, alignment and distance from the joint limits.
+Scan (R2 + S1, or R2 alone on a given positioner motion): the scanner at its standoff on the layer normal,
+looking along it, its laser line across the bead.
+One solver per problem shape, reused and warm-started layer to layer.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+
+from ..cell.model import Cell
+from ..errors import InvalidInput, Unreachable
+from ..paths import JointPath
+from ..toolpaths import ScanPath, ToolPath, WeldPath
+from .problem import NLP, Term, build_nlp
+
+MM = 1e3  # residuals in mm for conditioning
+
+
+@dataclass(frozen=True)
+class ResolutionSettings:
+    """Tolerances (deg), margins and weights of the redundancy NLPs."""
+
+    gravity_tolerance_deg: float = 1.0  # build direction vs world up
+    torch_tolerance_deg: float = 1.0  # torch axis vs world down
+    scan_view_tolerance_deg: float = 3.0  # scanner z vs -normal
+    scan_line_tolerance_deg: float = 3.0  # laser line vs perpendicular to travel
+    limit_margin_deg: float = 2.0  # joints stay this far inside their limits
+    velocity_derate: float = 0.8  # fraction of each joint's speed limit usable on the path
+    weight_velocity: float = 1.0
+    weight_acceleration: float = 10.0
+    weight_alignment: float = 10.0
+    weight_centering: float = 1e-3
+    weight_continuity: float = 1.0
+    max_iterations: int = 500
+    position_tolerance_mm: float = 0.01  # accepted residual after the solve
+
+
+@dataclass(frozen=True, eq=False)
+class Resolution:
+    """A solved joint path and how the solve went."""
+
+    path: JointPath
+    iterations: int
+    solve_time: float  # s
+    status: str
+    max_position_error: float  # m
+    max_axis_error_deg: float
+    max_normal_error_deg: float
+
+
+def _roles(cell: Cell, role: str) -> list[int]:
+    groups = [g for g in cell.groups if g.role == role]
+    if len(groups) != 1:
+        raise InvalidInput(f"cell {cell.name!r}: need exactly one group with role {role!r}, found {[g.name for g in groups]}")
+    return list(groups[0].indices)
+
+
+def _tool_frame(cell: Cell, role: str, preferred: str) -> str:
+    group = next(g for g in cell.groups if g.role == role)
+    name = f"{group.name}.{preferred}"
+    if name not in cell.frame_specs:
+        raise InvalidInput(f"cell {cell.name!r}: group {group.name} has no frame {name!r}")
+    return name
+
+
+class _Shape:
+    """A built NLP and its IPOPT solver for one (kind, n points, moving joints) shape."""
+
+    def __init__(self, nlp: NLP, moving: list[int], fixed: list[int], n: int, settings: ResolutionSettings):
+        import casadi as ca
+
+        self.nlp, self.moving, self.fixed, self.n = nlp, moving, fixed, n
+        opts = {
+            "ipopt.print_level": 0,
+            "print_time": False,
+            "ipopt.max_iter": settings.max_iterations,
+            "ipopt.tol": 1e-6,
+            "ipopt.acceptable_tol": 1e-4,
+            "ipopt.acceptable_iter": 3,
+            "ipopt.acceptable_constr_viol_tol": 1e-5,
+            "ipopt.mu_strategy": "adaptive",
+            "ipopt.sb": "yes",
+        }
+        self.solver = ca.nlpsol("resolve", "ipopt", {"x": nlp.x, "p": nlp.p, "f": nlp.cost, "g": nlp.g}, opts)
+        self.g_function = ca.Function("g", [nlp.x, nlp.p], [nlp.g])
+
+
+class Resolver:
+    """Resolves weld and scan paths on one cell. Keeps one solver per problem shape (reuse across layers)."""
+
+    def __init__(self, cell: Cell, settings: ResolutionSettings = ResolutionSettings()):
+        self.cell, self.settings = cell, settings
+        self.weld_joints = _roles(cell, "weld")
+        self.scan_joints = _roles(cell, "scan")
+        self.positioner_joints = _roles(cell, "positioner")
+        self.torch = _tool_frame(cell, "weld", "torch")
+        self.scanner = _tool_frame(cell, "scan", "scanner")
+        self.table = _tool_frame(cell, "positioner", "tcp")
+        self._shapes: dict[tuple, _Shape] = {}
+        self.build_time = 0.0
+
+    # ----- problem construction -----
+    def _shape(self, kind: str, n: int, positioner_free: bool = True) -> _Shape:
+        key = (kind, n, positioner_free)
+        if key not in self._shapes:
+            t0 = time.perf_counter()
+            nlp, moving, fixed = self.build(kind, n, positioner_free)
+            self._shapes[key] = _Shape(nlp, moving, fixed, n, self.settings)
+            self.build_time += time.perf_counter() - t0
+        return self._shapes[key]
+
+    def build(self, kind: str, n: int, positioner_free: bool = True) -> tuple[NLP, list[int], list[int]]:
+        """The inspectable NLP of a weld or scan path of n points (the `build_` twin of `resolve_*`)."""
+        import casadi as ca
+
+        cell, st = self.cell, self.settings
+        arm = self.weld_joints if kind == "weld" else self.scan_joints
+        moving = arm + (self.positioner_joints if positioner_free else [])
+        fixed = [j for j in range(cell.n_joints) if j not in moving]
+        nm, nf = len(moving), len(fixed)
+        X = ca.SX.sym("q", nm, n)
+        P_points = ca.SX.sym("points", 3, n)
+        P_normals = ca.SX.sym("normals", 3, n)
+        P_tangents = ca.SX.sym("tangents", 3, n)
+        P_dt = ca.SX.sym("dt", 1, n - 1)
+        P_fixed = ca.SX.sym("fixed", nf, n)  # parked groups, or the given positioner motion
+        P_prev = ca.SX.sym("q_prev", nm, 1)
+        P_standoff = ca.SX.sym("standoff")
+        params = [P_points, P_normals, P_tangents, P_dt, P_fixed, P_prev, P_standoff]
+
+        Sm = np.zeros((cell.n_joints, nm))
+        Sm[moving, range(nm)] = 1.0
+        Sf = np.zeros((cell.n_joints, nf))
+        Sf[fixed, range(nf)] = 1.0
+        Q = ca.mtimes(ca.DM(Sm), X) + ca.mtimes(ca.DM(Sf), P_fixed)  # (n_joints, n)
+
+        tool = self.torch if kind == "weld" else self.scanner
+        f_tool = cell.casadi_pose(tool).map(n)
+        f_table = cell.casadi_pose(self.table).map(n)
+        X_WT = f_tool(Q)  # 4 x 4n
+        X_WS = f_table(Q)
+
+        pos, axis_z, normal_up, line, align = [], [], [], [], []
+        for i in range(n):
+            T = X_WT[:, 4 * i : 4 * i + 4]
+            S = X_WS[:, 4 * i : 4 * i + 4]
+            R_WS, p_WS = S[:3, :3], S[:3, 3]
+            p_ST = ca.mtimes(R_WS.T, T[:3, 3] - p_WS)  # tool point in the part frame
+            if kind == "weld":
+                pos.append(MM * (p_ST - P_points[:, i]))
+                axis_z.append(T[2, 2])  # torch z axis, world z component (want -1)
+                n_W = ca.mtimes(R_WS, P_normals[:, i])
+                normal_up.append(n_W[2])
+                align.append(ca.vertcat(T[0, 2], T[1, 2], n_W[0], n_W[1]))
+            else:
+                target = P_points[:, i] + P_standoff * P_normals[:, i]
+                pos.append(MM * (p_ST - target))
+                z_S = ca.mtimes(R_WS.T, T[:3, 2])  # scanner view axis in the part frame
+                x_S = ca.mtimes(R_WS.T, T[:3, 0])  # laser line direction in the part frame
+                axis_z.append(ca.dot(z_S, P_normals[:, i]))  # want -1
+                line.append(ca.dot(x_S, P_tangents[:, i]))  # want 0
+                align.append(ca.vertcat(z_S + P_normals[:, i], ca.dot(x_S, P_tangents[:, i])))
+
+        vmax = ca.DM(cell.max_velocity[moving])
+        dq = X[:, 1:] - X[:, :-1]
+        speed_use = dq / ca.mtimes(vmax * st.velocity_derate, P_dt)  # fraction of the derated limit
+        ddq = X[:, 2:] - 2 * X[:, 1:-1] + X[:, :-2]
+        dt_mid = (P_dt[:, 1:] + P_dt[:, :-1]) / 2
+        accel = ddq / ca.mtimes(vmax, dt_mid)
+        lower, upper = cell.lower[moving], cell.upper[moving]
+        centre, half = (lower + upper) / 2, (upper - lower) / 2
+        centering = (X - ca.DM(centre)) / ca.DM(half)
+
+        cos_torch = np.cos(np.radians(st.torch_tolerance_deg))
+        cos_grav = np.cos(np.radians(st.gravity_tolerance_deg))
+        constraints = [Term("tool position", ca.vertcat(*pos), 0.0, 0.0, 3, "mm", 1.0)]
+        if kind == "weld":
+            constraints += [
+                Term("torch axis along gravity", ca.vertcat(*axis_z), -1.0, -cos_torch, 1, "(cos)"),
+                Term("build direction against gravity", ca.vertcat(*normal_up), cos_grav, 1.0, 1, "(cos)"),
+            ]
+        else:
+            cos_view = np.cos(np.radians(st.scan_view_tolerance_deg))
+            sin_line = np.sin(np.radians(st.scan_line_tolerance_deg))
+            constraints += [
+                Term("scanner looking along the normal", ca.vertcat(*axis_z), -1.0, -cos_view, 1, "(cos)"),
+                Term("laser line across the bead", ca.vertcat(*line), -sin_line, sin_line, 1, "(sin)"),
+            ]
+        constraints.append(Term("joint velocity limit", ca.vec(speed_use), -1.0, 1.0, nm, "of limit"))
+        costs = [
+            Term("joint velocity", ca.vec(speed_use), 0, 0, nm, weight=st.weight_velocity / n),
+            Term("joint acceleration", ca.vec(accel), 0, 0, nm, weight=st.weight_acceleration / n),
+            Term("alignment", ca.vertcat(*align), 0, 0, 4, weight=st.weight_alignment / n),
+            Term("limit centering", ca.vec(centering), 0, 0, nm, weight=st.weight_centering / n),
+            Term("continuity", (X[:, 0] - P_prev) / ca.DM(half), 0, 0, nm, weight=st.weight_continuity),
+        ]
+        x = ca.vec(X)
+        p = ca.vertcat(*[ca.vec(v) for v in params])
+        return build_nlp(x, p, constraints, costs), moving, fixed
+
+    # ----- solving -----
+    def resolve_weld(self, path: WeldPath, q_start: np.ndarray, guess: Optional[np.ndarray] = None) -> Resolution:
+        """Joint path of R1 + S1 along a weld path. q_start (n_joints,): the cell's configuration before the
+        layer (parked groups stay there; the first point stays close to it). guess (n, n_joints): initial
+        joint values (e.g. the previous layer reversed); default q_start at every point."""
+        return self._resolve("weld", path, q_start, guess, positioner=None)
+
+    def resolve_scan(self, path: ScanPath, q_start: np.ndarray, guess: Optional[np.ndarray] = None,
+                     positioner: Optional[np.ndarray] = None) -> Resolution:
+        """Joint path of R2 (+ S1 unless `positioner` (n, 2) rad gives the positioner's motion)."""
+        return self._resolve("scan", path, q_start, guess, positioner=positioner)
+
+    def _resolve(self, kind: str, path: ToolPath, q_start, guess, positioner) -> Resolution:
+        cell, st = self.cell, self.settings
+        q_start = np.asarray(q_start, dtype=float)
+        if q_start.shape != (cell.n_joints,) or not np.all(np.isfinite(q_start)):
+            raise InvalidInput(f"layer {path.layer}: q_start must be {cell.n_joints} finite joint values")
+        n = len(path.points)
+        shape = self._shape(kind, n, positioner_free=positioner is None)
+        Q_fixed = np.tile(q_start, (n, 1))
+        if positioner is not None:
+            positioner = np.asarray(positioner, dtype=float)
+            if positioner.shape != (n, len(self.positioner_joints)):
+                raise InvalidInput(f"layer {path.layer}: positioner motion must be ({n}, {len(self.positioner_joints)})")
+            Q_fixed[:, self.positioner_joints] = positioner
+        if guess is None:
+            guess = np.tile(self._seed(kind, path, q_start, positioner), (n, 1))
+        guess = np.asarray(guess, dtype=float)
+        if guess.shape != (n, cell.n_joints):
+            raise InvalidInput(f"layer {path.layer}: guess must be ({n}, {cell.n_joints}), got {guess.shape}")
+        dt = np.diff(path.s) / path.speeds.at(path.s[:-1])
+        standoff = path.standoff if isinstance(path, ScanPath) else 0.0
+        p = np.concatenate([
+            path.points.T.ravel(order="F"), path.normals.T.ravel(order="F"), path.tangents.T.ravel(order="F"),
+            dt, Q_fixed[:, shape.fixed].T.ravel(order="F"), q_start[shape.moving], [standoff],
+        ])
+        margin = np.radians(st.limit_margin_deg)
+        lbx = np.tile(cell.lower[shape.moving] + margin, n)
+        ubx = np.tile(cell.upper[shape.moving] - margin, n)
+        x0 = np.clip(guess[:, shape.moving].ravel(), lbx, ubx)
+
+        t0 = time.perf_counter()
+        sol = shape.solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=shape.nlp.lbg, ubg=shape.nlp.ubg)
+        solve_time = time.perf_counter() - t0
+        stats = shape.solver.stats()
+        x = np.array(sol["x"]).ravel()
+        g = np.array(shape.g_function(x, p)).ravel()
+        worst = shape.nlp.violations(g)
+        tol = {"mm": st.position_tolerance_mm}
+        bad = [v for v in worst if v[0] > tol.get(v[1].unit, 1e-6)]
+        if bad:
+            excess, term, point, value = bad[0]
+            raise Unreachable(
+                f"layer {path.layer}: {kind} point {point} of {n}: constraint '{term.name}' violated by "
+                f"{excess:.4g} {term.unit} (solver status: {stats['return_status']})"
+            )
+        Q = Q_fixed.copy()
+        Q[:, shape.moving] = x.reshape(n, len(shape.moving))
+        joint_path = JointPath(kind, path.layer, path.s, Q, self._groups(shape.moving), path.speeds)
+        return Resolution(joint_path, int(stats["iter_count"]), solve_time, stats["return_status"],
+                          *self._errors(kind, path, Q))
+
+    def _seed(self, kind: str, path: ToolPath, q_start: np.ndarray, positioner) -> np.ndarray:
+        """A configuration at the path's start: the same NLP on its first two points, from q_start."""
+        head = type(path)(**{**path.__dict__, "points": path.points[:2], "normals": path.normals[:2],
+                             "tangents": path.tangents[:2], "s": path.s[:2]})
+        fixed = None if positioner is None else positioner[:2]
+        return self._resolve(kind, head, q_start, np.tile(q_start, (2, 1)), fixed).path.q[0]
+
+    def _groups(self, moving: list[int]) -> tuple[str, ...]:
+        return tuple(g.name for g in self.cell.groups if set(g.indices) <= set(moving))
+
+    def _errors(self, kind: str, path: ToolPath, Q: np.ndarray) -> tuple[float, float, float]:
+        """Independent numpy check: max tool position error (m), axis error (deg), normal error (deg)."""
+        X_WS = self.cell.pose(Q, self.table)
+        if kind == "weld":
+            X_WT = self.cell.pose(Q, self.torch)
+            target = path.points
+            axis_err = np.degrees(np.arccos(np.clip(-X_WT[:, 2, 2], -1, 1)))
+            n_W = np.einsum("nij,nj->ni", X_WS[:, :3, :3], path.normals)
+            normal_err = np.degrees(np.arccos(np.clip(n_W[:, 2], -1, 1)))
+        else:
+            X_WT = self.cell.pose(Q, self.scanner)
+            target = path.points + path.standoff * path.normals
+            n_W = np.einsum("nij,nj->ni", X_WS[:, :3, :3], path.normals)
+            axis_err = np.degrees(np.arccos(np.clip(-np.einsum("ni,ni->n", X_WT[:, :3, 2], n_W), -1, 1)))
+            normal_err = np.zeros(len(Q))
+        p_ST = np.einsum("nji,nj->ni", X_WS[:, :3, :3], X_WT[:, :3, 3] - X_WS[:, :3, 3])
+        return (float(np.linalg.norm(p_ST - target, axis=1).max()), float(axis_err.max()), float(normal_err.max()))
