@@ -21,19 +21,25 @@ PART = "part"
 
 @dataclass(frozen=True, eq=False)
 class PartGeometry:
-    """The part built so far as boxes in one cell frame (normally the positioner TCP): centres, sizes (m)."""
+    """The part built so far as boxes in one cell frame (normally the positioner TCP): centres, sizes (m),
+    and optional orientations (n, 3, 3) of the boxes in that frame (default: aligned with it)."""
 
     frame: str
     centers: np.ndarray  # (n, 3)
     sizes: np.ndarray  # (n, 3)
+    rotations: Optional[np.ndarray] = None  # (n, 3, 3)
 
     def __post_init__(self):
         centers = frozen_array(np.reshape(self.centers, (-1, 3)))
         sizes = frozen_array(np.reshape(self.sizes, (-1, 3)))
         if centers.shape != sizes.shape or not (np.all(np.isfinite(centers)) and np.all(sizes > 0)):
             raise InvalidInput(f"part geometry: need matching (n, 3) centres and positive sizes, got {centers.shape} and {sizes.shape}")
+        rotations = np.broadcast_to(np.eye(3), (len(centers), 3, 3)) if self.rotations is None else np.asarray(self.rotations, float)
+        if rotations.shape != (len(centers), 3, 3):
+            raise InvalidInput(f"part geometry: rotations must be ({len(centers)}, 3, 3), got {rotations.shape}")
         object.__setattr__(self, "centers", centers)
         object.__setattr__(self, "sizes", sizes)
+        object.__setattr__(self, "rotations", frozen_array(rotations))
 
     @classmethod
     def stacked_layers(cls, frame: str, length: float, width: float, heights: Sequence[float]) -> "PartGeometry":
@@ -141,9 +147,8 @@ class CollisionChecker:
     def _set_part(self, part: Optional[PartGeometry]):
         if part is self._part:
             return
-        from pydrake.geometry import GeometryInstance, ProximityProperties
-        from pydrake.math import RigidTransform
-        from pydrake.geometry import Box
+        from pydrake.geometry import Box, GeometryInstance, ProximityProperties
+        from pydrake.math import RigidTransform, RotationMatrix
 
         sg, source = self.drake.scene_graph, self.drake.plant.get_source_id()
         for gid in self._part_ids:
@@ -158,8 +163,9 @@ class CollisionChecker:
         frame = self.drake.frames[part.frame]
         frame_id = self.drake.plant.GetBodyFrameIdOrThrow(frame.body().index())
         X_BF = frame.GetFixedPoseInBodyFrame()
-        for name, center, size in zip(part.names, part.centers, part.sizes):
-            instance = GeometryInstance(X_BF @ RigidTransform(center), Box(*size), name)
+        for name, center, size, rotation in zip(part.names, part.centers, part.sizes, part.rotations):
+            X_FG = RigidTransform(RotationMatrix(np.array(rotation)), center)
+            instance = GeometryInstance(X_BF @ X_FG, Box(*size), name)
             instance.set_proximity_properties(ProximityProperties())
             gid = sg.RegisterGeometry(self._sg_context, source, frame_id, instance)
             self._part_ids.append(gid)

@@ -1,0 +1,109 @@
+"""A planning problem (problems/*.yaml): which part, on which cell, in which mode, with which settings."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal, Optional, Union
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from .errors import InvalidInput
+from .redundancy.resolve import ResolutionSettings
+from .resources import data_path
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class ProcessSpec(_Strict):
+    torch_speed_mm_s: Optional[float] = Field(default=None, gt=0)  # nominal; default from the deposition model
+    scan_speed_mm_s: float = Field(default=10.0, gt=0)
+    scan_standoff_mm: float = Field(default=95.0, ge=65.0, le=125.0)
+    scan_extension_mm: float = Field(default=10.0, ge=0.0)
+    speed_min_mm_s: Optional[float] = Field(default=None, gt=0)  # default v_d / 1.5 (the paper's caps)
+    speed_max_mm_s: Optional[float] = Field(default=None, gt=0)  # default min(2 v_d, 20)
+
+
+class PlanningSpec(_Strict):
+    path_spacing_mm: float = Field(default=2.0, gt=0.1, le=20.0)  # joint path sample spacing along a layer
+    approach_mm: float = Field(default=20.0, gt=0.0)  # torch approach / retract distance along the normal
+    gravity_tolerance_deg: float = Field(default=1.0, gt=0.0, le=30.0)
+    torch_tolerance_deg: float = Field(default=1.0, gt=0.0, le=30.0)
+    max_layers: Optional[int] = Field(default=None, ge=1)  # plan only the first N layers (fast settings)
+
+
+class PlacementSpec(_Strict):
+    yaw_deg: Optional[float] = None
+    offset_mm: tuple[float, float] = (0.0, 0.0)
+
+
+class ProblemSpec(_Strict):
+    name: str
+    part: str  # part spec file, relative to the problem file, or the name of a bundled part
+    cell: Optional[str] = None  # cell file relative to the problem file; default the bundled reference cell
+    mode: Optional[Literal["stepwise", "continuous"]] = None  # default: the part's
+    process: ProcessSpec = ProcessSpec()
+    planning: PlanningSpec = PlanningSpec()
+    placement: Optional[PlacementSpec] = None  # overrides the part's
+    simulation: dict = {}  # the simulated plant and scanner scenario (see waamopt.sim)
+
+
+@dataclass(frozen=True, eq=False)
+class Problem:
+    """A loaded problem: resolved file paths and typed settings (SI units)."""
+
+    name: str
+    source: Path
+    part_path: Path
+    cell_path: Optional[Path]
+    spec: ProblemSpec
+
+    @property
+    def mode(self) -> Optional[str]:
+        return self.spec.mode
+
+    @property
+    def resolution_settings(self) -> ResolutionSettings:
+        p = self.spec.planning
+        return ResolutionSettings(gravity_tolerance_deg=p.gravity_tolerance_deg, torch_tolerance_deg=p.torch_tolerance_deg)
+
+
+def _resolve_file(base: Path, name: str, folder: str, key: str, source: Path) -> Path:
+    for candidate in (base / name, data_path(folder, name), data_path(folder, f"{name}.yaml")):
+        if candidate.is_file():
+            return candidate
+    raise InvalidInput(f"{source}: {key}: no file {name!r} (looked beside the problem file and in the bundled {folder}/)")
+
+
+def _key(loc: tuple) -> str:
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out or "<top level>"
+
+
+def load_problem(path: Union[str, Path]) -> Problem:
+    """Load a problem file, or a bundled problem by name (e.g. 'wall_er4043')."""
+    path = Path(path)
+    if not path.is_file() and data_path("problems", f"{path.name}.yaml").is_file():
+        path = data_path("problems", f"{path.name}.yaml")
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise InvalidInput(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except yaml.YAMLError as exc:
+        raise InvalidInput(f"{path}: not valid YAML: {exc}") from None
+    if not isinstance(data, dict):
+        raise InvalidInput(f"{path}: expected a mapping of keys (name, part, ...)")
+    try:
+        spec = ProblemSpec.model_validate(data)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        raise InvalidInput(f"{path}: {_key(first['loc'])}: {first['msg']}") from None
+    base = path.parent
+    part = _resolve_file(base, spec.part, "parts", "part", path)
+    cell = _resolve_file(base, spec.cell, "cell", "cell", path) if spec.cell else None
+    return Problem(spec.name, path, part, cell, spec)
