@@ -28,6 +28,8 @@ class Term:
     unit: str = ""
     scale: float = 1.0
     weight: float = 1.0  # as a cost: weight * sum(expr^2)
+    along: str = "points"  # rows are grouped per path "points" or per "segments" (between points)
+    odd: bool = False  # the rows change sign when the path is reversed (differences along the path)
 
 
 @dataclass(frozen=True, eq=False)
@@ -43,6 +45,15 @@ class NLP:
     constraints: tuple[Term, ...]
     costs: tuple[Term, ...]
     offsets: tuple[int, ...]  # first row of each constraint term in g
+
+    def reverse_rows(self, values: np.ndarray) -> np.ndarray:
+        """Constraint-row values (e.g. multipliers) of a solution, mapped to the same path reversed."""
+        out = np.empty_like(values)
+        for term, start in zip(self.constraints, self.offsets):
+            n = term.expr.shape[0]
+            block = values[start : start + n].reshape(-1, term.per_point)[::-1]
+            out[start : start + n] = (-block if term.odd else block).ravel()
+        return out
 
     def violations(self, g_value: np.ndarray) -> list[tuple[float, Term, int, float]]:
         """(violation / scale, term, point, value) for every violated row, worst first."""

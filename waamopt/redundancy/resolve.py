@@ -40,9 +40,10 @@ class ResolutionSettings:
     weight_acceleration: float = 10.0
     weight_alignment: float = 10.0
     weight_centering: float = 1e-3
-    weight_continuity: float = 1.0
+    weight_continuity: float = 0.01  # first weld point near q_start (warm starts carry the rest)
     max_iterations: int = 500
     position_tolerance_mm: float = 0.01  # accepted residual after the solve
+    warm_mu_init: float = 1e-5  # IPOPT barrier start when warm-started from the previous layer
 
 
 @dataclass(frozen=True, eq=False)
@@ -56,6 +57,11 @@ class Resolution:
     max_position_error: float  # m
     max_axis_error_deg: float
     max_normal_error_deg: float
+    shape_key: tuple = ()
+    points: Optional[np.ndarray] = field(default=None, repr=False)  # the tool path's points
+    x: Optional[np.ndarray] = field(default=None, repr=False)  # solver primal and dual, for warm starts
+    lam_x: Optional[np.ndarray] = field(default=None, repr=False)
+    lam_g: Optional[np.ndarray] = field(default=None, repr=False)
 
 
 def _roles(cell: Cell, role: str) -> list[int]:
@@ -91,7 +97,13 @@ class _Shape:
             "ipopt.mu_strategy": "adaptive",
             "ipopt.sb": "yes",
         }
-        self.solver = ca.nlpsol("resolve", "ipopt", {"x": nlp.x, "p": nlp.p, "f": nlp.cost, "g": nlp.g}, opts)
+        problem = {"x": nlp.x, "p": nlp.p, "f": nlp.cost, "g": nlp.g}
+        self.solver = ca.nlpsol("resolve", "ipopt", problem, opts)
+        warm = {**opts, "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": settings.warm_mu_init,
+                "ipopt.warm_start_bound_push": 1e-9, "ipopt.warm_start_bound_frac": 1e-9,
+                "ipopt.warm_start_slack_bound_push": 1e-9, "ipopt.warm_start_slack_bound_frac": 1e-9,
+                "ipopt.warm_start_mult_bound_push": 1e-9}
+        self.warm_solver = ca.nlpsol("resolve_warm", "ipopt", problem, warm)
         self.g_function = ca.Function("g", [nlp.x, nlp.p], [nlp.g])
 
 
@@ -136,7 +148,8 @@ class Resolver:
         P_fixed = ca.SX.sym("fixed", nf, n)  # parked groups, or the given positioner motion
         P_prev = ca.SX.sym("q_prev", nm, 1)
         P_standoff = ca.SX.sym("standoff")
-        params = [P_points, P_normals, P_tangents, P_dt, P_fixed, P_prev, P_standoff]
+        P_continuity = ca.SX.sym("continuity_weight")
+        params = [P_points, P_normals, P_tangents, P_dt, P_fixed, P_prev, P_standoff, P_continuity]
 
         Sm = np.zeros((cell.n_joints, nm))
         Sm[moving, range(nm)] = 1.0
@@ -196,68 +209,86 @@ class Resolver:
                 Term("scanner looking along the normal", ca.vertcat(*axis_z), -1.0, -cos_view, 1, "(cos)"),
                 Term("laser line across the bead", ca.vertcat(*line), -sin_line, sin_line, 1, "(sin)"),
             ]
-        constraints.append(Term("joint velocity limit", ca.vec(speed_use), -1.0, 1.0, nm, "of limit"))
+        constraints.append(Term("joint velocity limit", ca.vec(speed_use), -1.0, 1.0, nm, "of limit",
+                                along="segments", odd=True))
         costs = [
             Term("joint velocity", ca.vec(speed_use), 0, 0, nm, weight=st.weight_velocity / n),
             Term("joint acceleration", ca.vec(accel), 0, 0, nm, weight=st.weight_acceleration / n),
             Term("alignment", ca.vertcat(*align), 0, 0, 4, weight=st.weight_alignment / n),
             Term("limit centering", ca.vec(centering), 0, 0, nm, weight=st.weight_centering / n),
-            Term("continuity", (X[:, 0] - P_prev) / ca.DM(half), 0, 0, nm, weight=st.weight_continuity),
+            Term("continuity", (X[:, 0] - P_prev) / ca.DM(half), 0, 0, nm, weight=P_continuity),
         ]
         x = ca.vec(X)
         p = ca.vertcat(*[ca.vec(v) for v in params])
         return build_nlp(x, p, constraints, costs), moving, fixed
 
     # ----- solving -----
-    def resolve_weld(self, path: WeldPath, q_start: np.ndarray, guess: Optional[np.ndarray] = None) -> Resolution:
+    def resolve_weld(self, path: WeldPath, q_start: np.ndarray, previous: Optional["Resolution"] = None) -> "Resolution":
         """Joint path of R1 + S1 along a weld path. q_start (n_joints,): the cell's configuration before the
-        layer (parked groups stay there; the first point stays close to it). guess (n, n_joints): initial
-        joint values (e.g. the previous layer reversed); default q_start at every point."""
-        return self._resolve("weld", path, q_start, guess, positioner=None)
+        layer (parked groups stay there; the first point stays close to it). previous: the last layer's
+        resolution of the same shape, to warm-start from (primal and dual; reversed if the path is)."""
+        return self._resolve("weld", path, q_start, previous, positioner=None)
 
-    def resolve_scan(self, path: ScanPath, q_start: np.ndarray, guess: Optional[np.ndarray] = None,
-                     positioner: Optional[np.ndarray] = None) -> Resolution:
+    def resolve_scan(self, path: ScanPath, q_start: np.ndarray, previous: Optional["Resolution"] = None,
+                     positioner: Optional[np.ndarray] = None) -> "Resolution":
         """Joint path of R2 (+ S1 unless `positioner` (n, 2) rad gives the positioner's motion)."""
-        return self._resolve("scan", path, q_start, guess, positioner=positioner)
+        return self._resolve("scan", path, q_start, previous, positioner=positioner)
 
-    def _resolve(self, kind: str, path: ToolPath, q_start, guess, positioner) -> Resolution:
+    def _resolve(self, kind: str, path: ToolPath, q_start, previous, positioner, pin_start: bool = False) -> "Resolution":
         cell, st = self.cell, self.settings
         q_start = np.asarray(q_start, dtype=float)
         if q_start.shape != (cell.n_joints,) or not np.all(np.isfinite(q_start)):
             raise InvalidInput(f"layer {path.layer}: q_start must be {cell.n_joints} finite joint values")
         n = len(path.points)
-        shape = self._shape(kind, n, positioner_free=positioner is None)
+        key = (kind, n, positioner is None)
+        shape = self._shape(*key)
+        nm = len(shape.moving)
         Q_fixed = np.tile(q_start, (n, 1))
         if positioner is not None:
             positioner = np.asarray(positioner, dtype=float)
             if positioner.shape != (n, len(self.positioner_joints)):
                 raise InvalidInput(f"layer {path.layer}: positioner motion must be ({n}, {len(self.positioner_joints)})")
             Q_fixed[:, self.positioner_joints] = positioner
-        if guess is None:
-            guess = np.tile(self._seed(kind, path, q_start, positioner), (n, 1))
-        guess = np.asarray(guess, dtype=float)
-        if guess.shape != (n, cell.n_joints):
-            raise InvalidInput(f"layer {path.layer}: guess must be ({n}, {cell.n_joints}), got {guess.shape}")
         dt = np.diff(path.s) / path.speeds.at(path.s[:-1])
         standoff = path.standoff if isinstance(path, ScanPath) else 0.0
+        # The torch starts where it is (q_start); the scanner gets there by a free move first.
+        continuity = st.weight_continuity if kind == "weld" else 0.0
         p = np.concatenate([
             path.points.T.ravel(order="F"), path.normals.T.ravel(order="F"), path.tangents.T.ravel(order="F"),
-            dt, Q_fixed[:, shape.fixed].T.ravel(order="F"), q_start[shape.moving], [standoff],
+            dt, Q_fixed[:, shape.fixed].T.ravel(order="F"), q_start[shape.moving], [standoff, continuity],
         ])
         margin = np.radians(st.limit_margin_deg)
         lbx = np.tile(cell.lower[shape.moving] + margin, n)
         ubx = np.tile(cell.upper[shape.moving] - margin, n)
-        x0 = np.clip(guess[:, shape.moving].ravel(), lbx, ubx)
+        if pin_start:
+            lbx[:nm] = ubx[:nm] = np.clip(q_start[shape.moving], lbx[:nm], ubx[:nm])
+
+        args = dict(p=p, lbx=lbx, ubx=ubx, lbg=shape.nlp.lbg, ubg=shape.nlp.ubg)
+        solver = shape.solver
+        if previous is not None and previous.shape_key == key:
+            reverse = np.linalg.norm(path.points[0] - previous.points[-1]) < np.linalg.norm(path.points[0] - previous.points[0])
+            x0, lam_x, lam_g = previous.x, previous.lam_x, previous.lam_g
+            if reverse:
+                x0 = x0.reshape(n, nm)[::-1].ravel()
+                lam_x = lam_x.reshape(n, nm)[::-1].ravel()
+                lam_g = shape.nlp.reverse_rows(lam_g)
+            Q0 = Q_fixed.copy()
+            Q0[:, shape.moving] = x0.reshape(n, nm)
+            x0 = self._moved_onto(kind, path, Q0)[:, shape.moving].ravel()
+            args.update(x0=np.clip(x0, lbx, ubx), lam_x0=lam_x, lam_g0=lam_g)
+            solver = shape.warm_solver
+        else:
+            seed = q_start if n == 2 else self._seed(kind, path, q_start, positioner, pin_start)
+            args["x0"] = np.clip(np.tile(seed[shape.moving], n), lbx, ubx)
 
         t0 = time.perf_counter()
-        sol = shape.solver(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=shape.nlp.lbg, ubg=shape.nlp.ubg)
+        sol = solver(**args)
         solve_time = time.perf_counter() - t0
-        stats = shape.solver.stats()
+        stats = solver.stats()
         x = np.array(sol["x"]).ravel()
         g = np.array(shape.g_function(x, p)).ravel()
-        worst = shape.nlp.violations(g)
         tol = {"mm": st.position_tolerance_mm}
-        bad = [v for v in worst if v[0] > tol.get(v[1].unit, 1e-6)]
+        bad = [v for v in shape.nlp.violations(g) if v[0] > tol.get(v[1].unit, 1e-6)]
         if bad:
             excess, term, point, value = bad[0]
             raise Unreachable(
@@ -265,17 +296,33 @@ class Resolver:
                 f"{excess:.4g} {term.unit} (solver status: {stats['return_status']})"
             )
         Q = Q_fixed.copy()
-        Q[:, shape.moving] = x.reshape(n, len(shape.moving))
+        Q[:, shape.moving] = x.reshape(n, nm)
         joint_path = JointPath(kind, path.layer, path.s, Q, self._groups(shape.moving), path.speeds)
         return Resolution(joint_path, int(stats["iter_count"]), solve_time, stats["return_status"],
-                          *self._errors(kind, path, Q))
+                          *self._errors(kind, path, Q), shape_key=key, points=path.points, x=x,
+                          lam_x=np.array(sol["lam_x"]).ravel(), lam_g=np.array(sol["lam_g"]).ravel())
 
-    def _seed(self, kind: str, path: ToolPath, q_start: np.ndarray, positioner) -> np.ndarray:
+    def _moved_onto(self, kind: str, path: ToolPath, Q: np.ndarray) -> np.ndarray:
+        """One batched Newton step of the arm alone that moves its tool point onto the path, keeping the
+        tool orientation: turns the previous layer's solution into a near-feasible start for this one."""
+        arm = self.weld_joints if kind == "weld" else self.scan_joints
+        tool = self.torch if kind == "weld" else self.scanner
+        target = path.points + (path.standoff * path.normals if isinstance(path, ScanPath) else 0.0)
+        X_WS = self.cell.pose(Q, self.table)
+        p_W = np.einsum("nij,nj->ni", X_WS[:, :3, :3], target) + X_WS[:, :3, 3]
+        error = np.zeros((len(Q), 6))
+        error[:, 3:] = p_W - self.cell.pose(Q, tool)[:, :3, 3]
+        J = self.cell.jacobian(Q, tool)[:, :, arm]
+        Q = Q.copy()
+        Q[:, arm] += np.linalg.solve(J + 1e-9 * np.eye(6), error[..., None])[..., 0]
+        return Q
+
+    def _seed(self, kind: str, path: ToolPath, q_start: np.ndarray, positioner, pin_start: bool) -> np.ndarray:
         """A configuration at the path's start: the same NLP on its first two points, from q_start."""
         head = type(path)(**{**path.__dict__, "points": path.points[:2], "normals": path.normals[:2],
                              "tangents": path.tangents[:2], "s": path.s[:2]})
         fixed = None if positioner is None else positioner[:2]
-        return self._resolve(kind, head, q_start, np.tile(q_start, (2, 1)), fixed).path.q[0]
+        return self._resolve(kind, head, q_start, None, fixed, pin_start).path.q[0]
 
     def _groups(self, moving: list[int]) -> tuple[str, ...]:
         return tuple(g.name for g in self.cell.groups if set(g.indices) <= set(moving))
