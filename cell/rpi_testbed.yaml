@@ -38,7 +38,7 @@ groups:
       - {name: T, axis: [-1, 0, 0], lower_deg: -210, upper_deg: 210, max_vel_deg_s: 610, max_acc_rad_s2: 24.11, pulses_per_deg: 454.754161}
     offsets_mm: [[0, 0, 0], [150, 0, 0], [0, 0, 760], [0, 0, 200], [1082, 0, 0], [100, 0, 0], [0, 0, 0]]
     flange: {rotation: [[0, 0, 1], [0, -1, 0], [1, 0, 0]]}
-    home_deg: [0, 0, 0, 0, 0, 0]
+    home_deg: [45, 0, 0, 0, 0, 0]   # parked: arm turned away from the positioner and from R2's workspace
     tools:
       torch_body:   # the torch as mounted (tool 1 on the controller), on the flange
         parent: flange

@@ -138,3 +138,15 @@ def test_bad_configurations_are_clear_errors(cell, checker):
         checker.check(cell.home, part=PartGeometry("S9.tcp", [[0, 0, 0]], [[1, 1, 1]]))
     with pytest.raises(InvalidInput, match="positive sizes"):
         PartGeometry("S1.tcp", [[0, 0, 0]], [[0.1, 0.0, 0.1]])
+
+
+def test_thinning_keeps_every_dropped_sample_near_a_kept_one():
+    from waamopt.cell.collision import thin
+
+    rng = np.random.default_rng(0)
+    qs = np.cumsum(rng.normal(scale=0.002, size=(500, 3)), axis=0)
+    kept = thin(qs, 0.01)
+    assert kept[0] == 0 and kept[-1] == 499 and len(kept) < 250
+    for i in range(500):
+        before = kept[kept <= i].max()
+        assert np.abs(qs[i] - qs[before]).max() <= 0.01 + 1e-12

@@ -78,7 +78,7 @@ def approach_path(cell, layer=3):
     q = np.array([q0 + (q1 - q0) * a for a in (0.0, 0.3, 0.7, 1.0)])
     q[1, 1] += 0.2
     q[2, 2] -= 0.2
-    return JointPath("approach", layer, np.linspace(0.0, 1.0, 4), q, ("R1",))
+    return JointPath("move", layer, np.linspace(0.0, 1.0, 4), q, ("R1",))
 
 
 # ---------------------------------------------------------------- fixtures

@@ -80,6 +80,14 @@ class JointPath:
         object.__setattr__(self, "s", s)
         object.__setattr__(self, "q", q)
 
+    def reversed(self, kind: Optional[str] = None) -> "JointPath":
+        """The same path travelled backwards (s measured from the other end), optionally renamed."""
+        speeds = None
+        if self.speeds is not None:
+            L = self.speeds.length
+            speeds = SpeedProfile(L - self.speeds.breaks[::-1], self.speeds.speeds[::-1])
+        return JointPath(kind or self.kind, self.layer, self.s[-1] - self.s[::-1], self.q[::-1], self.groups, speeds)
+
     def at(self, s) -> np.ndarray:
         """Joint values at path positions s (linear between samples), shape (len(s), n_joints) or (n_joints,)."""
         s_arr = np.atleast_1d(np.asarray(s, dtype=float))

@@ -107,6 +107,20 @@ class CollisionReport:
         return self
 
 
+def thin(qs: np.ndarray, max_step: float) -> np.ndarray:
+    """Indices of a subset of samples, first and last included, such that every dropped sample lies within
+    max_step (rad, every joint) of the kept sample before it: dense time samples -> what is worth checking."""
+    keep = [0]
+    anchor = qs[0]
+    for i in range(1, len(qs) - 1):
+        if np.abs(qs[i + 1] - anchor).max() > max_step:
+            keep.append(i)
+            anchor = qs[i]
+    if len(qs) > 1:
+        keep.append(len(qs) - 1)
+    return np.asarray(keep)
+
+
 def densify(qs: np.ndarray, max_step: float) -> tuple[np.ndarray, np.ndarray]:
     """Insert linearly interpolated samples so no joint moves more than max_step (rad) between samples.
 
@@ -206,11 +220,17 @@ class CollisionChecker:
     def check_trajectory(
         self, qs, part: Optional[PartGeometry] = None, max_step: Optional[float] = np.radians(1.0)
     ) -> CollisionReport:
-        """Check samples (N, n_joints) rad, interpolated so no joint moves more than `max_step` rad between
-        checks (None: the samples as given). Sample indices in the report refer to the input rows."""
+        """Check samples (N, n_joints) rad so that no joint moves more than `max_step` rad between checks:
+        samples closer than that are thinned out, farther ones interpolated (None: the samples as given).
+        Sample indices in the report refer to the input rows."""
         qs = self._configs(qs)
         self._set_part(part)
-        dense, origin = densify(qs, max_step) if max_step is not None and len(qs) > 1 else (qs, np.arange(len(qs)))
+        if max_step is not None and len(qs) > 1:
+            kept = thin(qs, max_step)
+            dense, origin = densify(qs[kept], max_step)
+            origin = kept[origin]
+        else:
+            dense, origin = qs, np.arange(len(qs))
         first: dict[tuple[str, str], Proximity] = {}
         closest: Optional[Proximity] = None
         for q, sample in zip(dense, origin):

@@ -27,7 +27,7 @@ class Term:
     per_point: int  # rows per path point (for naming the point of a violation)
     unit: str = ""
     scale: float = 1.0
-    weight: float = 1.0  # as a cost: weight * sum(expr^2)
+    weight: object = 1.0  # as a cost: weight * sum(expr^2), or sum(weight_row * expr_row^2) for a column
     along: str = "points"  # rows are grouped per path "points" or per "segments" (between points)
     odd: bool = False  # the rows change sign when the path is reversed (differences along the path)
 
@@ -84,6 +84,10 @@ def build_nlp(x, p, constraints: list[Term], costs: list[Term], regularization=0
         start += n
     cost = regularization
     for term in costs:
-        cost = cost + term.weight * ca.sumsqr(term.expr)
+        w = term.weight
+        if isinstance(w, (ca.SX, ca.MX, ca.DM)) and w.numel() > 1:  # one weight per row
+            cost = cost + ca.dot(w, term.expr * term.expr)
+        else:
+            cost = cost + w * ca.sumsqr(term.expr)
     return NLP(x, p, cost, ca.vertcat(*rows), np.concatenate(lbg), np.concatenate(ubg),
                tuple(constraints), tuple(costs), tuple(offsets))

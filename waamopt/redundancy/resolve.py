@@ -40,7 +40,9 @@ class ResolutionSettings:
     weight_acceleration: float = 10.0
     weight_alignment: float = 10.0
     weight_centering: float = 1e-3
-    weight_continuity: float = 0.01  # first weld point near q_start (warm starts carry the rest)
+    positioner_motion_weight: float = 10.0  # relative cost of positioner joint speed
+    scan_positioner_rest_weight: float = 1.0  # scans keep the positioner near its q_start
+    weight_continuity: float = 0.01  # first point near the previous layer's last
     max_iterations: int = 500
     position_tolerance_mm: float = 0.01  # accepted residual after the solve
     warm_mu_init: float = 1e-5  # IPOPT barrier start when warm-started from the previous layer
@@ -149,7 +151,9 @@ class Resolver:
         P_prev = ca.SX.sym("q_prev", nm, 1)
         P_standoff = ca.SX.sym("standoff")
         P_continuity = ca.SX.sym("continuity_weight")
-        params = [P_points, P_normals, P_tangents, P_dt, P_fixed, P_prev, P_standoff, P_continuity]
+        P_rest = ca.SX.sym("q_rest", nm, 1)  # a posture to stay near, per joint weight below
+        P_rest_weight = ca.SX.sym("rest_weight", nm, 1)
+        params = [P_points, P_normals, P_tangents, P_dt, P_fixed, P_prev, P_standoff, P_continuity, P_rest, P_rest_weight]
 
         Sm = np.zeros((cell.n_joints, nm))
         Sm[moving, range(nm)] = 1.0
@@ -211,30 +215,38 @@ class Resolver:
             ]
         constraints.append(Term("joint velocity limit", ca.vec(speed_use), -1.0, 1.0, nm, "of limit",
                                 along="segments", odd=True))
+        # Positioner motion costs more: it swings the whole part (and its scan) around.
+        w_joint = np.array([st.positioner_motion_weight if j in self.positioner_joints else 1.0 for j in moving])
         costs = [
-            Term("joint velocity", ca.vec(speed_use), 0, 0, nm, weight=st.weight_velocity / n),
+            Term("joint velocity", ca.vec(ca.mtimes(ca.DM(np.diag(np.sqrt(w_joint))), speed_use)), 0, 0, nm,
+                 weight=st.weight_velocity / n),
             Term("joint acceleration", ca.vec(accel), 0, 0, nm, weight=st.weight_acceleration / n),
             Term("alignment", ca.vertcat(*align), 0, 0, 4, weight=st.weight_alignment / n),
             Term("limit centering", ca.vec(centering), 0, 0, nm, weight=st.weight_centering / n),
             Term("continuity", (X[:, 0] - P_prev) / ca.DM(half), 0, 0, nm, weight=P_continuity),
+            Term("rest posture", ca.vec((X - P_rest) / ca.DM(half)), 0, 0, nm, weight=ca.repmat(P_rest_weight, n, 1) / n),
         ]
         x = ca.vec(X)
         p = ca.vertcat(*[ca.vec(v) for v in params])
         return build_nlp(x, p, constraints, costs), moving, fixed
 
     # ----- solving -----
-    def resolve_weld(self, path: WeldPath, q_start: np.ndarray, previous: Optional["Resolution"] = None) -> "Resolution":
+    def resolve_weld(self, path: WeldPath, q_start: np.ndarray, previous: Optional["Resolution"] = None,
+                     seed: Optional[np.ndarray] = None, pin_start: bool = False) -> "Resolution":
         """Joint path of R1 + S1 along a weld path. q_start (n_joints,): the cell's configuration before the
         layer (parked groups stay there; the first point stays close to it). previous: the last layer's
-        resolution of the same shape, to warm-start from (primal and dual; reversed if the path is)."""
-        return self._resolve("weld", path, q_start, previous, positioner=None)
+        resolution of the same shape, to warm-start from (primal and dual; reversed if the path is).
+        seed (n_joints,): a configuration near the path to start from (default: solved from q_start).
+        pin_start: the first point is q_start exactly (to continue a motion without a jump)."""
+        return self._resolve("weld", path, q_start, previous, None, pin_start=pin_start, seed=seed)
 
     def resolve_scan(self, path: ScanPath, q_start: np.ndarray, previous: Optional["Resolution"] = None,
-                     positioner: Optional[np.ndarray] = None) -> "Resolution":
+                     positioner: Optional[np.ndarray] = None, seed: Optional[np.ndarray] = None) -> "Resolution":
         """Joint path of R2 (+ S1 unless `positioner` (n, 2) rad gives the positioner's motion)."""
-        return self._resolve("scan", path, q_start, previous, positioner=positioner)
+        return self._resolve("scan", path, q_start, previous, positioner, seed=seed)
 
-    def _resolve(self, kind: str, path: ToolPath, q_start, previous, positioner, pin_start: bool = False) -> "Resolution":
+    def _resolve(self, kind: str, path: ToolPath, q_start, previous, positioner, pin_start: bool = False,
+                 seed: Optional[np.ndarray] = None) -> "Resolution":
         cell, st = self.cell, self.settings
         q_start = np.asarray(q_start, dtype=float)
         if q_start.shape != (cell.n_joints,) or not np.all(np.isfinite(q_start)):
@@ -251,11 +263,15 @@ class Resolver:
             Q_fixed[:, self.positioner_joints] = positioner
         dt = np.diff(path.s) / path.speeds.at(path.s[:-1])
         standoff = path.standoff if isinstance(path, ScanPath) else 0.0
-        # The torch starts where it is (q_start); the scanner gets there by a free move first.
-        continuity = st.weight_continuity if kind == "weld" else 0.0
+        # Layer to layer continuity: start near where the previous (alternating) layer ended.
+        q_continue = previous.path.q[-1] if previous is not None else q_start
+        continuity = st.weight_continuity if previous is not None else 0.0
+        # A scan keeps the positioner near where the weld left it (no swinging of the part between them).
+        rest_weight = np.array([st.scan_positioner_rest_weight if (kind == "scan" and j in self.positioner_joints) else 0.0
+                                for j in shape.moving])
         p = np.concatenate([
             path.points.T.ravel(order="F"), path.normals.T.ravel(order="F"), path.tangents.T.ravel(order="F"),
-            dt, Q_fixed[:, shape.fixed].T.ravel(order="F"), q_start[shape.moving], [standoff, continuity],
+            dt, Q_fixed[:, shape.fixed].T.ravel(order="F"), q_continue[shape.moving], [standoff, continuity], q_start[shape.moving], rest_weight,
         ])
         margin = np.radians(st.limit_margin_deg)
         lbx = np.tile(cell.lower[shape.moving] + margin, n)
@@ -278,7 +294,8 @@ class Resolver:
             args.update(x0=np.clip(x0, lbx, ubx), lam_x0=lam_x, lam_g0=lam_g)
             solver = shape.warm_solver
         else:
-            seed = q_start if n == 2 else self._seed(kind, path, q_start, positioner, pin_start)
+            if seed is None:
+                seed = q_start if n == 2 else self._seed(kind, path, q_start, positioner, pin_start)
             args["x0"] = np.clip(np.tile(seed[shape.moving], n), lbx, ubx)
 
         t0 = time.perf_counter()
@@ -318,11 +335,41 @@ class Resolver:
         return Q
 
     def _seed(self, kind: str, path: ToolPath, q_start: np.ndarray, positioner, pin_start: bool) -> np.ndarray:
-        """A configuration at the path's start: the same NLP on its first two points, from q_start."""
+        """A configuration at the path's start: the same NLP on its first two points, from q_start and then
+        from generic arm postures aimed at the target, nearest first (multi-start)."""
         head = type(path)(**{**path.__dict__, "points": path.points[:2], "normals": path.normals[:2],
                              "tangents": path.tangents[:2], "s": path.s[:2]})
         fixed = None if positioner is None else positioner[:2]
-        return self._resolve(kind, head, q_start, None, fixed, pin_start).path.q[0]
+        if pin_start:
+            return self._resolve(kind, head, q_start, None, fixed, pin_start, seed=q_start).path.q[0]
+        failure = None
+        for candidate in self._postures(kind, path, q_start):
+            try:
+                return self._resolve(kind, head, candidate, None, fixed, seed=candidate).path.q[0]
+            except Unreachable as exc:
+                failure = exc
+        raise Unreachable(f"layer {path.layer}: no {kind} configuration reaches the path's first point "
+                          f"(tried {len(self._postures(kind, path, q_start))} starts; last: {failure})")
+
+    def _postures(self, kind: str, path: ToolPath, q_start: np.ndarray) -> list[np.ndarray]:
+        """q_start, then q_start with the arm in generic postures (first joint turned towards the target;
+        shoulder, elbow and wrist bend on a coarse grid), sorted by how near their tool point is to it."""
+        arm = self.weld_joints if kind == "weld" else self.scan_joints
+        tool = self.torch if kind == "weld" else self.scanner
+        X_WS = self.cell.pose(q_start, self.table)
+        offset = path.standoff * path.normals[0] if isinstance(path, ScanPath) else 0.0
+        target = X_WS[:3, :3] @ (path.points[0] + offset) + X_WS[:3, 3]
+        base = self.cell.chain(f"{self.cell.joints[arm[0]].group}.flange")[0]
+        p_B = np.linalg.solve(self.cell.pose(q_start, base.name), np.r_[target, 1.0])[:3]
+        turn = np.arctan2(p_B[1], p_B[0])
+        grid = np.radians([(l, u, b) for l in (30, 50, 10) for u in (10, 30, -10) for b in (-50, -30, -70)])
+        candidates = []
+        for l, u, b in grid:
+            q = q_start.copy()
+            q[arm] = np.clip([turn, l, u, 0.0, b, 0.0], self.cell.lower[arm], self.cell.upper[arm])
+            candidates.append(q)
+        distance = np.linalg.norm(self.cell.pose(np.array(candidates), tool)[:, :3, 3] - target, axis=1)
+        return [q_start] + [candidates[i] for i in np.argsort(distance)]
 
     def _groups(self, moving: list[int]) -> tuple[str, ...]:
         return tuple(g.name for g in self.cell.groups if set(g.indices) <= set(moving))

@@ -30,7 +30,7 @@ from .settings import RetimingSettings
 from .trajectory import PathGeometry, Trajectory, joint_state, parametrization_at, parametrization_times
 from .verify import SPEED_KINDS, joint_label, path_acceleration_capability, transition_distances, verify
 
-MOVE_KINDS = ("approach", "retract", "move")
+MOVE_KINDS = ("move",)  # joint-space moves, s a 0..1 parameter
 FIXED_JOINT_TOL = 1e-6  # rad: joints of groups that do not move must not vary more than this
 LENGTH_TOL = 1e-6  # relative mismatch allowed between the speed profile and the path length
 UNBOUNDED = 1e9  # bound on the augmented coordinate's acceleration (it is not limited)

@@ -13,7 +13,7 @@ from ..paths import SpeedProfile
 from .settings import RetimingSettings
 from .trajectory import PathGeometry, Trajectory
 
-SPEED_KINDS = ("weld", "scan")
+SPEED_KINDS = ("weld", "scan", "approach", "retract")  # tool paths with a speed relative to the part
 
 
 @dataclass(frozen=True)
