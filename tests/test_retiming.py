@@ -71,8 +71,9 @@ def assert_at_rest_at_ends(trajectory):
 
 
 def approach_path(cell, layer=3):
-    """An R1 approach from home to the welding pose through two offset waypoints (s a 0..1 parameter)."""
+    """An R1 move from its zero pose to the welding pose through two offset waypoints (s a 0..1 parameter)."""
     q0 = cell.home.copy()
+    q0[:6] = 0.0
     q1 = cell.home.copy()
     q1[:6] = np.radians([-20.8, 50.5, 28.7, 23.8, -67.7, -93.1])
     q = np.array([q0 + (q1 - q0) * a for a in (0.0, 0.3, 0.7, 1.0)])
@@ -277,7 +278,7 @@ def test_derating_loop_and_its_error(cell):
     tr = retime(path, cell, settings=coarse)  # overshoots between the 10 gridpoints, derates once
     assert tr.attempts >= 2 and tr.acceleration_scale < 0.3
     assert_limits(cell, tr, factor=0.3)
-    with pytest.raises(WaamError, match=r"approach path \(layer 3\).*R1\.\w+.*acceleration"):
+    with pytest.raises(WaamError, match=r"move path \(layer 3\).*R1\.\w+.*acceleration"):
         retime(path, cell, settings=replace(coarse, max_attempts=1))
 
 

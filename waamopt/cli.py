@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 from typing import Optional, Sequence
 
 import numpy as np
@@ -97,6 +98,52 @@ def cmd_cell(args) -> int:
     return EXIT_CHECK_FAILED if report.collides else EXIT_OK
 
 
+def cmd_plan(args) -> int:
+    from .output import write_plan
+    from .pipeline import plan_part
+    from .problem import load_problem
+
+    problem = load_problem(args.problem)
+    bar = _progress("planning layers", args.quiet)
+    plan = plan_part(problem, progress=bar.update_to)
+    bar.close()
+    write_plan(plan, args.out, force=args.force, sample_period=args.sample_period)
+    s = plan.summary()
+    print(f"planned {s['layers']} layers of {s['part']} ({s['mode']}) in {s['timings_s']['total']:.1f} s: "
+          f"cycle {s['cycle_time_s']:.0f} s, min clearance {s['min_collision_distance_mm']:.1f} mm, "
+          f"min joint margin {s['min_joint_limit_margin_deg']:.1f} deg -> {args.out}")
+    return EXIT_OK
+
+
+class _Progress:
+    """A tqdm bar on stderr fed by plan_part's (done, total) callback; (0, 0) restarts it."""
+
+    def __init__(self, label: str, quiet: bool):
+        self.label, self.quiet, self.bar = label, quiet, None
+
+    def update_to(self, done: int, total: int):
+        if self.quiet:
+            return
+        from tqdm import tqdm
+
+        if self.bar is None or total == 0:
+            self.close()
+            if total == 0:
+                return
+            self.bar = tqdm(total=total, desc=self.label, unit="layer", file=sys.stderr)
+        self.bar.n = done
+        self.bar.refresh()
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
+def _progress(label: str, quiet: bool) -> _Progress:
+    return _Progress(label, quiet)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -112,6 +159,16 @@ def build_parser() -> argparse.ArgumentParser:
     cell.add_argument("cell_file", nargs="?", default=None, help="cell YAML file (default: the bundled reference cell)")
     cell.add_argument("--json", action="store_true", help="print the summary as JSON")
     cell.set_defaults(run=cmd_cell)
+
+    plan = sub.add_parser("plan", help="plan a problem: slice, resolve, collision-check and retime every layer",
+                          description="Plan a problem file (or a bundled problem by name, e.g. wall_er4043) and "
+                                      "write summary.json, layers.csv and trajectories/*.csv to OUT.")
+    plan.add_argument("problem", help="problem YAML file, or the name of a bundled problem")
+    plan.add_argument("--out", required=True, type=Path, help="output folder (created; refused if not empty)")
+    plan.add_argument("--force", action="store_true", help="replace a non-empty output folder")
+    plan.add_argument("--sample-period", type=float, default=0.02, help="trajectory CSV sample period, s (default 0.02)")
+    plan.add_argument("--quiet", action="store_true", help="no progress bar")
+    plan.set_defaults(run=cmd_plan)
     return parser
 
 

@@ -1,0 +1,153 @@
+"""plan_part end to end on the bundled wall (first layers only, to keep the suite fast)."""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from waamopt.cli import main
+from waamopt.errors import InvalidInput, Unreachable
+from waamopt.pipeline import plan_part
+from waamopt.problem import load_problem
+from waamopt.resources import data_path
+
+
+def fast_problem(tmp_path: Path, name="wall_er4043", **changes) -> Path:
+    data = yaml.safe_load(data_path("problems", f"{name}.yaml").read_text())
+    data["part"] = str(data_path("parts", Path(data["part"]).name))
+    data.setdefault("planning", {})["max_layers"] = 3
+    for key, value in changes.items():
+        section, field = key.split("__")
+        data.setdefault(section, {})[field] = value
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+@pytest.fixture(scope="module")
+def plan(tmp_path_factory):
+    return plan_part(load_problem(fast_problem(tmp_path_factory.mktemp("p"))))
+
+
+def test_steps_follow_the_scan_n_print_sequence(plan):
+    kinds = [s.kind for s in plan.steps if s.layer == 1]
+    assert kinds == ["move", "approach", "weld", "retract", "move", "move", "scan", "move"]
+    assert {s.layer for s in plan.steps} == {0, 1, 2}
+
+
+def test_motions_join_without_jumps(plan):
+    for a, b in zip(plan.steps, plan.steps[1:]):
+        np.testing.assert_allclose(a.trajectory.q[-1], b.trajectory.q[0], atol=1e-7,
+                                   err_msg=f"jump between {a.kind} and {b.kind} of layer {a.layer}")
+    np.testing.assert_allclose(plan.steps[0].trajectory.q[0], plan.cell.home, atol=1e-9)
+    np.testing.assert_allclose(plan.steps[-1].trajectory.q[-1], plan.cell.home, atol=1e-9)
+
+
+def test_limits_hold_and_nothing_collides(plan):
+    cell = plan.cell
+    for step in plan.steps:
+        tr = step.trajectory
+        assert np.all(cell.within_limits(tr.q))
+        assert np.all(np.abs(tr.qd) <= cell.max_velocity * 1.01)
+        assert np.all(np.abs(tr.qdd) <= cell.max_acceleration * 1.01)
+        assert not step.collision.collides
+    assert plan.summary()["min_collision_distance_mm"] > 0
+
+
+def test_weld_is_on_the_layer_gravity_aligned_at_the_commanded_speed(plan):
+    from waamopt.retiming import relative_speed
+
+    cell = plan.cell
+    for step in (s for s in plan.steps if s.kind == "weld"):
+        layer = plan.layers[step.layer]
+        q = step.path.q
+        X_WS, X_WT = cell.pose(q, "S1.tcp"), cell.pose(q, "R1.torch")
+        p_ST = np.einsum("nji,nj->ni", X_WS[:, :3, :3], X_WT[:, :3, 3] - X_WS[:, :3, 3])
+        # every path sample lies on the layer curve (distance to the polyline)
+        from waamopt.slicing.curves import closest_points
+
+        gap = np.linalg.norm(p_ST - closest_points(p_ST, np.asarray(layer.points)), axis=1)
+        assert gap.max() < 5e-5
+        assert np.degrees(np.arccos(-X_WT[:, 2, 2])).max() <= 1.0 + 1e-3  # torch down within tolerance
+        up = np.einsum("nij,nj->ni", X_WS[:, :3, :3], np.asarray(layer.normals)[[0]].repeat(len(q), 0))
+        assert np.degrees(np.arccos(up[:, 2])).max() <= 1.0 + 1e-3  # layer normal up within tolerance
+        v = relative_speed(step.trajectory, cell)
+        steady = (step.trajectory.s > 0.01) & (step.trajectory.s < step.trajectory.s[-1] - 0.01)
+        assert np.abs(v[steady] / plan.nominal_speed - 1).max() < 0.01
+
+
+def test_scans_keep_the_scanner_at_standoff(plan):
+    cell = plan.cell
+    for step in (s for s in plan.steps if s.kind == "scan"):
+        X_WS, X_WC = cell.pose(step.path.q, "S1.tcp"), cell.pose(step.path.q, "R2.scanner")
+        top = max(plan.layers[step.layer].points[:, 2])
+        p_SC = np.einsum("nji,nj->ni", X_WS[:, :3, :3], X_WC[:, :3, 3] - X_WS[:, :3, 3])
+        np.testing.assert_allclose(p_SC[:, 2], top + 0.095, atol=1e-4)
+
+
+def test_summary_is_plain_json(plan):
+    summary = json.loads(json.dumps(plan.summary()))
+    assert summary["layers"] == len(plan.layers) and summary["cycle_time_s"] > 0
+    assert set(summary["timings_s"]) >= {"slice", "resolve", "retime", "collision", "total"}
+
+
+def test_unreachable_cell_names_the_layer_and_point(tmp_path):
+    cell = yaml.safe_load(data_path("cell", "rpi_testbed.yaml").read_text())
+    s1 = next(g for g in cell["groups"] if g["name"] == "S1")
+    s1["base"]["translation_mm"] = [4000.0, -909.6, -799.6]  # positioner 2.3 m beyond R1's reach
+    (tmp_path / "far.yaml").write_text(yaml.safe_dump(cell))
+    problem = fast_problem(tmp_path)
+    data = yaml.safe_load(problem.read_text())
+    data["cell"] = str(tmp_path / "far.yaml")
+    data["placement"] = {"yaw_deg": 0}
+    problem.write_text(yaml.safe_dump(data))
+    with pytest.raises(Unreachable, match=r"layer 0: no weld configuration reaches"):
+        plan_part(load_problem(problem))
+
+
+def test_speed_outside_the_caps_or_the_model_is_refused(tmp_path):
+    with pytest.raises(InvalidInput, match="outside the caps"):
+        plan_part(load_problem(fast_problem(tmp_path, process__torch_speed_mm_s=9.0, process__speed_max_mm_s=8.0)))
+    with pytest.raises(InvalidInput, match=r"caps .* must lie inside the model's identified range"):
+        plan_part(load_problem(fast_problem(tmp_path, process__speed_max_mm_s=25.0)))
+
+
+def test_layer_height_the_model_cannot_deposit(tmp_path):
+    # 15 mm/s deposits ~1.1 mm: with the caps around it, the part's 2.34 mm layers are out of reach
+    with pytest.raises(InvalidInput, match=r"layer_height_mm = 2.340 .* outside the depositable thickness range"):
+        plan_part(load_problem(fast_problem(tmp_path, process__torch_speed_mm_s=15.0)))
+
+
+def test_bad_problem_files(tmp_path):
+    path = fast_problem(tmp_path, planning__path_spacing_mm=-1)
+    with pytest.raises(InvalidInput, match=r"planning\.path_spacing_mm"):
+        load_problem(path)
+    data = yaml.safe_load(path.read_text())
+    data["planning"]["path_spacing_mm"] = 2
+    data["part"] = "no_such_part.yaml"
+    path.write_text(yaml.safe_dump(data))
+    with pytest.raises(InvalidInput, match="part: no file 'no_such_part.yaml'"):
+        load_problem(path)
+
+
+def test_cli_plan_writes_the_folder_and_refuses_to_overwrite(tmp_path, capsys):
+    problem = fast_problem(tmp_path, planning__max_layers=1)
+    out = tmp_path / "out"
+    assert main(["plan", str(problem), "--out", str(out), "--quiet"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    files = sorted((out / "trajectories").iterdir())
+    assert len(files) == len(summary["steps"]) and (out / "layers.csv").is_file()
+    header = files[0].read_text().splitlines()[0].split(",")
+    assert header[:3] == ["t_s", "s_mm", "speed_mm_s"] and header[3] == "R1.S_deg" and len(header) == 17
+    assert main(["plan", str(problem), "--out", str(out), "--quiet"]) == 2
+    assert "not empty" in capsys.readouterr().err
+
+
+def test_cli_plan_failure_leaves_no_folder(tmp_path, capsys):
+    problem = fast_problem(tmp_path, process__torch_speed_mm_s=15.0)
+    out = tmp_path / "never"
+    assert main(["plan", str(problem), "--out", str(out), "--quiet"]) == 2
+    assert not out.exists() and not any(p.name.startswith(".never") for p in tmp_path.iterdir())

@@ -1,0 +1,99 @@
+"""Writing a plan to disk: an output folder that appears whole or not at all."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import shutil
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InvalidInput
+
+MM = 1e-3
+
+
+@contextmanager
+def atomic_directory(out: Path, force: bool = False):
+    """Yield a temporary folder beside `out`; on success it replaces `out`, on failure it is removed.
+
+    An existing non-empty `out` is refused unless force=True (then it is replaced only once the new one is
+    complete)."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InvalidInput(f"{out}: exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()) and not force:
+        raise InvalidInput(f"{out}: folder exists and is not empty (use --force to replace it)")
+    parent = out.resolve().parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=parent))
+    except OSError as exc:
+        raise InvalidInput(f"{out}: cannot write here: {exc.strerror or exc}") from None
+    try:
+        yield tmp
+        if out.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=parent))
+            os.replace(out, old / out.name)
+            os.replace(tmp, out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def joint_columns(cell) -> list[str]:
+    return [f"{j.group}.{j.name}_deg" for j in cell.joints]
+
+
+def write_trajectory_csv(path: Path, trajectory, cell, sample_period: float) -> int:
+    """Columns: t_s, s_mm (path position), speed_mm_s (ds/dt: torch or scanner speed relative to the part
+    for weld/scan/approach/retract; for moves s is a 0..1 parameter and these read s and ds/dt scaled by
+    1000), then one column per joint in degrees (pulse-sign convention). Returns the number of rows."""
+    duration = trajectory.duration
+    t = np.append(np.arange(0.0, duration, sample_period), duration)
+    q = trajectory.at(t)
+    s = np.interp(t, trajectory.t, trajectory.s)
+    sd = np.interp(t, trajectory.t, trajectory.sd)
+    with path.open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(["t_s", "s_mm", "speed_mm_s"] + joint_columns(cell))
+        for row in zip(t, s / MM, sd / MM, *np.degrees(q).T):
+            writer.writerow([f"{v:.6f}" for v in row])
+    return len(t)
+
+
+def write_layers_csv(path: Path, layers) -> None:
+    """One row per layer point, part (positioner TCP) frame: layer, point, base, x/y/z_mm, normal nx/ny/nz,
+    thickness_mm."""
+    with path.open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(["layer", "point", "base", "x_mm", "y_mm", "z_mm", "nx", "ny", "nz", "thickness_mm"])
+        for layer in layers:
+            for i, (p, n, h) in enumerate(zip(layer.points, layer.normals, layer.thickness)):
+                writer.writerow([layer.index, i, int(layer.base), *(f"{v / MM:.4f}" for v in p),
+                                 *(f"{v:.6f}" for v in n), f"{h / MM:.4f}"])
+
+
+def write_plan(plan, out: Path, force: bool = False, sample_period: float = 0.02) -> Path:
+    """Write a plan: summary.json, layers.csv, trajectories/NNN_LLL_kind.csv (see write_trajectory_csv)."""
+    if not (isinstance(sample_period, (int, float)) and math.isfinite(sample_period) and sample_period > 0):
+        raise InvalidInput(f"sample period must be a positive number of seconds, got {sample_period!r}")
+    with atomic_directory(out, force) as tmp:
+        (tmp / "trajectories").mkdir()
+        summary = plan.summary()
+        for i, (step, row) in enumerate(zip(plan.steps, summary["steps"])):
+            name = f"{i:03d}_L{max(step.layer, 0):03d}_{step.kind}.csv"
+            row["file"] = f"trajectories/{name}"
+            row["rows"] = write_trajectory_csv(tmp / "trajectories" / name, step.trajectory, plan.cell, sample_period)
+        write_layers_csv(tmp / "layers.csv", plan.layers)
+        summary["sample_period_s"] = sample_period
+        (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return Path(out)
