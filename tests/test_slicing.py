@@ -1,0 +1,343 @@
+"""Slicing: properties of the layers of generated walls, blades and tubes, and the errors it must raise."""
+
+import math
+
+import numpy as np
+import pytest
+import shapely
+import trimesh
+from hypothesis import Phase, given, settings
+from hypothesis import strategies as st
+from shapely.geometry import Point, box
+
+from waamopt.errors import InvalidInput
+from waamopt.part import HelicalSlicing, NonplanarSlicing, Part, PlanarSlicing, load_part, place, place_as_specified
+from waamopt.part_meshes import blade_mesh, tube_mesh, wall_mesh
+from waamopt.resources import data_path
+from waamopt.slicing import medial_curve, slice_part
+
+MM = 1e-3
+RANGE = (1.5 * MM, 3.0 * MM)  # ER4043 100 ipm within speed caps of about 3.3..10 mm/s
+# Few examples, no shrinking: one slicing takes ~0.1-0.5 s and shrinking a failure would take minutes.
+FEW = settings(max_examples=8, deadline=None, phases=[Phase.explicit, Phase.reuse, Phase.generate])
+
+
+def placed(mesh, yaw_deg=None, **kw):
+    kw.setdefault("layer_height", 2.34 * MM)
+    kw.setdefault("bead_width", 4 * MM)
+    return place(Part(name=kw.pop("name", "test"), mesh=mesh, **kw), yaw_deg=yaw_deg)
+
+
+def polyline_distance(points, polyline, closed):
+    """Distance of each point to a polyline (brute force, test-side)."""
+    pts = np.vstack([polyline, polyline[:1]]) if closed else polyline
+    a, b = pts[:-1], pts[1:]
+    ab = b - a
+    t = np.clip(np.einsum("pij,ij->pi", points[:, None] - a, ab) / np.einsum("ij,ij->i", ab, ab), 0, 1)
+    foot = a + t[..., None] * ab
+    return np.linalg.norm(foot - points[:, None], axis=2).min(axis=1)
+
+
+def xy_area(loop):
+    x, y = loop[:, 0], loop[:, 1]
+    return 0.5 * (np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+
+
+def check_layers(part, layers, thickness_range, surface_tol=0.3 * MM, stack_tol=0.3 * MM):
+    """The invariants every slicing must keep."""
+    lo, hi = thickness_range
+    assert [layer.index for layer in layers] == list(range(len(layers)))
+    assert [layer.base for layer in layers] == [k < part.base_layers for k in range(len(layers))]
+    assert all(np.all(layer.thickness[layer.base] == layer.thickness[layer.base]) for layer in layers)
+    mean_z = [layer.points[:, 2].mean() for layer in layers]
+    assert np.all(np.diff(mean_z) > 0)
+    query = trimesh.proximity.ProximityQuery(part.mesh)
+    for k, layer in enumerate(layers):
+        assert len(layer.points) >= 2 and layer.length > 0
+        np.testing.assert_allclose(np.linalg.norm(layer.normals, axis=1), 1.0, atol=1e-9)
+        assert np.all(layer.thickness >= lo - 1e-9) and np.all(layer.thickness <= hi + 1e-9)
+        steps = layer.segment_lengths
+        assert np.all(np.abs(steps - part.point_spacing) <= 0.1 * part.point_spacing)
+        # normals are perpendicular to the curve
+        tangent = np.gradient(layer.points, axis=0)
+        cos = np.einsum("ij,ij->i", tangent, layer.normals) / np.linalg.norm(tangent, axis=1)
+        assert np.all(np.abs(cos[1:-1]) < 0.05)
+        # the curve lies within the wall: within half a bead (and a little) of the mesh surface
+        sample = layer.points[:: max(1, len(layer.points) // 150)]
+        assert np.all(np.abs(query.signed_distance(sample)) <= part.bead_width / 2 + surface_tol)
+        # going back along the normal by the thickness lands on the previous layer's top (or on the plate)
+        foot = layer.points - layer.thickness[:, None] * layer.normals
+        if layer.helical:  # after the first turn the foot lands on the turn below
+            later = layer.points[:, 2] >= layer.points[0, 2] + part.layer_height
+            assert polyline_distance(foot[later][::7], layer.points, False).max() < 0.05 * MM
+        elif k == 0:
+            np.testing.assert_allclose(foot[:, 2], 0.0, atol=1e-9)
+        else:
+            previous = layers[k - 1]
+            miss = polyline_distance(foot, previous.points, previous.closed)
+            s = layer.arclength
+            inner = layer.closed | ((s > part.bead_width) & (s < s[-1] - part.bead_width))
+            assert miss[inner].max() <= stack_tol
+            # at the ends of a tilted layer the normal (square to the curve) leans off the wall's end face
+            tilt = np.sqrt(np.clip(1 - layer.normals[:, 2] ** 2, 0, 1))
+            assert np.all(miss <= stack_tol + layer.thickness * tilt)
+            # and this layer is above the previous one along its build direction
+            assert np.all(np.einsum("ij,ij->i", layer.points - foot, layer.normals) > 0)
+    flat = [layer for layer in layers if not layer.helical]
+    for a, b in zip(flat, flat[1:]):  # travel directions alternate
+        if a.closed and b.closed:
+            assert np.sign(xy_area(a.points)) == -np.sign(xy_area(b.points))
+        elif not a.closed and not b.closed:
+            assert np.dot(a.points[-1] - a.points[0], b.points[-1] - b.points[0]) < 0
+
+
+# ------------------------------------------------------------------------------------------ medial curve
+
+
+def test_medial_curve_of_a_rectangle_spans_its_length_on_the_midline():
+    curve = medial_curve(box(-0.0325, -0.002, 0.0325, 0.002), 0.0005)
+    assert not curve.closed and curve.width == pytest.approx(0.004, abs=0.0002)
+    assert np.abs(curve.points[:, 1]).max() < 1e-6
+    assert sorted([curve.points[0, 0], curve.points[-1, 0]]) == pytest.approx([-0.0325, 0.0325], abs=1e-6)
+
+
+def test_medial_curve_of_an_annulus_is_the_mid_circle():
+    ring = Point(0, 0).buffer(0.037, 128).difference(Point(0, 0).buffer(0.033, 128))
+    curve = medial_curve(ring, 0.0005)
+    assert curve.closed
+    np.testing.assert_allclose(np.hypot(*curve.points.T), 0.035, atol=2e-5)
+    angles = np.unwrap(np.arctan2(curve.points[:, 1], curve.points[:, 0]))
+    assert abs(angles[-1] - angles[0]) == pytest.approx(2 * math.pi, abs=0.05)
+
+
+@given(radius=st.floats(0.02, 0.1), sweep=st.floats(0.5, 2.5), width=st.floats(0.002, 0.006))
+@settings(max_examples=15, deadline=None)
+def test_medial_curve_of_an_arc_strip(radius, sweep, width):
+    arc = shapely.LineString([(radius * math.cos(t), radius * math.sin(t)) for t in np.linspace(0, sweep, 200)])
+    curve = medial_curve(arc.buffer(width / 2, cap_style="flat"), width / 8)
+    r = np.hypot(*curve.points.T)
+    assert np.all(np.abs(r - radius) < 0.03 * width + width**2 / (4 * radius))  # tangent end extensions
+    span = np.ptp(np.arctan2(curve.points[:, 1], curve.points[:, 0]))
+    assert span == pytest.approx(sweep, abs=width / radius * 0.2)
+
+
+def test_branched_section_is_refused():
+    tee = shapely.union(box(-0.03, -0.002, 0.03, 0.002), box(-0.002, 0.0, 0.002, 0.025))
+    with pytest.raises(InvalidInput, match="branches"):
+        medial_curve(tee, 0.0005, "tee")
+
+
+# ------------------------------------------------------------------------------------------ planar walls
+
+
+@FEW
+@given(
+    length=st.floats(30, 120), height=st.floats(20, 70), dh=st.floats(1.6, 2.8), base=st.integers(0, 2),
+    spacing=st.sampled_from([0.8, 1.0, 1.5]),
+)
+def test_planar_wall_layers(length, height, dh, base, spacing):
+    part = placed(wall_mesh(length * MM, 4 * MM, height * MM), layer_height=dh * MM, base_layers=base,
+                  point_spacing=spacing * MM)
+    layers = slice_part(part, RANGE)
+    check_layers(part, layers, RANGE)
+    assert len(layers) == math.ceil(height / dh - 0.5)  # rounded, a tie down
+    top = layers[-1].points[:, 2]
+    assert np.all(np.abs(top - height * MM) <= dh * MM / 2 + 1e-9)
+    for layer in layers:
+        # (micrometre-level section/medial noise: a 2 um offset between layers 2 mm apart tilts a normal by 1e-3)
+        np.testing.assert_allclose(layer.normals, np.tile([0, 0, 1.0], (len(layer.points), 1)), atol=5e-3)
+        np.testing.assert_allclose(layer.thickness, dh * MM, rtol=1e-6)
+        np.testing.assert_allclose(layer.points[:, 1], 0.0, atol=5e-5)  # on the wall's mid-plane
+        assert sorted(layer.points[[0, -1], 0]) == pytest.approx([-length * MM / 2, length * MM / 2], abs=1e-6)
+    # thicknesses add up to the height at every point
+    stacked = sum(layer.thickness.mean() for layer in layers)
+    assert stacked == pytest.approx(top.mean())
+
+
+def test_leaning_wall_grows_along_its_lean():
+    lean = 20.0
+    part = placed(wall_mesh(lean_deg=lean), base_layers=1)
+    layers = slice_part(part, (1.5 * MM, 3.0 * MM))
+    check_layers(part, layers, RANGE)
+    c, s = math.cos(math.radians(lean)), math.sin(math.radians(lean))
+    y0 = part.mesh.bounds[0, 1] + 0.002  # the mid-plane at z = 0
+    for layer in layers:
+        np.testing.assert_allclose(layer.normals[:, :2] @ [0, 1], s, atol=1e-6)
+        np.testing.assert_allclose(layer.normals[:, 2], c, atol=1e-6)
+        np.testing.assert_allclose(layer.thickness, 2.34 * MM / c, rtol=1e-6)
+        np.testing.assert_allclose(layer.points[:, 1], y0 + layer.points[:, 2] * s / c, atol=5e-5)
+
+
+# -------------------------------------------------------------------------------------- non-planar blade
+
+
+@FEW
+@given(
+    twist=st.floats(15, 25), chord=st.floats(70, 90), short=st.floats(35, 40), tall=st.floats(52, 58),
+    camber=st.floats(0.0, 10.0),
+)
+def test_blade_fan_layers(twist, chord, short, tall, camber):
+    """(Blades in this box can be fanned within RANGE; a 34 -> 60 mm blade with a strong twist cannot: its
+    thin end needs 1.5 mm layers when its leaning tall end needs 3.1 mm, see the error test below.)"""
+    mesh = blade_mesh(chord=chord * MM, height_short=short * MM, height_tall=tall * MM, camber=camber * MM,
+                      twist_deg=twist)
+    part = placed(mesh, slicing=NonplanarSlicing())
+    layers = slice_part(part, RANGE)
+    check_layers(part, layers, RANGE)
+    fan = layers[part.base_layers:]
+    for layer in fan:  # not parallel: the thickness changes along every layer
+        t = layer.thickness
+        assert (t.max() - t.min()) / t.mean() > 0.10
+        assert layer.points[np.argmax(t), 0] > layer.points[np.argmin(t), 0]  # thick at the tall end (+x)
+    # the number of fan layers is the best the range allows: one layer more or less (all thicknesses scaled by
+    # n / (n -+ 1)) would be either out of range or farther from the desired layer height on average
+    t = np.concatenate([layer.thickness for layer in fan])
+    n = len(fan)
+    for other in (n - 1, n + 1):
+        scaled = t * n / other
+        in_range = scaled.min() >= RANGE[0] * 1.005 and scaled.max() <= RANGE[1] * 0.995  # clearly feasible
+        assert not in_range or abs(scaled.mean() - part.layer_height) >= abs(t.mean() - part.layer_height) - 0.01 * MM
+    # the last layer follows the sloped top edge, from the short end to the tall end
+    last = layers[-1].points
+    assert np.abs(trimesh.proximity.ProximityQuery(part.mesh).signed_distance(last[::5])).max() < 2.5 * MM
+    assert last[:, 2].min() == pytest.approx(short * MM, abs=1.0 * MM)
+    assert last[:, 2].max() == pytest.approx(tall * MM, abs=1.0 * MM)
+    # the curves run along the middle of the wall, half a bead from both faces (away from the ends)
+    query = trimesh.proximity.ProximityQuery(part.mesh)
+    for layer in layers[:-2:3]:  # (the top two layers come within half a bead of the sloped top face)
+        inner = layer.points[4:-4:4]
+        np.testing.assert_allclose(query.signed_distance(inner), part.bead_width / 2, atol=0.15 * MM)
+
+
+def test_bundled_parts_slice():
+    for name, thickness_range in (("wall", RANGE), ("blade", RANGE), ("cylinder", (1.3 * MM, 2.2 * MM))):
+        part = place_as_specified(load_part(data_path("parts", f"{name}.yaml")))
+        layers = slice_part(part, thickness_range)
+        check_layers(part, layers, thickness_range)
+        assert layers[-1].points[:, 2].max() == pytest.approx(part.height, abs=part.layer_height / 2)
+
+
+# ----------------------------------------------------------------------------------------- helical tube
+
+
+@FEW
+@given(radius=st.floats(20, 60), height=st.floats(20, 50), dh=st.floats(1.4, 2.0), base=st.integers(0, 3),
+       seam=st.floats(-180, 180))
+def test_helical_tube(radius, height, dh, base, seam):
+    part = placed(tube_mesh(radius * MM, 4 * MM, height * MM), layer_height=dh * MM, base_layers=base,
+                  slicing=HelicalSlicing(seam_angle=math.radians(seam)), mode="continuous")
+    thickness_range = (1.3 * MM, 2.2 * MM)
+    layers = slice_part(part, thickness_range)
+    check_layers(part, layers, thickness_range)
+    assert len(layers) == base + 1
+    assert all(layer.closed and not layer.helical for layer in layers[:-1])
+    helix = layers[-1]
+    assert helix.helical and not helix.closed and not helix.base
+    p = helix.points
+    z_base = base * dh * MM
+    turns = round((height - base * dh) / dh)
+    assert p[0, 2] == pytest.approx(z_base, abs=1e-9)
+    assert p[-1, 2] == pytest.approx(z_base + turns * dh * MM, abs=1e-9)
+    assert abs(p[-1, 2] - height * MM) <= dh * MM / 2 + 1e-9
+    # one continuous path: uniform steps, z linear in path position
+    s = helix.arclength
+    assert np.ptp(helix.segment_lengths) < 0.02 * MM
+    fit = np.polyfit(s, p[:, 2], 1)
+    assert np.abs(np.polyval(fit, s) - p[:, 2]).max() < 0.02 * MM
+    # one layer height per turn, on the tube's mid radius
+    angle = np.unwrap(np.arctan2(p[:, 1], p[:, 0]))
+    direction = 1 if base % 2 == 0 else -1  # the helix is layer `base`: directions alternate from ccw at 0
+    assert np.all(direction * np.diff(angle) > 0)
+    assert abs(angle[-1] - angle[0]) == pytest.approx(2 * math.pi * turns, rel=1e-3)
+    rise = np.polyfit(direction * (angle - angle[0]), p[:, 2], 1)[0] * 2 * math.pi
+    assert rise == pytest.approx(dh * MM, rel=2e-3)
+    np.testing.assert_allclose(np.hypot(p[:, 0], p[:, 1]), radius * MM, atol=0.05 * MM)
+    np.testing.assert_allclose(helix.thickness, dh * MM)
+    assert np.all(helix.normals[:, 2] > 0.999)
+    # every loop and the helix start at the seam angle
+    for layer in layers:
+        start = math.degrees(math.atan2(layer.points[0, 1], layer.points[0, 0]))
+        assert abs((start - seam + 180) % 360 - 180) < 0.5
+
+
+def test_planar_tube_loops_alternate_and_share_their_seam():
+    part = placed(tube_mesh(0.03, 0.004, 0.02), layer_height=1.8 * MM, slicing=PlanarSlicing(math.radians(-120)))
+    layers = slice_part(part, (1.3 * MM, 2.2 * MM))
+    check_layers(part, layers, (1.3 * MM, 2.2 * MM))
+    assert all(layer.closed for layer in layers) and len(layers) == math.ceil(20 / 1.8 - 0.5)
+    for layer in layers:
+        np.testing.assert_allclose(np.hypot(layer.points[:, 0], layer.points[:, 1]), 0.03, atol=0.05 * MM)
+        start = math.degrees(math.atan2(layer.points[0, 1], layer.points[0, 0]))
+        assert start == pytest.approx(-120, abs=0.5)
+        np.testing.assert_allclose(layer.thickness, 1.8 * MM, rtol=1e-4)
+
+
+# ------------------------------------------------------------------------------------------------ errors
+
+
+def test_gap_in_the_part_is_named():
+    lower = wall_mesh(height=0.02)
+    upper = wall_mesh(height=0.02)
+    upper.apply_translation((0, 0, 0.03))
+    part = placed(trimesh.util.concatenate([lower, upper]))
+    with pytest.raises(InvalidInput, match=r"layer \d+: the section at z = 2\d\.\d+ mm is empty"):
+        slice_part(part, RANGE)
+
+
+def test_two_walls_side_by_side_are_refused():
+    left, right = wall_mesh(), wall_mesh()
+    left.apply_translation((0, -0.01, 0))
+    right.apply_translation((0, 0.01, 0))
+    with pytest.raises(InvalidInput, match=r"layer 0: .* 2 separate regions"):
+        slice_part(placed(trimesh.util.concatenate([left, right])), RANGE)
+
+
+def test_thick_wall_is_refused():
+    with pytest.raises(InvalidInput, match=r"layer 0: the wall is 1\d\.\d mm thick"):
+        slice_part(placed(wall_mesh(thickness=0.010)), RANGE)
+
+
+def test_branched_wall_is_refused():
+    stem = trimesh.creation.box(extents=(0.004, 0.03, 0.052))
+    stem.apply_translation((0, 0.015, 0.026))
+    tee = trimesh.boolean.union([wall_mesh(), stem])
+    with pytest.raises(InvalidInput, match=r"layer 0 .*branches"):
+        slice_part(placed(tee, yaw_deg=0.0), RANGE)
+
+
+@pytest.mark.parametrize("key, kw", [
+    ("layer_height_mm", {"layer_height": 4.0 * MM}),
+    ("layer_height_mm", {"layer_height": 1.0 * MM}),
+    ("base_layer_height_mm", {"base_layer_height": 3.5 * MM}),
+])
+def test_layer_height_outside_the_range_is_named(key, kw):
+    with pytest.raises(InvalidInput, match=key + r" = \d\.\d+ \(layers"):
+        slice_part(placed(wall_mesh(), **kw), RANGE)
+
+
+def test_a_taller_part_just_gets_more_layers():
+    assert len(slice_part(placed(wall_mesh(height=0.2)), RANGE)) == round(200 / 2.34)
+
+
+def test_blade_too_steep_for_the_range_names_layer_point_and_thickness():
+    part = placed(blade_mesh(height_short=0.015, height_tall=0.060), slicing=NonplanarSlicing())
+    with pytest.raises(InvalidInput, match=r"layer \d+ point \d+ at \(.*\) mm: thickness \d\.\d+ mm is outside"):
+        slice_part(part, RANGE)
+
+
+def test_helical_slicing_needs_a_tube():
+    with pytest.raises(InvalidInput, match="tube"):
+        slice_part(placed(wall_mesh(), slicing=HelicalSlicing(), mode="continuous"), RANGE)
+
+
+def test_unplaced_part_and_bad_range_are_refused():
+    unplaced = Part(name="raw", mesh=wall_mesh(), layer_height=2.34 * MM, bead_width=4 * MM)
+    with pytest.raises(InvalidInput, match="place"):
+        slice_part(unplaced, RANGE)
+    with pytest.raises(InvalidInput, match="thickness_range"):
+        slice_part(placed(wall_mesh()), (3 * MM, 1.5 * MM))
+
+
+def test_part_shorter_than_its_base_is_refused():
+    with pytest.raises(InvalidInput, match="no room"):
+        slice_part(placed(wall_mesh(height=0.005), base_layers=2), RANGE)

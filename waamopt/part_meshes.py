@@ -1,0 +1,114 @@
+"""Parametric meshes (trimesh, metres) of the three test parts: a straight wall, a fan blade, a thin tube.
+
+They stand on z = 0 with their footprint roughly centred at the origin and are closed solids (`is_volume`).
+`write_bundled_meshes(directory)` writes the bundled parts/*.stl (in millimetres, as the part specs say);
+``python -m waamopt.part_meshes parts`` regenerates them.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+
+def wall_mesh(length: float = 0.065, thickness: float = 0.004, height: float = 0.052, lean_deg: float = 0.0) -> trimesh.Trimesh:
+    """A straight wall along x (m), base centred at the origin; `lean_deg` shears it towards +y as it rises."""
+    mesh = trimesh.creation.box(extents=(length, thickness, height))
+    mesh.apply_translation((0.0, 0.0, height / 2))
+    if lean_deg:
+        shear = np.eye(4)
+        shear[1, 2] = math.tan(math.radians(lean_deg))
+        mesh.apply_transform(shear)
+    return mesh
+
+
+def tube_mesh(radius: float = 0.035, wall: float = 0.004, height: float = 0.050, sections: int = 256) -> trimesh.Trimesh:
+    """A thin vertical tube (m): `radius` is the centre-line radius of the wall, axis = z through the origin."""
+    mesh = trimesh.creation.annulus(r_min=radius - wall / 2, r_max=radius + wall / 2, height=height, sections=sections)
+    mesh.apply_translation((0.0, 0.0, height / 2))
+    return mesh
+
+
+def blade_mesh(
+    chord: float = 0.080,
+    thickness: float = 0.004,
+    height_short: float = 0.036,
+    height_tall: float = 0.058,
+    camber: float = 0.008,
+    twist_deg: float = 20.0,
+    n_chord: int = 81,
+    n_span: int = 30,
+) -> trimesh.Trimesh:
+    """A fan-blade-like thin wall (m): a cambered (parabolic) centre line of the given chord along x, offset by
+    +-thickness/2 along its normal, swept up to a sloped top edge (height_short at the x = -chord/2 end,
+    height_tall at the +chord/2 end), twisted about the vertical axis through the origin by
+    twist_deg * z / height_tall (so twist_deg at the tallest tip)."""
+    u = np.linspace(0.0, 1.0, n_chord)
+    x = (u - 0.5) * chord
+    y = 4 * camber * u * (1 - u) - 2 * camber / 3  # mean of the camber line at y = 0
+    dy_dx = 4 * camber * (1 - 2 * u) / chord
+    normal = np.column_stack([-dy_dx, np.ones_like(u)]) / np.hypot(dy_dx, 1.0)[:, None]
+    top = height_short + (height_tall - height_short) * u
+    h = np.linspace(0.0, 1.0, n_span)
+    grid = np.empty((n_chord, 2, n_span, 3))
+    for j, side in enumerate((-0.5, 0.5)):
+        xy = np.column_stack([x, y]) + side * thickness * normal
+        z = top[:, None] * h[None, :]  # (n_chord, n_span)
+        angle = math.radians(twist_deg) * z / height_tall
+        c, s = np.cos(angle), np.sin(angle)
+        grid[:, j, :, 0] = c * xy[:, :1] - s * xy[:, 1:]
+        grid[:, j, :, 1] = s * xy[:, :1] + c * xy[:, 1:]
+        grid[:, j, :, 2] = z
+    return _grid_solid(grid)
+
+
+def _grid_solid(grid: np.ndarray) -> trimesh.Trimesh:
+    """The closed surface of a deformed box sampled as grid[i, j, k] (n_i, 2, n_k, 3): all six faces."""
+    ni, nj, nk, _ = grid.shape
+    index = np.arange(ni * nj * nk).reshape(ni, nj, nk)
+    quads = []
+
+    def sheet(idx: np.ndarray, flip: bool):
+        a, b, c, d = idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]
+        q = np.stack([a, b, c, d], axis=-1).reshape(-1, 4)
+        quads.append(q[:, ::-1] if flip else q)
+
+    # outward for a right-handed (i, j, k) -> (x, y, z) map: the first sheet of each pair faces -axis
+    sheet(index[:, 0, :], False)
+    sheet(index[:, -1, :], True)
+    sheet(index[:, :, 0], True)
+    sheet(index[:, :, -1], False)
+    sheet(index[0, :, :], True)
+    sheet(index[-1, :, :], False)
+    q = np.vstack(quads)
+    faces = np.vstack([q[:, [0, 1, 2]], q[:, [0, 2, 3]]])
+    mesh = trimesh.Trimesh(grid.reshape(-1, 3), faces, process=True)
+    if mesh.volume < 0:  # the map reverses orientation: turn every face
+        mesh.invert()
+    return mesh
+
+
+BUNDLED = {"wall": wall_mesh, "blade": blade_mesh, "cylinder": tube_mesh}
+
+
+def write_bundled_meshes(directory) -> list[Path]:
+    """Write wall.stl, blade.stl, cylinder.stl (binary STL, millimetres) with default parameters."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, make in BUNDLED.items():
+        mesh = make()
+        mesh.apply_scale(1000.0)
+        path = directory / f"{name}.stl"
+        mesh.export(path, file_type="stl")
+        written.append(path)
+    return written
+
+
+if __name__ == "__main__":
+    for written_path in write_bundled_meshes(sys.argv[1] if len(sys.argv) > 1 else "parts"):
+        print(written_path)

@@ -1,0 +1,187 @@
+"""The weld curve of a one-bead-wide section: its medial (centre) curve.
+
+Method: sample the section boundary densely, take the Voronoi diagram of the samples and keep the edges
+whose ends both lie inside the section: they approximate the medial axis (points with two nearest boundary
+points). For an annulus the curve is the graph's cycle around the hole; for an open thin section it is the
+longest path of the graph (a tree; its spanning tree if noise adds tiny cycles), cut at the last branch point
+near each end (the spurs into the corners of a square end) and extended along its end tangent to the section
+boundary, so the weld covers the full length of the wall.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import networkx as nx
+import numpy as np
+import shapely
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import Voronoi, cKDTree
+
+from ..errors import InvalidInput
+from .curves import resample
+
+END_WINDOW = 3.0  # spurs into a corner are shorter than END_WINDOW inscribed radii (corners down to ~40 deg)
+SMOOTHING_PASSES = 3
+GOLDEN = 0.6180339887  # sample phase step between rings
+BRANCH = 3.0  # a side branch longer than BRANCH inscribed radii is a real arm of the section (a T or Y)
+
+
+@dataclass(frozen=True, eq=False)
+class MedialCurve:
+    """points (m, 2) in section coordinates (m), in order; closed: a loop; width (m): the widest the section
+    gets along the curve (twice the largest inscribed radius)."""
+
+    points: np.ndarray
+    closed: bool
+    width: float
+
+
+def medial_curve(polygon: shapely.Polygon, sample_spacing: float, where: str = "section") -> MedialCurve:
+    """Medial curve of a thin section (no holes: open curve; one hole: closed loop). sample_spacing (m):
+    boundary sampling, a fraction of the wall thickness. Raises InvalidInput naming `where` for a section a
+    single bead cannot follow (several holes, a branched section)."""
+    holes = len(polygon.interiors)
+    if holes > 1:
+        raise InvalidInput(f"{where}: the section has {holes} holes; one bead can follow an open wall or one loop")
+    graph, vertices, samples = _voronoi_graph(polygon, sample_spacing)
+    if graph.number_of_edges() == 0:
+        raise InvalidInput(f"{where}: the section is too small to find its centre line")
+    if holes:
+        cycles = nx.cycle_basis(graph)
+        if not cycles:
+            raise InvalidInput(f"{where}: no centre loop found around the hole of the section")
+        nodes = max(cycles, key=lambda cycle: _length(vertices[cycle + cycle[:1]]))
+        points = vertices[nodes]
+        width = 2 * float(_radius(samples, points).max())
+        return MedialCurve(_smooth(points, sample_spacing, closed=True), True, width)
+    tree = graph if nx.is_tree(graph) else nx.minimum_spanning_tree(graph)
+    nodes = _longest_path(tree)
+    radius = _radius(samples, vertices[nodes])
+    reference = float(np.median(radius))
+    first, last = _trim_ends(tree, vertices, nodes, END_WINDOW * reference)
+    _refuse_branches(tree, nodes, first, last, vertices, BRANCH * reference, where)
+    kept = _smooth(vertices[nodes[first:last + 1]], sample_spacing, closed=False)
+    points = _extend_to_boundary(polygon, kept, reference)
+    return MedialCurve(points, False, 2 * float(radius[first:last + 1].max()))
+
+
+def _voronoi_graph(polygon, spacing):
+    """The inside Voronoi edges of the boundary samples, largest connected piece (by length): (graph,
+    vertices (k, 2), KD-tree of the boundary samples)."""
+    rings = [polygon.exterior, *polygon.interiors]
+    samples = np.vstack([_ring_samples(ring, spacing, (GOLDEN * i) % 1.0) for i, ring in enumerate(rings)])
+    diagram = Voronoi(samples)
+    vertices = diagram.vertices
+    shapely.prepare(polygon)
+    inside = shapely.contains_xy(polygon, vertices[:, 0], vertices[:, 1])
+    ridges = np.array(diagram.ridge_vertices)
+    ridges = ridges[np.all(ridges >= 0, axis=1)]
+    ridges = ridges[inside[ridges].all(axis=1)]
+    graph = nx.Graph()
+    if len(ridges):
+        lengths = np.linalg.norm(vertices[ridges[:, 0]] - vertices[ridges[:, 1]], axis=1)
+        n = len(vertices)
+        _, label = connected_components(coo_matrix((lengths, (ridges[:, 0], ridges[:, 1])), shape=(n, n)), directed=False)
+        edge_label = label[ridges[:, 0]]
+        biggest = np.argmax(np.bincount(edge_label, weights=lengths))
+        pick = edge_label == biggest
+        graph.add_weighted_edges_from(zip(ridges[pick, 0].tolist(), ridges[pick, 1].tolist(), lengths[pick].tolist()))
+    return graph, vertices, cKDTree(samples)
+
+
+def _ring_samples(ring, spacing, phase):
+    """Uniform arclength samples of a closed ring, shifted by `phase` (fraction of a step). Different phases
+    per ring keep samples of concentric rings from lining up radially: such cocircular quadruples are
+    degenerate for Qhull and slow it down 20-fold."""
+    coords = np.asarray(ring.coords)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(coords, axis=0), axis=1))])
+    n = max(8, int(np.ceil(s[-1] / spacing)))
+    t = (np.arange(n) + phase) * s[-1] / n
+    return np.column_stack([np.interp(t, s, coords[:, 0]), np.interp(t, s, coords[:, 1])])
+
+
+def _longest_path(tree) -> list:
+    """The diameter of a tree (weighted), by two farthest-node searches."""
+    start = next(iter(tree.nodes))
+    far = nx.single_source_dijkstra_path_length(tree, start)
+    a = max(far, key=far.get)
+    far, paths = nx.single_source_dijkstra(tree, a)
+    return paths[max(far, key=far.get)]
+
+
+def _trim_ends(tree, vertices, nodes, window) -> tuple[int, int]:
+    """Indices of the first and last node to keep: the innermost branch node within `window` of each end
+    (and in that end's half of the path)."""
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(vertices[nodes], axis=0), axis=1))])
+    degree = np.array([tree.degree(n) for n in nodes])
+    branch = degree >= 3
+    head = np.flatnonzero(branch & (s <= min(window, s[-1] / 2)))
+    tail = np.flatnonzero(branch & (s >= max(s[-1] - window, s[-1] / 2)))
+    first = int(head.max()) if len(head) else 0
+    last = int(tail.min()) if len(tail) else len(nodes) - 1
+    if last - first < 1:  # a stub shorter than two windows: keep the whole path
+        return 0, len(nodes) - 1
+    return first, last
+
+
+def _refuse_branches(tree, nodes, first, last, vertices, limit, where):
+    """A side arm longer than `limit` off the kept path means one bead cannot follow the section."""
+    keep = set(nodes[first:last + 1])
+    rest = tree.copy()
+    rest.remove_edges_from(zip(nodes[:-1], nodes[1:]))
+    for node in nodes[first + 1:last]:
+        component = nx.node_connected_component(rest, node)
+        if len(component) > 1 and not (component & (set(nodes) - keep)):
+            reach = nx.single_source_dijkstra_path_length(rest.subgraph(component), node)
+            if max(reach.values()) > limit:
+                p = vertices[node] * 1e3
+                raise InvalidInput(
+                    f"{where}: the section branches (an arm of {max(reach.values()) * 1e3:.1f} mm at "
+                    f"({p[0]:.1f}, {p[1]:.1f}) mm in the section plane); one bead cannot follow a T or Y shape"
+                )
+
+
+def _extend_to_boundary(polygon, points, reach):
+    """Prolong both ends along their end tangents (estimated over `reach`) up to the section boundary."""
+    out = [points]
+    for end in (0, -1):
+        tip = points[end]
+        ordered = points[::-1] if end == -1 else points
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(ordered, axis=0), axis=1))])
+        back = np.array([np.interp(min(reach, s[-1]), s, ordered[:, k]) for k in range(2)])
+        direction = tip - back
+        norm = np.linalg.norm(direction)
+        if norm == 0:
+            continue
+        ray = shapely.LineString([tip, tip + direction / norm * 4 * reach])
+        hits = shapely.get_coordinates(ray.intersection(polygon.boundary))
+        if len(hits):
+            hit = hits[np.argmin(np.linalg.norm(hits - tip, axis=1))]
+            if np.linalg.norm(hit - tip) > 1e-9:
+                out.insert(0 if end == 0 else len(out), hit[None, :])
+    return np.vstack(out)
+
+
+def _smooth(points, spacing, closed, passes=SMOOTHING_PASSES):
+    """Resample at the boundary sample spacing and low-pass with (1, 2, 1) / 4 (ends kept): removes the
+    few-micrometre zigzag of Voronoi vertices between staggered samples (it would tilt the normals)."""
+    points = resample(points, spacing, closed)
+    if len(points) < 3:
+        return points
+    for _ in range(passes):
+        if closed:
+            points = (np.roll(points, 1, axis=0) + 2 * points + np.roll(points, -1, axis=0)) / 4
+        else:
+            points[1:-1] = (points[:-2] + 2 * points[1:-1] + points[2:]) / 4
+    return points
+
+
+def _radius(samples, points) -> np.ndarray:
+    """Inscribed radius (m) at medial points: distance to the nearest boundary sample (over by < spacing^2/8r)."""
+    return samples.query(points)[0]
+
+
+def _length(points) -> float:
+    return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())

@@ -1,0 +1,57 @@
+"""slice_part: a placed Part -> its layers, with the depositable-thickness checks every method shares."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import InvalidInput
+from ..part import HelicalSlicing, NonplanarSlicing, Part, PlanarSlicing
+from .fan import fan_layers
+from .helical import helical_layers
+from .layer import Layer
+from .planar import planar_layers
+
+_TOL = 1e-9  # m: thickness rounding allowance at the range ends
+
+
+def slice_part(part: Part, thickness_range: tuple[float, float]) -> tuple[Layer, ...]:
+    """Layers of a placed part, in its frame (m), numbered from 0, base layers first.
+
+    thickness_range (m): (min, max) layer thickness the deposition model can deposit at the allowed speeds.
+    Each layer's points lie on the top of its bead, in travel order (alternating layer to layer); normals are
+    the local build directions and thickness the local distance to the previous layer's top along them.
+    Raises InvalidInput naming the layer (and point) for a gap in the part, a section one bead cannot
+    follow, or a thickness outside thickness_range.
+    """
+    lo, hi = (float(v) for v in thickness_range)
+    if not 0 < lo < hi:
+        raise InvalidInput(f"slice_part: thickness_range must be 0 < min < max (m), got {thickness_range}")
+    where = f"part {part.name!r}"
+    if not part.placed or abs(part.mesh.bounds[0, 2]) > 1e-9:
+        raise InvalidInput(f"{where}: not placed on the build plate (bottom at z = 0): call place() first")
+    checks = [("layer_height_mm", part.layer_height, f"layers {part.base_layers}..")]
+    if part.base_layers:
+        checks.append(("base_layer_height_mm", part.base_layer_height, f"layers 0..{part.base_layers - 1}"))
+    for key, value, layers in checks:
+        if not lo - _TOL <= value <= hi + _TOL:
+            raise InvalidInput(f"{where}: {key} = {value * 1e3:.3f} ({layers}) is outside the depositable "
+                               f"thickness range [{lo * 1e3:.3f}, {hi * 1e3:.3f}] mm")
+    if isinstance(part.slicing, PlanarSlicing):
+        layers = planar_layers(part)
+    elif isinstance(part.slicing, NonplanarSlicing):
+        layers = fan_layers(part, (lo, hi))
+    elif isinstance(part.slicing, HelicalSlicing):
+        layers = helical_layers(part)
+    else:
+        raise InvalidInput(f"{where}: unknown slicing {part.slicing!r}")
+    for layer in layers:
+        bad = np.flatnonzero((layer.thickness < lo - _TOL) | (layer.thickness > hi + _TOL))
+        if len(bad):
+            i = int(bad[np.argmax(np.abs(layer.thickness[bad] - (lo + hi) / 2))])
+            p = layer.points[i] * 1e3
+            raise InvalidInput(
+                f"{where}: layer {layer.index} point {i} at ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) mm: thickness "
+                f"{layer.thickness[i] * 1e3:.3f} mm is outside the depositable range [{lo * 1e3:.3f}, "
+                f"{hi * 1e3:.3f}] mm ({len(bad)} points of the layer are)"
+            )
+    return tuple(layers)
