@@ -16,18 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
+from common import median_time
 from waamopt.cell import load_cell
 from waamopt.retiming import build_retiming, relative_speed, retime
 from waamopt.retiming.examples import example_weld_path, piecewise_speeds
-
-
-def median_time(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
 
 
 def main() -> None:

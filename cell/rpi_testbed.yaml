@@ -149,7 +149,14 @@ groups:
     links:
       - name: base
         origin_mm: [0, 0, 0]
-        collision: [{box: {min_mm: [-250, -557, 0], max_mm: [250, 378, 526]}}]
+        # The base's bounding box (-250, -557, 0)-(250, 378, 526) mm, split in two so it does not fill the
+        # space the table and the part swing through: the low body under the tilt frame (up to its lowest
+        # point, 380 - 270 = 110 mm) and the column on -y carrying the tilt axis, beyond the 250 mm table
+        # radius. Tilting about y never moves the table rim into the column; at 95 deg tilt the rim stays
+        # 130 mm above the base plate.
+        collision:
+          - {box: {min_mm: [-250, -557, 0], max_mm: [250, 378, 110]}}
+          - {name: base_column, box: {min_mm: [-250, -557, 0], max_mm: [250, -260, 526]}}
       - name: tilt
         origin_mm: [0, 0, 380]
         collision: [{box: {min_mm: [-165, -225, -270], max_mm: [165, 289, 122]}}]
@@ -172,14 +179,10 @@ obstacles:
   - {name: control_panel, frame: floor, box: {size_mm: [460, 460, 1110], center_mm: [1053.6, 1653.97, 555]}}
   - {name: controller, frame: floor, box: {size_mm: [1970, 950, 1390], center_mm: [-1420, -160, 695]}}
 
-# Pairs that may touch besides adjacent links. The D500B base box is the bounding box of the whole base,
-# including the yoke that carries the tilt axis, which the table always lies inside; the real positioner is
-# clear of its own table over its joint range. (A part on the table is still checked against the base.)
+# Pairs that may touch besides adjacent links.
 # The forearm boxes (link_4) include the wrist yoke around link_5, which the flange plate (link_6) overlaps
 # as soon as the wrist bends; the robots' wrists are designed clear of it over the joint range (the torch
 # and the scanner on the flange are still checked against the forearm).
 allowed_collisions:
   - [R1.link_4, R1.link_6]
   - [R2.link_4, R2.link_6]
-  - [S1.base, S1.table]
-  - [S1.base, S1.plate]

@@ -165,3 +165,20 @@ def test_another_cell_without_code_changes(tmp_path):
     from waamopt.cell.collision import CollisionChecker
 
     assert not CollisionChecker(mini).collides(np.zeros(4))
+
+
+def test_extends_merges_named_entries_and_refuses_cycles(tmp_path):
+    variant = tmp_path / "variant.yaml"
+    variant.write_text(
+        f"extends: {REFERENCE}\nname: variant\n"
+        "groups:\n  - name: S1\n    joints:\n      - {name: rotate, lower_deg: -7200, upper_deg: 7200}\n"
+    )
+    cell = load_cell(variant)
+    assert cell.name == "variant"
+    assert np.degrees(cell.upper[13]) == pytest.approx(7200) and np.degrees(cell.upper[12]) == pytest.approx(95)
+    assert cell.joints[13].pulses_per_deg == pytest.approx(1376.711214)  # untouched keys come from the base
+    assert len(cell.shapes) == len(load_cell().shapes)
+    loop = tmp_path / "loop.yaml"
+    loop.write_text("extends: loop.yaml\nname: x\n")
+    with pytest.raises(CellFileError, match="extends itself"):
+        load_cell(loop)

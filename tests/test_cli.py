@@ -22,8 +22,11 @@ def test_cell_summary_json(capsys):
     assert [g["name"] for g in summary["groups"]] == ["R1", "R2", "S1"]
     r1_s = summary["groups"][0]["axes"][0]
     assert (r1_s["lower_deg"], r1_s["upper_deg"], r1_s["max_vel_deg_s"]) == (-180.0, 180.0, 197.0)
+    from waamopt.cell import load_cell
+
+    cell = load_cell()
     torch = summary["tools"]["R1.torch"]
-    assert torch["home_position_mm"][0] == 1815.908
+    assert torch["home_position_mm"] == (cell.pose(cell.home, "R1.torch")[:3, 3] * 1e3).round(3).tolist()
     assert summary["home_check"]["collides"] is False and summary["home_check"]["min_distance_mm"] > 0
 
 

@@ -18,7 +18,7 @@ def into_positioner(cell):
 
 def test_home_is_free(cell, checker):
     report = checker.check(cell.home)
-    assert not report.collides and report.min_distance > 0.03  # torch to forearm: 41 mm
+    assert not report.collides and report.min_distance > 0.005  # S1 table to its base column: 10 mm
     assert not checker.collides(cell.home)
 
 
@@ -150,3 +150,11 @@ def test_thinning_keeps_every_dropped_sample_near_a_kept_one():
     for i in range(500):
         before = kept[kept <= i].max()
         assert np.abs(qs[i] - qs[before]).max() <= 0.01 + 1e-12
+
+
+def test_positioner_clears_its_own_base_over_the_tilt_range(cell, checker):
+    for tilt in np.linspace(cell.lower[12], cell.upper[12], 39):
+        for rotate in (0.0, np.pi / 3, np.pi):
+            q = cell.home.copy()
+            q[12:] = tilt, rotate
+            assert not checker.collides(q), f"S1 at tilt {np.degrees(tilt):.0f} deg"

@@ -1,7 +1,6 @@
 """plan_part end to end on the bundled wall (first layers only, to keep the suite fast)."""
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np

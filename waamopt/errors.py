@@ -11,14 +11,22 @@ class InvalidInput(WaamError, ValueError):
     """A file, argument or value is malformed or out of range."""
 
 
-class CellFileError(InvalidInput):
-    """A cell file is malformed; the message names the file and the key."""
+class SpecFileError(InvalidInput):
+    """A YAML file (cell, part, problem, material) is malformed; the message names the file and the key."""
 
     def __init__(self, path: object, key: str, problem: str):
         self.path = str(path)
         self.key = key
         self.problem = problem
         super().__init__(f"{self.path}: {key}: {problem}")
+
+
+class CellFileError(SpecFileError):
+    """A cell file is malformed."""
+
+
+class MaterialFileError(SpecFileError):
+    """A material file is malformed."""
 
 
 class Unreachable(WaamError):

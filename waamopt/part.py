@@ -17,11 +17,10 @@ from typing import ClassVar, Literal, Optional, Union
 import numpy as np
 import shapely
 import trimesh
-import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 from shapely.geometry.polygon import orient
 
-from .cell.loader import _key
+from .specfile import read_mapping, validate
 from .cell.model import frozen_array
 from .errors import InvalidInput
 
@@ -228,24 +227,7 @@ def load_part(path: Union[str, Path]) -> Part:
 
 
 def _read_spec(path: Path) -> PartSpec:
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise InvalidInput(f"{path}: <file>: cannot read: {exc.strerror or exc}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "<yaml>"
-        raise InvalidInput(f"{path}: {where}: not valid YAML: {getattr(exc, 'problem', exc)}") from None
-    if not isinstance(data, dict):
-        raise InvalidInput(f"{path}: <top level>: expected a mapping of keys (name, mesh, layer_height_mm, ...)")
-    try:
-        return PartSpec.model_validate(data)
-    except ValidationError as exc:
-        first = exc.errors()[0]
-        more = f" (and {exc.error_count() - 1} more problems)" if exc.error_count() > 1 else ""
-        raise InvalidInput(f"{path}: {_key(first['loc'])}: {first['msg']}{more}") from None
+    return validate(PartSpec, read_mapping(path), path)
 
 
 # ------------------------------------------------------------------------------------------------ meshes

@@ -13,7 +13,7 @@ import numpy as np
 
 from .cell import Cell, load_cell
 from .cell.collision import CollisionChecker, CollisionReport, PartGeometry
-from .errors import CollisionFound, InvalidInput, Unreachable, WaamError
+from .errors import CollisionFound, InvalidInput, Unreachable
 from .paths import JointPath, SpeedProfile
 from .problem import Problem
 from .slicing.layer import Layer
@@ -187,90 +187,272 @@ def _move(q_from: np.ndarray, q_to: np.ndarray, cell: Cell, layer: int, samples:
     return JointPath("move", layer, s, q_from + s[:, None] * delta, moving)
 
 
-def _plan_layers(problem: Problem, cell: Cell, part, layers, nominal: float, clock: _Clock, progress):
-    from .redundancy.resolve import Resolver
-    from .retiming import retime
-    from .slicing.deposited import deposited_geometry
-    from .toolpaths import ScanPath, WeldPath, scan_path, tangents_of, weld_path
+class _Planner:
+    """Turns layers into checked, timed motions on one cell; owns the solvers and the collision checker."""
 
-    spec, planning = problem.spec.process, problem.spec.planning
-    with clock.stage("build"):
-        resolver = Resolver(cell, problem.resolution_settings)
-        checker = CollisionChecker(cell, max_distance=0.1)
-    spacing = planning.path_spacing_mm * MM
-    longest = max(layer.length for layer in layers)
-    n_weld = max(3, math.ceil(longest / spacing) + 1)
-    extension = spec.scan_extension_mm * MM
-    n_scan = max(3, math.ceil((longest + 2 * extension) / spacing) + 1)
-    approach = planning.approach_mm * MM
-    approach_speed = 4 * nominal
+    def __init__(self, problem: Problem, cell: Cell, part, layers, nominal: float, clock: _Clock):
+        from .redundancy.resolve import Resolver
 
-    def straight(layer: Layer, start, end, normal) -> WeldPath:
+        self.problem, self.cell, self.part, self.layers, self.nominal, self.clock = problem, cell, part, layers, nominal, clock
+        self.process, self.planning = problem.spec.process, problem.spec.planning
+        from .redundancy.resolve import turning
+
+        with clock.stage("build"):
+            self.resolver = Resolver(cell, problem.resolution_settings)
+            self.turning = Resolver(cell, turning(problem.resolution_settings))  # closed loops
+            self.checker = CollisionChecker(cell, max_distance=self.planning.clearance_window_mm * MM)
+        self.spacing = self.planning.path_spacing_mm * MM
+        self.extension = self.process.scan_extension_mm * MM
+        self.approach = self.planning.approach_mm * MM
+        self.weld_arm, self.scan_arm = _role_mask(cell, "weld"), _role_mask(cell, "scan")
+        self.steps: list[PlanStep] = []
+        self.iterations = {"weld": [], "scan": []}
+        self.previous = {}  # warm starts: "weld", "scan", "retract"
+
+    # ----- helpers -----
+    def straight(self, layer, start, end, normal):
+        """A 3-point straight tool path (approach / retract) at 4x the nominal speed."""
+        from .toolpaths import WeldPath, tangents_of
+
         points = np.linspace(start, end, 3)
-        normals = np.tile(normal, (3, 1))
         s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
-        return WeldPath(layer.index, points, normals, tangents_of(points, False), s, SpeedProfile.constant(s[-1], approach_speed))
+        return WeldPath(layer.layer, points, np.tile(normal, (3, 1)), tangents_of(points, False), s,
+                        SpeedProfile.constant(s[-1], 4 * self.nominal))
 
-    def checked(step_kind: str, path: JointPath, part_so_far: PartGeometry) -> PlanStep:
-        with clock.stage("retime"):
-            trajectory = retime(path, cell)
-        with clock.stage("collision"):
-            report = checker.check_trajectory(trajectory.q, part=part_so_far, max_step=math.radians(0.5))
+    def add(self, step_kind: str, path: Optional[JointPath], part_so_far: PartGeometry, retiming=None) -> None:
+        """Retime, collision-check (dense, the part so far an obstacle) and append one motion."""
+        from .retiming import RetimingSettings, retime
+
+        if path is None:
+            return
+        with self.clock.stage("retime"):
+            trajectory = retime(path, self.cell, settings=retiming or RetimingSettings())
+        with self.clock.stage("collision"):
+            report = self.checker.check_trajectory(trajectory.q, part=part_so_far, max_step=math.radians(0.5))
         report.raise_if_colliding(f"layer {path.layer}, {step_kind}")
-        return PlanStep(path.layer, step_kind, path, trajectory, report)
+        self.steps.append(PlanStep(path.layer, step_kind, path, trajectory, report))
 
-    weld_arm, scan_arm = _role_mask(cell, "weld"), _role_mask(cell, "scan")
-    steps: list[PlanStep] = []
-    q = cell.home.copy()
-    prev_weld = prev_scan = prev_up = None
-    iterations = {"weld": [], "scan": []}
-    for k, layer in enumerate(layers):
-        with clock.stage("geometry"):
-            below = deposited_geometry(layers[:k], part.bead_width)
-            with_layer = deposited_geometry(layers[: k + 1], part.bead_width)
-        with clock.stage("resolve"):
-            weld = resolver.resolve_weld(weld_path(layer, nominal, n_weld), q, previous=prev_weld)
-            w = weld.path
-            start, end = layer.points[0], layer.points[-1]
-            n0, n1 = layer.normals[0], layer.normals[-1]
-            # Approach and retract leave the weld's end configurations along the normal (pinned there, so
-            # there is no jump); the approach is solved upwards and travelled down. The previous layer's
-            # retract is this layer's approach path one layer lower: warm-start from it.
-            up_from_start = resolver.resolve_weld(straight(layer, start, start + approach * n0, n0), w.q[0],
-                                                  previous=prev_up, pin_start=True)
-            up = resolver.resolve_weld(straight(layer, end, end + approach * n1, n1), w.q[-1],
-                                       previous=up_from_start, pin_start=True)
-            down = up_from_start
-            welder_parked = np.where(weld_arm, cell.home, up.path.q[-1])  # the torch leaves before the scan
-            scan = resolver.resolve_scan(scan_path(layer, spec.scan_speed_mm_s * MM, spec.scan_standoff_mm * MM,
-                                                   extension, n_scan), welder_parked, previous=prev_scan)
-        iterations["weld"].append(weld.iterations)
-        iterations["scan"].append(scan.iterations)
-        scanner_parked = np.where(scan_arm, cell.home, scan.path.q[-1])
-        sequence = [
-            ("move", _move(q, down.path.q[-1], cell, k), below),
-            ("approach", down.path.reversed("approach"), below),
-            ("weld", w, below),
-            ("retract", replace(up.path, kind="retract"), with_layer),
-            ("move", _move(up.path.q[-1], welder_parked, cell, k), with_layer),
-            ("move", _move(welder_parked, scan.path.q[0], cell, k), with_layer),
-            ("scan", scan.path, with_layer),
-            ("move", _move(scan.path.q[-1], scanner_parked, cell, k), with_layer),
-        ]
-        for step_kind, path, geometry in sequence:
-            if path is not None:
-                steps.append(checked(step_kind, path, geometry))
-        q = scanner_parked
-        prev_weld, prev_scan, prev_up = weld, scan, up
-        if progress:
-            progress(k + 1, len(layers))
-    home = _move(q, cell.home, cell, len(layers) - 1)
-    if home is not None:
-        steps.append(checked("move", home, deposited_geometry(layers, part.bead_width)))
-    stats = {"weld_iterations_median": float(np.median(iterations["weld"])),
-             "scan_iterations_median": float(np.median(iterations["scan"])),
-             "solver_build_s": round(resolver.build_time, 3)}
-    return steps, stats
+    def move(self, q_from: np.ndarray, q_to: np.ndarray, layer: int, part_so_far: PartGeometry) -> None:
+        """Add a collision-free joint-space move: straight if that is free, else in two phases (an arm's
+        shoulder and elbow before or after its base and wrist axes, or through its parked shoulder and
+        elbow). CollisionFound if none of these is free."""
+        cell = self.cell
+        if np.abs(q_to - q_from).max() <= 1e-9:
+            return
+        for route in self._routes(q_from, q_to):
+            if all(not self.checker.check_trajectory(np.array([a, b]), part=part_so_far, max_step=math.radians(1.0),
+                                                     distances=False).collides
+                   for a, b in zip(route, route[1:])):
+                for a, b in zip(route, route[1:]):
+                    self.add("move", _move(a, b, cell, layer), part_so_far)
+                return
+        report = self.checker.check_trajectory(np.array([q_from, q_to]), part=part_so_far, max_step=math.radians(1.0),
+                                               distances=False)
+        report.raise_if_colliding(f"layer {layer}, move (no free route found)")
+
+    def _routes(self, q_from: np.ndarray, q_to: np.ndarray):
+        """Candidate routes (lists of configurations) from q_from to q_to, simplest first."""
+        yield [q_from, q_to]
+        for g in self.cell.groups:
+            if g.role == "positioner" or g.dof < 6 or np.abs(q_to[g.start : g.stop] - q_from[g.start : g.stop]).max() < 1e-9:
+                continue
+            arm = np.zeros(self.cell.n_joints, dtype=bool)
+            arm[g.start + 1 : g.start + 3] = True  # shoulder (L) and elbow (U)
+            yield [q_from, np.where(arm, q_from, q_to), q_to]  # base and wrist first
+            yield [q_from, np.where(arm, q_to, q_from), q_to]  # shoulder and elbow first
+            parked = np.where(arm, self.cell.home, q_from)
+            yield [q_from, parked, np.where(arm, self.cell.home, q_to), q_to]  # through the parked arm
+
+    def deposited(self, layers) -> PartGeometry:
+        from .slicing.deposited import deposited_geometry
+
+        with self.clock.stage("geometry"):
+            return deposited_geometry(layers, self.part.bead_width)
+
+    def approach_and_retract(self, tool, q_first: np.ndarray, q_last: np.ndarray):
+        """Approach and retract along the normals at a weld path's ends, pinned to its end configurations (no
+        jump); the approach is solved upwards and travelled down. The last layer's retract is this layer's
+        approach one layer lower (alternating directions): warm-start from it."""
+        layer = tool
+        start, end = tool.points[0], tool.points[-1]
+        n0, n1 = tool.normals[0], tool.normals[-1]
+        up_from_start = self.resolver.resolve_weld(self.straight(layer, start, start + self.approach * n0, n0), q_first,
+                                                   previous=self.previous.get("retract"), pin_start=True)
+        up = self.resolver.resolve_weld(self.straight(layer, end, end + self.approach * n1, n1), q_last,
+                                        previous=up_from_start, pin_start=True)
+        self.previous["retract"] = up
+        return up_from_start.path.reversed("approach"), replace(up.path, kind="retract")
+
+    # ----- step-wise -----
+    def stepwise_layer(self, k: int, layer: Layer, q: np.ndarray, n_weld: int, n_scan: int) -> np.ndarray:
+        """Weld, then scan one layer: move, approach, weld, retract, torch away, scanner in, scan, scanner
+        away. Returns the configuration after it (both robots parked)."""
+        from .toolpaths import scan_path, weld_path
+
+        cell, process = self.cell, self.process
+        resolver = self.turning if layer.closed else self.resolver
+        below, with_layer = self.deposited(self.layers[:k]), self.deposited(self.layers[: k + 1])
+        with self.clock.stage("resolve"):
+            tool = weld_path(layer, self.nominal, n_weld)
+            weld = resolver.resolve_weld(tool, q, previous=self.previous.get("weld"))
+            approach, retract = self.approach_and_retract(tool, weld.path.q[0], weld.path.q[-1])
+            welder_parked = np.where(self.weld_arm, cell.home, retract.q[-1])  # the torch leaves before the scan
+            scan_tool = scan_path(layer, process.scan_speed_mm_s * MM, process.scan_standoff_mm * MM, self.extension, n_scan)
+            # the positioner is free in the scan but stays near the weld's gravity-aligned motion
+            along = np.clip(scan_tool.s - (self.extension if not layer.closed else 0.0), 0.0, weld.path.s[-1])
+            rest = np.tile(welder_parked, (len(along), 1))
+            rest[:, ~(self.weld_arm | self.scan_arm)] = weld.path.at(along)[:, ~(self.weld_arm | self.scan_arm)]
+            scan = resolver.resolve_scan(scan_tool, welder_parked, previous=self.previous.get("scan"), rest=rest)
+        self.previous.update(weld=weld, scan=scan)
+        self.iterations["weld"].append(weld.iterations)
+        self.iterations["scan"].append(scan.iterations)
+        scanner_parked = np.where(self.scan_arm, cell.home, scan.path.q[-1])
+        self.move(q, approach.q[0], k, below)
+        self.add("approach", approach, below)
+        self.add("weld", weld.path, below)
+        self.add("retract", retract, with_layer)
+        self.move(retract.q[-1], welder_parked, k, with_layer)
+        self.move(welder_parked, scan.path.q[0], k, with_layer)
+        self.add("scan", scan.path, with_layer)
+        self.move(scan.path.q[-1], scanner_parked, k, with_layer)
+        return scanner_parked
+
+    def stepwise(self, layers, q: np.ndarray) -> np.ndarray:
+        longest = max(layer.length for layer in layers)
+        n_weld = max(3, math.ceil(longest / self.spacing) + 1)
+        n_scan = max(3, math.ceil((longest + 2 * self.extension) / self.spacing) + 1)
+        for layer in layers:
+            q = self.stepwise_layer(layer.index, layer, q, n_weld, n_scan)
+            self.progress(layer.index + 1)
+        return q
+
+    # ----- continuous -----
+    def continuous(self, helix: Layer, q: np.ndarray) -> np.ndarray:
+        """One weld along the whole helix, the positioner turning the part under a torch that stays put, the
+        scanner riding half a perimeter ahead on the positioner's motion. Solved window by window (one turn
+        each), every window pinned to the last and warm-started from its motion repeated."""
+        from .toolpaths import ScanPath, WeldPath, tangents_of
+
+        from .redundancy.resolve import continued
+
+        from .redundancy.resolve import Resolver, turning
+
+        cell = self.cell
+        with self.clock.stage("build"):  # the arms work side by side: keep their wrists apart
+            resolver = Resolver(cell, replace(turning(self.problem.resolution_settings), separation_margin_mm=5.0))
+        self.helix_resolver = resolver
+        k = helix.index
+        s_all = helix.arclength
+        turns = max(1.0, (helix.points[-1, 2] - helix.points[0, 2]) / float(np.mean(helix.thickness)))
+        perimeter = s_all[-1] / turns
+        n_windows = max(1, math.ceil(s_all[-1] / perimeter - 1e-6))
+        n = max(3, math.ceil(perimeter / self.spacing) + 1)
+        edges = np.linspace(0.0, s_all[-1], n_windows + 1)
+
+        def on_helix(s):
+            s = np.clip(s, 0.0, s_all[-1])
+            pts = np.column_stack([np.interp(s, s_all, helix.points[:, j]) for j in range(3)])
+            nrm = np.column_stack([np.interp(s, s_all, helix.normals[:, j]) for j in range(3)])
+            return pts, nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+
+        base_layers = [layer for layer in self.layers if layer.index < k]
+        windows_q, previous_weld, previous_scan, q_window = [], None, None, None
+        for w in range(n_windows):
+            s = np.linspace(edges[w], edges[w + 1], n)
+            points, normals = on_helix(s)
+            weld_tool = WeldPath(k, points, normals, tangents_of(points, False), s - s[0],
+                                 SpeedProfile.constant(s[-1] - s[0], self.nominal))
+            # the scanner looks half a turn ahead of the torch, at the surface there: the turn deposited half
+            # a turn ago (on the first half turn, the base top one layer below the helix)
+            dh = float(np.mean(helix.thickness))
+            behind, behind_n = on_helix(s - perimeter / 2)
+            first, first_n = on_helix(s + perimeter / 2)
+            early = (s < perimeter / 2)[:, None]
+            ahead = np.where(early, first - dh * first_n, behind)
+            ahead_n = np.where(early, first_n, behind_n)
+            scan_s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(ahead, axis=0), axis=1))])
+            scan_tool = ScanPath(k, ahead, ahead_n, tangents_of(ahead, False), scan_s,
+                                 SpeedProfile(np.array([0.0, scan_s[-1]]), np.array([self.nominal * scan_s[-1] / (s[-1] - s[0])])),
+                                 standoff=self.process.scan_standoff_mm * MM)
+            with self.clock.stage("resolve"):
+                start = q if q_window is None else q_window
+                if previous_weld is not None:  # repeat the last window's motion (one more turn of the table)
+                    previous_weld = continued(previous_weld)
+                weld = resolver._resolve("weld", weld_tool, start, previous_weld, None, pin_start=q_window is not None)
+                positioner = weld.path.q[:, resolver.positioner_joints]
+                if previous_scan is not None:
+                    previous_scan = continued(previous_scan)
+                scan = resolver._resolve("scan", scan_tool, np.where(self.scan_arm, start, weld.path.q[0]),
+                                         previous_scan, positioner, pin_start=q_window is not None)
+            self.iterations["weld"].append(weld.iterations)
+            self.iterations["scan"].append(scan.iterations)
+            combined = weld.path.q.copy()
+            combined[:, self.scan_arm] = scan.path.q[:, self.scan_arm]
+            windows_q.append(combined if w == 0 else combined[1:])
+            q_window = combined[-1]
+            previous_weld, previous_scan = weld, scan
+            self.progress(len(base_layers) + (w + 1) / n_windows)
+        q_helix = np.concatenate(windows_q)
+        path = JointPath("weld", k, s_all[-1] * np.linspace(0, 1, len(q_helix)), q_helix,
+                         tuple(g.name for g in cell.groups), SpeedProfile.constant(s_all[-1], self.nominal))
+        # uniform windows: sample i sits at s = i * (edge spacing / (n - 1)), as built
+        path = replace(path, s=np.concatenate([np.linspace(edges[w], edges[w + 1], n)[(0 if w == 0 else 1):]
+                                               for w in range(n_windows)]))
+        return self.continuous_motions(helix, path, base_layers, q)
+
+    def continuous_motions(self, helix: Layer, path: JointPath, base_layers, q: np.ndarray) -> np.ndarray:
+        from .retiming import RetimingSettings
+
+        cell = self.cell
+        from .toolpaths import weld_path
+
+        with self.clock.stage("resolve"):
+            approach, retract = self.approach_and_retract(weld_path(helix, self.nominal), path.q[0], path.q[-1])
+        below, done = self.deposited(base_layers), self.deposited(base_layers + [helix])
+        self.move(q, np.where(self.scan_arm, q, approach.q[0]), helix.index, below)
+        self.add("approach", replace(approach, q=np.where(self.scan_arm, q, approach.q)), below)
+        self.move(np.where(self.scan_arm, q, approach.q[-1]), path.q[0], helix.index, below)
+        # one arc over the whole helix: checked against the base (the helix grows under the torch and
+        # behind the scanner, who both stay above its top)
+        self.add("weld", path, below, RetimingSettings(sample_period=0.01, max_gridpoints=8000))
+        scanner_parked = np.where(self.scan_arm, cell.home, path.q[-1])
+        self.move(path.q[-1], scanner_parked, helix.index, done)
+        retract = replace(retract, q=np.where(self.scan_arm, scanner_parked, retract.q))
+        self.add("retract", retract, done)
+        return retract.q[-1]
+
+    def progress(self, done: float) -> None:
+        if self.on_progress:
+            self.on_progress(done, len(self.layers))
+
+    on_progress: Optional[Callable] = None
+
+
+def _plan_layers(problem: Problem, cell: Cell, part, layers, nominal: float, clock: _Clock, progress):
+    planner = _Planner(problem, cell, part, layers, nominal, clock)
+    planner.on_progress = progress
+    helix = [layer for layer in layers if layer.helical]
+    q = planner.stepwise([layer for layer in layers if not layer.helical], cell.home.copy())
+    if helix:
+        q = planner.continuous(helix[0], q)
+    planner.move(q, nearest_equivalent(cell, cell.home, q), layers[-1].index, planner.deposited(layers))
+    stats = {"weld_iterations_median": float(np.median(planner.iterations["weld"])),
+             "scan_iterations_median": float(np.median(planner.iterations["scan"])),
+             "solver_build_s": round(sum(r.build_time for r in (planner.resolver, planner.turning,
+                                                                 getattr(planner, "helix_resolver", None)) if r), 3)}
+    return planner.steps, stats
+
+
+def nearest_equivalent(cell: Cell, q_target: np.ndarray, q_now: np.ndarray) -> np.ndarray:
+    """q_target with every axis configured multi-turn (a range beyond +-360 deg, e.g. a rotate table) moved by
+    whole turns to the equivalent angle nearest q_now: a part that turned 28 times is not unwound."""
+    q = q_target.copy()
+    multi = (cell.upper - cell.lower) > 4 * np.pi + 1e-9
+    turns = np.round((q_now - q_target) / (2 * np.pi))
+    shifted = q_target + 2 * np.pi * turns
+    ok = multi & (shifted >= cell.lower) & (shifted <= cell.upper)
+    q[ok] = shifted[ok]
+    return q
 
 
 def _role_mask(cell: Cell, role: str) -> np.ndarray:

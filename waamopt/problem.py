@@ -6,12 +6,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, Optional, Union
 
-import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
 from .errors import InvalidInput
 from .redundancy.resolve import ResolutionSettings
 from .resources import data_path
+from .specfile import read_mapping, validate
 
 
 class _Strict(BaseModel):
@@ -33,6 +33,7 @@ class PlanningSpec(_Strict):
     gravity_tolerance_deg: float = Field(default=1.0, gt=0.0, le=30.0)
     torch_tolerance_deg: float = Field(default=1.0, gt=0.0, le=30.0)
     max_layers: Optional[int] = Field(default=None, ge=1)  # plan only the first N layers (fast settings)
+    clearance_window_mm: float = Field(default=25.0, gt=0.0)  # clearances are measured exactly below this
 
 
 class PlacementSpec(_Strict):
@@ -78,31 +79,12 @@ def _resolve_file(base: Path, name: str, folder: str, key: str, source: Path) ->
     raise InvalidInput(f"{source}: {key}: no file {name!r} (looked beside the problem file and in the bundled {folder}/)")
 
 
-def _key(loc: tuple) -> str:
-    out = ""
-    for part in loc:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
-    return out or "<top level>"
-
-
 def load_problem(path: Union[str, Path]) -> Problem:
     """Load a problem file, or a bundled problem by name (e.g. 'wall_er4043')."""
     path = Path(path)
     if not path.is_file() and data_path("problems", f"{path.name}.yaml").is_file():
         path = data_path("problems", f"{path.name}.yaml")
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise InvalidInput(f"{path}: cannot read: {exc.strerror or exc}") from None
-    except yaml.YAMLError as exc:
-        raise InvalidInput(f"{path}: not valid YAML: {exc}") from None
-    if not isinstance(data, dict):
-        raise InvalidInput(f"{path}: expected a mapping of keys (name, part, ...)")
-    try:
-        spec = ProblemSpec.model_validate(data)
-    except ValidationError as exc:
-        first = exc.errors()[0]
-        raise InvalidInput(f"{path}: {_key(first['loc'])}: {first['msg']}") from None
+    spec = validate(ProblemSpec, read_mapping(path), path)
     base = path.parent
     part = _resolve_file(base, spec.part, "parts", "part", path)
     cell = _resolve_file(base, spec.cell, "cell", "cell", path) if spec.cell else None

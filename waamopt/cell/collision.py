@@ -218,11 +218,13 @@ class CollisionChecker:
         return self.check_trajectory(self._configs(q)[:1], part=part, max_step=None)
 
     def check_trajectory(
-        self, qs, part: Optional[PartGeometry] = None, max_step: Optional[float] = np.radians(1.0)
+        self, qs, part: Optional[PartGeometry] = None, max_step: Optional[float] = np.radians(1.0),
+        distances: bool = True,
     ) -> CollisionReport:
         """Check samples (N, n_joints) rad so that no joint moves more than `max_step` rad between checks:
         samples closer than that are thinned out, farther ones interpolated (None: the samples as given).
-        Sample indices in the report refer to the input rows."""
+        Sample indices in the report refer to the input rows. distances=False: only yes/no per sample (fast;
+        pairs are named where a sample collides, and no closest pair is reported)."""
         qs = self._configs(qs)
         self._set_part(part)
         if max_step is not None and len(qs) > 1:
@@ -235,7 +237,9 @@ class CollisionChecker:
         closest: Optional[Proximity] = None
         for q, sample in zip(dense, origin):
             query = self._query(q)
-            pairs = query.ComputeSignedDistancePairwiseClosestPoints(self.max_distance)
+            if not distances and not query.HasCollisions():
+                continue
+            pairs = query.ComputeSignedDistancePairwiseClosestPoints(self.max_distance if distances else 0.0)
             if not pairs:
                 continue
             nearest = min(pairs, key=lambda p: p.distance)

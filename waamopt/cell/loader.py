@@ -7,12 +7,11 @@ from types import MappingProxyType
 from typing import Optional, Union
 
 import numpy as np
-import yaml
-from pydantic import ValidationError
 from scipy.spatial.transform import Rotation
 
 from ..errors import CellFileError
 from ..resources import data_path
+from ..specfile import read_mapping, validate
 from .model import WORLD, Cell, Frame, Group, Joint, Shape, frozen_array
 from .schema import CellSpec, GroupSpec, PoseSpec, ShapeSpec
 
@@ -21,34 +20,47 @@ REFERENCE_CELL = "rpi_testbed.yaml"
 
 
 def load_cell(path: Union[str, Path, None] = None) -> Cell:
-    """Load a cell file; None loads the bundled reference cell (R1 MA2010, R2 MA1440, S1 D500B)."""
+    """Load a cell file; None loads the bundled reference cell (R1 MA2010, R2 MA1440, S1 D500B).
+
+    A file may start with `extends: OTHER.yaml` (relative to it) and give only what differs: mappings merge
+    key by key, lists of named entries (groups, joints, links, obstacles) merge by `name`, anything else
+    replaces. E.g. a calibrated base pose, or the positioner's multi-turn rotate axis."""
     path = Path(path) if path is not None else data_path("cell", REFERENCE_CELL)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise CellFileError(path, "<file>", f"cannot read: {exc.strerror or exc}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "<yaml>"
-        raise CellFileError(path, where, f"not valid YAML: {getattr(exc, 'problem', exc)}") from None
-    if not isinstance(data, dict):
-        raise CellFileError(path, "<top level>", "expected a mapping of keys (name, groups, ...)")
-    try:
-        spec = CellSpec.model_validate(data)
-    except ValidationError as exc:
-        first = exc.errors()[0]
-        more = f" (and {exc.error_count() - 1} more problems)" if exc.error_count() > 1 else ""
-        raise CellFileError(path, _key(first["loc"]), first["msg"] + more) from None
-    return _CellBuilder(path, spec).build()
+    data = _read_with_extends(path, seen=())
+    return _CellBuilder(path, validate(CellSpec, data, path, CellFileError)).build()
 
 
-def _key(loc: tuple) -> str:
-    out = ""
-    for part in loc:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
-    return out or "<top level>"
+def _read_with_extends(path: Path, seen: tuple) -> dict:
+    data = read_mapping(path, CellFileError)
+    parent = data.pop("extends", None)
+    if parent is None:
+        return data
+    if not isinstance(parent, str):
+        raise CellFileError(path, "extends", "must be the path of another cell file")
+    base_path = (path.parent / parent).resolve()
+    if base_path in seen or base_path == path.resolve():
+        raise CellFileError(path, "extends", f"{parent!r} extends itself (directly or through others)")
+    return _merge(_read_with_extends(base_path, seen + (path.resolve(),)), data, path, "")
+
+
+def _merge(base, override, path: Path, key: str):
+    """Deep merge: mappings by key, lists of named mappings by name, else the override wins."""
+    if isinstance(base, dict) and isinstance(override, dict):
+        out = dict(base)
+        for k, v in override.items():
+            out[k] = _merge(base[k], v, path, f"{key}.{k}" if key else k) if k in base else v
+        return out
+    named = lambda items: isinstance(items, list) and all(isinstance(i, dict) and "name" in i for i in items)
+    if named(base) and named(override):
+        out = [dict(i) for i in base]
+        index = {item["name"]: n for n, item in enumerate(out)}
+        for item in override:
+            if item["name"] in index:
+                out[index[item["name"]]] = _merge(out[index[item["name"]]], item, path, f"{key}[{item['name']}]")
+            else:
+                out.append(item)
+        return out
+    return override
 
 
 def rotation_matrix(pose: PoseSpec) -> np.ndarray:

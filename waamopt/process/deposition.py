@@ -41,9 +41,10 @@ from typing import Iterable, Optional, Sequence, Union
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from ..errors import InvalidInput
+from ..errors import InvalidInput, MaterialFileError
+from ..specfile import KeyedError, read_mapping, validate
 
 PathLike = Union[str, os.PathLike]
 Library = Union[PathLike, Iterable[PathLike], None]
@@ -53,16 +54,6 @@ FEED_TOL_IPM = 1e-6  # two feed rates closer than this are the same entry
 RANGE_RTOL = 1e-9  # relative slack at the ends of a range, so round trips at the boundary stay valid
 _SYMMETRY_TOL = 1e-12
 _SUFFIXES = (".yaml", ".yml")
-
-
-class MaterialFileError(InvalidInput):
-    """A material file is malformed; the message names the file and the key."""
-
-    def __init__(self, path: object, key: str, problem: str):
-        self.path = str(path)
-        self.key = key
-        self.problem = problem
-        super().__init__(f"{self.path}: {key}: {problem}")
 
 
 def _frozen(values) -> np.ndarray:
@@ -279,54 +270,21 @@ class MaterialSpec(_Strict):
         seen: list[float] = []
         for i, entry in enumerate(self.feed_rates):
             if entry.speed_range_mm_s is None and self.speed_range_mm_s is None:
-                raise _EntryError(f"feed_rates[{i}].speed_range_mm_s", "no speed range here and no file-level speed_range_mm_s")
+                raise KeyedError(f"feed_rates[{i}].speed_range_mm_s", "no speed range here and no file-level speed_range_mm_s")
             if any(abs(entry.feed_ipm - other) <= FEED_TOL_IPM for other in seen):
-                raise _EntryError(f"feed_rates[{i}].feed_ipm", f"feed rate {_fmt(entry.feed_ipm)} ipm is listed twice")
+                raise KeyedError(f"feed_rates[{i}].feed_ipm", f"feed rate {_fmt(entry.feed_ipm)} ipm is listed twice")
             seen.append(entry.feed_ipm)
         return self
 
 
-class _EntryError(ValueError):
-    """A whole-file check that knows the exact key (pydantic would report it at the top level)."""
-
-    def __init__(self, key: str, problem: str):
-        super().__init__(problem)
-        self.key, self.problem = key, problem
-
-
-def _key(loc: tuple) -> str:
-    out = ""
-    for part in loc:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
-    return out or "<top level>"
-
-
 def _read_yaml(path: Path):
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise MaterialFileError(path, "<file>", f"cannot read: {exc.strerror or exc}") from None
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "<yaml>"
-        raise MaterialFileError(path, where, f"not valid YAML: {getattr(exc, 'problem', None) or exc}") from None
+    return read_mapping(path, MaterialFileError)
 
 
 def _validate(path: Path, data) -> MaterialSpec:
     if not isinstance(data, dict):
         raise MaterialFileError(path, "<top level>", "expected a mapping with keys material, feed_rates, ...")
-    try:
-        return MaterialSpec.model_validate(data)
-    except ValidationError as exc:
-        first = exc.errors()[0]
-        cause = first.get("ctx", {}).get("error")
-        if isinstance(cause, _EntryError):
-            raise MaterialFileError(path, cause.key, cause.problem) from None
-        more = f" (and {exc.error_count() - 1} more problems)" if exc.error_count() > 1 else ""
-        msg = first["msg"].removeprefix("Value error, ")
-        raise MaterialFileError(path, _key(first["loc"]), msg + more) from None
+    return validate(MaterialSpec, data, path, MaterialFileError)
 
 
 @dataclass(frozen=True, eq=False)

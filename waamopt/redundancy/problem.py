@@ -7,8 +7,7 @@ CasADi NLP with parameters, so one IPOPT solver serves every layer of the same s
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Callable, Optional
+from dataclasses import dataclass
 
 import numpy as np
 

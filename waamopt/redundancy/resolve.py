@@ -12,7 +12,7 @@ One solver per problem shape, reused and warm-started layer to layer.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Optional
 
 import numpy as np
@@ -33,15 +33,17 @@ class ResolutionSettings:
     gravity_tolerance_deg: float = 1.0  # build direction vs world up
     torch_tolerance_deg: float = 1.0  # torch axis vs world down
     scan_view_tolerance_deg: float = 3.0  # scanner z vs -normal
-    scan_line_tolerance_deg: float = 3.0  # laser line vs perpendicular to travel
+    scan_line_tolerance_deg: float = 15.0  # laser line vs perpendicular to travel (a 40-60 mm line still crosses the bead)
     limit_margin_deg: float = 2.0  # joints stay this far inside their limits
     velocity_derate: float = 0.8  # fraction of each joint's speed limit usable on the path
     weight_velocity: float = 1.0
-    weight_acceleration: float = 10.0
+    weight_acceleration: float = 1.0e3  # second differences are tiny at welding speeds: weigh them up
     weight_alignment: float = 10.0
     weight_centering: float = 1e-3
     positioner_motion_weight: float = 10.0  # relative cost of positioner joint speed
     scan_positioner_rest_weight: float = 1.0  # scans keep the positioner near its q_start
+    arm_still_weight: float = 0.0  # > 0: the tool's arm stays put along a path (the positioner turns the part)
+    separation_margin_mm: Optional[float] = None  # keep the two arms' wrists and tools apart (sphere proxies)
     weight_continuity: float = 0.01  # first point near the previous layer's last
     max_iterations: int = 500
     position_tolerance_mm: float = 0.01  # accepted residual after the solve
@@ -60,7 +62,7 @@ class Resolution:
     max_axis_error_deg: float
     max_normal_error_deg: float
     shape_key: tuple = ()
-    points: Optional[np.ndarray] = field(default=None, repr=False)  # the tool path's points
+    tangents: Optional[np.ndarray] = field(default=None, repr=False)  # the tool path's travel directions
     x: Optional[np.ndarray] = field(default=None, repr=False)  # solver primal and dual, for warm starts
     lam_x: Optional[np.ndarray] = field(default=None, repr=False)
     lam_g: Optional[np.ndarray] = field(default=None, repr=False)
@@ -79,6 +81,27 @@ def _tool_frame(cell: Cell, role: str, preferred: str) -> str:
     if name not in cell.frame_specs:
         raise InvalidInput(f"cell {cell.name!r}: group {group.name} has no frame {name!r}")
     return name
+
+
+def wrist_spheres(cell: Cell, group: str) -> list[tuple[str, np.ndarray, float]]:
+    """Spheres (frame, centre in that frame (m), radius (m)) covering the collision boxes of a group's last
+    three links and its tools: coarse proxies of where two arms can meet, made from the cell's own shapes."""
+    g = cell.group(group)
+    links = {spec.link for spec in cell.frame_specs.values() if spec.joint in list(g.indices)[-3:]}
+    spheres = []
+    for shape in cell.shapes:
+        if shape.link not in links or shape.kind != "box":
+            continue
+        size = np.asarray(shape.size)
+        axis = int(np.argmax(size))
+        others = np.delete(size, axis)
+        k = max(1, int(np.ceil(size[axis] / others.max())))
+        radius = float(np.sqrt((others[0] / 2) ** 2 + (others[1] / 2) ** 2 + (size[axis] / (2 * k)) ** 2))
+        for i in range(k):
+            p = np.zeros(3)
+            p[axis] = -size[axis] / 2 + size[axis] * (i + 0.5) / k
+            spheres.append((shape.frame, (shape.X_FG @ np.r_[p, 1.0])[:3], radius))
+    return spheres
 
 
 class _Shape:
@@ -107,6 +130,24 @@ class _Shape:
                 "ipopt.warm_start_mult_bound_push": 1e-9}
         self.warm_solver = ca.nlpsol("resolve_warm", "ipopt", problem, warm)
         self.g_function = ca.Function("g", [nlp.x, nlp.p], [nlp.g])
+
+
+CHUNK = 9  # points per chunk of a continued cold-start guess
+SEPARATION_STRIDE = 4  # arm separation is constrained at every 4th path point (the arms move slowly)
+
+
+def continued(resolution: "Resolution", overlap: int = 1) -> "Resolution":
+    """A resolution to warm-start the next chunk from: its motion continued past its end, `overlap` samples
+    of it shared with the next chunk. Its multipliers are reused as they are."""
+    x = resolution.x.reshape(len(resolution.path.q), -1)
+    step = (x[-1] - x[0]) / (len(x) - 1)
+    x_next = x[len(x) - overlap] + step * np.arange(len(x))[:, None]
+    return replace(resolution, x=x_next.ravel(), tangents=None)
+
+
+def turning(settings: ResolutionSettings) -> ResolutionSettings:
+    """Settings for closed loops and helices: the arms stay put, the positioner turns the part under them."""
+    return replace(settings, positioner_motion_weight=0.01, arm_still_weight=10.0, scan_positioner_rest_weight=0.0)
 
 
 class Resolver:
@@ -151,9 +192,11 @@ class Resolver:
         P_prev = ca.SX.sym("q_prev", nm, 1)
         P_standoff = ca.SX.sym("standoff")
         P_continuity = ca.SX.sym("continuity_weight")
-        P_rest = ca.SX.sym("q_rest", nm, 1)  # a posture to stay near, per joint weight below
+        P_rest = ca.SX.sym("q_rest", nm, n)  # postures to stay near along the path, per joint weight below
         P_rest_weight = ca.SX.sym("rest_weight", nm, 1)
-        params = [P_points, P_normals, P_tangents, P_dt, P_fixed, P_prev, P_standoff, P_continuity, P_rest, P_rest_weight]
+        P_still_weight = ca.SX.sym("still_weight", nm, 1)  # joints that should not move along the path
+        params = [P_points, P_normals, P_tangents, P_dt, P_fixed, P_prev, P_standoff, P_continuity, P_rest,
+                  P_rest_weight, P_still_weight]
 
         Sm = np.zeros((cell.n_joints, nm))
         Sm[moving, range(nm)] = 1.0
@@ -215,6 +258,8 @@ class Resolver:
             ]
         constraints.append(Term("joint velocity limit", ca.vec(speed_use), -1.0, 1.0, nm, "of limit",
                                 along="segments", odd=True))
+        if st.separation_margin_mm is not None:
+            constraints.append(self._separation(kind, Q, n))
         # Positioner motion costs more: it swings the whole part (and its scan) around.
         w_joint = np.array([st.positioner_motion_weight if j in self.positioner_joints else 1.0 for j in moving])
         costs = [
@@ -225,10 +270,37 @@ class Resolver:
             Term("limit centering", ca.vec(centering), 0, 0, nm, weight=st.weight_centering / n),
             Term("continuity", (X[:, 0] - P_prev) / ca.DM(half), 0, 0, nm, weight=P_continuity),
             Term("rest posture", ca.vec((X - P_rest) / ca.DM(half)), 0, 0, nm, weight=ca.repmat(P_rest_weight, n, 1) / n),
+            Term("staying still", ca.vec((X - ca.repmat(X[:, 0], 1, n)) / ca.DM(half)), 0, 0, nm,
+                 weight=ca.repmat(P_still_weight, n, 1) / n),
         ]
         x = ca.vec(X)
         p = ca.vertcat(*[ca.vec(v) for v in params])
         return build_nlp(x, p, constraints, costs), moving, fixed
+
+    def _separation(self, kind: str, Q, n: int) -> Term:
+        """Rows (per point, per sphere pair): distance between the two arms' wrist/tool spheres minus their
+        radii and the margin, >= 0 (m)."""
+        import casadi as ca
+
+        cell = self.cell
+        mine, other = ("weld", "scan") if kind == "weld" else ("scan", "weld")
+        group = lambda role: next(g.name for g in cell.groups if g.role == role)
+        a, b = wrist_spheres(cell, group(mine)), wrist_spheres(cell, group(other))
+        frames = sorted({f for f, _, _ in a + b})
+        poses = {f: cell.casadi_pose(f).map(n)(Q) for f in frames}
+        margin = self.settings.separation_margin_mm / MM
+        rows = []
+        points = sorted(set(range(0, n, SEPARATION_STRIDE)) | {n - 1})
+        for i in points:
+            def centre(frame, p):
+                X = poses[frame][:, 4 * i : 4 * i + 4]
+                return ca.mtimes(X[:3, :3], ca.DM(p)) + X[:3, 3]
+            ca_, cb_ = [centre(f, p) for f, p, _ in a], [centre(f, p) for f, p, _ in b]
+            for (pa, ra) in zip(ca_, [r for _, _, r in a]):
+                for (pb, rb) in zip(cb_, [r for _, _, r in b]):
+                    rows.append(ca.norm_2(pa - pb) - (ra + rb + margin))
+        return Term("separation of the arms (every %d points)" % SEPARATION_STRIDE, ca.vertcat(*rows), 0.0, np.inf,
+                    len(a) * len(b), "mm", 1e-3)
 
     # ----- solving -----
     def resolve_weld(self, path: WeldPath, q_start: np.ndarray, previous: Optional["Resolution"] = None,
@@ -241,12 +313,14 @@ class Resolver:
         return self._resolve("weld", path, q_start, previous, None, pin_start=pin_start, seed=seed)
 
     def resolve_scan(self, path: ScanPath, q_start: np.ndarray, previous: Optional["Resolution"] = None,
-                     positioner: Optional[np.ndarray] = None, seed: Optional[np.ndarray] = None) -> "Resolution":
-        """Joint path of R2 (+ S1 unless `positioner` (n, 2) rad gives the positioner's motion)."""
-        return self._resolve("scan", path, q_start, previous, positioner, seed=seed)
+                     positioner: Optional[np.ndarray] = None, seed: Optional[np.ndarray] = None,
+                     rest: Optional[np.ndarray] = None) -> "Resolution":
+        """Joint path of R2 (+ S1 unless `positioner` (n, 2) rad gives the positioner's motion). rest
+        (n, n_joints): positioner postures to stay near along the path (default: q_start's)."""
+        return self._resolve("scan", path, q_start, previous, positioner, seed=seed, rest=rest)
 
     def _resolve(self, kind: str, path: ToolPath, q_start, previous, positioner, pin_start: bool = False,
-                 seed: Optional[np.ndarray] = None) -> "Resolution":
+                 seed: Optional[np.ndarray] = None, rest: Optional[np.ndarray] = None) -> "Resolution":
         cell, st = self.cell, self.settings
         q_start = np.asarray(q_start, dtype=float)
         if q_start.shape != (cell.n_joints,) or not np.all(np.isfinite(q_start)):
@@ -261,17 +335,24 @@ class Resolver:
             if positioner.shape != (n, len(self.positioner_joints)):
                 raise InvalidInput(f"layer {path.layer}: positioner motion must be ({n}, {len(self.positioner_joints)})")
             Q_fixed[:, self.positioner_joints] = positioner
+        rest = np.tile(q_start, (n, 1)) if rest is None else np.asarray(rest, dtype=float)
+        if rest.shape != (n, cell.n_joints):
+            raise InvalidInput(f"layer {path.layer}: rest postures must be ({n}, {cell.n_joints}), got {rest.shape}")
         dt = np.diff(path.s) / path.speeds.at(path.s[:-1])
         standoff = path.standoff if isinstance(path, ScanPath) else 0.0
         # Layer to layer continuity: start near where the previous (alternating) layer ended.
         q_continue = previous.path.q[-1] if previous is not None else q_start
         continuity = st.weight_continuity if previous is not None else 0.0
         # A scan keeps the positioner near where the weld left it (no swinging of the part between them).
-        rest_weight = np.array([st.scan_positioner_rest_weight if (kind == "scan" and j in self.positioner_joints) else 0.0
-                                for j in shape.moving])
+        # A scan keeps the positioner where the weld left it; with arm_still_weight > 0 the tool's arm stays
+        # put along the path and the positioner turns the part under it (closed loops, helices).
+        arm = self.weld_joints if kind == "weld" else self.scan_joints
+        rest_weight = np.array([st.scan_positioner_rest_weight if kind == "scan" and j in self.positioner_joints
+                                else 0.0 for j in shape.moving])
+        still_weight = np.array([st.arm_still_weight if j in arm else 0.0 for j in shape.moving])
         p = np.concatenate([
             path.points.T.ravel(order="F"), path.normals.T.ravel(order="F"), path.tangents.T.ravel(order="F"),
-            dt, Q_fixed[:, shape.fixed].T.ravel(order="F"), q_continue[shape.moving], [standoff, continuity], q_start[shape.moving], rest_weight,
+            dt, Q_fixed[:, shape.fixed].T.ravel(order="F"), q_continue[shape.moving], [standoff, continuity], rest[:, shape.moving].T.ravel(order="F"), rest_weight, still_weight,
         ])
         margin = np.radians(st.limit_margin_deg)
         lbx = np.tile(cell.lower[shape.moving] + margin, n)
@@ -282,7 +363,10 @@ class Resolver:
         args = dict(p=p, lbx=lbx, ubx=ubx, lbg=shape.nlp.lbg, ubg=shape.nlp.ubg)
         solver = shape.solver
         if previous is not None and previous.shape_key == key:
-            reverse = np.linalg.norm(path.points[0] - previous.points[-1]) < np.linalg.norm(path.points[0] - previous.points[0])
+            # reversed if this path runs against the previous one (alternating layers), judged by the travel
+            # directions point by point (end points alone are ambiguous for closed loops)
+            reverse = previous.tangents is not None and (
+                np.sum(path.tangents * previous.tangents) < -np.sum(path.tangents * previous.tangents[::-1]))
             x0, lam_x, lam_g = previous.x, previous.lam_x, previous.lam_g
             if reverse:
                 x0 = x0.reshape(n, nm)[::-1].ravel()
@@ -293,10 +377,13 @@ class Resolver:
             x0 = self._moved_onto(kind, path, Q0)[:, shape.moving].ravel()
             args.update(x0=np.clip(x0, lbx, ubx), lam_x0=lam_x, lam_g0=lam_g)
             solver = shape.warm_solver
-        else:
+        elif n <= CHUNK:
             if seed is None:
-                seed = q_start if n == 2 else self._seed(kind, path, q_start, positioner, pin_start)
+                seed = q_start if n == 2 else self._seed(kind, path, q_start, positioner, pin_start, rest)
             args["x0"] = np.clip(np.tile(seed[shape.moving], n), lbx, ubx)
+        else:  # cold start of a long path: a guess continued chunk by chunk along it
+            guess = self._continued_guess(kind, path, q_start, positioner, pin_start, seed, rest)
+            args["x0"] = np.clip(guess[:, shape.moving].ravel(), lbx, ubx)
 
         t0 = time.perf_counter()
         sol = solver(**args)
@@ -306,6 +393,8 @@ class Resolver:
         g = np.array(shape.g_function(x, p)).ravel()
         tol = {"mm": st.position_tolerance_mm}
         bad = [v for v in shape.nlp.violations(g) if v[0] > tol.get(v[1].unit, 1e-6)]
+        if bad and solver is shape.warm_solver:  # a warm start that went astray: solve again from scratch
+            return self._resolve(kind, path, q_start, None, positioner, pin_start, seed, rest)
         if bad:
             excess, term, point, value = bad[0]
             raise Unreachable(
@@ -316,7 +405,7 @@ class Resolver:
         Q[:, shape.moving] = x.reshape(n, nm)
         joint_path = JointPath(kind, path.layer, path.s, Q, self._groups(shape.moving), path.speeds)
         return Resolution(joint_path, int(stats["iter_count"]), solve_time, stats["return_status"],
-                          *self._errors(kind, path, Q), shape_key=key, points=path.points, x=x,
+                          *self._errors(kind, path, Q), shape_key=key, tangents=path.tangents, x=x,
                           lam_x=np.array(sol["lam_x"]).ravel(), lam_g=np.array(sol["lam_g"]).ravel())
 
     def _moved_onto(self, kind: str, path: ToolPath, Q: np.ndarray) -> np.ndarray:
@@ -334,18 +423,42 @@ class Resolver:
         Q[:, arm] += np.linalg.solve(J + 1e-9 * np.eye(6), error[..., None])[..., 0]
         return Q
 
-    def _seed(self, kind: str, path: ToolPath, q_start: np.ndarray, positioner, pin_start: bool) -> np.ndarray:
+    def _continued_guess(self, kind: str, path: ToolPath, q_start, positioner, pin_start: bool, seed, rest) -> np.ndarray:
+        """Joint values along the whole path from short overlapping chunks, each solved pinned to the end of
+        the last and started from the last one's motion continued: follows a path that winds (a loop the
+        positioner turns through 360 deg) where one solve from a constant guess would not."""
+        n = len(path.points)
+        starts = list(range(0, n - 1, CHUNK - 1))
+        guess, q, previous = [], q_start, None
+        for a in starts:
+            b = min(a + CHUNK, n)
+            if b - a < CHUNK:  # the last chunk: same shape, overlapping further back
+                a, b = n - CHUNK, n
+            chunk = type(path)(**{**path.__dict__, "points": path.points[a:b], "normals": path.normals[a:b],
+                                  "tangents": path.tangents[a:b], "s": path.s[a:b] - path.s[a]})
+            fixed = None if positioner is None else positioner[a:b]
+            first = previous is None
+            q = q if first else guess[a]
+            res = self._resolve(kind, chunk, q, None if first else continued(previous, len(guess) - a),
+                                fixed, pin_start=pin_start or not first, seed=seed if first else None,
+                                rest=rest[a:b])
+            guess = (guess[:a] if guess else []) + list(res.path.q)
+            previous = res
+        return np.array(guess[:n])
+
+    def _seed(self, kind: str, path: ToolPath, q_start: np.ndarray, positioner, pin_start: bool, rest=None) -> np.ndarray:
         """A configuration at the path's start: the same NLP on its first two points, from q_start and then
         from generic arm postures aimed at the target, nearest first (multi-start)."""
         head = type(path)(**{**path.__dict__, "points": path.points[:2], "normals": path.normals[:2],
                              "tangents": path.tangents[:2], "s": path.s[:2]})
         fixed = None if positioner is None else positioner[:2]
+        rest = None if rest is None else rest[:2]
         if pin_start:
-            return self._resolve(kind, head, q_start, None, fixed, pin_start, seed=q_start).path.q[0]
+            return self._resolve(kind, head, q_start, None, fixed, pin_start, seed=q_start, rest=rest).path.q[0]
         failure = None
         for candidate in self._postures(kind, path, q_start):
             try:
-                return self._resolve(kind, head, candidate, None, fixed, seed=candidate).path.q[0]
+                return self._resolve(kind, head, candidate, None, fixed, seed=candidate, rest=rest).path.q[0]
             except Unreachable as exc:
                 failure = exc
         raise Unreachable(f"layer {path.layer}: no {kind} configuration reaches the path's first point "

@@ -11,7 +11,7 @@ from .layer import Layer
 
 
 def deposited_geometry(layers: Sequence[Layer], bead_width: float, frame: str = "S1.tcp",
-                       max_turn_deg: float = 2.0, max_box_length: float = 0.1) -> PartGeometry:
+                       max_turn_deg: float = 8.0, max_box_length: float = 0.1) -> PartGeometry:
     """One box per straight stretch of each deposited layer: along the curve, bead_width (m) wide, the
     layer's thickness tall, its top on the layer points. Consecutive segments whose direction turns less
     than max_turn_deg are merged (a straight wall layer is one box)."""

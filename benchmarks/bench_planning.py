@@ -1,0 +1,114 @@
+"""Planning benchmark: time per stage for the bundled wall, blade and cylinder problems, and our CasADi
+redundancy resolution side by side with the baseline (Drake IK point by point, fixed torch orientation,
+closed-form positioner) on the same weld paths.
+
+Run by hand:  python benchmarks/bench_planning.py [--out benchmarks/results/planning.json] [--problems ...]
+Targets (issue 3): whole wall <= 10 s, blade <= 30 s on this 2-core machine; ours faster per waypoint and
+smoother than the baseline.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from waamopt.pipeline import plan_part
+from waamopt.problem import load_problem
+
+
+def smoothness(q: np.ndarray) -> dict:
+    """Of a joint path sampled at equal path spacing (R1 + S1 columns): total joint travel (deg) and the RMS
+    second difference per sample (deg), lower is smoother."""
+    dq = np.diff(q, axis=0)
+    ddq = np.diff(q, 2, axis=0)
+    return {"travel_deg": float(np.degrees(np.abs(dq).sum())),
+            "rms_second_difference_deg": float(np.degrees(np.sqrt((ddq ** 2).sum(axis=1).mean()))),
+            "max_step_deg": float(np.degrees(np.abs(dq).max()))}
+
+
+def limit_margin(cell, q: np.ndarray, joints) -> float:
+    return float(np.degrees(np.minimum(q[:, joints] - cell.lower[joints], cell.upper[joints] - q[:, joints]).min()))
+
+
+def compare_resolvers(plan) -> dict:
+    """Re-solve every weld path of the plan with ours (warm-started in layer order, as planned) and with the
+    baseline (each point seeded from the previous one, each layer from the last layer's end)."""
+    from waamopt.errors import Unreachable
+    from waamopt.redundancy.baseline import resolve_weld_baseline
+    from waamopt.redundancy.resolve import Resolver
+    from waamopt.slicing.layer import Layer
+    from waamopt.toolpaths import weld_path
+
+    cell = plan.cell
+    joints = list(cell.group("R1").indices) + list(cell.group("S1").indices)
+    n = max(len(s.path.s) for s in plan.steps if s.kind == "weld")
+    ours = Resolver(cell, plan.problem.resolution_settings)
+    rows = {"ours": [], "baseline": []}
+    previous, q_base = None, None
+    ours._shape("weld", n)  # built once per shape, not part of the per-layer cost
+    failures = {"ours": 0, "baseline": 0}
+    for layer in plan.layers:
+        tool = weld_path(layer, plan.nominal_speed, n)
+        t0 = time.perf_counter()
+        res = ours.resolve_weld(tool, previous.path.q[-1] if previous else plan.steps[0].path.q[-1], previous=previous)
+        t_ours = time.perf_counter() - t0
+        previous = res
+        same = Layer(layer.index, tool.points, tool.normals, np.full(n, float(np.mean(layer.thickness))))
+        seed = res.path.q[0] if q_base is None else q_base
+        t0 = time.perf_counter()
+        try:
+            b = resolve_weld_baseline(same, cell, seed)
+        except Unreachable:
+            failures["baseline"] += 1
+            continue
+        t_base = time.perf_counter() - t0
+        q_base = b.q[-1]
+        for name, q, t in (("ours", res.path.q, t_ours), ("baseline", b.q, t_base)):
+            rows[name].append({"layer": layer.index, "ms_per_waypoint": 1e3 * t / n, **smoothness(q[:, joints]),
+                               "limit_margin_deg": limit_margin(cell, q, joints)})
+    summary = {}
+    for name, layer_rows in rows.items():
+        summary[name] = {
+            "median_ms_per_waypoint": float(np.median([r["ms_per_waypoint"] for r in layer_rows])),
+            "mean_travel_deg_per_layer": float(np.mean([r["travel_deg"] for r in layer_rows])),
+            "mean_rms_second_difference_deg": float(np.mean([r["rms_second_difference_deg"] for r in layer_rows])),
+            "max_step_deg": float(max(r["max_step_deg"] for r in layer_rows)),
+            "min_limit_margin_deg": float(min(r["limit_margin_deg"] for r in layer_rows)),
+        }
+    summary["waypoints_per_layer"] = n
+    summary["layers_failed"] = failures
+    return summary
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--problems", nargs="+", default=["wall_er4043", "blade_er4043", "cylinder_er4043"])
+    parser.add_argument("--out", type=Path, default=None)
+    args = parser.parse_args()
+    results = {}
+    for name in args.problems:
+        t0 = time.perf_counter()
+        plan = plan_part(load_problem(name))
+        wall_clock = time.perf_counter() - t0
+        s = plan.summary()
+        entry = {"layers": s["layers"], "plan_wall_clock_s": round(wall_clock, 3), "timings_s": s["timings_s"],
+                 "cycle_time_s": s["cycle_time_s"], "solver": s["solver"],
+                 "min_collision_distance_mm": s["min_collision_distance_mm"],
+                 "min_joint_limit_margin_deg": s["min_joint_limit_margin_deg"]}
+        if plan.part.mode == "stepwise":
+            entry["resolvers"] = compare_resolvers(plan)
+        results[name] = entry
+        print(name, json.dumps(entry, indent=1), flush=True)
+    meta = {"python": platform.python_version(), "machine": platform.machine(), "cpus": __import__("os").cpu_count()}
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps({"meta": meta, "results": results}, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
