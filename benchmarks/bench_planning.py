@@ -36,40 +36,34 @@ def limit_margin(cell, q: np.ndarray, joints) -> float:
 
 
 def compare_resolvers(plan) -> dict:
-    """Re-solve every weld path of the plan with ours (warm-started in layer order, as planned) and with the
-    baseline (each point seeded from the previous one, each layer from the last layer's end)."""
+    """Our weld resolutions as planned (their IPOPT solve time, warm-started layer to layer) side by side
+    with the baseline on the same weld path points (each point seeded from the previous one, each layer
+    from the last layer's end)."""
     from waamopt.errors import Unreachable
     from waamopt.redundancy.baseline import resolve_weld_baseline
-    from waamopt.redundancy.resolve import Resolver
     from waamopt.slicing.layer import Layer
     from waamopt.toolpaths import weld_path
 
     cell = plan.cell
     joints = list(cell.group("R1").indices) + list(cell.group("S1").indices)
-    n = max(len(s.path.s) for s in plan.steps if s.kind == "weld")
-    ours = Resolver(cell, plan.problem.resolution_settings)
     rows = {"ours": [], "baseline": []}
-    previous, q_base = None, None
-    ours._shape("weld", n)  # built once per shape, not part of the per-layer cost
-    failures = {"ours": 0, "baseline": 0}
-    for layer in plan.layers:
+    failures = 0
+    q_base = None
+    for step in (s for s in plan.steps if s.kind == "weld"):
+        layer = plan.layers[step.layer]
+        n = len(step.path.s)
         tool = weld_path(layer, plan.nominal_speed, n)
-        t0 = time.perf_counter()
-        res = ours.resolve_weld(tool, previous.path.q[-1] if previous else plan.steps[0].path.q[-1], previous=previous)
-        t_ours = time.perf_counter() - t0
-        previous = res
         same = Layer(layer.index, tool.points, tool.normals, np.full(n, float(np.mean(layer.thickness))))
-        seed = res.path.q[0] if q_base is None else q_base
         t0 = time.perf_counter()
         try:
-            b = resolve_weld_baseline(same, cell, seed)
+            b = resolve_weld_baseline(same, cell, step.path.q[0] if q_base is None else q_base)
         except Unreachable:
-            failures["baseline"] += 1
+            failures += 1
             continue
         t_base = time.perf_counter() - t0
         q_base = b.q[-1]
-        for name, q, t in (("ours", res.path.q, t_ours), ("baseline", b.q, t_base)):
-            rows[name].append({"layer": layer.index, "ms_per_waypoint": 1e3 * t / n, **smoothness(q[:, joints]),
+        for name, q, t in (("ours", step.path.q, step.solve_time), ("baseline", b.q, t_base)):
+            rows[name].append({"ms_per_waypoint": 1e3 * t / n, **smoothness(q[:, joints]),
                                "limit_margin_deg": limit_margin(cell, q, joints)})
     summary = {}
     for name, layer_rows in rows.items():
@@ -81,7 +75,7 @@ def compare_resolvers(plan) -> dict:
             "min_limit_margin_deg": float(min(r["limit_margin_deg"] for r in layer_rows)),
         }
     summary["waypoints_per_layer"] = n
-    summary["layers_failed"] = failures
+    summary["baseline_layers_failed"] = failures
     return summary
 
 

@@ -30,6 +30,7 @@ class PlanStep:
     path: JointPath
     trajectory: object  # retiming.Trajectory
     collision: CollisionReport
+    solve_time: float = 0.0  # s spent resolving this path's joints (weld and scan paths)
 
 
 @dataclass(frozen=True, eq=False)
@@ -145,6 +146,7 @@ def plan_part(problem: Problem, progress: Optional[Callable[[int, int], None]] =
     offset = placement.offset_mm if placement is not None else tuple(v / MM for v in part.offset)
     candidates = [yaw] if yaw is not None else list(placement_candidates(part))
     table = _positioner_tcp(cell)
+    solvers = _Solvers(problem, cell, clock)
     failures = []
     for candidate in candidates:
         with clock.stage("place"):
@@ -156,7 +158,7 @@ def plan_part(problem: Problem, progress: Optional[Callable[[int, int], None]] =
         max_layers = problem.spec.planning.max_layers
         try:
             steps, stats = _plan_layers(problem, cell, placed, layers[:max_layers] if max_layers else layers,
-                                        nominal, clock, progress)
+                                        nominal, clock, progress, solvers)
         except (Unreachable, CollisionFound) as exc:
             failures.append((candidate, exc))
             if progress:
@@ -187,20 +189,26 @@ def _move(q_from: np.ndarray, q_to: np.ndarray, cell: Cell, layer: int, samples:
     return JointPath("move", layer, s, q_from + s[:, None] * delta, moving)
 
 
-class _Planner:
-    """Turns layers into checked, timed motions on one cell; owns the solvers and the collision checker."""
+class _Solvers:
+    """The solvers (one per problem shape, built on first use) and the collision checker of one problem's
+    planning, shared by every placement it tries."""
 
-    def __init__(self, problem: Problem, cell: Cell, part, layers, nominal: float, clock: _Clock):
-        from .redundancy.resolve import Resolver
-
-        self.problem, self.cell, self.part, self.layers, self.nominal, self.clock = problem, cell, part, layers, nominal, clock
-        self.process, self.planning = problem.spec.process, problem.spec.planning
-        from .redundancy.resolve import turning
+    def __init__(self, problem: Problem, cell: Cell, clock: _Clock):
+        from .redundancy.resolve import Resolver, turning
 
         with clock.stage("build"):
             self.resolver = Resolver(cell, problem.resolution_settings)
             self.turning = Resolver(cell, turning(problem.resolution_settings))  # closed loops
-            self.checker = CollisionChecker(cell, max_distance=self.planning.clearance_window_mm * MM)
+            self.checker = CollisionChecker(cell, max_distance=problem.spec.planning.clearance_window_mm * MM)
+
+
+class _Planner:
+    """Turns layers into checked, timed motions on one cell; owns the solvers and the collision checker."""
+
+    def __init__(self, problem: Problem, cell: Cell, part, layers, nominal: float, clock: _Clock, solvers: "_Solvers"):
+        self.problem, self.cell, self.part, self.layers, self.nominal, self.clock = problem, cell, part, layers, nominal, clock
+        self.process, self.planning = problem.spec.process, problem.spec.planning
+        self.resolver, self.turning, self.checker = solvers.resolver, solvers.turning, solvers.checker
         self.spacing = self.planning.path_spacing_mm * MM
         self.extension = self.process.scan_extension_mm * MM
         self.approach = self.planning.approach_mm * MM
@@ -219,7 +227,8 @@ class _Planner:
         return WeldPath(layer.layer, points, np.tile(normal, (3, 1)), tangents_of(points, False), s,
                         SpeedProfile.constant(s[-1], 4 * self.nominal))
 
-    def add(self, step_kind: str, path: Optional[JointPath], part_so_far: PartGeometry, retiming=None) -> None:
+    def add(self, step_kind: str, path: Optional[JointPath], part_so_far: PartGeometry, retiming=None,
+            solve_time: float = 0.0) -> None:
         """Retime, collision-check (dense, the part so far an obstacle) and append one motion."""
         from .retiming import RetimingSettings, retime
 
@@ -230,7 +239,7 @@ class _Planner:
         with self.clock.stage("collision"):
             report = self.checker.check_trajectory(trajectory.q, part=part_so_far, max_step=math.radians(0.5))
         report.raise_if_colliding(f"layer {path.layer}, {step_kind}")
-        self.steps.append(PlanStep(path.layer, step_kind, path, trajectory, report))
+        self.steps.append(PlanStep(path.layer, step_kind, path, trajectory, report, solve_time))
 
     def move(self, q_from: np.ndarray, q_to: np.ndarray, layer: int, part_so_far: PartGeometry) -> None:
         """Add a collision-free joint-space move: straight if that is free, else in two phases (an arm's
@@ -309,11 +318,11 @@ class _Planner:
         scanner_parked = np.where(self.scan_arm, cell.home, scan.path.q[-1])
         self.move(q, approach.q[0], k, below)
         self.add("approach", approach, below)
-        self.add("weld", weld.path, below)
+        self.add("weld", weld.path, below, solve_time=weld.solve_time)
         self.add("retract", retract, with_layer)
         self.move(retract.q[-1], welder_parked, k, with_layer)
         self.move(welder_parked, scan.path.q[0], k, with_layer)
-        self.add("scan", scan.path, with_layer)
+        self.add("scan", scan.path, with_layer, solve_time=scan.solve_time)
         self.move(scan.path.q[-1], scanner_parked, k, with_layer)
         return scanner_parked
 
@@ -428,8 +437,8 @@ class _Planner:
     on_progress: Optional[Callable] = None
 
 
-def _plan_layers(problem: Problem, cell: Cell, part, layers, nominal: float, clock: _Clock, progress):
-    planner = _Planner(problem, cell, part, layers, nominal, clock)
+def _plan_layers(problem: Problem, cell: Cell, part, layers, nominal: float, clock: _Clock, progress, solvers):
+    planner = _Planner(problem, cell, part, layers, nominal, clock, solvers)
     planner.on_progress = progress
     helix = [layer for layer in layers if layer.helical]
     q = planner.stepwise([layer for layer in layers if not layer.helical], cell.home.copy())
