@@ -104,7 +104,7 @@ def cmd_plan(args) -> int:
     from .problem import load_problem
 
     problem = load_problem(args.problem)
-    bar = _progress("planning layers", args.quiet)
+    bar = _Progress("planning layers", args.quiet)
     plan = plan_part(problem, progress=bar.update_to)
     bar.close()
     write_plan(plan, args.out, force=args.force, sample_period=args.sample_period)
@@ -138,10 +138,6 @@ class _Progress:
         if self.bar is not None:
             self.bar.close()
             self.bar = None
-
-
-def _progress(label: str, quiet: bool) -> _Progress:
-    return _Progress(label, quiet)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -205,8 +205,10 @@ class _Solvers:
 class _Planner:
     """Turns layers into checked, timed motions on one cell; owns the solvers and the collision checker."""
 
-    def __init__(self, problem: Problem, cell: Cell, part, layers, nominal: float, clock: _Clock, solvers: "_Solvers"):
+    def __init__(self, problem: Problem, cell: Cell, part, layers, nominal: float, clock: _Clock, solvers: "_Solvers",
+                 on_progress: Optional[Callable[[float, int], None]] = None):
         self.problem, self.cell, self.part, self.layers, self.nominal, self.clock = problem, cell, part, layers, nominal, clock
+        self.on_progress = on_progress
         self.process, self.planning = problem.spec.process, problem.spec.planning
         self.resolver, self.turning, self.checker = solvers.resolver, solvers.turning, solvers.checker
         self.spacing = self.planning.path_spacing_mm * MM
@@ -218,13 +220,14 @@ class _Planner:
         self.previous = {}  # warm starts: "weld", "scan", "retract"
 
     # ----- helpers -----
-    def straight(self, layer, start, end, normal):
+    def straight(self, layer: int, start, end, normal):
         """A 3-point straight tool path (approach / retract) at 4x the nominal speed."""
+        from .slicing.curves import arclength
         from .toolpaths import WeldPath, tangents_of
 
         points = np.linspace(start, end, 3)
-        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
-        return WeldPath(layer.layer, points, np.tile(normal, (3, 1)), tangents_of(points, False), s,
+        s = arclength(points)
+        return WeldPath(layer, points, np.tile(normal, (3, 1)), tangents_of(points), s,
                         SpeedProfile.constant(s[-1], 4 * self.nominal))
 
     def add(self, step_kind: str, path: Optional[JointPath], part_so_far: PartGeometry, retiming=None,
@@ -282,7 +285,7 @@ class _Planner:
         """Approach and retract along the normals at a weld path's ends, pinned to its end configurations (no
         jump); the approach is solved upwards and travelled down. The last layer's retract is this layer's
         approach one layer lower (alternating directions): warm-start from it."""
-        layer = tool
+        layer = tool.layer
         start, end = tool.points[0], tool.points[-1]
         n0, n1 = tool.normals[0], tool.normals[-1]
         up_from_start = self.resolver.resolve_weld(self.straight(layer, start, start + self.approach * n0, n0), q_first,
@@ -340,6 +343,7 @@ class _Planner:
         """One weld along the whole helix, the positioner turning the part under a torch that stays put, the
         scanner riding half a perimeter ahead on the positioner's motion. Solved window by window (one turn
         each), every window pinned to the last and warm-started from its motion repeated."""
+        from .slicing.curves import arclength
         from .toolpaths import ScanPath, WeldPath, tangents_of
 
         from .redundancy.resolve import continued
@@ -369,7 +373,7 @@ class _Planner:
         for w in range(n_windows):
             s = np.linspace(edges[w], edges[w + 1], n)
             points, normals = on_helix(s)
-            weld_tool = WeldPath(k, points, normals, tangents_of(points, False), s - s[0],
+            weld_tool = WeldPath(k, points, normals, tangents_of(points), s - s[0],
                                  SpeedProfile.constant(s[-1] - s[0], self.nominal))
             # the scanner looks half a turn ahead of the torch, at the surface there: the turn deposited half
             # a turn ago (on the first half turn, the base top one layer below the helix)
@@ -379,8 +383,8 @@ class _Planner:
             early = (s < perimeter / 2)[:, None]
             ahead = np.where(early, first - dh * first_n, behind)
             ahead_n = np.where(early, first_n, behind_n)
-            scan_s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(ahead, axis=0), axis=1))])
-            scan_tool = ScanPath(k, ahead, ahead_n, tangents_of(ahead, False), scan_s,
+            scan_s = arclength(ahead)
+            scan_tool = ScanPath(k, ahead, ahead_n, tangents_of(ahead), scan_s,
                                  SpeedProfile(np.array([0.0, scan_s[-1]]), np.array([self.nominal * scan_s[-1] / (s[-1] - s[0])])),
                                  standoff=self.process.scan_standoff_mm * MM)
             with self.clock.stage("resolve"):
@@ -402,11 +406,9 @@ class _Planner:
             previous_weld, previous_scan = weld, scan
             self.progress(len(base_layers) + (w + 1) / n_windows)
         q_helix = np.concatenate(windows_q)
-        path = JointPath("weld", k, s_all[-1] * np.linspace(0, 1, len(q_helix)), q_helix,
-                         tuple(g.name for g in cell.groups), SpeedProfile.constant(s_all[-1], self.nominal))
-        # uniform windows: sample i sits at s = i * (edge spacing / (n - 1)), as built
-        path = replace(path, s=np.concatenate([np.linspace(edges[w], edges[w + 1], n)[(0 if w == 0 else 1):]
-                                               for w in range(n_windows)]))
+        s_helix = np.concatenate([np.linspace(edges[w], edges[w + 1], n)[(0 if w == 0 else 1):] for w in range(n_windows)])
+        path = JointPath("weld", k, s_helix, q_helix, tuple(g.name for g in cell.groups),
+                         SpeedProfile.constant(s_all[-1], self.nominal))
         return self.continuous_motions(helix, path, base_layers, q)
 
     def continuous_motions(self, helix: Layer, path: JointPath, base_layers, q: np.ndarray) -> np.ndarray:
@@ -434,12 +436,9 @@ class _Planner:
         if self.on_progress:
             self.on_progress(done, len(self.layers))
 
-    on_progress: Optional[Callable] = None
-
 
 def _plan_layers(problem: Problem, cell: Cell, part, layers, nominal: float, clock: _Clock, progress, solvers):
-    planner = _Planner(problem, cell, part, layers, nominal, clock, solvers)
-    planner.on_progress = progress
+    planner = _Planner(problem, cell, part, layers, nominal, clock, solvers, progress)
     helix = [layer for layer in layers if layer.helical]
     q = planner.stepwise([layer for layer in layers if not layer.helical], cell.home.copy())
     if helix:

@@ -143,8 +143,6 @@ class CollisionChecker:
     """
 
     def __init__(self, cell: Cell, max_distance: float = 0.1):
-        from pydrake.geometry import CollisionFilterDeclaration, GeometrySet
-
         self.cell = cell
         self.max_distance = float(max_distance)
         self.drake = build_drake_cell(cell)
@@ -155,13 +153,12 @@ class CollisionChecker:
         self._names = dict(self.drake.geometry_names)
         self._part: Optional[PartGeometry] = None
         self._part_ids: list = []
-        self._filter = (CollisionFilterDeclaration, GeometrySet)
 
     # ----- state -----
     def _set_part(self, part: Optional[PartGeometry]):
         if part is self._part:
             return
-        from pydrake.geometry import Box, GeometryInstance, ProximityProperties
+        from pydrake.geometry import Box, CollisionFilterDeclaration, GeometryInstance, GeometrySet, ProximityProperties
         from pydrake.math import RigidTransform, RotationMatrix
 
         sg, source = self.drake.scene_graph, self.drake.plant.get_source_id()
@@ -188,9 +185,8 @@ class CollisionChecker:
         link = self.cell.frame_specs[part.frame].link
         carrier = [g for g, l in self.drake.geometry_links.items() if l == link]
         if carrier:
-            Declaration, GeometrySet = self._filter
             manager = sg.collision_filter_manager(self._sg_context)
-            manager.Apply(Declaration().ExcludeBetween(GeometrySet(self._part_ids), GeometrySet(carrier)))
+            manager.Apply(CollisionFilterDeclaration().ExcludeBetween(GeometrySet(self._part_ids), GeometrySet(carrier)))
 
     def _query(self, q: np.ndarray):
         self.drake.plant.SetPositions(self._plant_context, self.drake.to_drake_positions(q))

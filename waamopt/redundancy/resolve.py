@@ -291,13 +291,12 @@ class Resolver:
         margin = self.settings.separation_margin_mm / MM
         rows = []
         points = sorted(set(range(0, n, SEPARATION_STRIDE)) | {n - 1})
+        radii_a, radii_b = [r for _, _, r in a], [r for _, _, r in b]
         for i in points:
-            def centre(frame, p):
-                X = poses[frame][:, 4 * i : 4 * i + 4]
-                return ca.mtimes(X[:3, :3], ca.DM(p)) + X[:3, 3]
-            ca_, cb_ = [centre(f, p) for f, p, _ in a], [centre(f, p) for f, p, _ in b]
-            for (pa, ra) in zip(ca_, [r for _, _, r in a]):
-                for (pb, rb) in zip(cb_, [r for _, _, r in b]):
+            centres = lambda spheres: [ca.mtimes(poses[f][:3, 4 * i : 4 * i + 3], ca.DM(p)) + poses[f][:3, 4 * i + 3]
+                                       for f, p, _ in spheres]  # noqa: B023 (used right here)
+            for pa, ra in zip(centres(a), radii_a):
+                for pb, rb in zip(centres(b), radii_b):
                     rows.append(ca.norm_2(pa - pb) - (ra + rb + margin))
         return Term("separation of the arms (every %d points)" % SEPARATION_STRIDE, ca.vertcat(*rows), 0.0, np.inf,
                     len(a) * len(b), "mm", 1e-3)

@@ -9,6 +9,7 @@ import numpy as np
 from ..cell.model import frozen_array
 from ..errors import InvalidInput
 from ..paths import SpeedProfile
+from ..slicing.curves import arclength, tangents
 from ..slicing.layer import Layer
 
 
@@ -43,21 +44,16 @@ class ScanPath(ToolPath):
     standoff: float = 0.095
 
 
-def tangents_of(points: np.ndarray, closed: bool) -> np.ndarray:
-    """Unit travel tangents by central differences (one-sided at open ends)."""
-    if closed:
-        d = np.roll(points, -1, axis=0) - np.roll(points, 1, axis=0)
-    else:
-        d = np.gradient(points, axis=0)
-    norm = np.linalg.norm(d, axis=1, keepdims=True)
-    if np.any(norm < 1e-12):
+def tangents_of(points: np.ndarray) -> np.ndarray:
+    """Unit travel tangents of an open polyline; refuses repeated points (no direction)."""
+    if np.any(np.linalg.norm(np.diff(points, axis=0), axis=1) < 1e-12):
         raise InvalidInput("tool path: repeated points, no travel direction")
-    return d / norm
+    return tangents(points)
 
 
 def resample(points: np.ndarray, normals: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     """n points uniformly spaced in arclength along the polyline (normals interpolated, renormalised)."""
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    s = arclength(points)
     target = np.linspace(0.0, s[-1], n)
     p = np.column_stack([np.interp(target, s, points[:, k]) for k in range(3)])
     m = np.column_stack([np.interp(target, s, normals[:, k]) for k in range(3)])
@@ -70,18 +66,14 @@ def _polyline(layer: Layer) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(layer.points), np.asarray(layer.normals)
 
 
-def _arclength(points: np.ndarray) -> np.ndarray:
-    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
-
-
 def weld_path(layer: Layer, speed: float, n_points: int | None = None) -> WeldPath:
     """The weld path of a layer at a constant commanded speed (m/s), resampled to n_points if given."""
     points, normals = _polyline(layer)
     if n_points is not None:
         points, normals = resample(points, normals, n_points)
-    s = _arclength(points)
+    s = arclength(points)
     return WeldPath(layer.index, frozen_array(points), frozen_array(normals),
-                    frozen_array(tangents_of(points, closed=False)), frozen_array(s),
+                    frozen_array(tangents_of(points)), frozen_array(s),
                     SpeedProfile.constant(s[-1], speed), base=layer.base)
 
 
@@ -93,12 +85,12 @@ def scan_path(layer: Layer, speed: float, standoff: float = 0.095, extension: fl
         raise InvalidInput(f"scan standoff {standoff * 1e3:.1f} mm is outside the scanner's 65-125 mm window")
     points, normals = _polyline(layer)
     if not layer.closed and extension > 0:
-        t = tangents_of(points, closed=False)
+        t = tangents_of(points)
         points = np.vstack([points[0] - extension * t[0], points, points[-1] + extension * t[-1]])
         normals = np.vstack([normals[:1], normals, normals[-1:]])
     if n_points is not None:
         points, normals = resample(points, normals, n_points)
-    s = _arclength(points)
+    s = arclength(points)
     return ScanPath(layer.index, frozen_array(points), frozen_array(normals),
-                    frozen_array(tangents_of(points, closed=False)), frozen_array(s),
+                    frozen_array(tangents_of(points)), frozen_array(s),
                     SpeedProfile.constant(s[-1], speed), standoff=standoff)
