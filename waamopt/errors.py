@@ -39,3 +39,20 @@ class CollisionFound(WaamError):
     def __init__(self, message: str, report: object = None):
         super().__init__(message)
         self.report = report
+
+
+class InfeasibleSpeed(WaamError):
+    """The speed update has no solution within its caps; carries the solver status and the segment."""
+
+    def __init__(self, message: str, status: str = "", segment: int | None = None):
+        super().__init__(message)
+        self.status = status
+        self.segment = segment
+
+
+class ExportError(WaamError):
+    """A motion cannot be written as a controller job safely; the message names the job and the line."""
+
+
+class ScanError(InvalidInput):
+    """A scan is empty, malformed or does not fit its layer; the message names the file or the profile."""
