@@ -1,0 +1,57 @@
+"""What the plots and the view read off a plan: the plan clock (when each motion starts, the joints at any
+plan time), the layers deposited before each motion (what the planner checked it against), and the cell's
+tool and part frames."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import InvalidInput
+
+
+def step_starts(plan) -> np.ndarray:
+    """Start time (s) of every step on the plan clock, plus the end of the plan: (len(steps) + 1,)."""
+    return np.concatenate([[0.0], np.cumsum([step.trajectory.duration for step in plan.steps])])
+
+
+def joints_at(plan, times) -> tuple[np.ndarray, np.ndarray]:
+    """Joint values (k, n_joints) rad at plan times (k,) s (clipped to the plan), and the index (k,) of the
+    step each time falls in (a time on a boundary belongs to the step that starts there)."""
+    if not plan.steps:
+        raise InvalidInput(f"plan of {plan.problem.name!r} has no motions")
+    times = np.clip(np.asarray(times, dtype=float), 0.0, None)
+    starts = step_starts(plan)
+    index = np.clip(np.searchsorted(starts, times, side="right") - 1, 0, len(plan.steps) - 1)
+    q = np.empty((len(times), plan.cell.n_joints))
+    for i in np.unique(index):
+        rows = index == i
+        q[rows] = plan.steps[i].trajectory.at(times[rows] - starts[i])
+    return q, index
+
+
+def layers_before(plan) -> list[tuple[int, ...]]:
+    """For every step, the layer indices deposited before it starts: a layer counts once its weld step is
+    over (so a layer's approach and weld see the layers below it; its retract and scan see it too)."""
+    done: list[int] = []
+    before = []
+    for step in plan.steps:
+        before.append(tuple(done))
+        if step.kind == "weld":
+            done.append(step.layer)
+    return before
+
+
+def tool_frame(cell, role: str):
+    """The tool frame of the group with this role ('weld': '<group>.torch', 'scan': '<group>.scanner'), or
+    None if the cell has no such group or frame."""
+    group = next((g.name for g in cell.groups if g.role == role), None)
+    frame = f"{group}.{ {'weld': 'torch', 'scan': 'scanner'}[role]}" if group else None
+    return frame if frame in cell.frame_specs else None
+
+
+def part_frame(cell) -> str:
+    """The frame the part is built in: the positioner's TCP."""
+    group = next((g.name for g in cell.groups if g.role == "positioner"), None)
+    if group is None or f"{group}.tcp" not in cell.frame_specs:
+        raise InvalidInput(f"cell {cell.name!r}: needs a positioner group with a 'tcp' tool frame")
+    return f"{group}.tcp"

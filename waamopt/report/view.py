@@ -1,0 +1,234 @@
+"""The plan as a 3D animation in one self-contained HTML file (Drake's Meshcat, recorded and exported).
+
+Every collision primitive of the cell is drawn on its frame; the moving frames are animated from the joint
+values sampled at `fps` on the plan clock (a frame that stands still keeps only the ends of its still
+stretch, which linear interpolation replays exactly). The part grows along each weld: the layer is cut into
+short pieces that appear when the torch has passed them. A spark marks the contact tip while welding and a
+line the laser while scanning; the part's target shape is a faint ghost on the table.
+Meshcat's static HTML inlines its JavaScript and carries the scene as data: URLs, so it opens offline.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InvalidInput
+from .files import write_atomically
+from .facts import joints_at, part_frame, step_starts, tool_frame
+
+ROOT = "/waamopt"
+COLOURS = {  # role or kind -> (r, g, b, a)
+    "weld": (0.95, 0.55, 0.10, 1.0),
+    "scan": (0.20, 0.45, 0.85, 1.0),
+    "positioner": (0.55, 0.55, 0.60, 1.0),
+    "obstacle": (0.80, 0.80, 0.78, 0.35),
+    "ground": (0.45, 0.47, 0.50, 1.0),
+    "tool": (0.15, 0.15, 0.15, 1.0),
+    "part": (0.20, 0.75, 0.55, 1.0),
+    "ghost": (0.72, 0.75, 0.80, 0.15),
+    "spark": (1.0, 0.95, 0.4, 1.0),
+    "laser": (1.0, 0.0, 0.0, 1.0),
+}
+GHOST_MAX_FACES = 20000  # a larger target mesh is left out of the view (it would bloat the file)
+MAX_PIECES = 200  # per layer: a long layer (a helix) grows in coarser pieces
+
+
+@dataclass(frozen=True)
+class ViewInfo:
+    """What write_view wrote: the file, its size (bytes), the animation frames, and the time it took (s)."""
+
+    path: Path
+    size: int
+    frames: int
+    fps: float
+    seconds: float
+
+
+def write_view(plan, path, fps: float = 10.0, piece_length: float = 5e-3) -> ViewInfo:
+    """Write the plan's animation (weld, scan and every move of all robots, the part growing) to one HTML
+    file at `path`, atomically. fps: animation samples per second of plan time; piece_length (m): how finely
+    a layer grows along its weld."""
+    if not (isinstance(fps, (int, float)) and math.isfinite(fps) and 0 < fps <= 120):
+        raise InvalidInput(f"view: fps must be a number in (0, 120], got {fps!r}")
+    if not piece_length > 0:
+        raise InvalidInput(f"view: piece_length must be > 0 m, got {piece_length!r}")
+    path = Path(path)
+    t0 = time.perf_counter()
+    html, frames = view_html(plan, fps, piece_length)
+    data = html.encode("utf-8")
+    write_atomically(path, data)
+    return ViewInfo(path, len(data), frames, float(fps), time.perf_counter() - t0)
+
+
+def view_html(plan, fps: float = 10.0, piece_length: float = 5e-3) -> tuple[str, int]:
+    """The static HTML of the recorded animation and its number of frames."""
+    from pydrake.geometry import Meshcat, MeshcatParams
+
+    meshcat = Meshcat(MeshcatParams(host="localhost", show_stats_plot=False))
+    try:
+        scene = _Scene(plan, meshcat)
+        scene.draw_static()
+        frames = scene.record(fps, piece_length)
+        return meshcat.StaticHtml(), frames
+    finally:
+        del meshcat  # stops its server thread
+
+
+class _Scene:
+    def __init__(self, plan, meshcat):
+        self.plan, self.cell, self.meshcat = plan, plan.cell, meshcat
+        self.role = {g.name: g.role for g in self.cell.groups}
+        self.part_frame = part_frame(self.cell)
+
+    # ----- drawing -----
+    def colour(self, shape) -> tuple:
+        if shape.name.endswith("ground"):
+            return COLOURS["ground"]
+        if shape.link == "world":  # cell obstacles on the floor
+            return COLOURS["obstacle"]
+        if self.cell.frame_specs[shape.frame].joint is None and self.moving(shape.frame):  # on a flange: a tool
+            return COLOURS["tool"]
+        return COLOURS.get(self.role.get(shape.frame.split(".")[0], ""), COLOURS["obstacle"])
+
+    def draw_static(self) -> None:
+        from pydrake.geometry import Rgba, Sphere
+        from pydrake.math import RigidTransform
+
+        from ..cell.drake_plant import drake_shape
+
+        m = self.meshcat
+        m.SetProperty("/Grid", "visible", False)
+        m.SetProperty("/Axes", "visible", False)
+        for shape in self.cell.shapes:
+            path = f"{ROOT}/cell/{shape.frame}/{shape.name}"
+            m.SetObject(path, drake_shape(shape), Rgba(*self.colour(shape)))
+            m.SetTransform(path, RigidTransform(np.asarray(shape.X_FG)))
+        torch, scanner = self.tool_frame("weld"), self.tool_frame("scan")
+        if torch:
+            m.SetObject(f"{ROOT}/cell/{torch}/spark", Sphere(0.006), Rgba(*COLOURS["spark"]))
+        if scanner:
+            standoff = self.plan.problem.spec.process.scan_standoff_mm * 1e-3
+            m.SetLine(f"{ROOT}/cell/{scanner}/laser", np.array([[0.0, 0.0], [0.0, 0.0], [0.0, standoff]]), 2.0,
+                      Rgba(*COLOURS["laser"]))
+        self.draw_ghost()
+        q0 = self.plan.steps[0].trajectory.q[0]
+        for frame in self.shape_frames():
+            m.SetTransform(f"{ROOT}/cell/{frame}", RigidTransform(self.cell.pose(q0, frame)))
+        target = self.cell.pose(q0, self.part_frame)[:3, 3]
+        m.SetCameraPose(target + np.array([0.6, -3.4, 1.6]), target + np.array([-0.3, 0.3, 0.0]))
+
+    def draw_ghost(self) -> None:
+        from pydrake.geometry import Rgba
+
+        mesh = getattr(self.plan.part, "mesh", None)
+        if mesh is None or len(mesh.faces) > GHOST_MAX_FACES:
+            return
+        self.meshcat.SetTriangleMesh(f"{ROOT}/cell/{self.part_frame}/ghost", np.asarray(mesh.vertices, float).T,
+                                     np.asarray(mesh.faces, np.int32).T, Rgba(*COLOURS["ghost"]))
+
+    def tool_frame(self, role: str):
+        return tool_frame(self.cell, role)
+
+    def shape_frames(self) -> list[str]:
+        """Frames that carry something drawn, in cell order."""
+        used = {s.frame for s in self.cell.shapes} | {self.part_frame}
+        used |= {f for f in (self.tool_frame("weld"), self.tool_frame("scan")) if f}
+        return [f for f in self.cell.frames if f in used]
+
+    def moving(self, frame: str) -> bool:
+        return any(spec.joint is not None for spec in self.cell.chain(frame))
+
+    # ----- animation -----
+    def record(self, fps: float, piece_length: float) -> int:
+        from pydrake.math import RigidTransform
+
+        m, plan = self.meshcat, self.plan
+        starts = step_starts(plan)
+        n = int(math.floor(starts[-1] * fps + 1e-9)) + 1
+        times = np.arange(n) / fps
+        q, index = joints_at(plan, times)
+        m.StartRecording(frames_per_second=fps, set_visualizations_while_recording=False)
+        for frame in (f for f in self.shape_frames() if self.moving(f)):
+            X = self.cell.pose(q, frame)
+            for k in _keyframes(X):
+                m.SetTransform(f"{ROOT}/cell/{frame}", RigidTransform(X[k]), time_in_recording=float(times[k]))
+        kinds = np.array([plan.steps[i].kind for i in index])
+        for role, name in (("weld", "spark"), ("scan", "laser")):
+            frame = self.tool_frame(role)
+            if frame:
+                on = kinds == role
+                for k in _switches(on):
+                    m.SetProperty(f"{ROOT}/cell/{frame}/{name}", "visible", bool(on[k]), float(times[k]))
+        self.record_part(starts, fps, piece_length)
+        animation = m.get_mutable_recording()
+        animation.set_autoplay(True)
+        animation.set_clamp_when_finished(True)
+        m.StopRecording()
+        m.PublishRecording()
+        return n
+
+    def record_part(self, starts: np.ndarray, fps: float, piece_length: float) -> None:
+        """Each welded layer as pieces of about piece_length, each shown once the torch has passed it."""
+        from pydrake.geometry import Box, Rgba
+        from pydrake.math import RigidTransform, RotationMatrix
+
+        from ..slicing.deposited import deposited_geometry
+
+        m, plan = self.meshcat, self.plan
+        layers = {layer.index: layer for layer in plan.layers}
+        bead = plan.part.bead_width
+        for i, step in enumerate(plan.steps):
+            if step.kind != "weld" or step.layer not in layers:
+                continue
+            trajectory = step.trajectory
+            for j, (piece, s_end) in enumerate(_pieces(layers[step.layer], piece_length)):
+                geometry = deposited_geometry([piece], bead, frame=self.part_frame)
+                # the weld path runs along the layer (its length may differ slightly after resampling)
+                s_path = s_end / layers[step.layer].length * trajectory.s[-1]
+                t_shown = starts[i] + float(np.interp(s_path, trajectory.s, trajectory.t))
+                t_shown = math.ceil(t_shown * fps - 1e-9) / fps
+                for b, (centre, size, rotation) in enumerate(zip(geometry.centers, geometry.sizes, geometry.rotations)):
+                    path = f"{ROOT}/cell/{self.part_frame}/part/layer_{step.layer}/piece_{j}_{b}"
+                    m.SetObject(path, Box(*size), Rgba(*COLOURS["part"]))
+                    m.SetTransform(path, RigidTransform(RotationMatrix(np.array(rotation)), centre))
+                    m.SetProperty(path, "visible", False, 0.0)
+                    m.SetProperty(path, "visible", True, t_shown)
+
+
+def _pieces(layer, piece_length: float):
+    """The layer cut by arclength into pieces of about piece_length (m): (Layer, arclength at its end)."""
+    from ..slicing.layer import Layer
+
+    s = layer.arclength
+    points, normals, thickness = np.asarray(layer.points), np.asarray(layer.normals), np.asarray(layer.thickness)
+    if layer.closed:  # the last segment returns to the first point
+        points, normals, thickness = (np.concatenate([a, a[:1]]) for a in (points, normals, thickness))
+        s = np.append(s, layer.length)
+    n = min(max(1, math.ceil(s[-1] / piece_length)), MAX_PIECES)
+    edges = np.linspace(0.0, s[-1], n + 1)
+    for a, b in zip(edges, edges[1:]):
+        inside = (s > a) & (s < b)
+        cut = np.concatenate([[a], s[inside], [b]])
+        at = lambda values: np.column_stack([np.interp(cut, s, values[:, k]) for k in range(values.shape[1])])
+        nrm = at(normals)
+        nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+        yield Layer(layer.index, at(points), nrm, np.interp(cut, s, thickness)), float(b)
+
+
+def _keyframes(X: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    """Indices of the poses (k, 4, 4) worth recording: all but the interior of stretches that stand still."""
+    if len(X) <= 2:
+        return np.arange(len(X))
+    still = np.abs(np.diff(X.reshape(len(X), -1), axis=0)).max(axis=1) <= tol  # X[k] == X[k+1]
+    interior = np.concatenate([[False], still[:-1] & still[1:], [False]])
+    return np.flatnonzero(~interior)
+
+
+def _switches(on: np.ndarray) -> np.ndarray:
+    """Indices where a boolean series starts or changes value."""
+    return np.flatnonzero(np.concatenate([[True], on[1:] != on[:-1]]))
