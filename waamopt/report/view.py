@@ -209,7 +209,7 @@ def _pieces(layer, piece_length: float):
     if layer.closed:  # the last segment returns to the first point
         points, normals, thickness = (np.concatenate([a, a[:1]]) for a in (points, normals, thickness))
         s = np.append(s, layer.length)
-    n = min(max(1, math.ceil(s[-1] / piece_length)), MAX_PIECES)
+    n = min(max(1, math.ceil(s[-1] / piece_length - 1e-9)), MAX_PIECES)
     edges = np.linspace(0.0, s[-1], n + 1)
     for a, b in zip(edges, edges[1:]):
         inside = (s > a) & (s < b)

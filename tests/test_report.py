@@ -1,0 +1,215 @@
+"""Plots and the 3D view of a plan: built from the plan's data, written atomically, the view self-contained
+and shown by a real (headless) browser."""
+
+import base64
+import math
+import os
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from waamopt.errors import InvalidInput
+from waamopt.pipeline import plan_part
+from waamopt.problem import load_problem
+from waamopt.report import write_plots, write_view
+from waamopt.report import plots
+from waamopt.report.facts import joints_at, layers_before, step_starts
+from waamopt.report.files import write_atomically
+from waamopt.report.view import _keyframes, _pieces
+from waamopt.resources import data_path
+
+import headless_browser
+
+MM = 1e-3
+
+
+@pytest.fixture(scope="module")
+def plan(tmp_path_factory):
+    data = yaml.safe_load(data_path("problems", "wall_er4043.yaml").read_text())
+    data["part"] = str(data_path("parts", Path(data["part"]).name))
+    data.setdefault("planning", {})["max_layers"] = 2
+    path = tmp_path_factory.mktemp("problem") / "wall.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return plan_part(load_problem(path))
+
+
+@pytest.fixture(scope="module")
+def view(plan, tmp_path_factory):
+    path = tmp_path_factory.mktemp("view") / "view.html"
+    return write_view(plan, path, fps=10.0)
+
+
+def read_png(path):
+    import matplotlib.image
+
+    return matplotlib.image.imread(path)[..., :3]
+
+
+# ----------------------------------------------------------------------------------------------- plots
+
+
+def test_plots_are_written_as_pngs(plan, tmp_path):
+    paths = write_plots(plan, tmp_path / "plots")
+    assert [p.name for p in paths] == ["layers.png", "joints.png", "torch_speed.png", "collision_margin.png"]
+    assert sorted(os.listdir(tmp_path / "plots")) == sorted(p.name for p in paths)  # no temporary files left
+    for path in paths:
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        image = read_png(path)
+        assert image.shape[0] >= 400 and image.shape[1] >= 900
+        assert image.std() > 0.05, f"{path.name} looks blank"
+
+
+def test_layer_curves_are_the_plans_layers(plan):
+    data = plots.layer_curves(plan)
+    assert data.index == tuple(layer.index for layer in plan.layers)
+    for points, layer in zip(data.points, plan.layers):
+        np.testing.assert_array_equal(points, layer.points)
+    assert [i for i, welded in zip(data.index, data.planned) if welded] == [0, 1]
+
+
+def test_joint_series_are_the_trajectories_on_the_plan_clock(plan):
+    data = plots.joint_series(plan, max_points=3000)
+    assert len(data.t) <= 3000 + 2 * len(plan.steps)
+    assert np.all(np.diff(data.t) >= 0)
+    assert data.t[0] == 0 and data.t[-1] == pytest.approx(plan.cycle_time)
+    np.testing.assert_array_equal(data.lower, plan.cell.lower)
+    np.testing.assert_array_equal(data.upper, plan.cell.upper)
+    # every plotted sample is the trajectory's joint vector at that plan time
+    rows = np.linspace(0, len(data.t) - 1, 50).astype(int)
+    q, _ = joints_at(plan, data.t[rows])
+    np.testing.assert_allclose(data.q[rows], q, atol=1e-6)
+    assert [kind for _, _, kind in data.spans] == [s.kind for s in plan.steps]
+
+
+def test_plan_clock(plan):
+    starts = step_starts(plan)
+    assert starts[-1] == pytest.approx(plan.cycle_time)
+    weld = next(i for i, s in enumerate(plan.steps) if s.kind == "weld")
+    t = starts[weld] + np.array([0.0, 1.0, plan.steps[weld].trajectory.duration - 1e-6])
+    q, index = joints_at(plan, t)
+    assert np.all(index == weld)
+    np.testing.assert_allclose(q[1], plan.steps[weld].trajectory.at(1.0), atol=1e-12)
+    # the part grows after each weld: the retract of layer 0 sees layer 0, the approach of layer 1 too
+    before = dict(((s.layer, s.kind), b) for s, b in zip(plan.steps, layers_before(plan)))
+    assert before[(0, "weld")] == () and before[(0, "retract")] == (0,)
+    assert before[(1, "weld")] == (0,) and before[(1, "scan")] == (0, 1)
+
+
+def test_torch_speed_is_the_speed_relative_to_the_part(plan):
+    """Checked against finite differences of the torch point in the part frame (FK only)."""
+    data = plots.torch_speeds(plan)
+    welds = [s for s in plan.steps if s.kind == "weld"]
+    assert [d.layer for d in data] == [s.layer for s in welds]
+    for d, step in zip(data, welds):
+        tr = step.trajectory
+        np.testing.assert_allclose(d.command, plan.nominal_speed)
+        X_WS, X_WT = plan.cell.pose(tr.q, "S1.tcp"), plan.cell.pose(tr.q, "R1.torch")
+        p_ST = np.einsum("nji,nj->ni", X_WS[:, :3, :3], X_WT[:, :3, 3] - X_WS[:, :3, 3])
+        v_fd = np.linalg.norm(np.gradient(p_ST, tr.t, axis=0), axis=1)
+        steady = (tr.s > 0.005) & (tr.s < tr.s[-1] - 0.005)
+        np.testing.assert_allclose(d.v[steady], v_fd[steady], rtol=2e-3)
+        assert np.abs(d.v[steady] / d.command[steady] - 1).max() < 0.01
+
+
+def test_collision_margins_agree_with_the_plans_checks(plan):
+    data = plots.collision_margins(plan)
+    starts = step_starts(plan)
+    assert [m.step for m in data] == list(range(len(plan.steps)))
+    for m, step in zip(data, plan.steps):
+        assert 5 <= len(m.t) <= 61
+        assert np.all(np.diff(m.t) >= 0)
+        assert starts[m.step] - 1e-9 <= m.t[0] and m.t[-1] <= starts[m.step + 1] + 1e-9
+        assert np.all(m.distance <= m.window + 1e-12)
+        # the plan's dense check found its minimum at a configuration the plot includes
+        assert m.distance.min() == pytest.approx(step.collision.min_distance, abs=1e-9)
+        assert np.all(m.distance > 0)
+
+
+# ------------------------------------------------------------------------------------------------ view
+
+
+def data_payloads(html: str) -> list[bytes]:
+    """The scene commands the static page carries as base64 data: URLs."""
+    return [base64.b64decode(p) for p in re.findall(r'fetch\("data:application/octet-binary;base64,([A-Za-z0-9+/=]+)"\)', html)]
+
+
+def test_view_is_one_self_contained_animated_file(plan, view):
+    html = view.path.read_text()
+    assert view.size == view.path.stat().st_size < 8_000_000
+    assert os.listdir(view.path.parent) == ["view.html"]  # no temporary file left
+    # nothing is loaded from elsewhere: no remote scripts, styles, images or frames
+    assert not re.search(r'<(script|link|img|iframe)[^>]+(src|href)\s*=\s*["\']?(https?:)?//', html, re.I)
+    assert "<script" in html and "MeshCat" in html  # the viewer is inlined
+    assert view.frames == math.floor(plan.cycle_time * view.fps + 1e-9) + 1
+    payloads = data_payloads(html)
+    animation = [p for p in payloads if b"set_animation" in p]
+    assert len(animation) == 1
+    for frame in ("R1.link_1", "R1.link_6", "R2.link_6", "S1.table", "S1.tcp"):  # every robot moves
+        assert f"/waamopt/cell/{frame}".encode() in animation[0]
+    scene = b"".join(payloads)
+    for layer in (0, 1):  # the part grows along each weld
+        assert f"part/layer_{layer}/piece_0_0".encode() in animation[0]
+        assert f"part/layer_{layer}/piece_12_0".encode() in scene  # 65 mm in 5 mm pieces
+
+
+def test_view_of_a_failed_write_leaves_the_old_file(tmp_path):
+    path = tmp_path / "view.html"
+    path.write_text("old")
+    with pytest.raises(TypeError):
+        write_atomically(path, "not bytes")
+    assert path.read_text() == "old" and os.listdir(tmp_path) == ["view.html"]
+
+
+def test_view_refuses_bad_settings(plan, tmp_path):
+    with pytest.raises(InvalidInput, match="fps"):
+        write_view(plan, tmp_path / "v.html", fps=0)
+    assert not (tmp_path / "v.html").exists()
+
+
+def test_keyframes_keep_the_ends_of_still_stretches():
+    X = np.repeat(np.eye(4)[None], 8, axis=0)
+    X[3:5, 0, 3] = [1.0, 2.0]  # moves at samples 3 and 4
+    np.testing.assert_array_equal(_keyframes(X), [0, 2, 3, 4, 5, 7])
+
+
+def test_pieces_cover_the_layer(plan):
+    layer = plan.layers[0]
+    pieces = list(_pieces(layer, 5e-3))
+    ends = [end for _, end in pieces]
+    assert len(pieces) == math.ceil(layer.length / 5e-3)
+    assert ends[-1] == pytest.approx(layer.length)
+    assert sum(piece.length for piece, _ in pieces) == pytest.approx(layer.length, rel=1e-9)
+    np.testing.assert_allclose(pieces[0][0].points[0], layer.points[0])
+    np.testing.assert_allclose(pieces[-1][0].points[-1], layer.points[-1])
+
+
+# --------------------------------------------------------------------------------------------- browser
+
+
+def test_browser_shows_the_cell_offline(view, tmp_path):
+    """Headless Chromium, network blocked: no console error, no remote request, and a screenshot with the
+    cell in it (the orange welding robot and the blue scanning robot, among many colours)."""
+    if headless_browser.chromium() is None:
+        if os.environ.get("WAAMOPT_REQUIRE_BROWSER") == "1":
+            pytest.fail("chromium is required (WAAMOPT_REQUIRE_BROWSER=1) but not installed")
+        pytest.skip("chromium is not installed (apt-get install chromium); set WAAMOPT_REQUIRE_BROWSER=1 to require it")
+    shot = tmp_path / "view.png"
+    report = headless_browser.open_page(view.path.resolve().as_uri(), str(shot), settle=3.0)
+    assert report.loaded
+    assert report.errors == []
+    assert report.remote_requests == []
+    assert report.canvases >= 1
+    image = read_png(shot)
+    assert image.shape[:2] == (800, 1280)
+    pixels = image.reshape(-1, 3)
+    background = np.median(pixels, axis=0)
+    assert (np.abs(pixels - background).max(axis=1) > 0.1).mean() > 0.2, "the page is (nearly) blank"
+    assert len(np.unique((pixels * 15).round(), axis=0)) > 100
+    r, g, b = pixels.T
+    orange = (r > 0.6) & (g > 0.25) & (g < 0.75) & (b < 0.3)
+    blue = (b > 0.5) & (r < 0.3) & (g < 0.6)
+    assert orange.mean() > 0.005, "no welding robot (orange) in the screenshot"
+    assert blue.mean() > 0.005, "no scanning robot (blue) in the screenshot"
