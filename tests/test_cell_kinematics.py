@@ -112,22 +112,6 @@ def test_batched_equals_single(cell):
     assert cell.jacobian(configs, "S1.tcp").shape == (7, 6, 14)
 
 
-def test_pulse_check_values(cell):
-    q = np.radians([35.521, 65.7516, 21.1823, -78.2675, 33.4785, 100.7489])
-    np.testing.assert_array_equal(cell.to_pulses("R2", q), [50985, 85498, 30126, -75916, 32817, 45816])
-    for deg, pulses in [((-15, 0), (-29914, 0)), ((-15, 90), (-29914, 123904)), ((-15, 360), (-29914, 495616))]:
-        np.testing.assert_array_equal(cell.to_pulses("S1", np.radians(deg)), pulses)
-
-
-@pytest.mark.parametrize("group", ["R1", "R2", "S1"])
-def test_pulses_round_trip_within_half_a_pulse(cell, group):
-    g = cell.group(group)
-    q = random_configs(cell, 50, seed=4)[:, g.start : g.stop]
-    back = cell.from_pulses(group, cell.to_pulses(group, q))
-    ratios = np.array([j.pulses_per_deg for j in cell.joints[g.start : g.stop]])
-    assert np.all(np.abs(np.degrees(back - q)) * ratios <= 0.5 + 1e-9)
-
-
 def test_limits_in_si(cell):
     assert cell.lower[0] == pytest.approx(-np.pi) and cell.upper[1] == pytest.approx(155 * DEG)
     assert cell.max_velocity[13] == pytest.approx(160.4 * DEG)
@@ -155,8 +139,4 @@ def test_bad_queries_are_clear_errors(cell):
     with pytest.raises(InvalidInput, match="shape"):
         cell.pose(np.zeros(13), "R1.torch")
     with pytest.raises(InvalidInput, match="unknown group"):
-        cell.to_pulses("R3", np.zeros(6))
-    with pytest.raises(InvalidInput, match="6 axes"):
-        cell.to_pulses("R1", np.zeros(2))
-    with pytest.raises(InvalidInput, match="finite"):
-        cell.to_pulses("S1", [np.nan, 0.0])
+        cell.group("R3")

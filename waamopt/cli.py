@@ -115,6 +115,32 @@ def cmd_plan(args) -> int:
     return EXIT_OK
 
 
+def cmd_validate(args) -> int:
+    """Check INFORM job files: print FILE:LINE: message per problem; 0 all valid, 1 problems, 2 unreadable."""
+    from .export import validate_file
+
+    cell = None
+    if args.cell is not None:
+        from .cell import load_cell
+
+        cell = load_cell(args.cell)
+    status = EXIT_OK
+    for name in args.files:
+        try:
+            issues = validate_file(name, cell)
+        except InvalidInput as exc:
+            print(f"waamopt: error: {exc}", file=sys.stderr)
+            status = EXIT_BAD_INPUT
+            continue
+        for issue in issues:
+            print(f"{name}:{issue.line}: {issue.message}")
+        if issues and status == EXIT_OK:
+            status = EXIT_CHECK_FAILED
+        elif not issues:
+            print(f"{name}: ok" + (f" (limits of cell {cell.name})" if cell is not None else ""))
+    return status
+
+
 class _Progress:
     """A tqdm bar on stderr fed by plan_part's (done, total) callback; (0, 0) restarts it."""
 
@@ -165,6 +191,15 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--sample-period", type=float, default=0.02, help="trajectory CSV sample period, s (default 0.02)")
     plan.add_argument("--quiet", action="store_true", help="no progress bar")
     plan.set_defaults(run=cmd_plan)
+
+    check = sub.add_parser("validate", help="check INFORM job files (.JBI): structure, counts, line endings, limits",
+                           description="Check Motoman INFORM job files: CRLF line endings, ASCII, sections, NPOS "
+                                       "counts, position use, instruction syntax and ranges, arc on/off balance; "
+                                       "with --cell also axes, tool numbers and soft limits in pulses. Prints "
+                                       "FILE:LINE: message for each problem; exit 0 valid, 1 problems, 2 unreadable.")
+    check.add_argument("files", nargs="+", metavar="FILE.JBI", help="job files")
+    check.add_argument("--cell", default=None, help="cell YAML file whose limits and tools the jobs must respect")
+    check.set_defaults(run=cmd_validate)
     return parser
 
 

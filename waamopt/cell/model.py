@@ -206,27 +206,6 @@ class Cell:
     def _casadi_cache(self) -> dict:
         return {}
 
-    # ----- controller units -----
-    def _pulse_ratios(self, group: str, values) -> tuple[np.ndarray, np.ndarray]:
-        g = self.group(group)
-        values = np.asarray(values, dtype=float)
-        if values.shape[-1:] != (g.dof,):
-            raise InvalidInput(f"group {group} has {g.dof} axes; got values of shape {values.shape}")
-        ratios = np.array([self.joints[i].pulses_per_deg for i in g.indices])
-        return values, ratios
-
-    def to_pulses(self, group: str, q_group) -> np.ndarray:
-        """Joint angles (rad) of one group -> controller pulse counts (int64), round to nearest."""
-        q, ratios = self._pulse_ratios(group, q_group)
-        if not np.all(np.isfinite(q)):
-            raise InvalidInput(f"group {group}: joint angles must be finite, got {q}")
-        return np.rint(np.degrees(q) * ratios).astype(np.int64)
-
-    def from_pulses(self, group: str, pulses) -> np.ndarray:
-        """Controller pulse counts of one group -> joint angles (rad)."""
-        p, ratios = self._pulse_ratios(group, pulses)
-        return np.radians(p / ratios)
-
     def within_limits(self, q, tol: float = 0.0) -> np.ndarray:
         """True where every axis of q (n_joints or (N, n_joints)) is inside [lower - tol, upper + tol]."""
         q2, single = self._batch(q)

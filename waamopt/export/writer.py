@@ -1,0 +1,522 @@
+"""Timed motions -> INFORM jobs: a plan's layers as weld / scan / three-unit jobs, split to the point limit,
+called in order from a parent job, written atomically.
+
+Timing comes from the retimed Trajectory: the time of every written path sample is the exact inverse of
+its parametrization s(t), so each motion line k lasts dt_k. A linear motion (approach, weld, retract, scan)
+is `MOVL` with V = the robot tool point's chord in its base frame / dt_k (two_groups form) or the tool
+point's chord relative to the part / dt_k (coordinated form, `SMOVL`), and every other unit list of the
+line gets `+MOVJ` with VJ_k = 100 * max_i(|dq_i| / vmax_i) / dt_k, so all groups finish each segment
+together and the torch moves relative to the part at the planned speed. Moves are `MOVJ` (one line when
+the move is straight in joint space) with VJ from their duration.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import warnings
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+from typing import Optional, Sequence
+
+import numpy as np
+
+from ..errors import ExportError, InvalidInput
+from .job import (ARC_CONTINUED, ARC_CONTINUES, NAME_RULE, InformJob, Motion, Move, Position, controller_unit,
+                  position_kind, position_name)
+from .pulses import pulse_ratios, to_pulses
+from .reader import validate, validate_file
+
+SPEED_UNITS = {"mm/s": 1e3, "cm/min": 6e3}  # cell setting speed_unit -> factor from m/s
+LINEAR_KINDS = ("approach", "weld", "retract", "scan")
+MAIN_KINDS = ("weld", "scan")
+WELD_FORMS = ("two_groups", "coordinated")
+STRAIGHT_TOL_PULSES = 0.5  # a move whose samples stay this close to the joint-space chord is one MOVJ
+STILL_PULSES = 0.5  # a segment in which no axis moves this much does not move at all
+V_MIN, VJ_MIN, VJ_MAX = 0.1, 0.01, 100.0
+
+
+class SpeedRoundingWarning(UserWarning):
+    """Rounding V / VJ to the controller's decimals (or up to their minimum) changes segment times."""
+
+
+@dataclass(frozen=True)
+class ExportSettings:
+    """How motions become jobs.
+
+    max_points: most motion instructions per job; a longer layer job is split into sub-jobs (NAME_01,
+      NAME_02, ...) at segment boundaries, whole motions kept together where they fit.
+    pl: PL of the points inside a motion (its last point, where a motion or the arc starts or ends: PL=0).
+    weld_form: "two_groups" (MOVL V= robot speed in its base frame +MOVJ station VJ=) or "coordinated"
+      (SMOVL V= speed relative to the part +MOVJ station without speed; needs the coordination option).
+    arc_condition: ASF# of ARCON; None: round(feed_ipm / 10) + the cell setting arc_condition_offset.
+    arc_across_split: keep the arc burning from one sub-job into the next (only if the controller allows
+      it); False: ARCOF at the end of a sub-job and ARCON again at the start of the next.
+    start_vj: VJ (percent) of the positioning MOVJ that opens every job (to where the job starts).
+    speed_tolerance: relative change of a segment's time by rounding V / VJ above which a warning is given.
+    tool_frames: tool frame per robot group (e.g. "R1.torch"); by default the last frame of the group
+      with a tool_number in the cell file.
+    job_prefix: first part of every job name (default: the problem name, upper case).
+    date: the ///DATE of the jobs (default: now).
+    """
+
+    max_points: int = 900
+    pl: int = 1
+    weld_form: str = "two_groups"
+    arc_condition: Optional[int] = None
+    arc_across_split: bool = False
+    start_vj: float = 5.0
+    speed_tolerance: float = 0.02
+    tool_frames: tuple[str, ...] = ()
+    job_prefix: Optional[str] = None
+    date: Optional[datetime] = None
+
+    def __post_init__(self):
+        if not (isinstance(self.max_points, int) and self.max_points >= 2):
+            raise InvalidInput(f"export settings: max_points must be an integer >= 2, got {self.max_points!r}")
+        if not (isinstance(self.pl, int) and 0 <= self.pl <= 8):
+            raise InvalidInput(f"export settings: pl must be 0-8, got {self.pl!r}")
+        if self.weld_form not in WELD_FORMS:
+            raise InvalidInput(f"export settings: weld_form must be one of {WELD_FORMS}, got {self.weld_form!r}")
+        if self.arc_condition is not None and not (isinstance(self.arc_condition, int) and self.arc_condition >= 1):
+            raise InvalidInput(f"export settings: arc_condition must be a positive integer, got {self.arc_condition!r}")
+        if not VJ_MIN <= round(self.start_vj, 2) <= VJ_MAX:
+            raise InvalidInput(f"export settings: start_vj must be {VJ_MIN}-{VJ_MAX} %, got {self.start_vj!r}")
+        if not self.speed_tolerance >= 0:
+            raise InvalidInput(f"export settings: speed_tolerance must be >= 0, got {self.speed_tolerance!r}")
+        if self.job_prefix is not None and not NAME_RULE.match(self.job_prefix):
+            raise InvalidInput(f"export settings: job_prefix {self.job_prefix!r} does not follow [A-Z][A-Z0-9_]*")
+
+
+# ----- the cell as the controller sees it -----
+
+class _Units:
+    """Tool frames, tool numbers, base and part frames, speed unit of one cell (ExportError when missing)."""
+
+    def __init__(self, cell, settings: ExportSettings):
+        self.cell, self.settings = cell, settings
+        unit = cell.settings.get("speed_unit")
+        if unit not in SPEED_UNITS:
+            raise ExportError(f"cell {cell.name!r} ({cell.source}): settings.speed_unit must be one of "
+                              f"{sorted(SPEED_UNITS)}, got {unit!r}")
+        self.speed_unit, self.speed_scale = unit, SPEED_UNITS[unit]
+        self.positioner = next((g.name for g in cell.groups if g.role == "positioner"), None)
+        self.part_frame = f"{self.positioner}.tcp" if self.positioner else None
+        if self.part_frame not in cell.frame_specs:
+            self.part_frame = None
+        self.tool_frames = {}
+        for frame in settings.tool_frames:
+            spec = cell.frame_specs.get(frame)
+            if spec is None or spec.tool_number is None:
+                raise ExportError(f"unknown tool {frame!r}: not a tool frame (with a tool_number) of cell {cell.name!r}")
+            self.tool_frames[frame.split(".", 1)[0]] = frame
+
+    def group(self, name: str):
+        try:
+            return self.cell.group(name)
+        except InvalidInput as exc:
+            raise ExportError(str(exc)) from None
+
+    def tool_frame(self, group: str) -> str:
+        if group not in self.tool_frames:
+            frames = [n for n, f in self.cell.frame_specs.items() if n.startswith(group + ".") and f.tool_number is not None]
+            if not frames:
+                raise ExportError(f"unknown tool: group {group} of cell {self.cell.name!r} has no tool frame with a "
+                                  "tool_number (needed for its ///TOOL)")
+            self.tool_frames[group] = frames[-1]
+        return self.tool_frames[group]
+
+    def tool_number(self, group: str) -> int:
+        return self.cell.frame_specs[self.tool_frame(group)].tool_number
+
+    def is_robot(self, group: str) -> bool:
+        return self.group(group).role != "positioner" and position_kind(controller_unit(group)) == "C"
+
+    def linear_robot(self, path) -> str:
+        """The robot whose tool a linear motion moves: the only robot of the path, else the one whose role
+        fits the motion (scan robot for scans, weld robot otherwise)."""
+        robots = [g for g in path.groups if self.is_robot(g)]
+        role = "scan" if path.kind == "scan" else "weld"
+        fitting = [g for g in robots if self.group(g).role == role]
+        if len(robots) == 1:
+            return robots[0]
+        if fitting:
+            return fitting[0]
+        raise ExportError(f"{path.kind} path (layer {path.layer}): no robot moves its tool along it "
+                          f"(groups {path.groups})")
+
+    def tool_points(self, q: np.ndarray, group: str, relative: bool) -> np.ndarray:
+        """Tool point (m) of a robot at joint rows q, in its base frame or (relative) in the part frame."""
+        frame = self.part_frame if relative and self.part_frame else f"{group}.base"
+        X_WT, X_WF = self.cell.pose(q, self.tool_frame(group)), self.cell.pose(q, frame)
+        return np.einsum("kji,kj->ki", X_WF[:, :3, :3], X_WT[:, :3, 3] - X_WF[:, :3, 3])
+
+
+# ----- trajectories -> segments -----
+
+@dataclass(frozen=True, eq=False)
+class _Segment:
+    """One motion line to configuration q (n_joints, rad) lasting dt (s): MOVL of `linear`'s tool, or
+    MOVJ (linear None); arc: the arc burns along it; step: which motion it belongs to."""
+
+    q: np.ndarray
+    dt: float
+    linear: Optional[str]
+    arc: bool
+    pl: int
+    step: int
+    where: str
+
+
+def times_at(trajectory, s) -> np.ndarray:
+    """Times (s) at which the trajectory passes path positions s: the exact inverse of its constant-
+    acceleration parametrization between gridpoints."""
+    grid, sd, grid_t = trajectory.grid, trajectory.grid_sd, trajectory.grid_t
+    s = np.clip(np.asarray(s, dtype=float), grid[0], grid[-1])
+    i = np.clip(np.searchsorted(grid, s, side="right") - 1, 0, len(grid) - 2)
+    ds = s - grid[i]
+    u = (sd[i + 1] ** 2 - sd[i] ** 2) / (2.0 * (grid[i + 1] - grid[i]))
+    denominator = sd[i] + np.sqrt(np.maximum(sd[i] ** 2 + 2.0 * u * ds, 0.0))
+    tau = np.divide(2.0 * ds, denominator, out=np.zeros_like(ds), where=denominator > 0)
+    return grid_t[i] + tau
+
+
+def _is_straight(cell, path) -> bool:
+    q = path.q
+    f = ((path.s - path.s[0]) / (path.s[-1] - path.s[0]))[:, None]
+    chord = q[0] + f * (q[-1] - q[0])
+    ratios = np.concatenate([pulse_ratios(cell, g.name) for g in cell.groups])
+    return bool(np.all(np.abs(np.degrees(q - chord)) * ratios <= STRAIGHT_TOL_PULSES))
+
+
+def _segments(trajectory, step: int, units: _Units, pl: int) -> list[_Segment]:
+    path = trajectory.path
+    linear = path.kind in LINEAR_KINDS
+    robot = units.linear_robot(path) if linear else None
+    for g in path.groups:
+        controller_unit(units.group(g).name)  # unknown groups are errors here, before anything is written
+    if linear or not _is_straight(units.cell, path):
+        index = np.arange(len(path.s))
+    else:
+        index = np.array([0, len(path.s) - 1])
+    t = times_at(trajectory, path.s[index])
+    dt = np.diff(t)
+    last = len(index) - 1
+    return [_Segment(path.q[index[k]], float(dt[k - 1]), robot, path.kind == "weld", pl if k < last else 0, step,
+                     f"layer {path.layer} {path.kind}, sample {index[k]}")
+            for k in range(1, len(index))]
+
+
+# ----- jobs -----
+
+@dataclass(frozen=True, eq=False)
+class _Draft:
+    """The motions that become one job (before splitting)."""
+
+    layer: int
+    label: str
+    groups: tuple[tuple[str, ...], ...]  # cell group names per ///GROUP line
+    trajectories: tuple
+
+
+def _layout(units: _Units, members: set, primary: Optional[str]) -> tuple[tuple[str, ...], ...]:
+    """///GROUP lines for a set of cell groups: one robot -> robot, station(s) as their own groups
+    (RB1 + ST1); two robots -> the primary robot combined with the station(s), then the other robot
+    (RB1,ST1 + RB2)."""
+    order = [g.name for g in units.cell.groups if g.name in members]
+    robots = [g for g in order if units.is_robot(g)]
+    others = [g for g in order if g not in robots]
+    if len(robots) <= 1:
+        return tuple((g,) for g in robots + others)
+    primary = primary or next((g for g in robots if units.group(g).role == "weld"), robots[0])
+    return ((primary, *others),) + tuple((g,) for g in robots if g != primary)
+
+
+def _drafts(units: _Units, trajectories: Sequence, by_layer: bool = True) -> list[_Draft]:
+    """Consecutive motions of one layer share a job while their groups fit it: a job's groups grow until its
+    weld or scan, and a linear motion of another robot starts a new job. The positioner is in every job.
+    by_layer=False: the layer index does not separate jobs."""
+    drafts, current = [], None
+    for trajectory in trajectories:
+        path = trajectory.path
+        members = set(path.groups) | ({units.positioner} if units.positioner else set())
+        robot = units.linear_robot(path) if path.kind in LINEAR_KINDS else None
+        fits = current is not None and (current["layer"] == path.layer or not by_layer) and (
+            members <= current["members"] or not current["main"]) and (robot is None or current["primary"] in (None, robot))
+        if not fits:
+            current = {"layer": path.layer, "members": set(), "primary": None, "main": False, "steps": []}
+            drafts.append(current)
+        current["members"] |= members
+        current["primary"] = current["primary"] or robot
+        current["main"] = current["main"] or path.kind in MAIN_KINDS
+        current["steps"].append(trajectory)
+    out = []
+    for d in drafts:
+        kinds = [t.path.kind for t in d["steps"]]
+        label = "WELD" if "weld" in kinds else "SCAN" if "scan" in kinds else "MOVE"
+        out.append(_Draft(d["layer"], label, _layout(units, d["members"], d["primary"]), tuple(d["steps"])))
+    return out
+
+
+def _chunks(steps: list[list[_Segment]], capacity: int) -> list[list[_Segment]]:
+    """Pack the motions' segments into sub-jobs of at most `capacity` segments; a motion that does not fit
+    the current sub-job but fits an empty one starts a new sub-job, longer ones are cut between segments."""
+    chunks: list[list[_Segment]] = [[]]
+    for segments in steps:
+        if chunks[-1] and len(chunks[-1]) + len(segments) > capacity and len(segments) <= capacity:
+            chunks.append([])
+        for segment in segments:
+            if len(chunks[-1]) == capacity:
+                chunks.append([])
+            chunks[-1].append(segment)
+    return chunks
+
+
+class _JobBuilder:
+    """Renders segments as one InformJob: positions, motion lines with speeds, arc instructions."""
+
+    def __init__(self, units: _Units, settings: ExportSettings, date: str, arc_condition: Optional[int]):
+        self.units, self.settings, self.date, self.arc_condition = units, settings, date, arc_condition
+        self.rounding: list[tuple[str, float]] = []  # (where, relative time change) beyond the tolerance
+
+    def build(self, name: str, groups, q_start: np.ndarray, segments: list[_Segment], arc_in: bool,
+              arc_out: bool, comment: str) -> InformJob:
+        units, cell = self.units, self.units.cell
+        Q = np.vstack([q_start] + [s.q for s in segments])
+        dt = np.array([math.nan] + [s.dt for s in segments])
+        members = [g for part in groups for g in part]
+        pulses = {g: to_pulses(cell, g, Q[:, units.group(g).start:units.group(g).stop]) for g in members}
+        exact = {g: np.degrees(Q[:, units.group(g).start:units.group(g).stop]) * pulse_ratios(cell, g) for g in members}
+        vj = {k: self._vj(Q, dt, part) for k, part in enumerate(groups)}
+        v = {r: self._v(Q, dt, r) for r in {s.linear for s in segments if s.linear}}
+        errors: list[tuple[int, str]] = []
+        counters = {"C": 0, "BC": 0, "EC": 0}
+        positions: dict[str, list[Position]] = {"C": [], "BC": [], "EC": []}
+        instructions: list = []
+        arc = arc_in
+        if arc_in:
+            instructions.append(ARC_CONTINUED)
+        rows = ([] if arc_in else [(0, None)]) + [(i + 1, s) for i, s in enumerate(segments)]
+        for row, segment in rows:
+            if segment is not None:
+                if not (math.isfinite(segment.dt) and segment.dt > 0):
+                    errors.append((len(instructions), f"zero-speed segment ({segment.where}): it takes {segment.dt} s"))
+                elif all(np.abs(exact[g][row] - exact[g][row - 1]).max() < STILL_PULSES for g in members):
+                    errors.append((len(instructions), f"zero-speed segment ({segment.where}): nothing moves in "
+                                                      f"{segment.dt:.3f} s"))
+                if segment.arc and not arc:
+                    instructions.append(f"ARCON ASF#({self.arc_condition})")
+                elif arc and not segment.arc:
+                    instructions.append("ARCOF")
+                arc = segment.arc
+            moves = []
+            for k, part in enumerate(groups):
+                targets = []
+                for g in part:
+                    kind = position_kind(controller_unit(g))
+                    targets.append(position_name(kind, counters[kind]))
+                    counters[kind] += 1
+                    tool = units.tool_number(g) if kind == "C" else None
+                    positions[kind].append(Position(targets[-1], tuple(int(p) for p in pulses[g][row]), tool))
+                moves.append(self._move(k, part, tuple(targets), segment, row, v, vj, groups))
+            self._note_rounding(moves, segment, row, v, vj, groups)
+            instructions.append(Motion(tuple(moves)))
+        if arc:
+            instructions.append(ARC_CONTINUES if arc_out else "ARCOF")
+        job = InformJob(name, tuple(tuple(controller_unit(g) for g in part) for part in groups),
+                        tuple(positions["C"] + positions["BC"] + positions["EC"]), tuple(instructions),
+                        self.date, comment)
+        if errors:
+            raise ExportError(f"job {name}: " + "; ".join(f"line {job.instruction_line(i)}: {m}" for i, m in errors))
+        return job
+
+    def _vj(self, Q: np.ndarray, dt: np.ndarray, part) -> np.ndarray:
+        """Exact VJ (percent) of one unit list per row: the slowest-limited axis sets the time."""
+        idx = [i for g in part for i in self.units.group(g).indices]
+        ratio = np.abs(np.diff(Q[:, idx], axis=0)) / self.units.cell.max_velocity[idx]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.concatenate([[math.nan], 100.0 * ratio.max(axis=1) / dt[1:]])
+
+    def _v(self, Q: np.ndarray, dt: np.ndarray, robot: str) -> np.ndarray:
+        """Exact V (controller unit) of a robot's tool per row: its chord in its base frame (two_groups) or
+        relative to the part (coordinated) over the segment time."""
+        p = self.units.tool_points(Q, robot, relative=self.settings.weld_form == "coordinated")
+        chord = np.linalg.norm(np.diff(p, axis=0), axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.concatenate([[math.nan], chord / dt[1:] * self.units.speed_scale])
+
+    def _move(self, k, part, targets, segment, row, v, vj, groups) -> Move:
+        """GROUP1's speed is rounded to the nearest step, the other groups' speeds up: a group that would
+        finish a hair early never makes the line (and the torch) slower."""
+        pl = (0 if segment is None else segment.pl) if k == 0 else None
+        if segment is None:  # the positioning line that opens a job
+            return Move("MOVJ", targets, vj=round(self.settings.start_vj, 2), pl=pl)
+        if segment.linear is None:
+            return Move("MOVJ", targets, vj=_written(vj[k][row], 2, VJ_MIN, up=k > 0), pl=pl)
+        if segment.linear in part:
+            if k != 0:
+                raise ExportError(f"{segment.where}: the linear motion of {segment.linear} must be in GROUP1")
+            coordinated = self.settings.weld_form == "coordinated" and len(part) == 1 and len(groups) > 1
+            return Move("SMOVL" if coordinated else "MOVL", targets, v=_written(v[segment.linear][row], 1, V_MIN), pl=pl)
+        if self.settings.weld_form == "coordinated" and len(groups[0]) == 1 and not any(self.units.is_robot(g) for g in part):
+            return Move("MOVJ", targets)  # the station under SMOVL: no speed of its own
+        return Move("MOVJ", targets, vj=_written(vj[k][row], 2, VJ_MIN, up=True))
+
+    def _note_rounding(self, moves, segment, row, v, vj, groups) -> None:
+        """Time of the line with the written speeds vs dt (each unit list takes dt * exact / written)."""
+        if segment is None or not (math.isfinite(segment.dt) and segment.dt > 0):
+            return
+        times = []
+        for k, move in enumerate(moves):
+            if move.v is not None:
+                times.append(v[segment.linear][row] / move.v)
+            elif move.vj is not None:
+                times.append(vj[k][row] / move.vj)
+        change = max(times) - 1.0
+        if abs(change) > self.settings.speed_tolerance:
+            self.rounding.append((segment.where, change))
+
+
+def _written(exact: float, decimals: int, minimum: float, up: bool = False) -> float:
+    """A speed as written: `decimals` decimals (rounded up, or to the nearest), at least `minimum`. Values
+    above the controller's maximum are kept for the validator to report."""
+    if not math.isfinite(exact):
+        return 0.0  # only on a zero-time segment, which is reported as an error
+    scale = 10.0**decimals
+    value = math.ceil(exact * scale - 1e-6) / scale if up else round(exact, decimals)
+    return max(value, minimum)
+
+
+def _job_prefix(settings: ExportSettings, default: str, longest_suffix: int) -> str:
+    prefix = settings.job_prefix or (re.sub(r"[^A-Z0-9_]", "_", default.upper()).strip("_") or "JOB")
+    if not prefix[0].isalpha():
+        prefix = "J" + prefix
+    room = 32 - longest_suffix
+    if room < 1:
+        raise ExportError(f"job names do not fit 32 characters (suffix of {longest_suffix})")
+    return prefix[:room].rstrip("_") or prefix[0]
+
+
+def _date(settings: ExportSettings) -> str:
+    return (settings.date or datetime.now()).strftime("%Y/%m/%d %H:%M")
+
+
+def _checked(job: InformJob, cell) -> InformJob:
+    issues = validate(job.data(), cell)
+    if issues:
+        raise ExportError(f"job {job.name}: " + "; ".join(str(i) for i in issues))
+    return job
+
+
+class _Exporter:
+    def __init__(self, cell, settings: ExportSettings, arc_condition: Optional[int]):
+        self.cell, self.settings = cell, settings
+        self.units = _Units(cell, settings)
+        self.builder = _JobBuilder(self.units, settings, _date(settings), arc_condition)
+
+    def jobs(self, name: str, draft: _Draft, comment: str) -> list[InformJob]:
+        """One draft -> its job, or sub-jobs NAME_01, NAME_02 ... when longer than max_points."""
+        steps = [_segments(t, i, self.units, self.settings.pl) for i, t in enumerate(draft.trajectories)]
+        if any(s.arc for segs in steps for s in segs) and self.builder.arc_condition is None:
+            raise ExportError(f"job {name}: a weld needs an arc condition (ExportSettings.arc_condition or the "
+                              "plan's wire feed with the cell setting arc_condition_offset)")
+        chunks = _chunks(steps, self.settings.max_points - 1)
+        q = draft.trajectories[0].path.q[0]
+        jobs = []
+        for j, chunk in enumerate(chunks):
+            arc_in = bool(j > 0 and self.settings.arc_across_split and chunks[j - 1][-1].arc and chunk[0].arc)
+            arc_out = bool(j + 1 < len(chunks) and self.settings.arc_across_split and chunk[-1].arc and chunks[j + 1][0].arc)
+            sub = name if len(chunks) == 1 else f"{name}_{j + 1:02d}"
+            note = comment if len(chunks) == 1 else f"{comment} {j + 1}/{len(chunks)}"
+            jobs.append(_checked(self.builder.build(sub, draft.groups, q, chunk, arc_in, arc_out, note[:32]), self.cell))
+            q = chunk[-1].q
+        return jobs
+
+    def parent(self, name: str, called: list[InformJob], comment: str) -> InformJob:
+        job = InformJob(name, called[0].groups, (), tuple(f"CALL JOB:{j.name}" for j in called),
+                        self.builder.date, comment[:32])
+        return _checked(job, self.cell)
+
+    def warn(self, where: str) -> None:
+        rounding = self.builder.rounding
+        if rounding:
+            worst = max(rounding, key=lambda r: abs(r[1]))
+            warnings.warn(f"{where}: rounding V / VJ changes the time of {len(rounding)} segment(s) by more than "
+                          f"{self.settings.speed_tolerance:.0%} (worst {worst[1]:+.1%} at {worst[0]})",
+                          SpeedRoundingWarning, stacklevel=3)
+
+
+def arc_condition(cell, feed_ipm: float, settings: ExportSettings = ExportSettings()) -> int:
+    """ASF# of the arc start: the setting, else round(feed_ipm / 10) + cell setting arc_condition_offset."""
+    if settings.arc_condition is not None:
+        return settings.arc_condition
+    offset = cell.settings.get("arc_condition_offset")
+    if not isinstance(offset, int) or isinstance(offset, bool) or offset < 0:
+        raise ExportError(f"cell {cell.name!r} ({cell.source}): settings.arc_condition_offset must be an integer "
+                          f">= 0, got {offset!r}")
+    condition = round(feed_ipm / 10) + offset
+    if condition < 1:
+        raise ExportError(f"arc condition {condition} from feed {feed_ipm} ipm is not a valid ASF# (>= 1)")
+    return condition
+
+
+def trajectory_jobs(name: str, trajectories: Sequence, cell, settings: ExportSettings = ExportSettings(),
+                    arc_condition: Optional[int] = None) -> list[InformJob]:
+    """Consecutive trajectories (joined end to start) as ONE job named `name`, or its sub-jobs NAME_01 ...
+    when longer than settings.max_points. Their groups (plus the positioner) must fit one layout."""
+    if not NAME_RULE.match(name) or len(name) > 29:
+        raise ExportError(f"job name {name!r} must follow [A-Z][A-Z0-9_]{{0,28}} (room for a sub-job suffix)")
+    if not trajectories:
+        raise ExportError(f"job {name}: no motions")
+    exporter = _Exporter(cell, settings, settings.arc_condition if settings.arc_condition is not None else arc_condition)
+    drafts = _drafts(exporter.units, trajectories, by_layer=False)
+    if len(drafts) != 1:
+        raise ExportError(f"job {name}: the motions need {len(drafts)} different group layouts; export them as "
+                          "separate jobs")
+    jobs = exporter.jobs(name, drafts[0], f"{drafts[0].label} {name}")
+    exporter.warn(f"job {name}")
+    return jobs
+
+
+def plan_jobs(plan, settings: ExportSettings = ExportSettings()) -> list[InformJob]:
+    """Every job of a plan, the parent first: <PREFIX>_MAIN calls the layer jobs (<PREFIX>_L000_WELD,
+    <PREFIX>_L000_SCAN, ...; sub-jobs _01, _02 ... when split) in execution order."""
+    cell = plan.cell
+    exporter = _Exporter(cell, settings, arc_condition(cell, plan.part.feed_ipm, settings))
+    drafts = _drafts(exporter.units, [step.trajectory for step in plan.steps])
+    width = max(3, len(str(max(d.layer for d in drafts))))
+    names, labels = [], {}
+    for d in drafts:
+        key = (d.layer, d.label)
+        labels[key] = labels.get(key, 0) + 1
+        names.append(f"L{d.layer:0{width}d}_{d.label}" + (str(labels[key]) if labels[key] > 1 else ""))
+    longest = max(len(n) for n in names) + 1 + 3  # "_" + a sub-job suffix "_NN"
+    prefix = _job_prefix(settings, plan.problem.name, longest)
+    jobs = []
+    for d, n in zip(drafts, names):
+        jobs += exporter.jobs(f"{prefix}_{n}", d, f"LAYER {d.layer} {d.label}")
+    exporter.warn(f"plan {plan.problem.name}")
+    layers = len({d.layer for d in drafts})
+    return [exporter.parent(f"{prefix}_MAIN", jobs, f"{plan.problem.name} {layers} LAYERS".upper())] + jobs
+
+
+def write_jobs(plan, folder, settings: ExportSettings = ExportSettings(), force: bool = False) -> list[Path]:
+    """Write every job of a plan as folder/<NAME>.JBI (parent first in the returned list). All files are
+    written into a temporary folder beside `folder`, each read back and validated against the cell, and
+    only then renamed into place: a failure leaves nothing (ExportError / InvalidInput)."""
+    from ..output import atomic_directory
+
+    jobs = plan_jobs(plan, settings)
+    folder = Path(folder)
+    with atomic_directory(folder, force) as tmp:
+        for job in jobs:
+            path = tmp / f"{job.name}.JBI"
+            try:
+                path.write_bytes(job.data())
+            except OSError as exc:
+                raise ExportError(f"job {job.name}: cannot write {folder / path.name}: {exc.strerror or exc}") from None
+            issues = validate_file(path, plan.cell)
+            if issues:
+                raise ExportError(f"job {job.name} as written: " + "; ".join(str(i) for i in issues))
+    return [folder / f"{job.name}.JBI" for job in jobs]
