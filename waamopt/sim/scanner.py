@@ -1,0 +1,128 @@
+"""The simulated laser line scanner: a scan trajectory (R2 + S1 over time) and the part's true surface ->
+the same `Scan` a real acquisition writes (timestamped profiles in the scanner frame + joint logs).
+
+Per profile (at rate_hz): the scanner pose relative to the part from the cell's FK at the capture time, the
+laser fan (the sensor's opening angle from its apex) ray-cast against the surface mesh (open3d), occlusion
+as seen from the triangulation camera, range noise, spatter (isolated samples and small clusters read
+closer to the scanner), dropped samples and profiles, and the sensor's standoff window (no return outside
+it). Profile timestamps lag the capture by the latency; the joint log runs on its own rate with a clock
+offset, jitter, duplicated samples and encoder (pulse) resolution.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..cell.model import Cell
+from ..deps import open3d
+from ..errors import InvalidInput
+from ..scanning.register import needed_groups
+from ..scanning.scan import JointLog, LaserSensor, Scan
+from .plant import PartSurface
+from .scenario import ScannerSpec
+
+MM = 1e-3
+
+
+@dataclass(frozen=True, eq=False)
+class JointSamples:
+    """Joint values q (k, n_joints) rad at times t (k,) s, linear in between (held outside): a stand-in for
+    a retimed Trajectory (e.g. a recorded motion) with the same `duration` and `at(t)`."""
+
+    t: np.ndarray
+    q: np.ndarray
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1])
+
+    def at(self, t) -> np.ndarray:
+        t_arr = np.atleast_1d(np.asarray(t, dtype=float))
+        out = np.column_stack([np.interp(t_arr, self.t, self.q[:, j]) for j in range(self.q.shape[1])])
+        return out[0] if np.ndim(t) == 0 else out
+
+
+class SimulatedScanner:
+    """A laser line scanner on the cell's scanner frame looking at a PartSurface in the part frame."""
+
+    def __init__(self, cell: Cell, spec: ScannerSpec = ScannerSpec(), seed: int = 0, sensor: LaserSensor = LaserSensor(),
+                 scanner_frame: str = "R2.scanner", part_frame: str = "S1.tcp"):
+        self.cell, self.spec, self.seed, self.sensor = cell, spec, seed, sensor
+        self.scanner_frame, self.part_frame = scanner_frame, part_frame
+        self.groups = needed_groups(cell, (scanner_frame, part_frame))
+
+    def scan(self, trajectory, surface: PartSurface, layer: int, metadata: dict | None = None) -> Scan:
+        """Scan `surface` along `trajectory` (anything with `duration` (s) and `at(t)` -> (k, n_joints) rad,
+        e.g. a retimed scan Trajectory), labelled as a scan of `layer`."""
+        spec, sensor = self.spec, self.sensor
+        o3d = open3d()
+        duration = float(trajectory.duration)
+        if not np.isfinite(duration) or duration <= 0:
+            raise InvalidInput(f"simulated scanner: layer {layer}: the scan trajectory has no duration")
+        rng = np.random.default_rng([self.seed, layer, 7])
+        captured = np.arange(0.0, duration, 1.0 / spec.rate_hz)
+        captured = captured[rng.random(len(captured)) >= spec.profile_dropout]
+        k, n = len(captured), spec.points_per_profile
+        q = trajectory.at(captured)
+        X_WC, X_WP = self.cell.pose(q, self.scanner_frame), self.cell.pose(q, self.part_frame)
+        R_PC = np.einsum("kji,kjl->kil", X_WP[:, :3, :3], X_WC[:, :3, :3])
+        p_PC = np.einsum("kji,kj->ki", X_WP[:, :3, :3], X_WC[:, :3, 3] - X_WP[:, :3, 3])
+        # the fan in the scanner frame: rays from the apex, in the x-z plane
+        theta = np.linspace(-sensor.half_angle, sensor.half_angle, n)
+        u_c = np.column_stack([np.sin(theta), np.zeros(n), np.cos(theta)])
+        apex = np.array([0.0, 0.0, sensor.apex])
+        origins = p_PC + R_PC @ apex  # (k, 3)
+        dirs = np.einsum("kij,nj->kni", R_PC, u_c)  # (k, n, 3)
+        rays = np.concatenate([np.repeat(origins, n, axis=0), dirs.reshape(-1, 3)], axis=1).astype(np.float32)
+        scene = surface.raycasting_scene
+        t_hit = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().astype(float)
+        hit = np.isfinite(t_hit)
+        if spec.occlusion and hit.any():
+            camera = p_PC + R_PC @ (np.asarray(spec.camera_offset_mm) * MM)  # (k, 3)
+            idx = np.flatnonzero(hit)
+            points = rays[idx, :3] + t_hit[idx, None] * rays[idx, 3:]
+            to_cam = np.repeat(camera, n, axis=0)[idx] - points
+            dist = np.linalg.norm(to_cam, axis=1)
+            u = to_cam / dist[:, None]
+            back = np.concatenate([points + 2e-5 * u, u], axis=1).astype(np.float32)
+            t_back = scene.cast_rays(o3d.core.Tensor(back))["t_hit"].numpy()
+            hit[idx[t_back < dist - 4e-5]] = False
+        t_range = np.where(hit, t_hit, np.nan).reshape(k, n)
+        t_range = t_range + rng.normal(0.0, spec.range_noise_mm * MM, t_range.shape)
+        lo, hi = np.asarray(spec.spatter_range_mm) * MM
+        isolated = rng.random(t_range.shape) < spec.spatter_fraction
+        t_range[isolated] -= rng.uniform(lo, hi, int(isolated.sum()))
+        for _ in range(rng.poisson(spec.spatter_blobs_per_s * duration)):
+            k0, j0 = rng.integers(k), rng.integers(n)
+            rows = slice(k0, min(k, k0 + int(rng.integers(1, 4))))
+            cols = slice(j0, min(n, j0 + int(rng.integers(4, 16))))
+            t_range[rows, cols] -= rng.uniform(lo, hi) + rng.normal(0.0, 0.1 * MM, t_range[rows, cols].shape)
+        t_range[rng.random(t_range.shape) < spec.dropout_fraction] = np.nan
+        x_c = t_range * np.sin(theta)
+        z_c = sensor.apex + t_range * np.cos(theta)
+        X, Z = -x_c, z_c  # sensor sample (X, Z) <- scanner point (-X, 0, Z)
+        outside = ~sensor.in_window(X, Z)
+        X[outside], Z[outside] = np.nan, np.nan
+        logs = self._joint_logs(trajectory, duration, rng)
+        latency = spec.latency_ms * MM
+        meta = {"source": "waamopt.sim.SimulatedScanner", "seed": self.seed, "rate_hz": spec.rate_hz}
+        meta.update(metadata or {})
+        return Scan(layer, captured + latency, np.arange(k + 1, dtype=np.int64) * n, X.ravel(), Z.ravel(), logs,
+                    cell=self.cell.name, latency=latency, metadata=meta)
+
+    def _joint_logs(self, trajectory, duration: float, rng: np.random.Generator) -> tuple[JointLog, ...]:
+        spec = self.spec
+        t_true = np.arange(-spec.margin_s, duration + spec.margin_s, 1.0 / spec.joint_rate_hz)
+        q = trajectory.at(np.clip(t_true, 0.0, duration))
+        stamp = t_true + spec.joint_clock_offset_ms * MM + rng.normal(0.0, spec.joint_jitter_ms * MM, len(t_true))
+        twice = np.flatnonzero(rng.random(len(t_true)) < spec.joint_duplicates)
+        order = np.sort(np.concatenate([np.arange(len(t_true)), twice]))
+        logs = []
+        for name in self.groups:
+            g = self.cell.group(name)
+            per_rad = np.degrees([self.cell.joints[i].pulses_per_deg for i in g.indices])  # encoder resolution
+            q_g = np.rint(q[:, g.start:g.stop] * per_rad) / per_rad
+            logs.append(JointLog(name, stamp[order], q_g[order]))
+        return tuple(logs)

@@ -1,0 +1,126 @@
+"""A simulation scenario: every parameter of the simulated plant and laser scanner, from a YAML file.
+
+A problem's `simulation:` mapping is either empty (the bundled scenario of the part's material:
+problems/scenarios/aluminium.yaml for ER4043, steel.yaml for ER70S-6), `{scenario: <file or bundled name>,
+...overrides}` (the overrides are merged key by key into the file's), or a whole scenario inline. Units are
+in the key names (mm, mm/s, ms, Hz); `Scenario` hands out SI values. The keys are documented in
+docs/simulation.md.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional, Union
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from ..errors import InvalidInput
+from ..resources import data_path
+from ..specfile import read_mapping, validate
+
+MM = 1e-3
+BUNDLED = {"ER4043": "aluminium", "ER70S-6": "steel"}
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class PlantSpec(_Strict):
+    """The simulated deposition: true model, edge effects, drift, noise, levelling, bead shape."""
+
+    a_scale: float = Field(default=1.0, gt=0)  # a_true = a * a_scale
+    b_offset: float = 0.0  # b_true = b + b_offset (ln mm)
+    min_speed_mm_s: float = Field(default=1.0, gt=0)  # the true model sees at least this speed (arc start)
+    arc_start_mm: float = 0.0  # extra height at arc on (> 0: a hump), decaying over arc_start_length_mm
+    arc_start_length_mm: float = Field(default=8.0, gt=0)
+    arc_stop_mm: float = 0.0  # extra height at arc off (< 0: a dip), decaying over arc_stop_length_mm
+    arc_stop_length_mm: float = Field(default=8.0, gt=0)
+    drift_per_layer: float = 0.0  # relative change of the deposited height per layer (heat build-up)
+    drift_layers: Optional[int] = Field(default=None, ge=1)  # the drift saturates after this many layers
+    noise_mm: float = Field(default=0.0, ge=0)  # STD of the per-layer deposition noise
+    noise_correlation_mm: float = Field(default=5.0, gt=0)  # its correlation length along the path
+    levelling: float = Field(default=0.0, ge=0, le=1)  # fraction of the previous top's deviation the bead fills in
+    bead_width_mm: Optional[float] = Field(default=None, gt=0)  # default: the part's bead width
+    bead_crown_mm: float = Field(default=0.8, ge=0)  # crest above the bead's sides (parabolic cap)
+    grid_spacing_mm: float = Field(default=0.5, gt=0.01, le=5.0)  # resolution of the surface state
+
+
+class ScannerSpec(_Strict):
+    """The simulated laser scanner and the joint feedback logged with it."""
+
+    rate_hz: float = Field(default=100.0, gt=0)
+    points_per_profile: int = Field(default=400, ge=2)
+    range_noise_mm: float = Field(default=0.02, ge=0)
+    spatter_fraction: float = Field(default=0.002, ge=0, le=0.5)  # isolated samples read far off the surface
+    spatter_range_mm: tuple[float, float] = (1.0, 15.0)  # how far (towards the scanner) they read
+    spatter_blobs_per_s: float = Field(default=2.0, ge=0)  # small clusters of spatter
+    dropout_fraction: float = Field(default=0.01, ge=0, le=1)  # samples with no return
+    profile_dropout: float = Field(default=0.005, ge=0, le=1)  # whole profiles lost
+    occlusion: bool = True
+    camera_offset_mm: tuple[float, float, float] = (0.0, 40.0, 0.0)  # triangulation camera, scanner frame
+    latency_ms: float = 5.0  # profile timestamps lag the capture by this much
+    joint_rate_hz: float = Field(default=125.0, gt=0)
+    joint_clock_offset_ms: float = 0.0  # joint log clock error (constant)
+    joint_jitter_ms: float = Field(default=1.0, ge=0)  # joint timestamp jitter (STD)
+    joint_duplicates: float = Field(default=0.01, ge=0, le=0.5)  # fraction of joint samples logged twice
+    margin_s: float = Field(default=0.05, ge=0)  # the joint log starts this much before and ends after the scan
+
+
+class ScenarioSpec(_Strict):
+    name: str
+    description: str = ""
+    material: Optional[str] = None
+    calibration: dict = {}  # what calibration found (recorded by benchmarks/calibrate_sim.py), free data
+    seed: int = 0
+    plant: PlantSpec = PlantSpec()
+    scanner: ScannerSpec = ScannerSpec()
+
+
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for key, value in over.items():
+        out[key] = _merge(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out
+
+
+def _scenario_file(name: str, base: Optional[Path]) -> Path:
+    candidates = [Path(name)] if Path(name).is_absolute() else []
+    if base is not None:
+        candidates.append(base / name)
+    candidates += [data_path("problems", "scenarios", name), data_path("problems", "scenarios", f"{name}.yaml")]
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate
+    raise InvalidInput(f"simulation scenario {name!r}: no such file (looked beside the problem and in problems/scenarios/)")
+
+
+def load_scenario(source: Union[str, Path, dict, None] = None, material: Optional[str] = None,
+                  base: Optional[Path] = None, where: str = "simulation") -> ScenarioSpec:
+    """A scenario from a file (path or bundled name), a mapping (a problem's `simulation:` block), or
+    None / {} (the bundled scenario of `material`). `base`: folder that relative file names start from."""
+    if source is None or source == {}:
+        if material is None or material.upper() not in {k.upper() for k in BUNDLED}:
+            raise InvalidInput(f"{where}: no scenario given and no bundled scenario for material {material!r} "
+                               f"(bundled: {', '.join(f'{k} -> {v}' for k, v in BUNDLED.items())})")
+        source = next(v for k, v in BUNDLED.items() if k.upper() == material.upper())
+    if isinstance(source, (str, Path)):
+        path = _scenario_file(str(source), base)
+        return validate(ScenarioSpec, read_mapping(path), path)
+    if not isinstance(source, dict):
+        raise InvalidInput(f"{where}: expected a mapping, got {type(source).__name__}")
+    data, origin = dict(source), where
+    if "scenario" in data:
+        path = _scenario_file(str(data.pop("scenario")), base)
+        data, origin = _merge(read_mapping(path), data), f"{where} (over {path})"
+    return validate(ScenarioSpec, data, Path(origin))
+
+
+def problem_scenario(problem) -> ScenarioSpec:
+    """The scenario of a loaded Problem: its `simulation:` block, by default the bundled scenario of the
+    part's material."""
+    block = dict(problem.spec.simulation)
+    material = None if block else read_mapping(problem.part_path).get("material")
+    return load_scenario(block or None, material, problem.source.parent, f"{problem.source}: simulation")
