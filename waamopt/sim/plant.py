@@ -10,7 +10,8 @@ e_prev: the top the bead is laid on (the previous layer's deposited top, or the 
 dh = pool-smoothed f_true(v) (1 + drift): f_true(v) = e^{b'} v^{a'} with the plant's own coefficients,
 v the torch speed actually travelled over each grid cell (from the retimed trajectory's t and s);
 edge: a hump at arc on and a dip at arc off (raised cosines over their lengths); noise: Gaussian-filtered
-white noise (STD noise_mm, correlation length noise_correlation_mm), seeded per layer. The bead is
+white noise (STD noise_mm, correlation length noise_correlation_mm), seeded per layer; the sum is
+clipped at zero (a bead adds material, never removes it). The bead is
 bead_width wide with a parabolic crown; the scanner sees the latest layer's top, the part's sides and the
 plate (`PartSurface.mesh`).
 """
@@ -239,7 +240,7 @@ class SimulatedPlant:
         rng = np.random.default_rng([self.seed, layer.index])
         noise = correlated_noise(rng, n, grid, spec.noise_mm * MM, spec.noise_correlation_mm * MM)
         levelling = spec.levelling * (e_prev.mean() - e_prev)
-        deposited = dh + edge + noise + levelling
+        deposited = np.maximum(dh + edge + noise + levelling, 0.0)  # a bead cannot take material away
         done = DepositedLayer(layer, frozen_array(s), frozen_array(e_prev + deposited), frozen_array(deposited),
                               frozen_array(speed), self.width, spec.bead_crown_mm * MM, frame)
         self.surface = PartSurface(self.surface.layers + (done,), self.surface.plate_half_size)
