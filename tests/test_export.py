@@ -1,0 +1,628 @@
+"""INFORM export: pulses, job files (golden), timing, splitting, round trip with a real plan, validation and
+every kind of bad input."""
+
+import dataclasses
+import os
+import re
+import warnings
+from datetime import datetime
+from pathlib import Path
+from types import MappingProxyType
+
+import numpy as np
+import pytest
+import yaml
+
+from waamopt.cli import main
+from waamopt.errors import ExportError, InvalidInput
+from waamopt.export import (ExportSettings, Issue, SpeedRoundingWarning, from_pulses, job_angles, parse_job, plan_jobs,
+                            pulse_ratios, read_job, soft_limits, times_at, to_pulses, trajectory_jobs, validate,
+                            validate_file, write_jobs)
+from waamopt.export import writer as writer_module
+from waamopt.paths import JointPath
+from waamopt.retiming.examples import example_weld_path, relative_arclength, weld_joint_curve
+from waamopt.retiming.trajectory import PathGeometry, Trajectory, joint_state, parametrization_times
+
+GOLDEN = Path(__file__).parent / "golden"
+DATE = datetime(2024, 1, 2, 3, 4)
+SETTINGS = ExportSettings(date=DATE)
+MOTION = re.compile(r"(S?MOV[JLC]) ")
+R2_SCAN_POSE_DEG = (35.521, 65.7516, 21.1823, -78.2675, 33.4785, 100.7489)
+
+
+# ----- synthetic, deterministic trajectories (no TOPP-RA) -----
+
+def timed(cell, path: JointPath, speed: float) -> Trajectory:
+    """The path at a constant path speed (m/s), from rest to rest with constant acceleration on the first and
+    last interval: gridpoints = samples."""
+    grid = path.s
+    sd = np.full(len(grid), speed)
+    sd[0] = sd[-1] = 0.0
+    grid_t = parametrization_times(grid, sd)
+    u = (sd[1:] ** 2 - sd[:-1] ** 2) / (2 * np.diff(grid))
+    sdd = np.append(u, u[-1])
+    moving = tuple(i for g in path.groups for i in cell.group(g).indices)
+    geometry = PathGeometry.from_path(path, moving)
+    q, qd, qdd = joint_state(geometry, grid, sd, sdd)
+    return Trajectory(path, path.speeds, grid_t, q, qd, qdd, grid, sd, sdd, np.zeros(0), grid, sd, grid_t, 1.0, 1.0, 1,
+                      geometry)
+
+
+def scan_path(cell, n=6) -> JointPath:
+    """R2 sweeping a little around a scanning pose while S1 turns 20 deg."""
+    tau = np.linspace(0, 1, n)[:, None]
+    q = np.tile(cell.home, (n, 1))
+    q[:, 6:12] = np.radians(R2_SCAN_POSE_DEG) + np.radians(np.hstack([6 * (tau - 0.5), 2 * np.sin(np.pi * tau),
+                                                                      -np.sin(np.pi * tau), 0 * tau, tau, 0 * tau]))
+    q[:, 12:] = cell.home[12:] + np.radians(np.hstack([0 * tau, 20 * (tau - 0.5)]))
+    return JointPath("scan", 0, relative_arclength(cell, q, "R2.scanner"), q, ("R2", "S1"))
+
+
+def three_unit_path(cell, n=9) -> JointPath:
+    """R1 and S1 welding (example curve) while R2 moves too: one weld in which all three units move."""
+    tau = np.linspace(0, 1, n)
+    q = weld_joint_curve(cell, tau)
+    q[:, 6:12] = np.radians(R2_SCAN_POSE_DEG) + np.radians(10 * tau)[:, None]
+    return JointPath("weld", 3, relative_arclength(cell, q), q, ("R1", "R2", "S1"))
+
+
+@pytest.fixture(scope="module")
+def weld(cell):
+    return timed(cell, example_weld_path(cell, n_samples=7), 0.006)
+
+
+@pytest.fixture(scope="module")
+def scan(cell):
+    return timed(cell, scan_path(cell), 0.010)
+
+
+# ----- independent checks on the text (not through the reader) -----
+
+def assert_well_formed(data: bytes):
+    assert data.endswith(b"END\r\n")
+    assert data.count(b"\n") == data.count(b"\r\n") and b"\r\r" not in data
+    data.decode("ascii")
+    lines = data.decode("ascii").split("\r\n")[:-1]
+    assert lines[0] == "/JOB" and re.fullmatch(r"//NAME [A-Z][A-Z0-9_]{0,31}", lines[1])
+    npos = [int(v) for v in lines[3].removeprefix("///NPOS ").split(",")]
+    defined = [line.split("=")[0] for line in lines if re.match(r"(C|BC|EC)\d{5}=", line)]
+    assert npos == [sum(d.rstrip("0123456789") == k for d in defined) for k in ("C", "BC", "EC")] + [0, 0, 0]
+    body = lines[lines.index("NOP") + 1: lines.index("END")]
+    assert lines[-1] == "END" and lines.count("NOP") == 1
+    used = [t for line in body if MOTION.match(line) for t in re.findall(r"\b(?:C|BC|EC)\d{5}\b", line)]
+    assert sorted(used) == sorted(defined) and len(set(used)) == len(used)  # each position used exactly once
+    for kind in ("C", "BC", "EC"):  # numbered in order of use
+        assert [u for u in used if u.rstrip("0123456789") == kind] == [f"{kind}{i:05d}" for i in range(npos[("C", "BC", "EC").index(kind)])]
+    arc = 0
+    for line in body:
+        for v in re.findall(r"\bV=(\S+)", line):
+            assert re.fullmatch(r"\d+\.\d", v) and float(v) > 0
+        for vj in re.findall(r"\bVJ=(\S+)", line):
+            assert re.fullmatch(r"\d+\.\d\d", vj) and 0.01 <= float(vj) <= 100
+        for pl in re.findall(r"\bPL=(\S+)", line):
+            assert pl in "012345678" and len(pl) == 1
+        if line.startswith("ARCON"):
+            assert arc == 0
+            arc = 1
+        elif line.startswith("ARCOF"):
+            assert arc == 1
+            arc = 0
+    if not body or body[-1] != "'ARC CONTINUES":
+        assert arc == 0
+    return lines
+
+
+def motion_lines(job):
+    return [line for line in job.text().split("\r\n") if MOTION.match(line)]
+
+
+# ----- pulses -----
+
+def test_pulse_check_values_from_inform_md(cell):
+    q = np.radians([35.521, 65.7516, 21.1823, -78.2675, 33.4785, 100.7489])
+    np.testing.assert_array_equal(to_pulses(cell, "R2", q), [50985, 85498, 30126, -75916, 32817, 45816])
+    for deg, pulses in [((-15, 0), (-29914, 0)), ((-15, 90), (-29914, 123904)), ((-15, 360), (-29914, 495616))]:
+        np.testing.assert_array_equal(to_pulses(cell, "S1", np.radians(deg)), pulses)
+
+
+@pytest.mark.parametrize("group", ["R1", "R2", "S1"])
+def test_pulses_round_trip_within_half_a_pulse(cell, group):
+    g = cell.group(group)
+    rng = np.random.default_rng(4)
+    q = rng.uniform(cell.lower[g.start:g.stop], cell.upper[g.start:g.stop], (50, g.dof))
+    back = from_pulses(cell, group, to_pulses(cell, group, q))
+    assert np.all(np.abs(np.degrees(back - q)) * pulse_ratios(cell, group) <= 0.5 + 1e-9)
+
+
+def test_soft_limits_round_inwards(cell):
+    lower, upper = soft_limits(cell, "R1")
+    assert lower[1] == -200305 and upper[1] == 295689  # -105 / 155 deg * 1907.674052 = -200305.8 / 295689.5
+    assert from_pulses(cell, "R1", lower)[1] >= cell.lower[1] and from_pulses(cell, "R1", upper)[1] <= cell.upper[1]
+
+
+def test_bad_pulse_queries(cell):
+    with pytest.raises(InvalidInput, match="unknown group"):
+        to_pulses(cell, "R3", np.zeros(6))
+    with pytest.raises(InvalidInput, match="6 axes"):
+        to_pulses(cell, "R1", np.zeros(2))
+    with pytest.raises(InvalidInput, match="finite"):
+        to_pulses(cell, "S1", [np.nan, 0.0])
+
+
+# ----- golden files -----
+
+def without_date(data: bytes) -> bytes:
+    return re.sub(rb"///DATE [^\r]*\r\n", b"", data)
+
+
+@pytest.mark.parametrize("name, fixture", [("weld_small", "weld"), ("scan_small", "scan")])
+def test_golden_jobs(name, fixture, request, cell):
+    (job,) = trajectory_jobs(name.upper(), [request.getfixturevalue(fixture)], cell, SETTINGS, arc_condition=210)
+    path = GOLDEN / f"{name}.JBI"
+    if os.environ.get("WAAMOPT_REGENERATE_GOLDEN"):
+        path.parent.mkdir(exist_ok=True)
+        path.write_bytes(job.data())
+    assert job.data() == path.read_bytes()
+    other_day = trajectory_jobs(name.upper(), [request.getfixturevalue(fixture)], cell,
+                                dataclasses.replace(SETTINGS, date=datetime(2030, 5, 6, 7, 8)), arc_condition=210)[0]
+    assert b"///DATE 2030/05/06 07:08\r\n" in other_day.data()
+    assert without_date(other_day.data()) == without_date(path.read_bytes())
+    assert_well_formed(path.read_bytes())
+    assert validate(path.read_bytes(), cell) == []
+
+
+def test_golden_weld_layout(weld, cell):
+    (job,) = trajectory_jobs("WELD_SMALL", [weld], cell, SETTINGS, arc_condition=210)
+    lines = job.text().split("\r\n")
+    assert lines[4] == "///TOOL 1"  # the torch's tool number in the cell file
+    assert "///GROUP1 RB1" in lines and "///GROUP2 ST1" in lines
+    moves = motion_lines(job)
+    assert len(moves) == 7 and job.npos == (7, 0, 7, 0, 0, 0)
+    assert moves[0] == "MOVJ C00000 VJ=5.00 PL=0 +MOVJ EC00000 VJ=5.00"  # the positioning line
+    assert all(re.fullmatch(r"MOVL C\d{5} V=\d+\.\d PL=[01] \+MOVJ EC\d{5} VJ=\d+\.\d\d", m) for m in moves[1:])
+    body = lines[lines.index("NOP") + 1: lines.index("END")]
+    assert body[1] == "ARCON ASF#(210)" and body[-1] == "ARCOF"  # arc on at the first weld point, off at the last
+    assert moves[-1].split()[3] == "PL=0" and moves[1].split()[3] == "PL=1"
+    job_scan, = trajectory_jobs("S", [scan_path_timed(cell)], cell, SETTINGS)
+    assert job_scan.text().split("\r\n")[4] == "///TOOL 0" and job_scan.groups == (("RB2",), ("ST1",))
+    assert "ARCON" not in job_scan.text()
+
+
+def scan_path_timed(cell):
+    return timed(cell, scan_path(cell), 0.010)
+
+
+# ----- timing -----
+
+def segment_times(job, cell, trajectory):
+    """Per MOVL line: planned dt, robot time at the written V, station time at the written VJ."""
+    angles = job_angles(job, cell)
+    r1, s1 = angles["R1"], angles["S1"]
+    q = np.tile(cell.home, (len(r1), 1))
+    q[:, 0:6], q[:, 12:14] = r1, s1
+    X_WT, X_WB = cell.pose(q, "R1.torch"), cell.pose(q, "R1.base")
+    p_B = np.einsum("kji,kj->ki", X_WB[:, :3, :3], X_WT[:, :3, 3] - X_WB[:, :3, 3])
+    chord = np.linalg.norm(np.diff(p_B, axis=0), axis=1) * 1e3  # mm
+    rows = [m for m in job.motions]
+    v = np.array([m.moves[0].v for m in rows[1:]])
+    vj = np.array([m.moves[1].vj for m in rows[1:]])
+    station = (np.abs(np.diff(s1, axis=0)) / cell.max_velocity[12:14]).max(axis=1)
+    dt = np.diff(times_at(trajectory, trajectory.path.s))
+    return dt, chord / v, station / (vj / 100), q
+
+
+def test_both_groups_finish_each_segment_together_at_the_planned_relative_speed(cell):
+    trajectory = timed(cell, example_weld_path(cell, n_samples=25), 0.006)
+    (job,) = trajectory_jobs("WELD", [trajectory], cell, SETTINGS, arc_condition=210)
+    dt, robot_time, station_time, q = segment_times(job, cell, trajectory)
+    v = np.array([m.moves[0].v for m in job.motions[1:]])
+    vj = np.array([m.moves[1].vj for m in job.motions[1:]])
+    v_exact, vj_exact = v * robot_time / dt, vj * station_time / dt  # what would take exactly dt
+    assert np.abs(v - v_exact).max() <= 0.05 + 1e-6  # V to the nearest 0.1 mm/s
+    assert np.all((vj - vj_exact >= -1e-6) & (vj - vj_exact <= 0.01 + 1e-6))  # station VJ rounded up to 0.01 %
+    relative = np.diff(relative_arclength(cell, q)) / dt
+    assert np.abs(relative[1:-1] / 0.006 - 1).max() < 0.005  # the planned 6 mm/s relative to the part
+    assert np.ptp(v) > 1.0  # ... although the base-frame V varies
+
+
+def test_times_invert_the_parametrization(cell, weld):
+    t = times_at(weld, weld.path.s)
+    np.testing.assert_allclose(t, weld.grid_t, atol=1e-12)
+    s_back, _, _ = weld.path_state(np.linspace(0, weld.duration, 37))
+    np.testing.assert_allclose(times_at(weld, s_back), np.linspace(0, weld.duration, 37), atol=1e-9)
+
+
+def test_retimed_trajectory_timing(cell):
+    from waamopt.retiming import retime
+    from waamopt.retiming.examples import piecewise_speeds
+
+    path = dataclasses.replace(example_weld_path(cell, n_samples=9), speeds=None)
+    path = dataclasses.replace(path, speeds=piecewise_speeds(path.s[-1], [0.004, 0.008]))
+    trajectory = retime(path, cell)
+    (job,) = trajectory_jobs("WELD", [trajectory], cell, SETTINGS, arc_condition=210)
+    dt, robot_time, station_time, _ = segment_times(job, cell, trajectory)
+    assert dt.sum() == pytest.approx(trajectory.duration, rel=1e-9)
+    np.testing.assert_allclose(np.maximum(robot_time, station_time), dt, rtol=0.03)
+
+
+def test_coordinated_form_writes_the_relative_speed(cell, weld):
+    trajectory = timed(cell, example_weld_path(cell, n_samples=25), 0.006)
+    (job,) = trajectory_jobs("WELD", [trajectory], cell, dataclasses.replace(SETTINGS, weld_form="coordinated"),
+                             arc_condition=210)
+    moves = motion_lines(job)
+    assert all(re.fullmatch(r"SMOVL C\d{5} V=\d+\.\d PL=[01] \+MOVJ EC\d{5}", m) for m in moves[1:])
+    v = np.array([m.moves[0].v for m in job.motions[1:]])
+    assert np.all(v[1:-1] == 6.0)
+    assert validate(job.data(), cell) == []
+
+
+def test_speed_unit_and_arc_condition_come_from_the_cell(cell, weld):
+    per_minute = dataclasses.replace(cell, settings=MappingProxyType({"speed_unit": "cm/min", "arc_condition_offset": 300}))
+    (mm_s,) = trajectory_jobs("WELD", [weld], cell, SETTINGS, arc_condition=210)
+    (cm_min,) = trajectory_jobs("WELD", [weld], per_minute, SETTINGS, arc_condition=210)
+    v1 = np.array([m.moves[0].v for m in mm_s.motions[1:]])
+    v2 = np.array([m.moves[0].v for m in cm_min.motions[1:]])
+    np.testing.assert_allclose(v2, 6 * v1, atol=0.35)
+    assert writer_module.arc_condition(per_minute, 100.0) == 310
+    assert writer_module.arc_condition(cell, 130.0) == 213
+    assert writer_module.arc_condition(cell, 100.0, ExportSettings(arc_condition=7)) == 7
+    with pytest.raises(ExportError, match="speed_unit"):
+        trajectory_jobs("WELD", [weld], dataclasses.replace(cell, settings=MappingProxyType({})), SETTINGS, 210)
+    with pytest.raises(ExportError, match="arc_condition_offset"):
+        writer_module.arc_condition(dataclasses.replace(cell, settings=MappingProxyType({"speed_unit": "mm/s"})), 100.0)
+    with pytest.raises(ExportError, match="arc condition"):
+        trajectory_jobs("WELD", [weld], cell, SETTINGS)
+
+
+def test_rounding_that_changes_the_speed_is_reported(cell):
+    slow = timed(cell, example_weld_path(cell, n_samples=7), 0.00013)
+    with pytest.warns(SpeedRoundingWarning, match="segment"):
+        (job,) = trajectory_jobs("SLOW", [slow], cell, SETTINGS, arc_condition=210)
+    assert all(m.moves[0].v >= 0.1 for m in job.motions[1:])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        trajectory_jobs("FINE", [timed(cell, example_weld_path(cell, n_samples=7), 0.006)], cell, SETTINGS, 210)
+
+
+# ----- three units -----
+
+def test_three_unit_job(cell):
+    trajectory = timed(cell, three_unit_path(cell), 0.006)
+    (job,) = trajectory_jobs("HELIX", [trajectory], cell, SETTINGS, arc_condition=210)
+    lines = assert_well_formed(job.data())
+    assert job.groups == (("RB1", "ST1"), ("RB2",))
+    moves = motion_lines(job)
+    assert moves[0] == "MOVJ C00000 EC00000 VJ=5.00 PL=0 +MOVJ C00001 VJ=5.00"
+    assert moves[1].startswith("MOVL C00002 EC00001 V=") and " +MOVJ C00003 VJ=" in moves[1]
+    assert job.npos == (2 * len(moves), 0, len(moves), 0, 0, 0)  # both robots' C points share one numbering
+    tools = [line for line in lines if line.startswith("///TOOL")]
+    assert tools[:2] == ["///TOOL 1", "///TOOL 0"] and len(tools) == 2 * len(moves)
+    assert validate(job.data(), cell) == []
+    angles = job_angles(job, cell)
+    for group, rows in angles.items():
+        g = cell.group(group)
+        err = np.abs(np.degrees(rows - trajectory.path.q[:, g.start:g.stop])) * pulse_ratios(cell, group)
+        assert err.max() <= 0.5 + 1e-6
+
+
+# ----- a real plan -----
+
+@pytest.fixture(scope="module")
+def plan(tmp_path_factory):
+    from waamopt.pipeline import plan_part
+    from waamopt.problem import load_problem
+    from waamopt.resources import data_path
+
+    data = yaml.safe_load(data_path("problems", "wall_er4043.yaml").read_text())
+    data["part"] = str(data_path("parts", Path(data["part"]).name))
+    data.setdefault("planning", {})["max_layers"] = 2
+    path = tmp_path_factory.mktemp("wall") / "wall.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return plan_part(load_problem(path))
+
+
+@pytest.fixture(scope="module")
+def written(plan, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("out") / "jobs"
+    return write_jobs(plan, folder, SETTINGS)
+
+
+def called(folder: Path, main_job) -> list:
+    return [read_job(folder / f"{line[9:]}.JBI") for line in main_job.instructions]
+
+
+def expected_rows(plan):
+    """What the jobs must hold after each job's positioning line: every sample of linear motions, the end
+    of (straight) moves, in execution order."""
+    rows = []
+    for step in plan.steps:
+        rows += list(step.path.q[1:] if step.kind != "move" else step.path.q[-1:])
+    return rows
+
+
+def read_rows(jobs, cell, skip_positioning=True):
+    rows = []
+    for job in jobs:
+        angles = job_angles(job, cell)
+        n = len(job.motions)
+        start = 0 if (not skip_positioning or job.instructions[0] == "'ARC CONTINUED") else 1
+        for k in range(start, n):
+            rows.append({g: a[k] for g, a in angles.items()})
+    return rows
+
+
+def assert_rows_match(rows, expected, cell):
+    assert len(rows) == len(expected)
+    for got, want in zip(rows, expected):
+        for group, q in got.items():
+            g = cell.group(group)
+            assert np.all(np.abs(np.degrees(q - want[g.start:g.stop])) * pulse_ratios(cell, group) <= 0.5 + 1e-6)
+
+
+def test_plan_jobs_layout(plan, written):
+    folder = written[0].parent
+    assert sorted(p.name for p in folder.iterdir()) == sorted(p.name for p in written)
+    assert [p.name for p in written] == ["WALL_ER4043_MAIN.JBI", "WALL_ER4043_L000_WELD.JBI", "WALL_ER4043_L000_SCAN.JBI",
+                                         "WALL_ER4043_L001_WELD.JBI", "WALL_ER4043_L001_SCAN.JBI"]
+    main_job = read_job(written[0], plan.cell)
+    assert main_job.instructions == tuple(f"CALL JOB:{p.stem}" for p in written[1:])
+    for path in written:
+        assert_well_formed(path.read_bytes())
+        assert validate_file(path, plan.cell) == []
+    weld_job, scan_job = read_job(written[1]), read_job(written[2])
+    assert weld_job.groups == (("RB1",), ("ST1",)) and scan_job.groups == (("RB2",), ("ST1",))
+    assert "ARCON ASF#(210)" in weld_job.instructions and "ARCOF" in weld_job.instructions  # 100 ipm: 10 + 200
+    assert {p.tool for p in weld_job.positions if p.kind == "C"} == {1}
+    assert {p.tool for p in scan_job.positions if p.kind == "C"} == {0}
+
+
+def test_plan_round_trip_within_one_pulse(plan, written):
+    jobs = called(written[0].parent, read_job(written[0]))
+    assert_rows_match(read_rows(jobs, plan.cell), expected_rows(plan), plan.cell)
+    # arc on exactly at the first weld sample, off at the last
+    weld_steps = [s for s in plan.steps if s.kind == "weld"]
+    for job, step in zip([j for j in jobs if "ARCOF" in j.instructions], weld_steps):
+        k_on = job.instructions.index("ARCON ASF#(210)")
+        k_off = job.instructions.index("ARCOF")
+        motions = [i for i in job.instructions[:k_on] if not isinstance(i, str)]
+        on = job_angles(dataclasses.replace(job, instructions=tuple(motions)), plan.cell)["R1"][-1]
+        assert np.abs(np.degrees(on - step.path.q[0, :6])).max() < 1e-3
+        weld_lines = [i for i in job.instructions[k_on:k_off] if not isinstance(i, str)]
+        assert len(weld_lines) == len(step.path.s) - 1
+
+
+def test_splitting_into_sub_jobs(plan, tmp_path):
+    settings = dataclasses.replace(SETTINGS, max_points=10)
+    paths = write_jobs(plan, tmp_path / "jobs", settings)
+    main_job = read_job(paths[0], plan.cell)
+    names = [line[9:] for line in main_job.instructions]
+    assert [p.stem for p in paths[1:]] == names
+    assert "WALL_ER4043_L000_WELD_01" in names and "WALL_ER4043_L000_WELD_04" in names
+    jobs = [read_job(p, plan.cell) for p in paths[1:]]
+    assert all(len(j.motions) <= 10 for j in jobs)
+    assert_rows_match(read_rows(jobs, plan.cell), expected_rows(plan), plan.cell)  # nothing lost or doubled
+    weld_parts = [j for j in jobs if "_L000_WELD_" in j.name]
+    arcs = [(j.instructions.count("ARCON ASF#(210)"), j.instructions.count("ARCOF")) for j in weld_parts]
+    assert all(on == off for on, off in arcs)
+    # the weld (33 segments) is cut: ARCOF ends a sub-job, ARCON follows the next one's positioning line
+    cut = [j for j in weld_parts if j.instructions[-1] == "ARCOF"][0]
+    after = weld_parts[weld_parts.index(cut) + 1]
+    assert isinstance(after.instructions[0], type(after.motions[0])) and after.instructions[1] == "ARCON ASF#(210)"
+    # a motion that fits a sub-job of its own is not cut: the weld's last part ends at the arc-off point and
+    # the retract (2 segments) and the move away (1) open the next sub-job together
+    kinds = [s.kind for s in plan.steps if s.layer == 0]
+    assert kinds[3:5] == ["retract", "move"]
+    last_weld = [j for j in weld_parts if "ARCOF" in j.instructions][-1]
+    rest = weld_parts[weld_parts.index(last_weld) + 1:]
+    assert last_weld.instructions[-1] == "ARCOF" and len(rest) == 1 and len(rest[0].motions) == 1 + 2 + 1
+    weld_end = [s for s in plan.steps if s.layer == 0 and s.kind == "weld"][0].path.q[-1]
+    assert np.abs(np.degrees(job_angles(last_weld, plan.cell)["R1"][-1] - weld_end[:6])).max() < 1e-3
+
+
+def test_arc_across_split(plan, tmp_path):
+    settings = dataclasses.replace(SETTINGS, max_points=10, arc_across_split=True)
+    paths = write_jobs(plan, tmp_path / "jobs", settings)
+    jobs = [read_job(p, plan.cell) for p in paths[1:]]
+    weld_parts = [j for j in jobs if "_L000_WELD_" in j.name]
+    text = "".join(j.text() for j in weld_parts)
+    assert text.count("ARCON") == 1 and text.count("ARCOF") == 1  # one arc over all sub-jobs
+    continued = [j for j in weld_parts if j.instructions[0] == "'ARC CONTINUED"]
+    assert continued and all(not isinstance(j.instructions[1], str) for j in continued)  # no positioning line
+    assert_rows_match(read_rows(jobs, plan.cell), expected_rows(plan), plan.cell)
+    assert all(validate_file(p, plan.cell) == [] for p in paths)
+
+
+# ----- bad input -----
+
+def shifted(cell, trajectory, axis: int, delta_deg: float, sample: int):
+    q = trajectory.path.q.copy()
+    q[sample, axis] += np.radians(delta_deg)
+    return timed(cell, dataclasses.replace(trajectory.path, q=q), 0.006)
+
+
+def test_outside_the_soft_limits_is_an_error_naming_job_line_and_axis(cell, weld):
+    lower, upper = soft_limits(cell, "R1")
+    ratio = pulse_ratios(cell, "R1")[4]
+    q = weld.path.q.copy()
+    q[3, 4] = np.radians(upper[4] / ratio)  # the last pulse inside: fine
+    trajectory_jobs("EDGE", [timed(cell, dataclasses.replace(weld.path, q=q), 0.006)], cell, SETTINGS, 210)
+    q[3, 4] = cell.upper[4]  # exactly on the limit, 88221.5 pulses: rounding would step outside
+    with pytest.raises(ExportError, match=r"job OUT: line 11: C00003 axis R1\.B: pulse 88222 .*outside the soft limit"):
+        trajectory_jobs("OUT", [timed(cell, dataclasses.replace(weld.path, q=q), 0.006)], cell, SETTINGS, 210)
+    q[3, 4] = cell.upper[4] + np.radians(5)
+    with pytest.raises(ExportError, match=r"job OUT: line 11: C00003 axis R1\.B"):
+        trajectory_jobs("OUT", [timed(cell, dataclasses.replace(weld.path, q=q), 0.006)], cell, SETTINGS, 210)
+
+
+def test_zero_speed_segment_is_an_error(cell, weld):
+    q = weld.path.q.copy()
+    q[4] = q[3]
+    with pytest.raises(ExportError, match=r"job STILL: line \d+: zero-speed segment \(layer 0 weld, sample 4\)"):
+        trajectory_jobs("STILL", [timed(cell, dataclasses.replace(weld.path, q=q), 0.006)], cell, SETTINGS, 210)
+
+
+def test_too_fast_for_the_station_is_an_error(cell):
+    fast = timed(cell, example_weld_path(cell, n_samples=7, s1_turn_deg=300), 1.5)
+    with pytest.raises(ExportError, match=r"job FAST: line \d+: VJ=\d+\.\d\d: must be 0.01-100"):
+        trajectory_jobs("FAST", [fast], cell, SETTINGS, 210)
+
+
+def test_unknown_tool_or_group_is_an_error(cell, weld):
+    with pytest.raises(ExportError, match="unknown tool 'R1.flange'"):
+        trajectory_jobs("W", [weld], cell, dataclasses.replace(SETTINGS, tool_frames=("R1.flange",)), 210)
+    specs = {n: (dataclasses.replace(f, tool_number=None) if n.startswith("R1.") else f) for n, f in cell.frame_specs.items()}
+    toolless = dataclasses.replace(cell, frame_specs=MappingProxyType(specs))
+    with pytest.raises(ExportError, match="unknown tool: group R1"):
+        trajectory_jobs("W", [weld], toolless, SETTINGS, 210)
+    stranger = dataclasses.replace(weld, path=dataclasses.replace(weld.path, groups=("X1", "S1")))
+    with pytest.raises(ExportError, match="unknown group 'X1'"):
+        trajectory_jobs("W", [stranger], cell, SETTINGS, 210)
+    with pytest.raises(ExportError, match="job name"):
+        trajectory_jobs("weld", [weld], cell, SETTINGS, 210)
+
+
+def test_bad_settings_are_refused():
+    for bad in [dict(pl=9), dict(max_points=1), dict(weld_form="together"), dict(arc_condition=0),
+                dict(start_vj=0.0), dict(job_prefix="1ST")]:
+        with pytest.raises(InvalidInput):
+            ExportSettings(**bad)
+
+
+def test_unwritable_folder_leaves_nothing(plan, tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    with pytest.raises(InvalidInput, match="cannot write here"):
+        write_jobs(plan, blocker / "jobs", SETTINGS)
+    assert blocker.read_text() == "x" and sorted(p.name for p in tmp_path.iterdir()) == ["a_file"]
+    existing = tmp_path / "full"
+    existing.mkdir()
+    (existing / "keep.txt").write_text("mine")
+    with pytest.raises(InvalidInput, match="not empty"):
+        write_jobs(plan, existing, SETTINGS)
+    assert [p.name for p in existing.iterdir()] == ["keep.txt"]
+
+
+def test_failure_midway_leaves_no_partial_job_files(plan, tmp_path, monkeypatch):
+    real = writer_module.validate_file
+    seen = []
+
+    def failing(path, cell=None):
+        seen.append(path)
+        if len(seen) == 3:
+            return [Issue(5, "simulated read-back failure")]
+        return real(path, cell)
+
+    monkeypatch.setattr(writer_module, "validate_file", failing)
+    with pytest.raises(ExportError, match="L000_SCAN as written: line 5: simulated"):
+        write_jobs(plan, tmp_path / "jobs", SETTINGS)
+    assert list(tmp_path.iterdir()) == []
+
+
+# ----- the reader / validator -----
+
+@pytest.fixture(scope="module")
+def good(weld, cell) -> bytes:
+    return trajectory_jobs("WELD_SMALL", [weld], cell, SETTINGS, arc_condition=210)[0].data()
+
+
+def issues_of(data: bytes, cell=None):
+    return [(i.line, i.message) for i in validate(data, cell)]
+
+
+def line_of(data: bytes, start: str) -> int:
+    return [k for k, line in enumerate(data.split(b"\r\n"), start=1) if line.startswith(start.encode())][0]
+
+
+def test_parse_gives_back_the_job(good, weld, cell):
+    read, issues = parse_job(good, cell)
+    assert issues == []
+    assert read.job == trajectory_jobs("WELD_SMALL", [weld], cell, SETTINGS, arc_condition=210)[0]
+    assert read.job.text().encode() == good
+
+
+def test_lf_line_endings(good):
+    found = issues_of(good.replace(b"\r\n", b"\n"))
+    assert found[0] == (1, "line ends with LF only (CRLF required)")
+    assert any("more lines" in m for _, m in found)
+    no_final = issues_of(good[:-2])
+    assert no_final == [(good.count(b"\n"), "the last line has no line ending (CRLF required, also after END)")]
+
+
+def test_wrong_npos(good):
+    bad = good.replace(b"///NPOS 7,0,7,0,0,0", b"///NPOS 8,0,7,0,0,0")
+    assert issues_of(bad) == [(4, "NPOS gives 8 C positions but 7 C lines follow")]
+
+
+def test_missing_end(good):
+    bad = good.replace(b"END\r\n", b"")
+    found = issues_of(bad)
+    assert len(found) == 1 and found[0][1].startswith("END not found") and found[0][0] == bad.count(b"\n")
+
+
+def test_index_reused(good):
+    bad = good.replace(b"MOVL C00002 ", b"MOVL C00001 ")
+    line = line_of(bad, "MOVL C00001 V=") + 1
+    found = issues_of(bad)
+    assert (line, "C00001 is already used on line %d (each position belongs to one motion)" % (line - 1)) in found
+    assert (line_of(bad, "C00002="), "C00002 is not used by any motion") in found
+
+
+def test_non_ascii(good):
+    bad = good.replace(b"///COMM WELD WELD_SMALL", "///COMM SCHWEISSNAHT Ü".encode())
+    assert issues_of(bad) == [(line_of(bad, "///COMM"), "non-ASCII character (the controller reads plain ASCII)")]
+
+
+@pytest.mark.parametrize("line, old, new, reported, message", [
+    ("ARCOF", rb"ARCOF\r\n", b"", "ARCON", "ARCON without a matching ARCOF before END"),
+    ("ARCON", rb"ARCON ASF#\(210\)\r\n", b"", "ARCOF", "ARCOF without a matching ARCON"),
+    ("NOP", rb"NOP\r\n", b"", "MOVJ C00000", "expected NOP as the first instruction"),
+    ("MOVL C00001", rb"VJ=\S+", b"VJ=100.01", "MOVL C00001", "VJ=100.01: must be 0.01-100 with two decimals"),
+    ("MOVL C00001", rb"VJ=\S+", b"VJ=1.4", "MOVL C00001", "VJ=1.4: must be 0.01-100 with two decimals"),
+    ("MOVL C00001", rb"V=[\d.]+ ", b"V=0.0 ", "MOVL C00001", "V=0.0: must be > 0 with one decimal"),
+    ("MOVL C00001", rb"V=[\d.]+ ", b"V=4.90 ", "MOVL C00001", "V=4.90: must be > 0 with one decimal"),
+    ("MOVL C00001", rb"PL=1", b"PL=9", "MOVL C00001", "PL=9: must be 0-8"),
+    ("//NAME", rb"WELD_SMALL", b"weld-small", "//NAME", "job name 'weld-small' does not follow [A-Z][A-Z0-9_]{0,31}"),
+    ("MOVL C00003", rb"EC00003", b"C00003", "MOVL C00003", "GROUP2 (ST1) needs positions EC, found C00003"),
+    ("ARCOF", rb"ARCOF", b"ARCOFF", "ARCOFF", "unknown or malformed instruction 'ARCOFF'"),
+])
+def test_malformed_lines_are_reported_with_their_number(good, line, old, new, reported, message):
+    start = good.index(b"\r\n" + line.encode()) + 2
+    bad = good[:start] + re.sub(old, new, good[start:], count=1)
+    found = [(n, m) for n, m in issues_of(bad) if m.startswith(message)]
+    assert found == [(line_of(bad, reported), found[0][1] if found else None)], issues_of(bad)
+
+
+def test_validator_checks_limits_and_tools_with_a_cell(good, cell):
+    lower, upper = soft_limits(cell, "R1")
+    line = good.split(b"\r\n")[9]  # C00002
+    assert line.startswith(b"C00002=")
+    values = line[7:].split(b",")
+    values[1] = str(upper[1] + 1).encode()
+    bad = good.replace(line, b"C00002=" + b",".join(values))
+    assert issues_of(bad) == []  # structure is fine
+    (found,) = issues_of(bad, cell)
+    assert found[0] == 10 and found[1].startswith(f"C00002 axis R1.L: pulse {upper[1] + 1}")
+    bad_tool = good.replace(b"///TOOL 1", b"///TOOL 4")
+    assert issues_of(bad_tool, cell) == [(8, "C00000: unknown tool 4 for RB1 (cell tools of R1: [1])")]
+    short = good.replace(b"EC00004=", b"EC00004=1,")
+    assert any("has 3 axes; ST1 (S1) has 2" in m for _, m in issues_of(short, cell))
+
+
+# ----- the command -----
+
+def test_validate_command(good, cell, tmp_path, capsys):
+    ok = tmp_path / "OK.JBI"
+    ok.write_bytes(good)
+    bad = tmp_path / "BAD.JBI"
+    bad.write_bytes(good.replace(b"///NPOS 7,0,7,0,0,0", b"///NPOS 7,0,6,0,0,0").replace(b"\r\n", b"\n", 1))
+    assert main(["validate", str(ok)]) == 0
+    assert capsys.readouterr().out == f"{ok}: ok\n"
+    assert main(["validate", str(ok), "--cell", str(Path(cell.source))]) == 0
+    capsys.readouterr()
+    assert main(["validate", str(ok), str(bad)]) == 1
+    out = capsys.readouterr().out.splitlines()
+    assert out == [f"{ok}: ok", f"{bad}:1: line ends with LF only (CRLF required)",
+                   f"{bad}:4: NPOS gives 6 EC positions but 7 EC lines follow"]
+    assert main(["validate", str(tmp_path / "MISSING.JBI"), str(ok)]) == 2
+    assert "cannot read" in capsys.readouterr().err
+    assert main(["validate", str(ok), "--cell", str(tmp_path / "nope.yaml")]) == 2
