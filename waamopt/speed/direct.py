@@ -29,7 +29,7 @@ def direct_inversion(inp: SpeedUpdateInput, model: DepositionModel, settings: Sp
     wanted_mm = np.clip((targets.desired + targets.heights - filtered) / MM,
                         model.height_mm(hi / MM), model.height_mm(lo / MM))
     speeds = np.clip(model.speed_mm_s(wanted_mm) * MM, lo, hi)
-    flags = cap_flags(targets.desired + targets.heights - filtered, speeds, lo, hi, model)
+    flags = cap_flags(targets.desired + targets.heights - filtered, lo, hi, model)
     if n > 1 and math.isfinite(inp.caps.acceleration):
         c = 2.0 * inp.caps.acceleration * transition_lengths(inp.layer)
         v = speeds.tolist()

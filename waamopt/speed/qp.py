@@ -162,7 +162,7 @@ class SpeedQP:
         u = np.clip(u, loaded.u_lo, loaded.u_hi)  # solver tolerance
         speeds = np.exp(u) * MM
         lo, hi = np.exp(loaded.u_lo) * MM, np.exp(loaded.u_hi) * MM
-        flags = cap_flags(loaded.targets.desired, speeds, lo, hi, self.model)
+        flags = cap_flags(loaded.targets.desired, lo, hi, self.model)
         if self.acceleration_cap is not None:
             n1 = self.layer.n - 1
             active = (self.acceleration_cap.matrix @ u >= self.acceleration_cap.upper - _ACTIVE_TOL)

@@ -125,12 +125,10 @@ def speed_update_result(inp: SpeedUpdateInput, model: DepositionModel, targets: 
                        targets.flags | flags, targets.reference, targets.target, status, method)
 
 
-def cap_flags(desired: np.ndarray, speeds: np.ndarray, lo: np.ndarray, hi: np.ndarray, model: DepositionModel,
-              rtol: float = 1e-6) -> np.ndarray:
-    """AT_MIN / AT_MAX where a speed sits on its cap and the desired deposition lies beyond what the cap allows."""
-    flags = np.zeros(len(speeds), dtype=np.int64)
-    at_min = (speeds <= lo * (1 + rtol)) & (desired > model.height_mm(lo / MM) * MM * (1 + rtol))
-    at_max = (speeds >= hi * (1 - rtol)) & (desired < model.height_mm(hi / MM) * MM * (1 - rtol))
-    flags[at_min] |= SegmentFlag.AT_MIN
-    flags[at_max] |= SegmentFlag.AT_MAX
+def cap_flags(desired: np.ndarray, lo: np.ndarray, hi: np.ndarray, model: DepositionModel, rtol: float = 1e-9) -> np.ndarray:
+    """AT_MIN where the desired deposition (m) needs a speed below the minimum cap lo (m/s), AT_MAX where it
+    needs one above the maximum cap hi: the caps keep these segments back."""
+    flags = np.zeros(len(desired), dtype=np.int64)
+    flags[desired > model.height_mm(lo / MM) * MM * (1 + rtol)] |= SegmentFlag.AT_MIN
+    flags[desired < model.height_mm(hi / MM) * MM * (1 - rtol)] |= SegmentFlag.AT_MAX
     return flags

@@ -88,8 +88,9 @@ class AccelerationCap:
     u* = ln(v_lin), v_lin the larger of the two segments' max caps, lies below G, so the rows
         u_{k+1} - g_k u_k <= h_k   and   u_k - g_k u_{k+1} <= h_k   (decelerating, by symmetry),
         g_k = v_lin^2 / (v_lin^2 + c_k),   h_k = ln(v_lin^2 + c_k) / 2 - g_k ln(v_lin)
-    imply the true cap, equal it at v_lin, are slightly tighter below it, and keep every constant speed within
-    the caps feasible. The coefficients depend only on the shape (lengths, caps), not on the layer's data.
+    imply the true cap, equal it when the slower of the two speeds is v_lin, are tighter the slower the speeds
+    (at 10 mm/s caps and c = 32.5 mm^2/s^2, a step up from 5 mm/s may reach 6.8 mm/s where 7.6 mm/s would be
+    allowed), and keep every constant speed within the caps feasible. The coefficients depend only on the shape (lengths, caps), not on the layer's data.
     """
 
     name = "acceleration_cap"

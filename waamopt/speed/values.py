@@ -28,8 +28,8 @@ class SegmentFlag(enum.IntFlag):
 
     FILLED = 1  # no height data: filled from neighbours of the same zone
     NOMINAL = 2  # no height data near enough: kept at the nominal deposition
-    AT_MIN = 4  # the minimum speed cap is active
-    AT_MAX = 8  # the maximum speed cap is active
+    AT_MIN = 4  # the desired deposition needs a speed below the minimum cap (the cap keeps it back)
+    AT_MAX = 8  # the desired deposition needs a speed above the maximum cap
     ACCELERATION = 16  # an acceleration cap next to this segment is active
 
 
