@@ -169,10 +169,24 @@ def test_view_refuses_bad_settings(plan, tmp_path):
     assert not (tmp_path / "v.html").exists()
 
 
-def test_keyframes_keep_the_ends_of_still_stretches():
-    X = np.repeat(np.eye(4)[None], 8, axis=0)
-    X[3:5, 0, 3] = [1.0, 2.0]  # moves at samples 3 and 4
-    np.testing.assert_array_equal(_keyframes(X), [0, 2, 3, 4, 5, 7])
+def test_keyframes_replay_the_motion_within_tolerance():
+    """What the viewer does between keyframes (linear position, slerp rotation) reproduces every sample."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    t = np.linspace(0.0, 10.0, 1001)
+    angle = 0.5 * np.sin(t)
+    X = np.repeat(np.eye(4)[None], len(t), axis=0)
+    X[:, :3, :3] = Rotation.from_rotvec(np.outer(angle, [0.3, 0.0, 1.0])).as_matrix()
+    X[:, :3, 3] = np.column_stack([np.cos(angle), np.sin(angle), 0.1 * t])
+    X[400:600] = X[400]  # standing still
+    keep = _keyframes(X, position_tol=1e-3, angle_tol=np.radians(0.25))
+    assert keep[0] == 0 and keep[-1] == len(t) - 1 and len(keep) < 150
+    assert {400, 599} <= set(keep) and not set(keep) & set(range(401, 599))
+    rows = np.arange(len(t))
+    p = np.column_stack([np.interp(rows, keep, X[keep, j, 3]) for j in range(3)])
+    assert np.linalg.norm(p - X[:, :3, 3], axis=1).max() <= 1e-3 + 1e-12
+    slerp = Slerp(keep, Rotation.from_matrix(X[keep, :3, :3]))
+    assert (slerp(rows) * Rotation.from_matrix(X[:, :3, :3]).inv()).magnitude().max() <= np.radians(0.25) + 1e-9
 
 
 def test_pieces_cover_the_layer(plan):

@@ -1,15 +1,16 @@
 """The plan as a 3D animation in one self-contained HTML file (Drake's Meshcat, recorded and exported).
 
 Every collision primitive of the cell is drawn on its frame; the moving frames are animated from the joint
-values sampled at `fps` on the plan clock (a frame that stands still keeps only the ends of its still
-stretch, which linear interpolation replays exactly). The part grows along each weld: the layer is cut into
-short pieces that appear when the torch has passed them. A spark marks the contact tip while welding and a
+values sampled at `fps` on the plan clock, keeping only the samples that the viewer's interpolation between
+keyframes would not reproduce within 1 mm and 0.25 deg (a still frame keeps the ends of its still stretch).
+The part grows along each weld: the layer is cut into short pieces that appear when the torch has passed them. A spark marks the contact tip while welding and a
 line the laser while scanning; the part's target shape is a faint ghost on the table.
 Meshcat's static HTML inlines its JavaScript and carries the scene as data: URLs, so it opens offline.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from dataclasses import dataclass
@@ -69,14 +70,17 @@ def view_html(plan, fps: float = 10.0, piece_length: float = 5e-3) -> tuple[str,
     """The static HTML of the recorded animation and its number of frames."""
     from pydrake.geometry import Meshcat, MeshcatParams
 
-    meshcat = Meshcat(MeshcatParams(host="localhost", show_stats_plot=False))
-    try:
-        scene = _Scene(plan, meshcat)
-        scene.draw_static()
-        frames = scene.record(fps, piece_length)
-        return meshcat.StaticHtml(), frames
+    drake_log = logging.getLogger("drake")
+    level = drake_log.level
+    drake_log.setLevel(max(level, logging.WARNING))  # not "Meshcat listening for connections at ..."
+    try:  # a private server on localhost, stopped when `meshcat` goes away; nothing connects to it
+        meshcat = Meshcat(MeshcatParams(host="localhost", show_stats_plot=False))
     finally:
-        del meshcat  # stops its server thread
+        drake_log.setLevel(level)
+    scene = _Scene(plan, meshcat)
+    scene.draw_static()
+    frames = scene.record(fps, piece_length)
+    return meshcat.StaticHtml(), frames
 
 
 class _Scene:
@@ -220,13 +224,45 @@ def _pieces(layer, piece_length: float):
         yield Layer(layer.index, at(points), nrm, np.interp(cut, s, thickness)), float(b)
 
 
-def _keyframes(X: np.ndarray, tol: float = 1e-9) -> np.ndarray:
-    """Indices of the poses (k, 4, 4) worth recording: all but the interior of stretches that stand still."""
-    if len(X) <= 2:
-        return np.arange(len(X))
-    still = np.abs(np.diff(X.reshape(len(X), -1), axis=0)).max(axis=1) <= tol  # X[k] == X[k+1]
-    interior = np.concatenate([[False], still[:-1] & still[1:], [False]])
-    return np.flatnonzero(~interior)
+def _keyframes(X: np.ndarray, position_tol: float = 1e-3, angle_tol: float = math.radians(0.25)) -> np.ndarray:
+    """Indices of the poses (k, 4, 4), sampled at equal times, worth recording: the viewer interpolates
+    between keyframes (position linearly, rotation by slerp), so a sample is dropped when that interpolation
+    between the kept ones reproduces it within position_tol (m) and angle_tol (rad). Still stretches keep
+    only their ends. Greedy from the first sample: the longest span is found by doubling and bisection."""
+    from scipy.spatial.transform import Rotation
+
+    n = len(X)
+    if n <= 2:
+        return np.arange(n)
+    p = X[:, :3, 3]
+    quat = Rotation.from_matrix(X[:, :3, :3]).as_quat()
+
+    def spans(a: int, b: int) -> bool:  # does interpolating a..b reproduce every sample between?
+        if b - a < 2:
+            return True
+        u = (np.arange(a + 1, b) - a) / (b - a)
+        p_err = np.linalg.norm(p[a] + u[:, None] * (p[b] - p[a]) - p[a + 1 : b], axis=1).max()
+        q0, q1 = quat[a], quat[b] * (1.0 if quat[a] @ quat[b] >= 0 else -1.0)  # the short way, as slerp does
+        theta = math.acos(min(1.0, float(q0 @ q1)))
+        if theta < 1e-9:
+            q = np.tile(q0, (len(u), 1))
+        else:
+            q = (np.sin((1 - u) * theta)[:, None] * q0 + np.sin(u * theta)[:, None] * q1) / math.sin(theta)
+        angle_err = 2 * np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", q, quat[a + 1 : b])), 0.0, 1.0)).max()
+        return p_err <= position_tol and angle_err <= angle_tol
+
+    keep, a = [0], 0
+    while a < n - 1:
+        step = 1
+        while a + 2 * step < n and spans(a, a + 2 * step):
+            step *= 2
+        good, bad = a + step, min(a + 2 * step, n)  # spans(a, good) holds; bad fails or is past the end
+        while bad - good > 1:
+            mid = (good + bad) // 2
+            good, bad = (mid, bad) if spans(a, mid) else (good, mid)
+        keep.append(good)
+        a = good
+    return np.asarray(keep)
 
 
 def _switches(on: np.ndarray) -> np.ndarray:
