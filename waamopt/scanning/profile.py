@@ -189,7 +189,7 @@ class PathFrame:
         nrm = np.vstack([layer.normals, layer.normals[:1]]) if layer.closed else np.asarray(layer.normals)
         s_in = arclength(pts)
         self.closed, self.length = layer.closed, float(s_in[-1])
-        s = np.linspace(0.0, self.length, max(2, int(np.ceil(self.length / spacing)) + 1))
+        s = np.linspace(0.0, self.length, max(2, int(np.ceil(self.length / spacing - 1e-6)) + 1))
         self.s = s
         self.points = np.column_stack([np.interp(s, s_in, pts[:, k]) for k in range(3)])
         n = np.column_stack([np.interp(s, s_in, nrm[:, k]) for k in range(3)])
