@@ -431,4 +431,4 @@ def test_continuous_carry_makes_up_a_capped_turn():
     dev = [np.nanmean(z[t * k_turn:(t + 1) * k_turn] - CYL_DH * grid[t * k_turn:(t + 1) * k_turn] / TURN) for t in range(5)]
     shortfall = CYL_DH - CYL.height_mm(1.3 * CYL_NOM / MM) * MM
     assert dev[1] == pytest.approx(-shortfall, rel=0.1)  # the capped turn left this lag
-    assert abs(dev[3]) < 0.1 * shortfall and abs(dev[4]) < 0.1 * shortfall  # made up
+    assert max(abs(d) for d in dev[2:]) < 0.02 * shortfall  # made up by the next turn, and stays so

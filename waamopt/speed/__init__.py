@@ -6,6 +6,7 @@ direct inversion (direct.py) behind the same interface. Continuous: a look-ahead
 path position and a speed command at the torch position at the scan rate (continuous.py).
 """
 
+from .continuous import ContinuousSettings, ContinuousSpeedController, LookAheadBuffer, SpeedCommand
 from .direct import direct_inversion
 from .qp import METHODS, LoadedLayer, SpeedQP, SpeedUpdater, build_speed_qp, solve_speed_update
 from .terms import AccelerationCap, HeightTracking, Smoothness, SpeedCap, speed_terms
@@ -23,13 +24,17 @@ __all__ = [
     "EDGE_LENGTH",
     "METHODS",
     "AccelerationCap",
+    "ContinuousSettings",
+    "ContinuousSpeedController",
     "HeightTracking",
     "LoadedLayer",
+    "LookAheadBuffer",
     "SegmentFlag",
     "SegmentedLayer",
     "Smoothness",
     "SpeedCap",
     "SpeedCaps",
+    "SpeedCommand",
     "SpeedQP",
     "SpeedSettings",
     "SpeedUpdate",

@@ -96,17 +96,18 @@ class SpeedQP:
 
     # --- data -------------------------------------------------------------------------------------------
 
-    def load(self, inp: SpeedUpdateInput) -> LoadedLayer:
-        """Put one layer's data into the parameters (cvxpy) and vectors (OSQP); the shape must match."""
+    def load(self, inp: SpeedUpdateInput, parameters: bool = True) -> LoadedLayer:
+        """One layer's data as OSQP vectors and (if `parameters`) in the cvxpy Parameters; the shape must match."""
         if (inp.layer.key(), inp.caps.key()) != self.key:
             raise InvalidInput("speed QP: the input's segments or caps differ from the shape this QP was built for "
                                f"({self.layer.n} segments); build a new one (SpeedUpdater does this by itself)")
         targets = layer_targets(inp, self.settings.max_fill_gap)
         r = self.tracking.target(targets.desired)
         u_lo, u_hi = self.speed_cap.bounds(inp)
-        self.parameters[f"{self.tracking.name}_target"].value = r
-        self.parameters[f"{self.speed_cap.name}_lower"].value = u_lo
-        self.parameters[f"{self.speed_cap.name}_upper"].value = u_hi
+        if parameters:  # (validating Parameter values costs ~0.2 ms, so the fast path skips it)
+            self.parameters[f"{self.tracking.name}_target"].value = r
+            self.parameters[f"{self.speed_cap.name}_lower"].value = u_lo
+            self.parameters[f"{self.speed_cap.name}_upper"].value = u_hi
         loaded = LoadedLayer(inp, targets, self._tracking_q @ r, np.r_[u_lo, self._fixed_lower], np.r_[u_hi, self._fixed_upper],
                              u_lo, u_hi)
         self.loaded = loaded
@@ -116,7 +117,7 @@ class SpeedQP:
 
     def solve(self, inp: SpeedUpdateInput, method: str = "fast") -> SpeedUpdate:
         """Solve the layer: "fast" (OSQP's own API, warm-started), or "CLARABEL" / "OSQP" through cvxpy."""
-        loaded = self.load(inp)
+        loaded = self.load(inp, parameters=method != "fast")
         if method == "fast":
             u, status = self._solve_osqp(loaded)
         elif method in (QP_SOLVER, FAST_QP_SOLVER):
