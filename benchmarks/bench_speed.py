@@ -9,7 +9,8 @@ Prints JSON:
 - agreement of the fast path with the Clarabel reference (max relative speed difference);
 - continuous mode: `command` latency per tick (median, p99, max) on a simulated helix at 100 Hz, and the
   scanner-side `insert`;
-- height tracking, QP vs direct inversion vs open loop, on the same profiles: (a) one step: speeds from each
+- height tracking, QP vs direct inversion (with the paper's moving-average filter, and without) vs open loop,
+  on the same profiles: (a) one step: speeds from each
   method on 30 measured profiles, a plant applied, RMSE of the next layer against its target, with and without
   edges; (b) closed loop over 20 layers: mean layer height STD with / without edges and RMSE to target.
 
@@ -35,6 +36,7 @@ from waamopt.speed import (
     ContinuousSpeedController,
     SegmentedLayer,
     SpeedCaps,
+    SpeedSettings,
     SpeedUpdateInput,
     SpeedUpdater,
     solve_speed_update,
@@ -47,6 +49,12 @@ V_NOM = MODEL.speed_mm_s(DH / MM) * MM
 CAPS = SpeedCaps(V_NOM / 1.5, min(2 * V_NOM, 0.02), 0.01)  # the paper's caps; 0.01 m/s^2 torch acceleration
 SEGMENT = 1.625e-3  # m
 QP_METHODS = ("fast", "CLARABEL", "OSQP", "direct")
+TRACKING = {  # name: (method, settings); open loop welds at the nominal speed
+    "qp_fast": ("fast", SpeedSettings()),
+    "direct_inversion": ("direct", SpeedSettings()),
+    "direct_inversion_unfiltered": ("direct", SpeedSettings(filter_window=1)),
+    "open_loop": ("fast", SpeedSettings()),
+}
 
 
 def latencies(fn, repeats: int) -> dict:
@@ -162,17 +170,17 @@ def one_step_tracking(n: int = 40, count: int = 30) -> dict:
     plant = Plant(layer, np.random.default_rng(1))
     interior = ~layer.edges
     out = {}
-    for method in ("fast", "direct", "open_loop"):
-        updater = SpeedUpdater(MODEL, method="fast" if method == "open_loop" else method)
+    for name, (method, settings) in TRACKING.items():
+        updater = SpeedUpdater(MODEL, settings, method=method)
         rmse, rmse_core = [], []
         for h in profiles(layer, count, seed=99):
             update = updater.update(SpeedUpdateInput(layer, h, DH, CAPS))
-            speeds = np.full(n, V_NOM) if method == "open_loop" else update.speeds
+            speeds = np.full(n, V_NOM) if name == "open_loop" else update.speeds
             after = h + plant.deposit(speeds, forward=True, noise=False)
             err = after - update.target_height
             rmse.append(math.sqrt(np.mean(err**2)))
             rmse_core.append(math.sqrt(np.mean(err[interior] ** 2)))
-        out[method] = {"rmse_mm": float(np.mean(rmse)) / MM, "rmse_without_edges_mm": float(np.mean(rmse_core)) / MM}
+        out[name] = {"rmse_mm": float(np.mean(rmse)) / MM, "rmse_without_edges_mm": float(np.mean(rmse_core)) / MM}
     return out
 
 
@@ -181,9 +189,9 @@ def closed_loop_tracking(n: int = 40, layers: int = 20, seed: int = 3) -> dict:
     layer = SegmentedLayer.uniform(n * SEGMENT, n)
     interior = ~layer.edges
     out = {}
-    for method in ("fast", "direct", "open_loop"):
+    for name, (method, settings) in TRACKING.items():
         plant = Plant(layer, np.random.default_rng(seed))
-        updater = SpeedUpdater(MODEL, method="fast" if method == "open_loop" else method)
+        updater = SpeedUpdater(MODEL, settings, method=method)
         h, carry = np.zeros(n), 0.0
         std, std_core, rmse = [], [], []
         for i in range(layers):
@@ -192,13 +200,13 @@ def closed_loop_tracking(n: int = 40, layers: int = 20, seed: int = 3) -> dict:
             travel = measured if forward else measured[::-1]
             update = updater.update(SpeedUpdateInput(layer, travel, DH, CAPS, carry=carry))
             carry = update.carry
-            speeds = np.full(n, V_NOM) if method == "open_loop" else update.speeds
+            speeds = np.full(n, V_NOM) if name == "open_loop" else update.speeds
             h = h + plant.deposit(speeds, forward)
             std.append(float(np.std(h)))
             std_core.append(float(np.std(h[interior])))
             rmse.append(math.sqrt(np.mean((h - update.target_height) ** 2)))
         late = slice(layers // 4, None)
-        out[method] = {
+        out[name] = {
             "mean_layer_std_mm": float(np.mean(std[late])) / MM,
             "mean_layer_std_without_edges_mm": float(np.mean(std_core[late])) / MM,
             "mean_rmse_to_target_mm": float(np.mean(rmse[late])) / MM,

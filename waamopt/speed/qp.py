@@ -47,8 +47,9 @@ class LoadedLayer:
 
 
 class SpeedQP:
-    """The speed QP of one layer shape. Inspect `problem` (cvxpy, with `parameters`), `costs`, `limits`,
-    and the OSQP form `P`, `A`; `load(inp)` sets a layer's data, `solve(inp, method)` solves it."""
+    """The speed QP of one layer shape. Inspect `problem` (cvxpy, with `u` and `parameters`; built on first
+    use), `costs`, `limits`, and the OSQP form `P`, `A`; `load(inp)` sets a layer's data, `solve(inp, method)`
+    solves it."""
 
     def __init__(self, layer: SegmentedLayer, caps: SpeedCaps, model: DepositionModel, settings: SpeedSettings):
         self.layer, self.caps, self.model, self.settings = layer, caps, model, settings
@@ -60,28 +61,9 @@ class SpeedQP:
         self.speed_cap: SpeedCap = self.limits[0]
         self.acceleration_cap: Optional[AccelerationCap] = self.limits[1] if len(self.limits) > 1 else None
 
-        # cvxpy: the inspectable, parameterised problem
-        self.u = cp.Variable(layer.n, name="log_speed")
+        self._problem: Optional[cp.Problem] = None  # built on first use (the fast path never needs it)
+        self.u: Optional[cp.Variable] = None
         self.parameters: dict[str, cp.Parameter] = {}
-        residuals = []
-        for term in self.costs:
-            if term.varies:
-                target = self.parameters[f"{term.name}_target"] = cp.Parameter(term.matrix.shape[0], name=f"{term.name}_target")
-                residuals.append(cp.sum_squares(term.matrix @ self.u - target))
-            else:
-                residuals.append(cp.sum_squares(term.matrix @ self.u))
-        constraints = []
-        for limit in self.limits:
-            rows = limit.matrix @ self.u
-            if limit.varies:
-                lower = self.parameters[f"{limit.name}_lower"] = cp.Parameter(limit.matrix.shape[0], name=f"{limit.name}_lower")
-                upper = self.parameters[f"{limit.name}_upper"] = cp.Parameter(limit.matrix.shape[0], name=f"{limit.name}_upper")
-                constraints += [lower <= rows, rows <= upper]
-            else:
-                constraints.append(rows <= limit.upper)
-                if limit.lower is not None:
-                    constraints.append(limit.lower <= rows)
-        self.problem = cp.Problem(cp.Minimize(cp.sum(residuals)), constraints)
 
         # the same QP in OSQP's form: sum ||J u - r||^2 = u' (sum J'J) u - 2 (sum J'r)' u + const
         self.P = (2.0 * sum(term.matrix.T @ term.matrix for term in self.costs)).tocsc()
@@ -94,6 +76,32 @@ class SpeedQP:
         self._osqp: Optional[osqp.OSQP] = None
         self.loaded: Optional[LoadedLayer] = None
 
+    @property
+    def problem(self) -> cp.Problem:
+        """The cvxpy Problem (variable `u`, per-layer vectors in `parameters`), stacked from the same rows."""
+        if self._problem is None:
+            self.u = cp.Variable(self.layer.n, name="log_speed")
+            residuals = []
+            for term in self.costs:
+                if term.varies:
+                    target = self.parameters[f"{term.name}_target"] = cp.Parameter(term.matrix.shape[0], name=f"{term.name}_target")
+                    residuals.append(cp.sum_squares(term.matrix @ self.u - target))
+                else:
+                    residuals.append(cp.sum_squares(term.matrix @ self.u))
+            constraints = []
+            for limit in self.limits:
+                rows = limit.matrix @ self.u
+                if limit.varies:
+                    lower = self.parameters[f"{limit.name}_lower"] = cp.Parameter(limit.matrix.shape[0], name=f"{limit.name}_lower")
+                    upper = self.parameters[f"{limit.name}_upper"] = cp.Parameter(limit.matrix.shape[0], name=f"{limit.name}_upper")
+                    constraints += [lower <= rows, rows <= upper]
+                else:
+                    constraints.append(rows <= limit.upper)
+                    if limit.lower is not None:
+                        constraints.append(limit.lower <= rows)
+            self._problem = cp.Problem(cp.Minimize(cp.sum(residuals)), constraints)
+        return self._problem
+
     # --- data -------------------------------------------------------------------------------------------
 
     def load(self, inp: SpeedUpdateInput, parameters: bool = True) -> LoadedLayer:
@@ -105,6 +113,7 @@ class SpeedQP:
         r = self.tracking.target(targets.desired)
         u_lo, u_hi = self.speed_cap.bounds(inp)
         if parameters:  # (validating Parameter values costs ~0.2 ms, so the fast path skips it)
+            self.problem  # noqa: B018 (built on first use)
             self.parameters[f"{self.tracking.name}_target"].value = r
             self.parameters[f"{self.speed_cap.name}_lower"].value = u_lo
             self.parameters[f"{self.speed_cap.name}_upper"].value = u_hi
@@ -187,7 +196,7 @@ def solve_speed_update(inp: SpeedUpdateInput, model: DepositionModel, settings: 
         from .direct import direct_inversion
 
         return direct_inversion(inp, model, settings)
-    return build_speed_qp(inp, model, settings).solve(inp, method)
+    return SpeedQP(inp.layer, inp.caps, model, settings).solve(inp, method)
 
 
 class SpeedUpdater:
