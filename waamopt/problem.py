@@ -34,6 +34,8 @@ class PlanningSpec(_Strict):
     torch_tolerance_deg: float = Field(default=1.0, gt=0.0, le=30.0)
     max_layers: Optional[int] = Field(default=None, ge=1)  # plan only the first N layers (fast settings)
     clearance_window_mm: float = Field(default=25.0, gt=0.0)  # clearances are measured exactly below this
+    # welds: "aligned" positioner in closed form + R1 NLP, or "optimised" (the 8-axis NLP), see ResolutionSettings
+    positioner_mode: Literal["aligned", "optimised"] = "aligned"
 
 
 class PlacementSpec(_Strict):
@@ -69,7 +71,8 @@ class Problem:
     @property
     def resolution_settings(self) -> ResolutionSettings:
         p = self.spec.planning
-        return ResolutionSettings(gravity_tolerance_deg=p.gravity_tolerance_deg, torch_tolerance_deg=p.torch_tolerance_deg)
+        return ResolutionSettings(gravity_tolerance_deg=p.gravity_tolerance_deg, torch_tolerance_deg=p.torch_tolerance_deg,
+                                  positioner_mode=p.positioner_mode)
 
 
 def _resolve_file(base: Path, name: str, folder: str, key: str, source: Path) -> Path:

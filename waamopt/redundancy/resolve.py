@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
-from typing import Optional
+from typing import Literal, Optional
 
 import numpy as np
 
@@ -21,6 +21,7 @@ from ..cell.model import Cell
 from ..errors import InvalidInput, Unreachable
 from ..paths import JointPath
 from ..toolpaths import ScanPath, ToolPath, WeldPath
+from .alignment import aligning_positioner
 from .problem import NLP, Term, build_nlp
 
 MM = 1e3  # residuals in mm for conditioning
@@ -48,6 +49,11 @@ class ResolutionSettings:
     max_iterations: int = 500
     position_tolerance_mm: float = 0.01  # accepted residual after the solve
     warm_mu_init: float = 1e-5  # IPOPT barrier start when warm-started from the previous layer
+    # Welds. "aligned": the positioner follows the closed-form posture that turns the build directions up
+    # (redundancy/alignment.py) and the NLP resolves R1 on it; the 8-axis NLP only where that fails.
+    # "optimised": the 8-axis NLP, started from the aligned solution. "turning" (closed loops, helices): the
+    # 8-axis NLP with the arms still and the positioner turning the part under them.
+    positioner_mode: Literal["aligned", "optimised", "turning"] = "aligned"
 
 
 @dataclass(frozen=True, eq=False)
@@ -147,7 +153,8 @@ def continued(resolution: "Resolution", overlap: int = 1) -> "Resolution":
 
 def turning(settings: ResolutionSettings) -> ResolutionSettings:
     """Settings for closed loops and helices: the arms stay put, the positioner turns the part under them."""
-    return replace(settings, positioner_motion_weight=0.01, arm_still_weight=10.0, scan_positioner_rest_weight=0.0)
+    return replace(settings, positioner_motion_weight=0.01, arm_still_weight=10.0, scan_positioner_rest_weight=0.0,
+                   positioner_mode="turning")
 
 
 class Resolver:
@@ -309,7 +316,34 @@ class Resolver:
         resolution of the same shape, to warm-start from (primal and dual; reversed if the path is).
         seed (n_joints,): a configuration near the path to start from (default: solved from q_start).
         pin_start: the first point is q_start exactly (to continue a motion without a jump)."""
-        return self._resolve("weld", path, q_start, previous, None, pin_start=pin_start, seed=seed)
+        t0 = time.perf_counter()
+        resolution, mode = None, self.settings.positioner_mode
+        if mode != "turning" and not pin_start and len(path.points) > 2:
+            aligned = self.aligned_positioner(path, previous.path.q[-1] if previous is not None else q_start)
+            if aligned is not None:
+                try:
+                    resolution = self._resolve("weld", path, q_start, previous, aligned, seed=seed)
+                except Unreachable:
+                    pass  # the 8-axis NLP below may still find a way within the gravity tolerance
+        if resolution is None or mode == "optimised":
+            guess = None if resolution is None else resolution.path.q
+            resolution = self._resolve("weld", path, q_start, previous, None, pin_start=pin_start, seed=seed,
+                                       guess=guess)
+        return replace(resolution, solve_time=time.perf_counter() - t0)  # everything: guess, attempts, solves
+
+    def aligned_positioner(self, path: ToolPath, q_reference: np.ndarray) -> Optional[np.ndarray]:
+        """The closed-form positioner motion (n, 2) rad that turns the path's build directions up, on the
+        branch nearest q_reference; None if it would move faster than the derated speed limits at the path's
+        commanded speeds."""
+        st = self.settings
+        q = self._aligning(path, q_reference)
+        dt = np.diff(path.s) / path.speeds.at(path.s[:-1])
+        speed = np.abs(np.diff(q, axis=0)) / dt[:, None]
+        return q if np.all(speed <= st.velocity_derate * self.cell.max_velocity[self.positioner_joints]) else None
+
+    def _aligning(self, path: ToolPath, q_reference: np.ndarray) -> np.ndarray:
+        return aligning_positioner(self.cell, self.table, path.normals, path.s, q_reference,
+                                   tolerance=np.radians(self.settings.gravity_tolerance_deg))
 
     def resolve_scan(self, path: ScanPath, q_start: np.ndarray, previous: Optional["Resolution"] = None,
                      positioner: Optional[np.ndarray] = None, seed: Optional[np.ndarray] = None,
@@ -319,7 +353,8 @@ class Resolver:
         return self._resolve("scan", path, q_start, previous, positioner, seed=seed, rest=rest)
 
     def _resolve(self, kind: str, path: ToolPath, q_start, previous, positioner, pin_start: bool = False,
-                 seed: Optional[np.ndarray] = None, rest: Optional[np.ndarray] = None) -> "Resolution":
+                 seed: Optional[np.ndarray] = None, rest: Optional[np.ndarray] = None,
+                 guess: Optional[np.ndarray] = None) -> "Resolution":
         cell, st = self.cell, self.settings
         q_start = np.asarray(q_start, dtype=float)
         if q_start.shape != (cell.n_joints,) or not np.all(np.isfinite(q_start)):
@@ -373,9 +408,13 @@ class Resolver:
                 lam_g = shape.nlp.reverse_rows(lam_g)
             Q0 = Q_fixed.copy()
             Q0[:, shape.moving] = x0.reshape(n, nm)
+            if kind == "weld" and positioner is None and st.positioner_mode != "turning":
+                Q0[:, self.positioner_joints] = self._aligning(path, Q0[0])
             x0 = self._moved_onto(kind, path, Q0)[:, shape.moving].ravel()
             args.update(x0=np.clip(x0, lbx, ubx), lam_x0=lam_x, lam_g0=lam_g)
             solver = shape.warm_solver
+        elif guess is not None:  # a whole-path start (n, n_joints), e.g. the aligned solution
+            args["x0"] = np.clip(np.asarray(guess)[:, shape.moving].ravel(), lbx, ubx)
         elif n <= CHUNK:
             if seed is None:
                 seed = q_start if n == 2 else self._seed(kind, path, q_start, positioner, pin_start, rest)
@@ -393,7 +432,7 @@ class Resolver:
         tol = {"mm": st.position_tolerance_mm}
         bad = [v for v in shape.nlp.violations(g) if v[0] > tol.get(v[1].unit, 1e-6)]
         if bad and solver is shape.warm_solver:  # a warm start that went astray: solve again from scratch
-            return self._resolve(kind, path, q_start, None, positioner, pin_start, seed, rest)
+            return self._resolve(kind, path, q_start, None, positioner, pin_start, seed, rest, guess)
         if bad:
             excess, term, point, value = bad[0]
             raise Unreachable(
@@ -402,7 +441,8 @@ class Resolver:
             )
         Q = Q_fixed.copy()
         Q[:, shape.moving] = x.reshape(n, nm)
-        joint_path = JointPath(kind, path.layer, path.s, Q, self._groups(shape.moving), path.speeds)
+        moved = shape.moving + ([] if positioner is None else self.positioner_joints)
+        joint_path = JointPath(kind, path.layer, path.s, Q, self._groups(moved), path.speeds)
         return Resolution(joint_path, int(stats["iter_count"]), solve_time, stats["return_status"],
                           *self._errors(kind, path, Q), shape_key=key, tangents=path.tangents, x=x,
                           lam_x=np.array(sol["lam_x"]).ravel(), lam_g=np.array(sol["lam_g"]).ravel())
