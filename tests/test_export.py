@@ -15,7 +15,7 @@ import yaml
 
 from waamopt.cli import main
 from waamopt.errors import ExportError, InvalidInput
-from waamopt.export import (ExportSettings, Issue, SpeedRoundingWarning, from_pulses, job_angles, parse_job, plan_jobs,
+from waamopt.export import (ExportSettings, Issue, SpeedRoundingWarning, from_pulses, job_angles, parse_job,
                             pulse_ratios, read_job, soft_limits, times_at, to_pulses, trajectory_jobs, validate,
                             validate_file, write_jobs)
 from waamopt.export import writer as writer_module
@@ -218,8 +218,13 @@ def test_both_groups_finish_each_segment_together_at_the_planned_relative_speed(
     v = np.array([m.moves[0].v for m in job.motions[1:]])
     vj = np.array([m.moves[1].vj for m in job.motions[1:]])
     v_exact, vj_exact = v * robot_time / dt, vj * station_time / dt  # what would take exactly dt
-    assert np.abs(v - v_exact).max() <= 0.05 + 1e-6  # V to the nearest 0.1 mm/s
-    assert np.all((vj - vj_exact >= -1e-6) & (vj - vj_exact <= 0.01 + 1e-6))  # station VJ rounded up to 0.01 %
+    assert np.abs(v - v_exact).max() <= 0.1 and np.abs(vj - vj_exact).max() <= 0.01  # one rounding step
+    # the finer-rounded group sets the line's time to half its step; the other finishes no later (slack:
+    # the times here come from the pulse-rounded positions read back)
+    finer = np.minimum(0.1 / v_exact, 0.01 / vj_exact)
+    line_time = np.maximum(robot_time, station_time)
+    assert np.all(np.abs(line_time / dt - 1) <= 0.5 * finer + 1e-3)
+    assert np.all(np.minimum(robot_time, station_time) <= dt * (1 + 1e-3))
     relative = np.diff(relative_arclength(cell, q)) / dt
     assert np.abs(relative[1:-1] / 0.006 - 1).max() < 0.005  # the planned 6 mm/s relative to the part
     assert np.ptp(v) > 1.0  # ... although the base-frame V varies
@@ -262,7 +267,8 @@ def test_speed_unit_and_arc_condition_come_from_the_cell(cell, weld):
     (cm_min,) = trajectory_jobs("WELD", [weld], per_minute, SETTINGS, arc_condition=210)
     v1 = np.array([m.moves[0].v for m in mm_s.motions[1:]])
     v2 = np.array([m.moves[0].v for m in cm_min.motions[1:]])
-    np.testing.assert_allclose(v2, 6 * v1, atol=0.35)
+    np.testing.assert_allclose(v2, 6 * v1, atol=6 * 0.1 + 0.1)  # each within one rounding step of 6x
+    assert np.mean(v2 / v1) == pytest.approx(6, rel=0.03)
     assert writer_module.arc_condition(per_minute, 100.0) == 310
     assert writer_module.arc_condition(cell, 130.0) == 213
     assert writer_module.arc_condition(cell, 100.0, ExportSettings(arc_condition=7)) == 7
@@ -457,7 +463,8 @@ def test_outside_the_soft_limits_is_an_error_naming_job_line_and_axis(cell, weld
 def test_zero_speed_segment_is_an_error(cell, weld):
     q = weld.path.q.copy()
     q[4] = q[3]
-    with pytest.raises(ExportError, match=r"job STILL: line \d+: zero-speed segment \(layer 0 weld, sample 4\)"):
+    line = line_of(trajectory_jobs("STILL", [weld], cell, SETTINGS, 210)[0].data(), "MOVL C00004")
+    with pytest.raises(ExportError, match=rf"job STILL: line {line}: zero-speed segment \(layer 0 weld, sample 4\)"):
         trajectory_jobs("STILL", [timed(cell, dataclasses.replace(weld.path, q=q), 0.006)], cell, SETTINGS, 210)
 
 

@@ -18,8 +18,8 @@ from typing import Optional, Union
 import numpy as np
 
 from ..errors import ExportError, InvalidInput
-from .job import (ARC_CONTINUED, ARC_CONTINUES, NAME_RULE, UNIT_RULE, InformJob, Motion, Move, Position,
-                  cell_group_name, position_kind)
+from .job import (ARC_CONTINUED, ARC_CONTINUES, NAME_RULE, POSITION_KINDS as POSITION_ORDER, UNIT_RULE, InformJob,
+                  Motion, Move, Position, cell_group_name, position_kind)
 from .pulses import from_pulses, soft_limits
 
 MAX_LISTED = 10  # line-ending / encoding issues listed one by one before they are summarised
@@ -178,7 +178,7 @@ class _Parser:
                 if name in lines:
                     self.problem(f"{name} is defined twice (first on line {lines[name]})", number)
                     continue
-                if order and "C BC EC".split().index(kind) < "C BC EC".split().index(order[-1]):
+                if order and POSITION_ORDER.index(kind) < POSITION_ORDER.index(order[-1]):
                     self.problem(f"{name}: positions must be listed C, then BC, then EC", number)
                 order.append(kind)
                 lines[name] = number
@@ -209,8 +209,6 @@ class _Parser:
                 self.problem(f"///DATE must read YYYY/MM/DD HH:MM, found {value!r}", number)
             elif key == "COMM" and len(value) > COMMENT_CHARS:
                 self.problem(f"///COMM is longer than {COMMENT_CHARS} characters", number)
-            elif key == "ATTR" and value != "SC,RW":
-                pass  # other attributes are the controller's business
             headers[key] = value
         if "DATE" not in headers:
             self.problem("missing ///DATE", self.i + 1)
@@ -222,9 +220,7 @@ class _Parser:
         return headers
 
     def instructions(self) -> tuple[list, list[int]]:
-        if self.expect(r"NOP", "NOP as the first instruction") is None:
-            if self.peek() == "NOP":
-                self.i += 1
+        self.expect(r"NOP", "NOP as the first instruction")
         instructions, numbers = [], []
         end = None
         while (line := self.peek()) is not None:
@@ -359,7 +355,7 @@ def check_job(read: ReadJob, issues: list[Issue], cell=None) -> None:
     for position in job.positions:
         if position.name not in used:
             issues.append(Issue(read.position_lines[position.name], f"{position.name} is not used by any motion"))
-    for kind in ("C", "BC", "EC"):
+    for kind in POSITION_ORDER:
         in_use = sorted((line, name) for name, line in used.items() if name.startswith(kind) and
                         name.rstrip("0123456789") == kind)
         for expected, (line, name) in enumerate(in_use):
@@ -374,6 +370,7 @@ def _check_positions(read: ReadJob, issues: list[Issue], cell) -> None:
     dof: dict[str, tuple[int, str]] = {}
     tools = _cell_tools(cell) if cell is not None else None
     units = read.units()
+    reported = set()  # (unit, tool) pairs already reported as unknown
     for position in read.job.positions:
         number = read.position_lines[position.name]
         unit = units.get(position.name)
@@ -394,7 +391,8 @@ def _check_positions(read: ReadJob, issues: list[Issue], cell) -> None:
         if len(position.pulses) != g.dof:
             issues.append(Issue(number, f"{position.name} has {len(position.pulses)} axes; {unit} ({group}) has {g.dof}"))
             continue
-        if position.kind == "C" and position.tool not in tools.get(group, ()):
+        if position.kind == "C" and position.tool not in tools.get(group, ()) and (unit, position.tool) not in reported:
+            reported.add((unit, position.tool))
             issues.append(Issue(number, f"{position.name}: unknown tool {position.tool} for {unit} "
                                         f"(cell tools of {group}: {sorted(tools.get(group, ())) or 'none'})"))
         lower, upper = soft_limits(cell, group)

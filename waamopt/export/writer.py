@@ -299,18 +299,19 @@ class _JobBuilder:
             instructions.append(ARC_CONTINUED)
         rows = ([] if arc_in else [(0, None)]) + [(i + 1, s) for i, s in enumerate(segments)]
         for row, segment in rows:
+            problem = None
             if segment is not None:
                 if not (math.isfinite(segment.dt) and segment.dt > 0):
-                    errors.append((len(instructions), f"zero-speed segment ({segment.where}): it takes {segment.dt} s"))
+                    problem = f"zero-speed segment ({segment.where}): it takes {segment.dt} s"
                 elif all(np.abs(exact[g][row] - exact[g][row - 1]).max() < STILL_PULSES for g in members):
-                    errors.append((len(instructions), f"zero-speed segment ({segment.where}): nothing moves in "
-                                                      f"{segment.dt:.3f} s"))
+                    problem = f"zero-speed segment ({segment.where}): nothing moves in {segment.dt:.3f} s"
                 if segment.arc and not arc:
                     instructions.append(f"ARCON ASF#({self.arc_condition})")
                 elif arc and not segment.arc:
                     instructions.append("ARCOF")
                 arc = segment.arc
             moves = []
+            nearest = self._governing(segment, row, v, vj, groups)
             for k, part in enumerate(groups):
                 targets = []
                 for g in part:
@@ -319,9 +320,11 @@ class _JobBuilder:
                     counters[kind] += 1
                     tool = units.tool_number(g) if kind == "C" else None
                     positions[kind].append(Position(targets[-1], tuple(int(p) for p in pulses[g][row]), tool))
-                moves.append(self._move(k, part, tuple(targets), segment, row, v, vj, groups))
+                moves.append(self._move(k, part, tuple(targets), segment, row, v, vj, groups, up=k != nearest))
             self._note_rounding(moves, segment, row, v, vj, groups)
             instructions.append(Motion(tuple(moves)))
+            if problem:
+                errors.append((len(instructions) - 1, problem))
         if arc:
             instructions.append(ARC_CONTINUES if arc_out else "ARCOF")
         job = InformJob(name, tuple(tuple(controller_unit(g) for g in part) for part in groups),
@@ -346,22 +349,35 @@ class _JobBuilder:
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.concatenate([[math.nan], chord / dt[1:] * self.units.speed_scale])
 
-    def _move(self, k, part, targets, segment, row, v, vj, groups) -> Move:
-        """GROUP1's speed is rounded to the nearest step, the other groups' speeds up: a group that would
-        finish a hair early never makes the line (and the torch) slower."""
+    def _governing(self, segment, row, v, vj, groups) -> int:
+        """The unit list whose speed is rounded to the nearest step: the one whose rounding step is the
+        smallest fraction of its speed (it sets the line's time most precisely). The others are rounded up,
+        so they finish a hair early (by less than one rounding step times dt) and never slow the line."""
+        if segment is None or (segment.linear and self.settings.weld_form == "coordinated"):
+            return 0  # coordinated: the relative speed V of GROUP1 sets the time
+        relative = [(0.1 if segment.linear in part else 0.01) / max(self._exact(k, part, segment, row, v, vj), 1e-12)
+                    for k, part in enumerate(groups)]
+        return int(np.argmin(relative))
+
+    @staticmethod
+    def _exact(k, part, segment, row, v, vj) -> float:
+        value = v[segment.linear][row] if segment.linear in part else vj[k][row]
+        return float(value) if math.isfinite(value) else 0.0
+
+    def _move(self, k, part, targets, segment, row, v, vj, groups, up: bool) -> Move:
         pl = (0 if segment is None else segment.pl) if k == 0 else None
         if segment is None:  # the positioning line that opens a job
             return Move("MOVJ", targets, vj=round(self.settings.start_vj, 2), pl=pl)
         if segment.linear is None:
-            return Move("MOVJ", targets, vj=_written(vj[k][row], 2, VJ_MIN, up=k > 0), pl=pl)
+            return Move("MOVJ", targets, vj=_written(vj[k][row], 2, VJ_MIN, up), pl=pl)
         if segment.linear in part:
             if k != 0:
                 raise ExportError(f"{segment.where}: the linear motion of {segment.linear} must be in GROUP1")
             coordinated = self.settings.weld_form == "coordinated" and len(part) == 1 and len(groups) > 1
-            return Move("SMOVL" if coordinated else "MOVL", targets, v=_written(v[segment.linear][row], 1, V_MIN), pl=pl)
+            return Move("SMOVL" if coordinated else "MOVL", targets, v=_written(v[segment.linear][row], 1, V_MIN, up), pl=pl)
         if self.settings.weld_form == "coordinated" and len(groups[0]) == 1 and not any(self.units.is_robot(g) for g in part):
             return Move("MOVJ", targets)  # the station under SMOVL: no speed of its own
-        return Move("MOVJ", targets, vj=_written(vj[k][row], 2, VJ_MIN, up=True))
+        return Move("MOVJ", targets, vj=_written(vj[k][row], 2, VJ_MIN, up))
 
     def _note_rounding(self, moves, segment, row, v, vj, groups) -> None:
         """Time of the line with the written speeds vs dt (each unit list takes dt * exact / written)."""
