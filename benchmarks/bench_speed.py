@@ -9,6 +9,7 @@ Prints JSON:
 - agreement of the fast path with the Clarabel reference (max relative speed difference);
 - continuous mode: `command` latency per tick (median, p99, max) on a simulated helix at 100 Hz, and the
   scanner-side `insert`;
+- every latency also as the thread's CPU time (cpu_*), which preemption on a shared machine does not inflate;
 - height tracking, QP vs direct inversion (with the paper's moving-average filter, and without) vs open loop,
   on the same profiles: (a) one step: speeds from each
   method on 30 measured profiles, a plant applied, RMSE of the next layer against its target, with and without
@@ -24,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import platform
 import time
 from pathlib import Path
@@ -57,14 +59,22 @@ TRACKING = {  # name: (method, settings); open loop welds at the nominal speed
 }
 
 
+def summary(seconds, cpu_seconds) -> dict:
+    """Wall-clock median / p99 / max (ms) and the same for the thread's CPU time, which a shared machine's
+    preemption does not inflate."""
+    ms, cpu = 1e3 * np.asarray(seconds), 1e3 * np.asarray(cpu_seconds)
+    return {"median_ms": float(np.median(ms)), "p99_ms": float(np.percentile(ms, 99)), "max_ms": float(ms.max()),
+            "cpu_median_ms": float(np.median(cpu)), "cpu_p99_ms": float(np.percentile(cpu, 99))}
+
+
 def latencies(fn, repeats: int) -> dict:
-    times = []
+    wall, cpu = [], []
     for i in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         fn(i)
-        times.append(time.perf_counter() - t0)
-    ms = 1e3 * np.array(times)
-    return {"median_ms": float(np.median(ms)), "p99_ms": float(np.percentile(ms, 99)), "max_ms": float(ms.max())}
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.thread_time() - c0)
+    return summary(wall, cpu)
 
 
 class Plant:
@@ -135,7 +145,7 @@ def continuous_latency(turns: int = 3) -> dict:
     grid = np.arange((turns + 1) * k_turn + 2) * spacing
     z = np.full(len(grid), np.nan)
     z[:k_turn] = dh * grid[:k_turn] / turn + 0.3e-3 * gaussian_filter1d(rng.standard_normal(k_turn), 40) * 10
-    scanned, s, command_times, insert_times = 0, 0.0, [], []
+    scanned, s, command_times, command_cpu, insert_times = 0, 0.0, [], [], []
     while s < turns * turn:
         ahead = min(int((s + turn / 2) / spacing), len(z))
         known = np.flatnonzero(~np.isnan(z[scanned:ahead])) + scanned
@@ -143,22 +153,22 @@ def continuous_latency(turns: int = 3) -> dict:
         if len(known):
             ctl.buffer.insert(grid[known], z[known] + 0.02e-3 * rng.standard_normal(len(known)))
             scanned = known[-1] + 1
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.thread_time()
         c = ctl.command(s)
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.thread_time()
         insert_times.append(t1 - t0)
         command_times.append(t2 - t1)
+        command_cpu.append(c2 - c1)
         s_new = s + c.speed * 0.01
         for k in range(int(math.ceil(s / spacing)), int(math.ceil(s_new / spacing))):
             if k + k_turn < len(z):
                 z[k + k_turn] = z[k] + model.height_mm(c.speed / MM) * MM * 1.05 + 0.02e-3 * rng.standard_normal()
         s = s_new
     dev = [z[t * k_turn:(t + 1) * k_turn] - dh * grid[t * k_turn:(t + 1) * k_turn] / turn for t in range(turns + 1)]
-    ms = 1e3 * np.array(command_times)
     ins = 1e3 * np.array(insert_times)
     return {
-        "ticks": len(ms),
-        "command_median_ms": float(np.median(ms)), "command_p99_ms": float(np.percentile(ms, 99)), "command_max_ms": float(ms.max()),
+        "ticks": len(command_times),
+        "command": summary(command_times, command_cpu),
         "insert_median_ms": float(np.median(ins)), "insert_p99_ms": float(np.percentile(ins, 99)),
         "turn_height_std_mm": [round(float(np.nanstd(d)) / MM, 4) for d in dev],
     }
@@ -220,13 +230,15 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=None, help="write the numbers as JSON here")
     parser.add_argument("--repeats", type=int, default=60)
     args = parser.parse_args()
-    results: dict = {"python": platform.python_version(), "machine": platform.machine(),
+    results: dict = {"python": platform.python_version(), "machine": platform.machine(), "cpus": os.cpu_count(),
+                     "load_average_1min_before": os.getloadavg()[0],
                      "caps_mm_s": [CAPS.v_min / MM, CAPS.v_max / MM], "acceleration_m_s2": CAPS.acceleration}
     for n in (40, 400):
         results[f"stepwise_{n}_segments"] = stepwise_latency(n, args.repeats)
     results["continuous"] = continuous_latency()
     results["tracking_one_step_40_segments"] = one_step_tracking()
     results["tracking_closed_loop_40_segments_20_layers"] = closed_loop_tracking()
+    results["load_average_1min_after"] = os.getloadavg()[0]  # the machine is shared: > cpus means contention
     text = json.dumps(results, indent=2)
     print(text)
     if args.out is not None:

@@ -148,7 +148,8 @@ class SpeedSettings:
     """Settings of the speed update (dimensionless unless a unit is named).
 
     smoothness: weight of the difference term relative to height tracking (log-deposition differences, per
-      segment; 0 turns the filter off); smoothness_order: 1 (first differences) or 2 (second differences).
+      segment; 0 turns the filter off); smoothness_order: 2 (second differences: passes ramps such as an
+      edge's arc-start defect unchanged) or 1 (first differences: also damps the edge ramps).
     edge_weight: tracking weight of edge segments relative to interior ones.
     max_fill_gap: a gap of at most this many segments without data is filled from its neighbours; longer gaps
       are kept at the nominal deposition.
@@ -157,7 +158,7 @@ class SpeedSettings:
     """
 
     smoothness: float = 1.0
-    smoothness_order: int = 1
+    smoothness_order: int = 2
     edge_weight: float = 1.0
     max_fill_gap: int = 3
     filter_window: int = 3
