@@ -1,7 +1,7 @@
 """Benchmark of the plan reports: time to write the plots and the 3D view, and the view's size, for the
 bundled problems (the wall also cut to its first 2 layers, as the tests plan it).
 
-Run by hand:  python benchmarks/bench_report.py [--out benchmarks/results/report.json] [--problems ...]
+Run by hand:  python benchmarks/bench_report.py [--out benchmarks/results/report.json] [--keep DIR] [--problems ...]
 Targets (issue 4): plots of the 2-layer wall in a few seconds; its view a few MB.
 """
 
@@ -35,12 +35,14 @@ def problem_file(name: str, folder: Path, max_layers: int | None) -> Path:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=None, help="write the numbers as JSON here")
+    parser.add_argument("--keep", type=Path, default=None, help="write the plots and views under this folder")
     parser.add_argument("--problems", nargs="*", default=["wall_er4043:2", "wall_er4043", "blade_er4043"],
                         help="problem names, optionally :max_layers")
     args = parser.parse_args()
     results = {}
-    with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
+    with tempfile.TemporaryDirectory() as scratch:
+        tmp = args.keep or Path(scratch)
+        tmp.mkdir(parents=True, exist_ok=True)
         for spec in args.problems:
             name, _, layers = spec.partition(":")
             plan = plan_part(load_problem(problem_file(name, tmp, int(layers) if layers else None)))

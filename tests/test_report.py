@@ -164,9 +164,15 @@ def test_view_of_a_failed_write_leaves_the_old_file(tmp_path):
 
 
 def test_view_refuses_bad_settings(plan, tmp_path):
+    from dataclasses import replace
+
     with pytest.raises(InvalidInput, match="fps"):
         write_view(plan, tmp_path / "v.html", fps=0)
-    assert not (tmp_path / "v.html").exists()
+    with pytest.raises(InvalidInput, match="no motions"):
+        write_view(replace(plan, steps=()), tmp_path / "v.html")
+    with pytest.raises(InvalidInput, match="no motions"):
+        write_plots(replace(plan, steps=()), tmp_path / "plots")
+    assert os.listdir(tmp_path) == []
 
 
 def test_keyframes_replay_the_motion_within_tolerance():

@@ -298,6 +298,8 @@ def plot_collision_margin(data: list[Margin], title: str = "") -> bytes:
 def write_plots(plan, folder) -> list[Path]:
     """Write layers.png, joints.png, torch_speed.png and collision_margin.png into `folder` (made if
     missing; all four are rendered before any is written, and each is written atomically). Returns the paths."""
+    if not plan.steps:
+        raise InvalidInput(f"plots: the plan of {plan.problem.name!r} has no motions")
     name = f"{plan.problem.name}: {len(plan.layers)} layers sliced, {len({s.layer for s in plan.steps if s.kind == 'weld'})} planned"
     images = {
         "layers.png": plot_layers(layer_curves(plan), getattr(plan.part, "mesh", None), name),

@@ -58,6 +58,8 @@ def write_view(plan, path, fps: float = 10.0, piece_length: float = 5e-3) -> Vie
         raise InvalidInput(f"view: fps must be a number in (0, 120], got {fps!r}")
     if not piece_length > 0:
         raise InvalidInput(f"view: piece_length must be > 0 m, got {piece_length!r}")
+    if not plan.steps:
+        raise InvalidInput(f"view: the plan of {plan.problem.name!r} has no motions")
     path = Path(path)
     t0 = time.perf_counter()
     html, frames = view_html(plan, fps, piece_length)
@@ -112,7 +114,7 @@ class _Scene:
             path = f"{ROOT}/cell/{shape.frame}/{shape.name}"
             m.SetObject(path, drake_shape(shape), Rgba(*self.colour(shape)))
             m.SetTransform(path, RigidTransform(np.asarray(shape.X_FG)))
-        torch, scanner = self.tool_frame("weld"), self.tool_frame("scan")
+        torch, scanner = tool_frame(self.cell, "weld"), tool_frame(self.cell, "scan")
         if torch:
             m.SetObject(f"{ROOT}/cell/{torch}/spark", Sphere(0.006), Rgba(*COLOURS["spark"]))
         if scanner:
@@ -135,13 +137,10 @@ class _Scene:
         self.meshcat.SetTriangleMesh(f"{ROOT}/cell/{self.part_frame}/ghost", np.asarray(mesh.vertices, float).T,
                                      np.asarray(mesh.faces, np.int32).T, Rgba(*COLOURS["ghost"]))
 
-    def tool_frame(self, role: str):
-        return tool_frame(self.cell, role)
-
     def shape_frames(self) -> list[str]:
         """Frames that carry something drawn, in cell order."""
         used = {s.frame for s in self.cell.shapes} | {self.part_frame}
-        used |= {f for f in (self.tool_frame("weld"), self.tool_frame("scan")) if f}
+        used |= {f for f in (tool_frame(self.cell, "weld"), tool_frame(self.cell, "scan")) if f}
         return [f for f in self.cell.frames if f in used]
 
     def moving(self, frame: str) -> bool:
@@ -163,7 +162,7 @@ class _Scene:
                 m.SetTransform(f"{ROOT}/cell/{frame}", RigidTransform(X[k]), time_in_recording=float(times[k]))
         kinds = np.array([plan.steps[i].kind for i in index])
         for role, name in (("weld", "spark"), ("scan", "laser")):
-            frame = self.tool_frame(role)
+            frame = tool_frame(self.cell, role)
             if frame:
                 on = kinds == role
                 for k in _switches(on):
