@@ -32,7 +32,8 @@ CASES = [  # scenario, material, feed (ipm), speed (mm/s), layer height (mm), ta
 def write_values(path: Path, values: dict) -> None:
     text = path.read_text()
     for key, value in values.items():
-        text, n = re.subn(rf"^(\s*{key}: )[-+0-9.eE]+", lambda m: f"{m.group(1)}{value}", text, count=1, flags=re.M)
+        text, n = re.subn(rf"^(\s*{key}: )[-+0-9.eE]+", lambda m, v=value: f"{m.group(1)}{v}", text, count=1,
+                          flags=re.M)
         if n != 1:
             raise SystemExit(f"{path}: key {key} not found")
     path.write_text(text)

@@ -40,7 +40,8 @@ class ScanSettings:
 
     latency: profile timestamp lag (s), None = the scan's own; max_joint_gap: longer gaps in a joint log
     drop the profiles inside; bin_width: arc-length bin when no positions are requested (default 1 mm;
-    requested positions get bins reaching halfway to their neighbours); cross_window: half width across the path of the points a bin's top is taken from;
+    requested positions get bins reaching halfway to their neighbours); cross_window: half width across
+    the path of the points a bin's top is taken from;
     search_depth: points farther than this from the target along the build direction are ignored;
     top_quantile: the bin's top is this quantile of the points' e; min_bin_points: fewer points leave a bin
     invalid; smoothing: Gaussian sigma along the path (0 = none); edge_length: bins this close to arc on /
@@ -208,13 +209,22 @@ class PathFrame:
         n = np.column_stack([np.interp(s, self.s, self.normals[:, k]) for k in range(3)])
         return p, n / np.linalg.norm(n, axis=1, keepdims=True)
 
-    def coordinates(self, points: np.ndarray, seed: Optional[np.ndarray] = None) -> tuple[np.ndarray, ...]:
+    def moved(self, X: np.ndarray) -> "PathFrame":
+        """The same curve moved rigidly by the 4x4 transform X (m)."""
+        out = object.__new__(PathFrame)
+        out.closed, out.length, out.s = self.closed, self.length, self.s
+        out.points = self.points @ X[:3, :3].T + X[:3, 3]
+        out.normals, out.tangents, out.across = (v @ X[:3, :3].T for v in (self.normals, self.tangents, self.across))
+        out._tree = cKDTree(out.points)
+        return out
+
+    def coordinates(self, points: np.ndarray, seed: Optional[np.ndarray] = None, steps: int = 2) -> tuple[np.ndarray, ...]:
         """(s, d, e) (m) of points (N, 3) and the curve vertex (N,) each is measured from: from its nearest
-        vertex (or the vertex `seed` (N,) gives), two steps along the tangent to the vertex at the projected
-        s (the vertices are uniform in s)."""
+        vertex (or the vertex `seed` (N,) gives), `steps` steps along the tangent to the vertex at the
+        projected s (the vertices are uniform in s)."""
         i = self._tree.query(points)[1] if seed is None else np.asarray(seed)
         step, last = self.s[1] - self.s[0], len(self.s) - 1
-        for _ in range(2):
+        for _ in range(steps):
             s = self.s[i] + np.einsum("ij,ij->i", points - self.points[i], self.tangents[i])
             i = np.rint(s / step).astype(np.int64)
             i = np.mod(i, last) if self.closed else np.clip(i, 0, last)
@@ -305,17 +315,18 @@ def profile_from_points(points: np.ndarray, layer: Layer, weld_path_positions=No
     box = (points[:, 0] >= lo[0]) & (points[:, 0] <= hi[0]) & (points[:, 1] >= lo[1]) & (points[:, 1] <= hi[1])
     box &= (points[:, 2] >= lo[2]) & (points[:, 2] <= hi[2])
     near = points[box]
-    level = (lambda p: p) if plane is None else _transform(plane.levelling())
     info["plate_levelled"] = plane is not None
+    measure = curve  # the curve where the levelled plate puts it: no point is moved
     if plane is not None:
         info["plate_tilt_deg"] = round(float(np.degrees(plane.tilt)), 4)
         info["plate_offset_mm"] = round(plane.offset / MM, 4)
+        measure = curve.moved(np.linalg.inv(plane.levelling()))
     seeds, voxel_of = _seed_voxels(near, SEED_VOXEL)
-    s, d, e, vertex = curve.coordinates(level(near[seeds]))
+    s, d, e, vertex = measure.coordinates(near[seeds])
     close = _in_window(s, d, e, curve, settings, SEED_VOXEL * np.sqrt(3.0))
     candidates = close[voxel_of]
-    near = level(near[candidates])
-    s, d, e, _ = curve.coordinates(near, vertex[voxel_of[candidates]])
+    near = near[candidates]
+    s, d, e, _ = measure.coordinates(near, vertex[voxel_of[candidates]], steps=1)
     window = _in_window(s, d, e, curve, settings, 0.0)
     s, e, near = s[window], e[window], near[window]
     info["points_near_layer"] = len(near)
@@ -360,20 +371,25 @@ def profile_from_points(points: np.ndarray, layer: Layer, weld_path_positions=No
 SEED_VOXEL = 1e-3  # m: one KD-tree query per cell of this grid
 
 
-def _transform(X: np.ndarray):
-    return lambda p: p @ X[:3, :3].T + X[:3, 3]
-
-
 def _seed_voxels(points: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
-    """One point (its index) per occupied voxel, and the voxel (N,) of every point."""
+    """One point (its index) per occupied voxel, and the voxel (N,) of every point (a dense grid when it is
+    small enough, so no sort)."""
     if len(points) == 0:
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
     keys = np.floor(points / voxel).astype(np.int64)
     keys -= keys.min(axis=0)
     span = keys.max(axis=0) + 1
-    _, first, voxel_of = np.unique((keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2],
-                                   return_index=True, return_inverse=True)
-    return first, voxel_of
+    flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+    size = int(np.prod(span))
+    if size > 4 * len(points) + 1_000_000:
+        _, first, voxel_of = np.unique(flat, return_index=True, return_inverse=True)
+        return first, voxel_of
+    member = np.full(size, -1, dtype=np.int64)
+    member[flat] = np.arange(len(flat))  # any point of a voxel represents it
+    occupied = np.flatnonzero(member >= 0)
+    number = np.empty(size, dtype=np.int64)
+    number[occupied] = np.arange(len(occupied))
+    return member[occupied], number[flat]
 
 
 def _in_window(s, d, e, curve: PathFrame, settings: ScanSettings, slack: float) -> np.ndarray:
@@ -389,8 +405,8 @@ def _plate(points: np.ndarray, curve: PathFrame, settings: ScanSettings) -> Opti
     if band.sum() < 300:
         return None
     candidates = points[band]
-    if len(candidates) > 40000:
-        candidates = candidates[np.random.default_rng(0).choice(len(candidates), 40000, replace=False)]
+    if len(candidates) > 20000:
+        candidates = candidates[np.random.default_rng(0).choice(len(candidates), 20000, replace=False)]
     flat = np.column_stack([curve.points[:, :2], np.zeros(len(curve.points))])
     distance, _ = cKDTree(flat).query(np.column_stack([candidates[:, :2], np.zeros(len(candidates))]))
     plane = fit_plate(candidates[distance > settings.plate_clearance], settings.plate_threshold)

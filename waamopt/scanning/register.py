@@ -100,5 +100,8 @@ def register(scan: Scan, cell: Cell, latency: Optional[float] = None, sensor: La
     keep = valid & ~dropped[profile]
     k, x, z = profile[keep], scan.x[keep], scan.z[keep]
     # sensor sample (X, Z) is the scanner-frame point (-X, 0, Z)
-    points = X_PC[k, :3, 3] - x[:, None] * X_PC[k, :3, 0] + z[:, None] * X_PC[k, :3, 2]
+    origin, line, view = (np.ascontiguousarray(X_PC[:, :3, c]) for c in (3, 0, 2))
+    points = origin[k]
+    points -= x[:, None] * line[k]
+    points += z[:, None] * view[k]
     return RegisteredCloud(scan.layer, part_frame, points, k, X_PC, dropped, scan.n_samples, int((~valid).sum()))

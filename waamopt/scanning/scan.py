@@ -14,7 +14,6 @@ the scanner origin.
 
 from __future__ import annotations
 
-import io
 import json
 import os
 import tempfile
