@@ -183,7 +183,7 @@ def test_build_is_an_inspectable_dpp_problem_re_solved_layer_to_layer():
     accel=st.floats(0.002, 0.2),
     lo_factor=st.floats(1.1, 2.0),
     hi_factor=st.floats(1.1, 3.0),
-    start=st.one_of(st.none(), st.floats(0.8, 1.2)),
+    start=st.one_of(st.none(), st.floats(0.0, 1.0)),  # where within the caps (within: always feasible)
 )
 def test_caps_hold_for_random_profiles(n, seed, amplitude_mm, accel, lo_factor, hi_factor, start):
     rng = np.random.default_rng(seed)
@@ -191,14 +191,15 @@ def test_caps_hold_for_random_profiles(n, seed, amplitude_mm, accel, lo_factor, 
     heights = 0.03 + amplitude_mm * MM * rng.standard_normal(n)
     heights[rng.random(n) < 0.1] = np.nan
     caps = SpeedCaps(max(V_NOM / lo_factor, 2 * MM), min(V_NOM * hi_factor, 20 * MM), accel)
-    inp = SpeedUpdateInput(layer, heights, DH, caps, start_speed=None if start is None else start * V_NOM)
+    v_start = None if start is None else float(caps.v_min + start * (caps.v_max - caps.v_min))
+    inp = SpeedUpdateInput(layer, heights, DH, caps, start_speed=v_start)
     for method in ("fast", "direct"):
         update = solve_speed_update(inp, MODEL, method=method)
         v = update.speeds
         assert np.all(np.isfinite(v)) and np.all(v >= caps.v_min * (1 - 1e-9)) and np.all(v <= caps.v_max * (1 + 1e-9))
         assert accel_ok(update, caps, layer), method
         if start is not None:  # reachable from the start speed within half the first segment
-            assert abs(v[0] ** 2 - (start * V_NOM) ** 2) <= caps.acceleration * layer.lengths[0] * (1 + 1e-6)
+            assert abs(v[0] ** 2 - v_start**2) <= caps.acceleration * layer.lengths[0] * (1 + 1e-6)
         assert np.all(np.isfinite(update.residual)) and math.isfinite(update.carry)
 
 
