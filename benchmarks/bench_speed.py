@@ -120,12 +120,12 @@ def stepwise_latency(n: int, repeats: int) -> dict:
     out: dict = {"segments": n, "path_length_m": n * SEGMENT}
     for method in ("CLARABEL", "fast"):
         fresh = max(5, repeats // 4)
-        out[f"fresh_build_solve_{method}"] = latencies(lambda i: solve_speed_update(inputs[i], MODEL, method=method), fresh)
+        out[f"fresh_build_solve_{method}"] = latencies(lambda i, m=method: solve_speed_update(inputs[i], MODEL, method=m), fresh)
     for method in QP_METHODS:
         updater = SpeedUpdater(MODEL, method=method)
         updater.update(inputs[-1])  # build (and for cvxpy, compile) once
         key = "direct_inversion" if method == "direct" else f"resolve_{method}"
-        out[key] = latencies(lambda i: updater.update(inputs[i]), repeats)
+        out[key] = latencies(lambda i, u=updater: u.update(inputs[i]), repeats)
     fast, ref = SpeedUpdater(MODEL, method="fast"), SpeedUpdater(MODEL, method="CLARABEL")
     diff = max(float(np.max(np.abs(fast.update(x).speeds / ref.update(x).speeds - 1))) for x in inputs[:20])
     out["fast_vs_clarabel_max_rel_speed_diff"] = diff

@@ -24,7 +24,11 @@ from waamopt.speed import (
     direct_inversion,
     solve_speed_update,
 )
-from waamopt.speed.continuous import ContinuousSettings, ContinuousSpeedController, LookAheadBuffer
+from waamopt.speed.continuous import (
+    ContinuousSettings,
+    ContinuousSpeedController,
+    LookAheadBuffer,
+)
 
 MM = 1e-3
 MODEL = deposition_model("ER4043", 100)
@@ -428,7 +432,7 @@ def test_continuous_carry_makes_up_a_capped_turn():
     caps = SpeedCaps(CYL_NOM / 1.5, min(2 * CYL_NOM, 0.02), 0.05)
     ctl = ContinuousSpeedController(CYL, caps, CYL_DH, TURN, settings=ContinuousSettings())
     tight = SpeedCaps(1.3 * CYL_NOM, caps.v_max, caps.acceleration)
-    grid, z, commands, k_turn = _run_helix(ctl, 4, tight=tight, caps_until=TURN)
+    grid, z, _, k_turn = _run_helix(ctl, 4, tight=tight, caps_until=TURN)
     dev = [np.nanmean(z[t * k_turn:(t + 1) * k_turn] - CYL_DH * grid[t * k_turn:(t + 1) * k_turn] / TURN) for t in range(5)]
     shortfall = CYL_DH - CYL.height_mm(1.3 * CYL_NOM / MM) * MM
     assert dev[1] == pytest.approx(-shortfall, rel=0.1)  # the capped turn left this lag

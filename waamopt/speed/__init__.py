@@ -6,9 +6,21 @@ direct inversion (direct.py) behind the same interface. Continuous: a look-ahead
 path position and a speed command at the torch position at the scan rate (continuous.py).
 """
 
-from .continuous import ContinuousSettings, ContinuousSpeedController, LookAheadBuffer, SpeedCommand
+from .continuous import (
+    ContinuousSettings,
+    ContinuousSpeedController,
+    LookAheadBuffer,
+    SpeedCommand,
+)
 from .direct import direct_inversion
-from .qp import METHODS, LoadedLayer, SpeedQP, SpeedUpdater, build_speed_qp, solve_speed_update
+from .qp import (
+    METHODS,
+    LoadedLayer,
+    SpeedQP,
+    SpeedUpdater,
+    build_speed_qp,
+    solve_speed_update,
+)
 from .terms import AccelerationCap, HeightTracking, Smoothness, SpeedCap, speed_terms
 from .values import (
     EDGE_LENGTH,

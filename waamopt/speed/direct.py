@@ -15,7 +15,14 @@ from scipy.ndimage import uniform_filter1d
 
 from ..errors import InfeasibleSpeed
 from ..process import DepositionModel
-from .targets import cap_bounds, cap_flags, layer_targets, speed_update_result, start_speed_bounds, transition_lengths
+from .targets import (
+    cap_bounds,
+    cap_flags,
+    layer_targets,
+    speed_update_result,
+    start_speed_bounds,
+    transition_lengths,
+)
 from .values import MM, SegmentFlag, SpeedSettings, SpeedUpdate, SpeedUpdateInput
 
 

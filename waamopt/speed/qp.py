@@ -24,7 +24,15 @@ from ..errors import InfeasibleSpeed, InvalidInput
 from ..process import DepositionModel
 from .targets import Targets, cap_bounds, cap_flags, layer_targets, speed_update_result
 from .terms import AccelerationCap, HeightTracking, SpeedCap, speed_terms
-from .values import MM, SegmentedLayer, SegmentFlag, SpeedCaps, SpeedSettings, SpeedUpdate, SpeedUpdateInput
+from .values import (
+    MM,
+    SegmentedLayer,
+    SegmentFlag,
+    SpeedCaps,
+    SpeedSettings,
+    SpeedUpdate,
+    SpeedUpdateInput,
+)
 
 METHODS = ("fast", QP_SOLVER, FAST_QP_SOLVER, "direct")  # "fast": OSQP's own API; the others through cvxpy
 _ACTIVE_TOL = 1e-6  # rows within this of their bound (log-speed units) count as active

@@ -18,7 +18,14 @@ import numpy as np
 from ..errors import InfeasibleSpeed, InvalidInput
 from ..process import DepositionModel
 from ..process.deposition import RANGE_RTOL
-from .values import MM, SegmentedLayer, SegmentFlag, SpeedCaps, SpeedUpdate, SpeedUpdateInput
+from .values import (
+    MM,
+    SegmentedLayer,
+    SegmentFlag,
+    SpeedCaps,
+    SpeedUpdate,
+    SpeedUpdateInput,
+)
 
 
 def cap_bounds(caps: SpeedCaps, model: DepositionModel, n: int) -> tuple[np.ndarray, np.ndarray]:
