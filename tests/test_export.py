@@ -58,11 +58,14 @@ def scan_path(cell, n=6) -> JointPath:
     return JointPath("scan", 0, relative_arclength(cell, q, "R2.scanner"), q, ("R2", "S1"))
 
 
-def three_unit_path(cell, n=9) -> JointPath:
-    """R1 and S1 welding (example curve) while R2 moves too: one weld in which all three units move."""
+def three_unit_path(cell, n=9, r1_still=False) -> JointPath:
+    """R1 and S1 welding (example curve) while R2 moves too: one weld in which all three units move. With
+    r1_still the torch stays where it is and only the positioner turns the part (as in continuous mode)."""
     tau = np.linspace(0, 1, n)
     q = weld_joint_curve(cell, tau)
     q[:, 6:12] = np.radians(R2_SCAN_POSE_DEG) + np.radians(10 * tau)[:, None]
+    if r1_still:
+        q[:, :6] = q[n // 2, :6] + np.radians(0.002 * tau)[:, None]
     return JointPath("weld", 3, relative_arclength(cell, q), q, ("R1", "R2", "S1"))
 
 
@@ -299,7 +302,7 @@ def test_three_unit_job(cell):
     assert job.groups == (("RB1", "ST1"), ("RB2",))
     moves = motion_lines(job)
     assert moves[0] == "MOVJ C00000 EC00000 VJ=5.00 PL=0 +MOVJ C00001 VJ=5.00"
-    assert moves[1].startswith("MOVL C00002 EC00001 V=") and " +MOVJ C00003 VJ=" in moves[1]
+    assert re.fullmatch(r"MOVL C00008 EC00004 V=\d+\.\d PL=1 \+MOVJ C00009 VJ=\d+\.\d\d", moves[4])
     assert job.npos == (2 * len(moves), 0, len(moves), 0, 0, 0)  # both robots' C points share one numbering
     tools = [line for line in lines if line.startswith("///TOOL")]
     assert tools[:2] == ["///TOOL 1", "///TOOL 0"] and len(tools) == 2 * len(moves)
@@ -309,6 +312,24 @@ def test_three_unit_job(cell):
         g = cell.group(group)
         err = np.abs(np.degrees(rows - trajectory.path.q[:, g.start:g.stop])) * pulse_ratios(cell, group)
         assert err.max() <= 0.5 + 1e-6
+
+
+def test_three_units_with_a_still_torch_time_the_combined_group_by_vj(cell):
+    """Continuous mode: the torch barely moves in its base frame, so V (0.1 mm/s steps) cannot carry the
+    segment time; the combined R1+S1 group moves by MOVJ with the station's VJ instead."""
+    trajectory = timed(cell, three_unit_path(cell, r1_still=True), 0.006)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        (job,) = trajectory_jobs("HELIX", [trajectory], cell, SETTINGS, arc_condition=210)
+    moves = motion_lines(job)
+    assert all(re.fullmatch(r"MOVJ C\d{5} EC\d{5} VJ=\d+\.\d\d PL=[01] \+MOVJ C\d{5} VJ=\d+\.\d\d", m) for m in moves)
+    angles = job_angles(job, cell)
+    q = np.hstack([angles["R1"], angles["S1"]])
+    vmax = np.concatenate([cell.max_velocity[:6], cell.max_velocity[12:]])
+    vj = np.array([m.moves[0].vj for m in job.motions[1:]])
+    line_time = (np.abs(np.diff(q, axis=0)) / vmax).max(axis=1) / (vj / 100)
+    dt = np.diff(times_at(trajectory, trajectory.path.s))
+    np.testing.assert_allclose(line_time, dt, rtol=0.01)
 
 
 # ----- a real plan -----

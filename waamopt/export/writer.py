@@ -35,6 +35,7 @@ WELD_FORMS = ("two_groups", "coordinated")
 STRAIGHT_TOL_PULSES = 0.5  # a move whose samples stay this close to the joint-space chord is one MOVJ
 STILL_PULSES = 0.5  # a segment in which no axis moves this much does not move at all
 V_MIN, VJ_MIN, VJ_MAX = 0.1, 0.01, 100.0
+V_STEP, VJ_STEP = 0.1, 0.01  # the written decimals
 
 
 class SpeedRoundingWarning(UserWarning):
@@ -310,18 +311,18 @@ class _JobBuilder:
                 elif arc and not segment.arc:
                     instructions.append("ARCOF")
                 arc = segment.arc
-            moves = []
-            nearest = self._governing(segment, row, v, vj, groups)
-            for k, part in enumerate(groups):
-                targets = []
+            targets = []
+            for part in groups:
+                targets.append(())
                 for g in part:
                     kind = position_kind(controller_unit(g))
-                    targets.append(position_name(kind, counters[kind]))
+                    targets[-1] += (position_name(kind, counters[kind]),)
                     counters[kind] += 1
                     tool = units.tool_number(g) if kind == "C" else None
-                    positions[kind].append(Position(targets[-1], tuple(int(p) for p in pulses[g][row]), tool))
-                moves.append(self._move(k, part, tuple(targets), segment, row, v, vj, groups, up=k != nearest))
-            self._note_rounding(moves, segment, row, v, vj, groups)
+                    positions[kind].append(Position(targets[-1][-1], tuple(int(p) for p in pulses[g][row]), tool))
+            speeds = self._speeds(segment, row, v, vj, groups)
+            moves = self._moves(speeds, targets, segment)
+            self._note_rounding(speeds, moves, segment)
             instructions.append(Motion(tuple(moves)))
             if problem:
                 errors.append((len(instructions) - 1, problem))
@@ -349,56 +350,69 @@ class _JobBuilder:
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.concatenate([[math.nan], chord / dt[1:] * self.units.speed_scale])
 
-    def _governing(self, segment, row, v, vj, groups) -> int:
-        """The unit list whose speed is rounded to the nearest step: the one whose rounding step is the
-        smallest fraction of its speed (it sets the line's time most precisely). The others are rounded up,
-        so they finish a hair early (by less than one rounding step times dt) and never slow the line."""
-        if segment is None or (segment.linear and self.settings.weld_form == "coordinated"):
-            return 0  # coordinated: the relative speed V of GROUP1 sets the time
-        relative = [(0.1 if segment.linear in part else 0.01) / max(self._exact(k, part, segment, row, v, vj), 1e-12)
-                    for k, part in enumerate(groups)]
-        return int(np.argmin(relative))
-
-    @staticmethod
-    def _exact(k, part, segment, row, v, vj) -> float:
-        value = v[segment.linear][row] if segment.linear in part else vj[k][row]
-        return float(value) if math.isfinite(value) else 0.0
-
-    def _move(self, k, part, targets, segment, row, v, vj, groups, up: bool) -> Move:
-        pl = (0 if segment is None else segment.pl) if k == 0 else None
-        if segment is None:  # the positioning line that opens a job
-            return Move("MOVJ", targets, vj=round(self.settings.start_vj, 2), pl=pl)
-        if segment.linear is None:
-            return Move("MOVJ", targets, vj=_written(vj[k][row], 2, VJ_MIN, up), pl=pl)
-        if segment.linear in part:
-            if k != 0:
+    def _speeds(self, segment, row, v, vj, groups) -> list[tuple[str, Optional[str], float]]:
+        """Per unit list of a line: (command, "V" / "VJ" / None, exact value). The linear robot's list is
+        MOVL (SMOVL in the coordinated two-group form) with V; combined with the station (three units, two_groups
+        form) it is MOVJ with VJ instead when rounding V would change the time by more than the tolerance
+        and VJ expresses it more finely (a robot that barely moves while the station turns the part). The station under SMOVL has no speed; every other
+        list is MOVJ with VJ."""
+        coordinated = self.settings.weld_form == "coordinated"
+        out = []
+        for k, part in enumerate(groups):
+            if segment is None:
+                out.append(("MOVJ", "VJ", self.settings.start_vj))
+            elif segment.linear is None or segment.linear not in part:
+                under_smovl = segment.linear and coordinated and len(groups[0]) == 1 and \
+                    not any(self.units.is_robot(g) for g in part)
+                out.append(("MOVJ", None, math.nan) if under_smovl else ("MOVJ", "VJ", _finite(vj[k][row])))
+            elif k != 0:
                 raise ExportError(f"{segment.where}: the linear motion of {segment.linear} must be in GROUP1")
-            coordinated = self.settings.weld_form == "coordinated" and len(part) == 1 and len(groups) > 1
-            return Move("SMOVL" if coordinated else "MOVL", targets, v=_written(v[segment.linear][row], 1, V_MIN, up), pl=pl)
-        if self.settings.weld_form == "coordinated" and len(groups[0]) == 1 and not any(self.units.is_robot(g) for g in part):
-            return Move("MOVJ", targets)  # the station under SMOVL: no speed of its own
-        return Move("MOVJ", targets, vj=_written(vj[k][row], 2, VJ_MIN, up))
+            else:
+                speed = _finite(v[segment.linear][row])
+                if coordinated:
+                    out.append(("SMOVL" if len(part) == 1 and len(groups) > 1 else "MOVL", "V", speed))
+                elif len(part) > 1 and 0.5 * V_STEP / max(speed, 1e-12) > self.settings.speed_tolerance and \
+                        V_STEP / max(speed, 1e-12) > VJ_STEP / max(_finite(vj[k][row]), 1e-12):
+                    out.append(("MOVJ", "VJ", _finite(vj[k][row])))
+                else:
+                    out.append(("MOVL", "V", speed))
+        return out
 
-    def _note_rounding(self, moves, segment, row, v, vj, groups) -> None:
+    def _moves(self, speeds, targets, segment) -> list[Move]:
+        """The written moves. One list's speed is rounded to the nearest step: the one whose step is the
+        smallest fraction of its speed (it sets the line's time most precisely; under SMOVL always V). The
+        others are rounded up, so they finish a hair early (by less than one step times dt) and never slow
+        the line."""
+        steps = [(V_STEP if key == "V" else VJ_STEP) / max(exact, 1e-12) if key else math.inf
+                 for _, key, exact in speeds]
+        nearest = 0 if segment is None or (segment.linear and self.settings.weld_form == "coordinated") \
+            else int(np.argmin(steps))
+        pl = 0 if segment is None else segment.pl
+        moves = []
+        for k, ((command, key, exact), names) in enumerate(zip(speeds, targets)):
+            value = round(exact, 2) if segment is None else (
+                _written(exact, 1 if key == "V" else 2, V_MIN if key == "V" else VJ_MIN, up=k != nearest) if key else None)
+            moves.append(Move(command, names, v=value if key == "V" else None, vj=value if key == "VJ" else None,
+                              pl=pl if k == 0 else None))
+        return moves
+
+    def _note_rounding(self, speeds, moves, segment) -> None:
         """Time of the line with the written speeds vs dt (each unit list takes dt * exact / written)."""
         if segment is None or not (math.isfinite(segment.dt) and segment.dt > 0):
             return
-        times = []
-        for k, move in enumerate(moves):
-            if move.v is not None:
-                times.append(v[segment.linear][row] / move.v)
-            elif move.vj is not None:
-                times.append(vj[k][row] / move.vj)
+        times = [exact / (move.v if key == "V" else move.vj) for (_, key, exact), move in zip(speeds, moves) if key]
         change = max(times) - 1.0
         if abs(change) > self.settings.speed_tolerance:
             self.rounding.append((segment.where, change))
 
 
+def _finite(value) -> float:
+    return float(value) if math.isfinite(value) else 0.0
+
+
 def _written(exact: float, decimals: int, minimum: float, up: bool = False) -> float:
     """A speed as written: `decimals` decimals (rounded up, or to the nearest), at least `minimum`. Values
     above the controller's maximum are kept for the validator to report."""
-    if not math.isfinite(exact):
-        return 0.0  # only on a zero-time segment, which is reported as an error
     scale = 10.0**decimals
     value = math.ceil(exact * scale - 1e-6) / scale if up else round(exact, decimals)
     return max(value, minimum)
