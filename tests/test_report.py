@@ -119,7 +119,7 @@ def test_collision_margins_agree_with_the_plans_checks(plan):
     starts = step_starts(plan)
     assert [m.step for m in data] == list(range(len(plan.steps)))
     for m, step in zip(data, plan.steps):
-        assert 5 <= len(m.t) <= 61
+        assert 5 <= len(m.t) <= 201
         assert np.all(np.diff(m.t) >= 0)
         assert starts[m.step] - 1e-9 <= m.t[0] and m.t[-1] <= starts[m.step + 1] + 1e-9
         assert np.all(m.distance <= m.window + 1e-12)

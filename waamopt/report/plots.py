@@ -113,9 +113,9 @@ def torch_speeds(plan) -> list[TorchSpeed]:
     return out
 
 
-def collision_margins(plan, period: float = 0.25, min_samples: int = 5, max_samples: int = 60, checker=None) -> list[Margin]:
+def collision_margins(plan, period: float = 0.25, min_samples: int = 5, max_samples: int = 200, checker=None) -> list[Margin]:
     """Per motion, the minimum signed distance recomputed at trajectory samples about `period` s apart
-    (between min_samples and max_samples per motion) plus the configuration the plan's own dense check
+    (min_samples to max_samples per motion) plus the configuration the plan's own dense check
     found closest, with the part as deposited before the motion (boxes as the planner built them)."""
     from ..cell.collision import CollisionChecker
     from ..slicing.deposited import deposited_geometry
