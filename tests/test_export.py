@@ -12,6 +12,8 @@ from types import MappingProxyType
 import numpy as np
 import pytest
 import yaml
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from waamopt.cli import main
 from waamopt.errors import ExportError, InvalidInput
@@ -634,6 +636,39 @@ def test_validator_checks_limits_and_tools_with_a_cell(good, cell):
     assert issues_of(bad_tool, cell) == [(8, "C00000: unknown tool 4 for RB1 (cell tools of R1: [1])")]
     short = good.replace(b"EC00004=", b"EC00004=1,")
     assert any("has 3 axes; ST1 (S1) has 2" in m for _, m in issues_of(short, cell))
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.data())
+def test_the_reader_survives_any_damage(good, cell, data):
+    """Deleting, doubling or swapping lines and changing bytes: the reader never fails, and reports every
+    problem on a line of the file."""
+    lines = good.split(b"\r\n")[:-1]
+    for _ in range(data.draw(st.integers(1, 3))):
+        k = data.draw(st.integers(0, len(lines) - 1))
+        op = data.draw(st.sampled_from(["delete", "double", "swap", "byte", "word"]))
+        if op == "delete" and len(lines) > 1:
+            del lines[k]
+        elif op == "double":
+            lines.insert(k, lines[k])
+        elif op == "swap" and k + 1 < len(lines):
+            lines[k], lines[k + 1] = lines[k + 1], lines[k]
+        elif op == "byte" and lines[k]:
+            j = data.draw(st.integers(0, len(lines[k]) - 1))
+            lines[k] = lines[k][:j] + bytes([data.draw(st.integers(0, 255))]) + lines[k][j + 1:]
+        elif op == "word":  # one word of the line replaced by a word of the file or a stranger
+            words = re.split(rb"([ ,=():+#])", lines[k])
+            j = data.draw(st.integers(0, len(words) - 1))
+            words[j] = data.draw(st.sampled_from(sorted(set(re.split(rb"[ ,=():+#\r\n]", good))) +
+                                                 [b"XB1", b"RB3", b"ST1", b"-1", b"x", b"", b"99999999999", b"1.5"]))
+            lines[k] = b"".join(words)
+    damaged = b"\r\n".join(lines) + b"\r\n"
+    read, issues = parse_job(damaged, cell)
+    n = damaged.count(b"\n")
+    assert all(1 <= i.line <= n for i in issues)
+    if not issues:  # harmless damage (e.g. a repeated ///TOOL line): the job renders and reads back the same
+        again, more = parse_job(read.job.data(), cell)
+        assert more == [] and again.job == read.job
 
 
 # ----- the command -----

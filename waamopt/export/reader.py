@@ -283,8 +283,9 @@ def _check_motion(line: str, number: int, motion: Motion, groups, issues: list[I
         if bad:
             issues.append(Issue(number, f"cannot read {' '.join(bad)!r} in {move.command}"))
         targets = [t for t in move.targets if TARGET.match(t)]
-        kinds = [position_kind(u) for u in group if UNIT_RULE.match(u)]
-        if group and [t.rstrip("0123456789") for t in targets] != kinds:
+        known = all(UNIT_RULE.match(u) for u in group)  # an unknown unit is reported on its ///GROUP line
+        kinds = [position_kind(u) for u in group] if known else []
+        if group and known and [t.rstrip("0123456789") for t in targets] != kinds:
             issues.append(Issue(number, f"GROUP{k + 1} ({','.join(group)}) needs positions {'/'.join(kinds)}, "
                                         f"found {' '.join(targets) or 'none'}"))
         linear = move.command in ("MOVL", "MOVC", "SMOVL", "SMOVC")
@@ -374,8 +375,8 @@ def _check_positions(read: ReadJob, issues: list[Issue], cell) -> None:
     for position in read.job.positions:
         number = read.position_lines[position.name]
         unit = units.get(position.name)
-        if unit is None:
-            continue
+        if unit is None or not UNIT_RULE.match(unit):
+            continue  # unused, or its group line is already reported
         first = dof.setdefault(unit, (len(position.pulses), position.name))
         if cell is None:
             if len(position.pulses) != first[0]:

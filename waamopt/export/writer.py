@@ -159,14 +159,13 @@ class _Units:
 @dataclass(frozen=True, eq=False)
 class _Segment:
     """One motion line to configuration q (n_joints, rad) lasting dt (s): MOVL of `linear`'s tool, or
-    MOVJ (linear None); arc: the arc burns along it; step: which motion it belongs to."""
+    MOVJ (linear None); arc: the arc burns along it; where: the motion and sample, for messages."""
 
     q: np.ndarray
     dt: float
     linear: Optional[str]
     arc: bool
     pl: int
-    step: int
     where: str
 
 
@@ -191,7 +190,9 @@ def _is_straight(cell, path) -> bool:
     return bool(np.all(np.abs(np.degrees(q - chord)) * ratios <= STRAIGHT_TOL_PULSES))
 
 
-def _segments(trajectory, step: int, units: _Units, pl: int) -> list[_Segment]:
+def _segments(trajectory, units: _Units, pl: int) -> list[_Segment]:
+    """The motion lines of one timed motion: every path sample of a linear motion; a move's end only when
+    it is straight in joint space, else every sample."""
     path = trajectory.path
     linear = path.kind in LINEAR_KINDS
     robot = units.linear_robot(path) if linear else None
@@ -204,7 +205,7 @@ def _segments(trajectory, step: int, units: _Units, pl: int) -> list[_Segment]:
     t = times_at(trajectory, path.s[index])
     dt = np.diff(t)
     last = len(index) - 1
-    return [_Segment(path.q[index[k]], float(dt[k - 1]), robot, path.kind == "weld", pl if k < last else 0, step,
+    return [_Segment(path.q[index[k]], float(dt[k - 1]), robot, path.kind == "weld", pl if k < last else 0,
                      f"layer {path.layer} {path.kind}, sample {index[k]}")
             for k in range(1, len(index))]
 
@@ -447,7 +448,7 @@ class _Exporter:
 
     def jobs(self, name: str, draft: _Draft, comment: str) -> list[InformJob]:
         """One draft -> its job, or sub-jobs NAME_01, NAME_02 ... when longer than max_points."""
-        steps = [_segments(t, i, self.units, self.settings.pl) for i, t in enumerate(draft.trajectories)]
+        steps = [_segments(t, self.units, self.settings.pl) for t in draft.trajectories]
         if any(s.arc for segs in steps for s in segs) and self.builder.arc_condition is None:
             raise ExportError(f"job {name}: a weld needs an arc condition (ExportSettings.arc_condition or the "
                               "plan's wire feed with the cell setting arc_condition_offset)")
