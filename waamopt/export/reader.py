@@ -163,7 +163,7 @@ class _Parser:
                 postype_seen = True
             elif line.startswith("///POSTYPE"):
                 self.problem(f"only pulse positions are supported, found {line!r}", number)
-            elif line in ("///PULSE",) or line.startswith("///RCONF"):
+            elif line == "///PULSE" or line.startswith("///RCONF"):
                 continue
             elif m := POSITION_LINE.match(line):
                 kind, name = m.group(1), m.group(1) + m.group(2)
