@@ -17,7 +17,7 @@ import json
 import os
 import select
 import shutil
-import subprocess
+import signal
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -48,20 +48,20 @@ class _DevTools:
     def __init__(self, executable: str, size: tuple[int, int]):
         to_browser, self._to = os.pipe()
         self._from, from_browser = os.pipe()
-
-        def pipes_on_3_and_4():  # move the pipe ends clear of 3 and 4 before putting them there
-            a, b = fcntl.fcntl(to_browser, fcntl.F_DUPFD, 10), fcntl.fcntl(from_browser, fcntl.F_DUPFD, 10)
-            os.dup2(a, 3)
-            os.dup2(b, 4)
-
-        self._profile = tempfile.TemporaryDirectory(prefix="waamopt-chromium-")
-        self.process = subprocess.Popen(
-            [executable, *FLAGS, f"--window-size={size[0]},{size[1]}", f"--user-data-dir={self._profile.name}",
-             "about:blank"],
-            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-            preexec_fn=pipes_on_3_and_4, close_fds=False)
+        # the browser's ends go to its fds 3 and 4: first move them clear of 3 and 4 (close-on-exec copies)
+        ends = [fcntl.fcntl(fd, fcntl.F_DUPFD_CLOEXEC, 10) for fd in (to_browser, from_browser)]
         os.close(to_browser)
         os.close(from_browser)
+        self._profile = tempfile.TemporaryDirectory(prefix="waamopt-chromium-")
+        argv = [executable, *FLAGS, f"--window-size={size[0]},{size[1]}", f"--user-data-dir={self._profile.name}",
+                "about:blank"]
+        quiet = [(os.POSIX_SPAWN_OPEN, fd, os.devnull, os.O_RDWR, 0) for fd in (0, 1, 2)]
+        try:
+            self.pid = os.posix_spawn(executable, argv, os.environ, file_actions=quiet + [
+                (os.POSIX_SPAWN_DUP2, ends[0], 3), (os.POSIX_SPAWN_DUP2, ends[1], 4)])
+        finally:
+            for fd in ends:
+                os.close(fd)
         self._buffer, self._id, self.events = b"", 0, []
 
     def call(self, method: str, session: str | None = None, timeout: float = 30.0, **params) -> dict:
@@ -105,11 +105,13 @@ class _DevTools:
             self.call("Browser.close", timeout=5)
         except (RuntimeError, TimeoutError, OSError):
             pass
-        try:
-            self.process.wait(10)
-        except subprocess.TimeoutExpired:
-            self.process.kill()
-            self.process.wait()
+        deadline = time.monotonic() + 10
+        while os.waitpid(self.pid, os.WNOHANG) == (0, 0):
+            if time.monotonic() > deadline:
+                os.kill(self.pid, signal.SIGKILL)
+                os.waitpid(self.pid, 0)
+                break
+            time.sleep(0.05)
         os.close(self._to)
         os.close(self._from)
         self._profile.cleanup()

@@ -7,6 +7,7 @@ import os
 import re
 from pathlib import Path
 
+import headless_browser
 import numpy as np
 import pytest
 import yaml
@@ -14,14 +15,11 @@ import yaml
 from waamopt.errors import InvalidInput
 from waamopt.pipeline import plan_part
 from waamopt.problem import load_problem
-from waamopt.report import write_plots, write_view
-from waamopt.report import plots
+from waamopt.report import plots, write_plots, write_view
 from waamopt.report.facts import joints_at, layers_before, step_starts
 from waamopt.report.files import write_atomically
 from waamopt.report.view import _keyframes, _pieces
 from waamopt.resources import data_path
-
-import headless_browser
 
 MM = 1e-3
 
@@ -93,7 +91,7 @@ def test_plan_clock(plan):
     assert np.all(index == weld)
     np.testing.assert_allclose(q[1], plan.steps[weld].trajectory.at(1.0), atol=1e-12)
     # the part grows after each weld: the retract of layer 0 sees layer 0, the approach of layer 1 too
-    before = dict(((s.layer, s.kind), b) for s, b in zip(plan.steps, layers_before(plan)))
+    before = {(s.layer, s.kind): b for s, b in zip(plan.steps, layers_before(plan))}
     assert before[(0, "weld")] == () and before[(0, "retract")] == (0,)
     assert before[(1, "weld")] == (0,) and before[(1, "scan")] == (0, 1)
 
@@ -141,7 +139,7 @@ def test_view_is_one_self_contained_animated_file(plan, view):
     assert view.size == view.path.stat().st_size < 8_000_000
     assert os.listdir(view.path.parent) == ["view.html"]  # no temporary file left
     # nothing is loaded from elsewhere: no remote scripts, styles, images or frames
-    assert not re.search(r'<(script|link|img|iframe)[^>]+(src|href)\s*=\s*["\']?(https?:)?//', html, re.I)
+    assert not re.search(r'<(script|link|img|iframe)[^>]+(src|href)\s*=\s*["\']?(https?:)?//', html, re.IGNORECASE)
     assert "<script" in html and "MeshCat" in html  # the viewer is inlined
     assert view.frames == math.floor(plan.cycle_time * view.fps + 1e-9) + 1
     payloads = data_payloads(html)

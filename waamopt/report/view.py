@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InvalidInput
-from .files import write_atomically
 from .facts import joints_at, part_frame, step_starts, tool_frame
+from .files import write_atomically
 
 ROOT = "/waamopt"
 COLOURS = {  # role or kind -> (r, g, b, a)
@@ -152,7 +152,7 @@ class _Scene:
 
         m, plan = self.meshcat, self.plan
         starts = step_starts(plan)
-        n = int(math.floor(starts[-1] * fps + 1e-9)) + 1
+        n = math.floor(starts[-1] * fps + 1e-9) + 1
         times = np.arange(n) / fps
         q, index = joints_at(plan, times)
         m.StartRecording(frames_per_second=fps, set_visualizations_while_recording=False)
@@ -217,10 +217,9 @@ def _pieces(layer, piece_length: float):
     for a, b in zip(edges, edges[1:]):
         inside = (s > a) & (s < b)
         cut = np.concatenate([[a], s[inside], [b]])
-        at = lambda values: np.column_stack([np.interp(cut, s, values[:, k]) for k in range(values.shape[1])])
-        nrm = at(normals)
-        nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
-        yield Layer(layer.index, at(points), nrm, np.interp(cut, s, thickness)), float(b)
+        at_cut = np.column_stack([np.interp(cut, s, column) for column in np.column_stack([points, normals]).T])
+        nrm = at_cut[:, 3:] / np.linalg.norm(at_cut[:, 3:], axis=1, keepdims=True)
+        yield Layer(layer.index, at_cut[:, :3], nrm, np.interp(cut, s, thickness)), float(b)
 
 
 def _keyframes(X: np.ndarray, position_tol: float = 1e-3, angle_tol: float = math.radians(0.25)) -> np.ndarray:
