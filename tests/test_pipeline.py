@@ -141,8 +141,34 @@ def test_cli_plan_writes_the_folder_and_refuses_to_overwrite(tmp_path, capsys):
     assert len(files) == len(summary["steps"]) and (out / "layers.csv").is_file()
     header = files[0].read_text().splitlines()[0].split(",")
     assert header[:3] == ["t_s", "s_mm", "speed_mm_s"] and header[3] == "R1.S_deg" and len(header) == 17
+    # the end-to-end command also exports the jobs (valid INFORM), the plots and the web view
+    jobs = sorted((out / "jobs").glob("*.JBI"))
+    assert [f"jobs/{p.name}" for p in jobs] == sorted(summary["jobs"])
+    assert {"WALL_ER4043_MAIN.JBI", "WALL_ER4043_L000_WELD.JBI", "WALL_ER4043_L000_SCAN.JBI"} <= {p.name for p in jobs}
+    assert main(["validate", *map(str, jobs)]) == 0
+    assert "CALL JOB:WALL_ER4043_L000_WELD" in (out / "jobs" / "WALL_ER4043_MAIN.JBI").read_text()
+    assert {p.name for p in (out / "plots").iterdir()} == {"layers.png", "joints.png", "torch_speed.png",
+                                                          "collision_margin.png"}
+    assert (out / "view.html").stat().st_size > 100_000 and summary["view"] == "view.html"
     assert main(["plan", str(problem), "--out", str(out), "--quiet"]) == 2
     assert "not empty" in capsys.readouterr().err
+
+
+def test_cli_plan_export_failure_leaves_no_folder(tmp_path, monkeypatch, capsys):
+    import waamopt.export as export
+    from waamopt.errors import ExportError
+
+    def refuse(plan, folder, settings=None, force=False):
+        (folder).mkdir()
+        (folder / "HALF.JBI").write_text("/JOB\r\n")
+        raise ExportError("job HALF: line 3: refused for the test")
+
+    monkeypatch.setattr(export, "write_jobs", refuse)
+    out = tmp_path / "never"
+    problem = fast_problem(tmp_path, planning__max_layers=1)
+    assert main(["plan", str(problem), "--out", str(out), "--quiet", "--no-plots", "--no-view"]) == 1  # a check failed
+    assert "job HALF: line 3" in capsys.readouterr().err
+    assert not out.exists() and not any(p.name.startswith(".never") for p in tmp_path.iterdir())
 
 
 def test_cli_plan_failure_leaves_no_folder(tmp_path, capsys):

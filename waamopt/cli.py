@@ -107,7 +107,18 @@ def cmd_plan(args) -> int:
     bar = _Progress("planning layers", args.quiet)
     plan = plan_part(problem, progress=bar.update_to)
     bar.close()
-    write_plan(plan, args.out, force=args.force, sample_period=args.sample_period)
+    parts = [name for name, wanted in (("jobs", not args.no_jobs), ("plots", not args.no_plots),
+                                       ("view", not args.no_view)) if wanted]
+    writing = _Progress("writing", args.quiet)
+    stages = ["trajectories"] + parts
+
+    def on_stage(name: str) -> None:
+        writing.update_to(stages.index(name), len(stages), unit="part", postfix=name)
+
+    write_plan(plan, args.out, force=args.force, sample_period=args.sample_period, jobs="jobs" in parts,
+               plots="plots" in parts, view="view" in parts, on_stage=on_stage)
+    writing.update_to(len(stages), len(stages), unit="part", postfix="done")
+    writing.close()
     s = plan.summary()
     print(f"planned {s['layers']} layers of {s['part']} ({s['mode']}) in {s['timings_s']['total']:.1f} s: "
           f"cycle {s['cycle_time_s']:.0f} s, min clearance {s['min_collision_distance_mm']:.1f} mm, "
@@ -147,7 +158,7 @@ class _Progress:
     def __init__(self, label: str, quiet: bool):
         self.label, self.quiet, self.bar = label, quiet, None
 
-    def update_to(self, done: int, total: int):
+    def update_to(self, done: int, total: int, unit: str = "layer", postfix: Optional[str] = None):
         if self.quiet:
             return
         from tqdm import tqdm
@@ -156,8 +167,10 @@ class _Progress:
             self.close()
             if total == 0:
                 return
-            self.bar = tqdm(total=total, desc=self.label, unit="layer", file=sys.stderr)
+            self.bar = tqdm(total=total, desc=self.label, unit=unit, file=sys.stderr)
         self.bar.n = done
+        if postfix:
+            self.bar.set_postfix_str(postfix, refresh=False)
         self.bar.refresh()
 
     def close(self):
@@ -183,12 +196,16 @@ def build_parser() -> argparse.ArgumentParser:
     cell.set_defaults(run=cmd_cell)
 
     plan = sub.add_parser("plan", help="plan a problem: slice, resolve, collision-check and retime every layer",
-                          description="Plan a problem file (or a bundled problem by name, e.g. wall_er4043) and "
-                                      "write summary.json, layers.csv and trajectories/*.csv to OUT.")
+                          description="Plan a problem file (or a bundled problem by name, e.g. wall_er4043): slice, "
+                                      "resolve, collision-check, retime and export. Writes summary.json, layers.csv, "
+                                      "trajectories/*.csv, jobs/*.JBI (INFORM), plots/*.png and view.html to OUT.")
     plan.add_argument("problem", help="problem YAML file, or the name of a bundled problem")
     plan.add_argument("--out", required=True, type=Path, help="output folder (created; refused if not empty)")
     plan.add_argument("--force", action="store_true", help="replace a non-empty output folder")
     plan.add_argument("--sample-period", type=float, default=0.02, help="trajectory CSV sample period, s (default 0.02)")
+    plan.add_argument("--no-jobs", action="store_true", help="do not write the INFORM jobs (jobs/*.JBI)")
+    plan.add_argument("--no-plots", action="store_true", help="do not write the plots (plots/*.png)")
+    plan.add_argument("--no-view", action="store_true", help="do not write the 3D web view (view.html)")
     plan.add_argument("--quiet", action="store_true", help="no progress bar")
     plan.set_defaults(run=cmd_plan)
 

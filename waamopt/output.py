@@ -82,11 +82,16 @@ def write_layers_csv(path: Path, layers) -> None:
                                  *(f"{v:.6f}" for v in n), f"{h / MM:.4f}"])
 
 
-def write_plan(plan, out: Path, force: bool = False, sample_period: float = 0.02) -> Path:
-    """Write a plan: summary.json, layers.csv, trajectories/NNN_LLL_kind.csv (see write_trajectory_csv)."""
+def write_plan(plan, out: Path, force: bool = False, sample_period: float = 0.02, jobs: bool = True,
+               plots: bool = True, view: bool = True, export_settings=None, on_stage=None) -> Path:
+    """Write a plan, the whole folder or nothing: summary.json, layers.csv, trajectories/NNN_LLL_kind.csv (see
+    write_trajectory_csv), and unless switched off jobs/*.JBI (INFORM, `waamopt.export`), plots/*.png and
+    view.html (`waamopt.report`). on_stage(name): called before each part is written (progress)."""
     if not (isinstance(sample_period, (int, float)) and math.isfinite(sample_period) and sample_period > 0):
         raise InvalidInput(f"sample period must be a positive number of seconds, got {sample_period!r}")
+    stage = on_stage or (lambda name: None)
     with atomic_directory(out, force) as tmp:
+        stage("trajectories")
         (tmp / "trajectories").mkdir()
         summary = plan.summary()
         for i, (step, row) in enumerate(zip(plan.steps, summary["steps"])):
@@ -95,5 +100,22 @@ def write_plan(plan, out: Path, force: bool = False, sample_period: float = 0.02
             row["rows"] = write_trajectory_csv(tmp / "trajectories" / name, step.trajectory, plan.cell, sample_period)
         write_layers_csv(tmp / "layers.csv", plan.layers)
         summary["sample_period_s"] = sample_period
+        if jobs:
+            stage("jobs")
+            from .export import ExportSettings, write_jobs
+
+            written = write_jobs(plan, tmp / "jobs", export_settings or ExportSettings())
+            summary["jobs"] = [f"jobs/{path.name}" for path in written]
+        if plots:
+            stage("plots")
+            from .report import write_plots
+
+            summary["plots"] = [f"plots/{path.name}" for path in write_plots(plan, tmp / "plots")]
+        if view:
+            stage("view")
+            from .report import write_view
+
+            write_view(plan, tmp / "view.html")
+            summary["view"] = "view.html"
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return Path(out)
