@@ -17,7 +17,7 @@ from waamopt.pipeline import plan_part
 from waamopt.problem import load_problem
 from waamopt.report import plots, write_plots, write_view
 from waamopt.report.facts import joints_at, layers_before, step_starts
-from waamopt.report.files import write_atomically
+from waamopt.files import write_atomically
 from waamopt.report.view import _keyframes, _pieces
 from waamopt.resources import data_path
 
@@ -157,7 +157,7 @@ def test_view_of_a_failed_write_leaves_the_old_file(tmp_path):
     path = tmp_path / "view.html"
     path.write_text("old")
     with pytest.raises(TypeError):
-        write_atomically(path, "not bytes")
+        write_atomically(path, 12345)
     assert path.read_text() == "old" and os.listdir(tmp_path) == ["view.html"]
 
 

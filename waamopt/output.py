@@ -5,48 +5,14 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
-import shutil
-import tempfile
-from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
 from .errors import InvalidInput
+from .files import atomic_directory
 
 MM = 1e-3
-
-
-@contextmanager
-def atomic_directory(out: Path, force: bool = False):
-    """Yield a temporary folder beside `out`; on success it replaces `out`, on failure it is removed.
-
-    An existing non-empty `out` is refused unless force=True (then it is replaced only once the new one is
-    complete)."""
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise InvalidInput(f"{out}: exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()) and not force:
-        raise InvalidInput(f"{out}: folder exists and is not empty (use --force to replace it)")
-    parent = out.resolve().parent
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=parent))
-    except OSError as exc:
-        raise InvalidInput(f"{out}: cannot write here: {exc.strerror or exc}") from None
-    try:
-        yield tmp
-        if out.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=parent))
-            os.replace(out, old / out.name)
-            os.replace(tmp, out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
 
 
 def joint_columns(cell) -> list[str]:

@@ -536,7 +536,7 @@ def write_jobs(plan, folder, settings: ExportSettings = ExportSettings(), force:
     """Write every job of a plan as folder/<NAME>.JBI (parent first in the returned list). All files are
     written into a temporary folder beside `folder`, each read back and validated against the cell, and
     only then renamed into place: a failure leaves nothing (ExportError / InvalidInput)."""
-    from ..output import atomic_directory
+    from ..files import atomic_directory
 
     jobs = plan_jobs(plan, settings)
     folder = Path(folder)

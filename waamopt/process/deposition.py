@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -44,6 +43,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from ..errors import InvalidInput, MaterialFileError
+from ..files import write_atomically
 from ..specfile import KeyedError, read_mapping, validate
 
 PathLike = Union[str, os.PathLike]
@@ -444,25 +444,8 @@ def save_model(model: DepositionModel, path: PathLike) -> Path:
         mode = 0o666 & ~umask
     text = yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=110)
     _validate(path, yaml.safe_load(text))  # never write what cannot be read back
-    _atomic_write(path, text, mode)
+    write_atomically(path, text, mode)
     return path
-
-
-def _atomic_write(path: Path, text: str, mode: int) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, mode)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
 
 
 __all__ = [

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..errors import InvalidInput
 from .facts import layers_before, part_frame, step_starts, tool_frame
-from .files import write_atomically
+from ..files import write_atomically
 
 MM = 1e-3
 KIND_COLOURS = {"move": "0.55", "approach": "tab:purple", "weld": "tab:orange", "retract": "tab:green",

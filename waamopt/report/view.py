@@ -20,7 +20,7 @@ import numpy as np
 
 from ..errors import InvalidInput
 from .facts import joints_at, part_frame, step_starts, tool_frame
-from .files import write_atomically
+from ..files import write_atomically
 
 ROOT = "/waamopt"
 COLOURS = {  # role or kind -> (r, g, b, a)

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
@@ -26,6 +25,7 @@ import numpy as np
 
 from ..cell.model import frozen_array
 from ..errors import ScanError
+from ..files import atomic_file
 
 PathLike = Union[str, os.PathLike]
 
@@ -199,7 +199,9 @@ def write_scan(scan: Scan, path: PathLike) -> Path:
     for log in scan.joint_logs:
         arrays[f"joints_{log.group}_t_s"] = log.t
         arrays[f"joints_{log.group}_q_rad"] = log.q
-    _atomic(path, lambda fh: np.savez(fh, **arrays))
+    with atomic_file(path) as tmp:
+        with open(tmp, "wb") as handle:
+            np.savez(handle, **arrays)
     return path
 
 
@@ -242,22 +244,6 @@ def read_scan(path: PathLike) -> Scan:
         raise ScanError(f"{path}: header: {exc}") from None
 
 
-def _atomic(path: Path, write) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix or ".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-
-
 # ----------------------------------------------------------------------------------------------------------
 # point clouds as PLY
 
@@ -274,18 +260,9 @@ def write_ply(points: np.ndarray, path: PathLike, normals: Optional[np.ndarray] 
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     if normals is not None:
         cloud.normals = o3d.utility.Vector3dVector(np.asarray(normals, dtype=float))
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".ply")
-    os.close(fd)
-    try:
-        if not o3d.io.write_point_cloud(tmp, cloud, write_ascii=False):
+    with atomic_file(path) as tmp:
+        if not o3d.io.write_point_cloud(str(tmp), cloud, write_ascii=False):
             raise ScanError(f"{path}: open3d could not write the point cloud")
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
     return path
 
 
