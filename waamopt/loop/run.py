@@ -1,0 +1,349 @@
+"""The closed loop on the simulated process: `simulate(problem, strategy)` -> LoopResult.
+
+Step-wise, per layer of the plan (base layers at the nominal speed):
+
+    command (strategy, from the last scan) -> retime the planned weld JointPath with it -> the plant deposits
+    along that retimed motion -> the simulated scanner follows the planned scan motion -> HeightProfile ->
+    the strategy books the layer (carry with the speeds the robot reached; learned error) -> next layer
+
+The planned joint motion is never re-solved: only the weld timing changes. Every layer is stored as it
+completes (store.py) when `out` is given, and `resume=True` continues a stored run after its last complete
+layer with the same result as an uninterrupted run. Continuous (helical) problems go to continuous.py.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Callable, Optional, Sequence, Union
+
+import numpy as np
+
+from ..errors import InvalidInput, ScanError
+from ..paths import SpeedProfile
+from ..problem import Problem, load_problem
+from ..scanning import ScanSettings, height_profile, write_scan
+from ..speed import SpeedCaps, SpeedSettings
+from .metrics import LayerMetrics, RunFigures, truth_metrics
+from .store import (
+    FORMAT,
+    VERSION,
+    RunStore,
+    plan_fingerprint,
+    recorded_command,
+    update_json,
+    versions,
+    write_command_csv,
+    write_profile_csv,
+)
+from .strategies import STEPWISE, Strategy
+
+MM = 1e-3
+STRATEGIES = STEPWISE
+DEFAULT_STRATEGIES = ("open_loop", "inversion", "qp", "edge_learning")
+
+
+class StopRun(Exception):
+    """Raised by a progress callback to stop a run after a layer (the stored layers stay resumable)."""
+
+
+@dataclass(frozen=True)
+class LoopSettings:
+    """acceleration m/s^2: the torch acceleration cap of the speed update; learning_rate: edge_learning's
+    gain per layer (0..1]; scan_attempts: scans of a layer before it is given up (the next layer then keeps
+    nominal speeds); save_scans: store every scan (.npz, ~5 MB a layer); sample_period s: of the stored
+    trajectory CSVs; speed: SpeedSettings of the update; bin_width m: the height profile's bins."""
+
+    acceleration: float = 0.05
+    learning_rate: float = 0.4
+    scan_attempts: int = 2
+    save_scans: bool = True
+    sample_period: float = 0.02
+    speed: SpeedSettings = SpeedSettings()
+    bin_width: float = 0.5e-3
+
+    def as_json(self) -> dict:
+        d = {k: getattr(self, k) for k in ("acceleration", "learning_rate", "scan_attempts", "bin_width")}
+        d["speed"] = dict(self.speed.__dict__)
+        return d
+
+
+@dataclass(frozen=True, eq=False)
+class LoopResult:
+    """A finished run: per-layer metrics (truth), the commands each layer was welded with, the plant's
+    deposited layers, the distance of the final part to CAD, times (s) and notes (rescans, gaps)."""
+
+    problem: str
+    strategy: str
+    seed: int
+    mode: str
+    metrics: tuple[LayerMetrics, ...]
+    commands: tuple[SpeedProfile, ...]
+    deposited: tuple = ()
+    cad: object = None  # scanning.CadDistance
+    time_s: float = 0.0
+    plan_time_s: float = 0.0
+    out: Optional[Path] = None
+    notes: tuple[str, ...] = ()
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def figures(self) -> RunFigures:
+        return RunFigures.of(self.metrics)
+
+    def summary(self) -> dict:
+        f = self.figures
+
+        def mm(v):
+            return None if v is None or not math.isfinite(v) else round(v / MM, 4)
+
+        return {"problem": self.problem, "strategy": self.strategy, "seed": self.seed, "mode": self.mode,
+                "height_std_mm": mm(f.std), "height_std_no_edges_mm": mm(f.std_core), "rmse_mm": mm(f.rmse),
+                "final_mean_deviation_mm": mm(f.final_mean),
+                "cad_mean_mm": mm(self.cad.mean) if self.cad is not None else None,
+                "cad_max_mm": mm(self.cad.max) if self.cad is not None else None,
+                "layers": f.layers, "time_s": round(self.time_s, 3), "plan_time_s": round(self.plan_time_s, 3),
+                "notes": list(self.notes), **self.extra}
+
+
+def simulate(problem: Union[Problem, str, Path], strategy: str, seed: int = 0, out: Optional[Path] = None, plan=None,
+             progress: Optional[Callable[[int, int], None]] = None, *, resume: bool = False,
+             replay_from: Optional[Path] = None, settings: LoopSettings = LoopSettings(),
+             faults: Optional[Callable] = None) -> LoopResult:
+    """Run `strategy` on the simulated process of `problem` (plant and scanner seeded with the scenario's
+    seed + `seed`), planning it first unless `plan` is given. `out`: store every layer (and resume with
+    `resume=True`). `progress(done, total)` after every layer (raise StopRun in it to stop). `replay_from`:
+    the recorded run folder for "replay". `faults(scan, layer, attempt) -> Scan`: alters simulated scans
+    (tests of bad input)."""
+    if strategy not in STRATEGIES:
+        raise InvalidInput(f"simulate: unknown strategy {strategy!r}; known: {', '.join(STRATEGIES)}")
+    if not isinstance(problem, Problem):
+        problem = load_problem(problem)
+    plan_time = 0.0
+    if plan is None:
+        from ..pipeline import plan_part
+
+        t0 = time.perf_counter()
+        plan = plan_part(problem)
+        plan_time = time.perf_counter() - t0
+    if any(layer.helical for layer in plan.layers):
+        from .continuous import simulate_continuous
+
+        result = simulate_continuous(problem, plan, strategy, seed, out, progress, resume=resume,
+                                     replay_from=replay_from, settings=settings)
+    else:
+        result = _Stepwise(problem, plan, strategy, seed, out, progress, resume, replay_from, settings, faults).run()
+    return replace(result, plan_time_s=plan_time)
+
+
+def loop_context(problem: Problem, plan, seed: int):
+    """(scenario with the run's seed, library model, plant) of a run."""
+    from ..process import deposition_model
+    from ..sim import SimulatedPlant, problem_scenario
+
+    scenario = problem_scenario(problem)
+    scenario = scenario.model_copy(update={"seed": scenario.seed + int(seed)})
+    model = deposition_model(plan.part.material, plan.part.feed_ipm)
+    plant = SimulatedPlant.from_scenario(scenario, model, plan.part.bead_width)
+    return scenario, model, plant
+
+
+def speed_caps(plan, settings: LoopSettings) -> SpeedCaps:
+    return SpeedCaps(plan.speed_range[0], plan.speed_range[1], settings.acceleration)
+
+
+def run_meta(problem: Problem, plan, strategy: str, seed: int, scenario, settings: LoopSettings, layers,
+             replay_from) -> dict:
+    return {"format": FORMAT, "version": VERSION, "problem": problem.name, "problem_file": str(problem.source),
+            "strategy": strategy, "seed": int(seed), "scenario": json.loads(scenario.model_dump_json()),
+            "settings": settings.as_json(), "plan": plan_fingerprint(plan, layers),
+            "replay_from": None if replay_from is None else str(Path(replay_from).resolve()),
+            "versions": versions()}
+
+
+class _Stepwise:
+    def __init__(self, problem, plan, strategy, seed, out, progress, resume, replay_from, settings, faults):
+        self.problem, self.plan, self.name, self.seed = problem, plan, strategy, int(seed)
+        self.progress, self.settings, self.faults = progress, settings, faults
+        self.replay_from = None if replay_from is None else Path(replay_from)
+        self.cell = plan.cell
+        self.welds = {s.layer: s for s in plan.steps if s.kind == "weld"}
+        self.scans = {s.layer: s for s in plan.steps if s.kind == "scan"}
+        self.layers = [plan.layers[i] for i in sorted(self.welds)]
+        if not self.layers:
+            raise InvalidInput(f"simulate {problem.name}: the plan has no weld")
+        self.scenario, self.model, self.plant = loop_context(problem, plan, self.seed)
+        self.strategy = Strategy(strategy, self.model, plan.nominal_speed, speed_caps(plan, settings), settings.speed,
+                                 settings.learning_rate, self.replay_from)
+        self.store = RunStore(out) if out is not None else None
+        self.resume = resume
+        self.scan_settings = ScanSettings(bin_width=settings.bin_width)
+
+    def run(self) -> LoopResult:
+        metrics, commands, notes, elapsed = [], [], [], 0.0
+        top, reference, start = None, math.nan, 0
+        done_layers: list[int] = []
+        if self.store is not None:
+            meta = run_meta(self.problem, self.plan, self.name, self.seed, self.scenario, self.settings,
+                            [layer.index for layer in self.layers], self.replay_from)
+            done_layers = self.store.open(meta, self.resume)
+        expected = [layer.index for layer in self.layers]
+        if done_layers != expected[: len(done_layers)]:
+            raise InvalidInput(f"{self.store.out}: stored layers {done_layers} are not a prefix of the plan's {expected}")
+        if done_layers:  # resume: rebuild the plant, the strategy and the records from the stored layers
+            from ..sim import PartSurface
+
+            deposited = []
+            for index in done_layers:
+                state = self.store.state(index)
+                deposited.append(self._deposited_from(state["truth"], self.plan.layers[index]))
+                metrics.append(LayerMetrics.from_json(state["metrics"]))
+                commands.append(SpeedProfile(np.array(state["command"]["breaks_m"]), np.array(state["command"]["speeds_m_s"])))
+                notes.extend(state["notes"])
+                elapsed += state["elapsed_s"]
+            self.plant.surface = PartSurface(tuple(deposited), self.plant.surface.plate_half_size)
+            last = self.store.state(done_layers[-1])
+            self.strategy.restore(last["strategy"])
+            top = None if last["top_points_m"] is None else np.array(last["top_points_m"])
+            reference = metrics[-1].mean
+            start = len(done_layers)
+        total = len(self.layers)
+        for k in range(start, total):
+            t0 = time.perf_counter()
+            layer = self.layers[k]
+            m, command, top, layer_notes = self._layer(layer, top, reference)
+            layer_elapsed = time.perf_counter() - t0
+            elapsed += layer_elapsed
+            metrics.append(m)
+            commands.append(command.profile)
+            notes.extend(layer_notes)
+            reference = m.mean
+            if self.store is not None:
+                self._write(layer, command, top, m, layer_notes, layer_elapsed)
+            if self.progress:
+                self.progress(k + 1, total)
+        t0 = time.perf_counter()
+        cad = self._cad()
+        elapsed += time.perf_counter() - t0
+        return LoopResult(self.problem.name, self.name, self.seed, "stepwise", tuple(metrics), tuple(commands),
+                          self.plant.surface.layers, cad, elapsed, 0.0, None if self.store is None else self.store.out,
+                          tuple(notes))
+
+    # ----- one layer -----------------------------------------------------------------------------------
+    def _layer(self, layer, top, reference):
+        from ..retiming import retime
+
+        weld = self.welds[layer.index]
+        length = float(weld.path.s[-1] - weld.path.s[0])
+        recorded = recorded_command(self.replay_from, layer.index) if self.name == "replay" else None
+        command = self.strategy.command(layer, length, top, recorded)
+        if np.all(command.profile.speeds == self.plan.nominal_speed):
+            trajectory = weld.trajectory  # the plan's own timing at the nominal speed
+        else:
+            trajectory = retime(weld.path, self.cell, command.profile)
+        done = self.plant.deposit(layer, trajectory)
+        self._last = {"trajectory": trajectory, "done": done, "scans": [], "profile": None}
+        notes, profile = [], None
+        if self.strategy.scans:
+            profile, notes = self._measure(layer)
+        after = None if profile is None else profile.top_points[profile.valid]
+        self.strategy.observe(layer, command, trajectory.shortfall, top, after)
+        m = truth_metrics(done, reference)
+        if profile is not None:
+            from .metrics import deviation_metrics
+
+            mp = deviation_metrics(layer.index, layer.base, profile.s[profile.valid], profile.deviation[profile.valid],
+                                   float(done.frame.length), math.nan)
+            m = replace(m, measured_std=mp.std, measured_std_core=mp.std_core)
+        self._last.update(command=command, profile=profile)
+        return m, command, after, notes
+
+    def _measure(self, layer):
+        """Scan the layer (rescanning a refused scan up to scan_attempts times): (HeightProfile or None, notes)."""
+        from ..sim import SimulatedScanner
+
+        step = self.scans.get(layer.index)
+        if step is None:
+            return None, [f"layer {layer.index}: the plan has no scan; the next layer keeps nominal speeds"]
+        notes = []
+        for attempt in range(self.settings.scan_attempts):
+            scanner = SimulatedScanner(self.cell, self.scenario.scanner, self.scenario.seed + 7919 * attempt)
+            scan = scanner.scan(step.trajectory, self.plant.surface, layer.index)
+            if self.faults is not None:
+                scan = self.faults(scan, layer.index, attempt)
+            try:
+                profile = height_profile(scan, self.cell, layer, settings=self.scan_settings)
+            except ScanError as exc:
+                self._last["scans"].append((f"scan_failed_{attempt}.npz", scan))
+                notes.append(f"layer {layer.index}: scan attempt {attempt + 1} refused ({exc})"
+                             + ("; rescanning" if attempt + 1 < self.settings.scan_attempts
+                                else "; the next layer keeps nominal speeds"))
+                continue
+            self._last["scans"].append(("scan.npz", scan))
+            return profile, notes
+        return None, notes
+
+    # ----- storage -------------------------------------------------------------------------------------
+    def _write(self, layer, command, top, m, notes, elapsed):
+        from ..output import write_trajectory_csv
+
+        last, settings = self._last, self.settings
+        done, trajectory, profile = last["done"], last["trajectory"], last["profile"]
+        achieved = self.strategy.achieved(command, trajectory.shortfall)
+        state = {"layer": layer.index, "notes": notes, "elapsed_s": elapsed, "metrics": m.as_json(),
+                 "command": {"breaks_m": command.profile.breaks.tolist(), "speeds_m_s": command.profile.speeds.tolist()},
+                 "truth": {"s_m": done.s.tolist(), "deviation_m": done.deviation.tolist(),
+                           "deposited_m": done.deposited.tolist(), "speed_m_s": done.speed.tolist(),
+                           "width_m": done.width, "crown_m": done.crown},
+                 "strategy": self.strategy.state(),
+                 "top_points_m": None if top is None else np.asarray(top).tolist()}
+
+        def write(tmp: Path):
+            write_command_csv(tmp / "command.csv", command, achieved)
+            (tmp / "update.json").write_text(json.dumps(update_json(command), indent=1) + "\n")
+            write_trajectory_csv(tmp / "weld_trajectory.csv", trajectory, self.cell, settings.sample_period)
+            if settings.save_scans:
+                for name, scan in last["scans"]:
+                    write_scan(scan, tmp / name)
+            if profile is not None:
+                write_profile_csv(tmp / "height_profile.csv", profile)
+            (tmp / "state.json").write_text(json.dumps(state) + "\n")
+
+        self.store.write_layer(layer.index, write)
+
+    def _deposited_from(self, truth: dict, layer):
+        from ..scanning.profile import PathFrame
+        from ..sim import DepositedLayer
+
+        frame = PathFrame(layer, self.plant.spec.grid_spacing_mm * MM)
+        arrays = [np.array(truth[k]) for k in ("s_m", "deviation_m", "deposited_m", "speed_m_s")]
+        for a in arrays:
+            a.flags.writeable = False
+        return DepositedLayer(layer, *arrays, float(truth["width_m"]), float(truth["crown_m"]), frame)
+
+    def _cad(self):
+        return cad_distance(self.plan, self.plant.surface, self.layers[-1])
+
+
+def cad_distance(plan, surface, last_layer):
+    """Distance to CAD after ICP of the final part (the plant's surface) against the part's mesh, cut at the
+    top of the last welded layer when the plan stops below the part's top (planning.max_layers)."""
+    from ..scanning import distance_to_cad
+
+    mesh = plan.part.mesh
+    top = float(np.max(last_layer.points[:, 2]))
+    if len(plan.layers) > last_layer.index + 1:
+        import trimesh.intersections
+
+        mesh = trimesh.intersections.slice_mesh_plane(mesh, plane_normal=[0, 0, -1], plane_origin=[0, 0, top], cap=True)
+    try:
+        return distance_to_cad(surface.part_cloud(), mesh)
+    except (ScanError, ValueError) as exc:  # pragma: no cover - a degenerate final part
+        raise InvalidInput(f"distance to CAD of {plan.problem.name}: {exc}") from exc
+
+
+def strategies_for(mode: str, names: Optional[Sequence[str]] = None) -> tuple[str, ...]:
+    return tuple(names) if names else DEFAULT_STRATEGIES
