@@ -11,6 +11,16 @@ def cell():
 
 
 @pytest.fixture(scope="session")
+def wall_plan(tmp_path_factory):
+    """The bundled wall problem planned for its first two layers (shared by the tests that read a plan)."""
+    from planning import fast_problem
+    from waamopt.pipeline import plan_part
+    from waamopt.problem import load_problem
+
+    return plan_part(load_problem(fast_problem(tmp_path_factory.mktemp("wall"), max_layers=2)))
+
+
+@pytest.fixture(scope="session")
 def checker(cell):
     from waamopt.cell.collision import CollisionChecker
 

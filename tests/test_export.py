@@ -11,7 +11,6 @@ from types import MappingProxyType
 
 import numpy as np
 import pytest
-import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -337,17 +336,8 @@ def test_three_units_with_a_still_torch_time_the_combined_group_by_vj(cell):
 # ----- a real plan -----
 
 @pytest.fixture(scope="module")
-def plan(tmp_path_factory):
-    from waamopt.pipeline import plan_part
-    from waamopt.problem import load_problem
-    from waamopt.resources import data_path
-
-    data = yaml.safe_load(data_path("problems", "wall_er4043.yaml").read_text())
-    data["part"] = str(data_path("parts", Path(data["part"]).name))
-    data.setdefault("planning", {})["max_layers"] = 2
-    path = tmp_path_factory.mktemp("wall") / "wall.yaml"
-    path.write_text(yaml.safe_dump(data))
-    return plan_part(load_problem(path))
+def plan(wall_plan):
+    return wall_plan
 
 
 @pytest.fixture(scope="module")

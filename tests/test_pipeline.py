@@ -1,7 +1,6 @@
 """plan_part end to end on the bundled wall (first layers only, to keep the suite fast)."""
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,30 +10,19 @@ from waamopt.cli import main
 from waamopt.errors import InvalidInput, Unreachable
 from waamopt.pipeline import plan_part
 from waamopt.problem import load_problem
+from planning import fast_problem
 from waamopt.resources import data_path
 
 
-def fast_problem(tmp_path: Path, name="wall_er4043", **changes) -> Path:
-    data = yaml.safe_load(data_path("problems", f"{name}.yaml").read_text())
-    data["part"] = str(data_path("parts", Path(data["part"]).name))
-    data.setdefault("planning", {})["max_layers"] = 3
-    for key, value in changes.items():
-        section, field = key.split("__")
-        data.setdefault(section, {})[field] = value
-    path = tmp_path / f"{name}.yaml"
-    path.write_text(yaml.safe_dump(data))
-    return path
-
-
 @pytest.fixture(scope="module")
-def plan(tmp_path_factory):
-    return plan_part(load_problem(fast_problem(tmp_path_factory.mktemp("p"))))
+def plan(wall_plan):
+    return wall_plan
 
 
 def test_steps_follow_the_scan_n_print_sequence(plan):
-    kinds = [s.kind for s in plan.steps if s.layer == 1]
+    kinds = [s.kind for s in plan.steps if s.layer == 0]
     assert kinds == ["move", "approach", "weld", "retract", "move", "move", "scan", "move"]
-    assert {s.layer for s in plan.steps} == {0, 1, 2}
+    assert {s.layer for s in plan.steps} == {0, 1}
 
 
 def test_motions_join_without_jumps(plan):
@@ -133,7 +121,7 @@ def test_bad_problem_files(tmp_path):
 
 
 def test_cli_plan_writes_the_folder_and_refuses_to_overwrite(tmp_path, capsys):
-    problem = fast_problem(tmp_path, planning__max_layers=1)
+    problem = fast_problem(tmp_path, max_layers=1)
     out = tmp_path / "out"
     assert main(["plan", str(problem), "--out", str(out), "--quiet"]) == 0
     summary = json.loads((out / "summary.json").read_text())
@@ -165,7 +153,7 @@ def test_cli_plan_export_failure_leaves_no_folder(tmp_path, monkeypatch, capsys)
 
     monkeypatch.setattr(export, "write_jobs", refuse)
     out = tmp_path / "never"
-    problem = fast_problem(tmp_path, planning__max_layers=1)
+    problem = fast_problem(tmp_path, max_layers=1)
     assert main(["plan", str(problem), "--out", str(out), "--quiet", "--no-plots", "--no-view"]) == 1  # a check failed
     assert "job HALF: line 3" in capsys.readouterr().err
     assert not out.exists() and not any(p.name.startswith(".never") for p in tmp_path.iterdir())

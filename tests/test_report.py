@@ -5,33 +5,23 @@ import base64
 import math
 import os
 import re
-from pathlib import Path
 
 import headless_browser
 import numpy as np
 import pytest
-import yaml
 
 from waamopt.errors import InvalidInput
-from waamopt.pipeline import plan_part
-from waamopt.problem import load_problem
 from waamopt.report import plots, write_plots, write_view
 from waamopt.report.facts import joints_at, layers_before, step_starts
 from waamopt.files import write_atomically
 from waamopt.report.view import _keyframes, _pieces
-from waamopt.resources import data_path
 
 MM = 1e-3
 
 
 @pytest.fixture(scope="module")
-def plan(tmp_path_factory):
-    data = yaml.safe_load(data_path("problems", "wall_er4043.yaml").read_text())
-    data["part"] = str(data_path("parts", Path(data["part"]).name))
-    data.setdefault("planning", {})["max_layers"] = 2
-    path = tmp_path_factory.mktemp("problem") / "wall.yaml"
-    path.write_text(yaml.safe_dump(data))
-    return plan_part(load_problem(path))
+def plan(wall_plan):
+    return wall_plan
 
 
 @pytest.fixture(scope="module")

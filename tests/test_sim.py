@@ -144,17 +144,9 @@ def test_plant_refuses_a_motion_of_another_layer():
 
 
 @pytest.fixture(scope="module")
-def planned(tmp_path_factory):
-    """The bundled wall planned for its first layer: weld and scan trajectories through the real pipeline."""
-    from waamopt.pipeline import plan_part
-    from waamopt.problem import load_problem
-
-    data = yaml.safe_load(data_path("problems", "wall_er4043.yaml").read_text())
-    data["part"] = str(data_path("parts", "wall.yaml"))
-    data.setdefault("planning", {})["max_layers"] = 1
-    path = tmp_path_factory.mktemp("p") / "wall.yaml"
-    path.write_text(yaml.safe_dump(data))
-    plan = plan_part(load_problem(path))
+def planned(wall_plan):
+    """The bundled wall planned through the real pipeline (first layers): its first weld and scan."""
+    plan = wall_plan
     weld = next(s for s in plan.steps if s.kind == "weld")
     scan = next(s for s in plan.steps if s.kind == "scan")
     return plan, weld.trajectory, scan.trajectory
