@@ -152,6 +152,68 @@ def cmd_validate(args) -> int:
     return status
 
 
+def cmd_simulate(args) -> int:
+    """Closed loop on the simulated process: plan once, run every strategy (one subfolder each), plots and
+    OUT/summary.json {"strategies": {name: {height_std_mm, height_std_no_edges_mm, rmse_mm, ...}}}."""
+    from .files import write_atomically
+    from .loop import DEFAULT_STRATEGIES, simulate
+    from .loop.metrics import improvement
+    from .loop.plots import write_loop_plots
+    from .pipeline import plan_part
+    from .problem import load_problem
+
+    problem = load_problem(args.problem)
+    names = list(dict.fromkeys(args.strategy or DEFAULT_STRATEGIES))
+    if "replay" in names and not any(n in names for n in ("qp", "edge_learning", "inversion")) and args.replay_from is None:
+        raise InvalidInput("--strategy replay needs a closed-loop strategy in the same run or --replay-from FOLDER")
+    out = Path(args.out)
+    if out.exists() and any(out.iterdir()) and not args.resume:
+        raise InvalidInput(f"{out}: folder exists and is not empty (use --resume to continue its runs)")
+    bar = _Progress("planning layers", args.quiet)
+    plan = plan_part(problem, progress=bar.update_to)
+    bar.close()
+    results = {}
+    order = [n for n in names if n != "replay"] + (["replay"] if "replay" in names else [])
+    for name in order:
+        replay_from = None
+        if name == "replay":
+            source = args.replay_from or next(n for n in ("edge_learning", "qp", "inversion") if n in results)
+            replay_from = Path(source) if args.replay_from else out / source
+        bar = _Progress(name, args.quiet)
+        results[name] = simulate(problem, name, seed=args.seed + (1 if name == "replay" else 0), out=out / name,
+                                 plan=plan, progress=bar.update_to, resume=args.resume, replay_from=replay_from)
+        bar.close()
+    plots = write_loop_plots(results, out / "plots")
+    base = results.get("open_loop")
+    summary = {"problem": problem.name, "seed": args.seed, "plots": [f"plots/{p.name}" for p in plots], "strategies": {}}
+    for name, result in results.items():
+        entry = result.summary()
+        if base is not None and name != "open_loop":
+            b = base.summary()
+            entry["improvement_pct"] = {k: improvement(b[k], entry[k]) for k in
+                                        ("height_std_mm", "height_std_no_edges_mm", "rmse_mm")
+                                        if b[k] is not None and entry[k] is not None}
+        summary["strategies"][name] = entry
+    write_atomically(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    for name, entry in summary["strategies"].items():
+        print(f"{name:>14}: height STD {entry['height_std_mm']:.3f} mm (without edges {entry['height_std_no_edges_mm']:.3f}), "
+              f"RMSE {entry['rmse_mm']:.3f} mm over {entry['layers']} layers in {entry['time_s']:.1f} s")
+    print(f"-> {out}")
+    return EXIT_OK
+
+
+def cmd_update(args) -> int:
+    """The step-wise runtime step: the last layer's scan -> the next layer's speeds and re-timed weld."""
+    from .loop.runtime import cell_of_plan, update_from_scan
+
+    target = update_from_scan(args.scan_file, args.plan, cell=cell_of_plan(args.plan, args.cell))
+    update = json.loads((target / "update.json").read_text())
+    speeds = update["speeds_mm_s"]
+    print(f"layer {update['layer']}: {len(speeds)} segments, {min(speeds):.2f}..{max(speeds):.2f} mm/s "
+          f"(carry {update['carry_mm']:+.3f} mm) -> {target}")
+    return EXIT_OK
+
+
 class _Progress:
     """A tqdm bar on stderr fed by plan_part's (done, total) callback; (0, 0) restarts it."""
 
@@ -208,6 +270,31 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--no-view", action="store_true", help="do not write the 3D web view (view.html)")
     plan.add_argument("--quiet", action="store_true", help="no progress bar")
     plan.set_defaults(run=cmd_plan)
+
+    simulate = sub.add_parser("simulate", help="closed loop (scan-n-print) on the simulated process, per strategy",
+                              description="Plan a problem once, then weld, scan and update it layer by layer on the "
+                                          "simulated plant and scanner for each strategy (open_loop, inversion, qp, "
+                                          "edge_learning; replay replays a closed-loop run's speeds open loop). Writes "
+                                          "OUT/<strategy>/ (per layer, resumable), OUT/plots/*.png, OUT/summary.json.")
+    simulate.add_argument("problem", help="problem YAML file, or the name of a bundled problem")
+    simulate.add_argument("--out", required=True, type=Path, help="output folder")
+    simulate.add_argument("--strategy", action="append", choices=("open_loop", "inversion", "qp", "edge_learning", "replay"),
+                          help="a strategy to run (repeatable; default open_loop, inversion, qp, edge_learning)")
+    simulate.add_argument("--seed", type=int, default=0, help="added to the scenario's seed (default 0)")
+    simulate.add_argument("--resume", action="store_true", help="continue the runs stored in OUT after their last complete layer")
+    simulate.add_argument("--replay-from", default=None, help="recorded run folder for --strategy replay (default: this run's closed loop)")
+    simulate.add_argument("--quiet", action="store_true", help="no progress bars")
+    simulate.set_defaults(run=cmd_simulate)
+
+    update = sub.add_parser("update", help="runtime step: last layer's scan -> next layer's speeds and re-timed weld",
+                            description="Step-wise scan-n-print on a real cell: read the scan of the last layer "
+                                        "(waamopt-scan .npz) and the plan folder DIR written by `waamopt plan`, "
+                                        "compute the next layer's torch speeds (speed QP) and write them with the "
+                                        "re-timed weld trajectory to DIR/updates/L###/.")
+    update.add_argument("scan_file", type=Path, help="the last layer's scan (.npz)")
+    update.add_argument("--plan", required=True, type=Path, help="plan folder written by `waamopt plan`")
+    update.add_argument("--cell", default=None, help="cell YAML file (default: the plan's problem's cell, else the bundled one)")
+    update.set_defaults(run=cmd_update)
 
     check = sub.add_parser("validate", help="check INFORM job files (.JBI): structure, counts, line endings, limits",
                            description="Check Motoman INFORM job files: CRLF line endings, ASCII, sections, NPOS "

@@ -296,7 +296,7 @@ def _store(store: RunStore, log, hp, metrics):
     """Continuous runs are stored whole at the end (commands at full precision, per-turn metrics and CSVs);
     a continuous `resume` simply recomputes: the run is deterministic and takes seconds."""
     folder = store.out / "continuous"
-    from ..output import atomic_directory
+    from ..files import atomic_directory
 
     with atomic_directory(folder, force=True) as tmp:
         (tmp / "commands.json").write_text(json.dumps({"s_m": log[:, 1].tolist(), "speed_m_s": log[:, 2].tolist()}))

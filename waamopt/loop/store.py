@@ -26,7 +26,7 @@ from typing import Optional
 import numpy as np
 
 from ..errors import InvalidInput
-from ..output import atomic_directory
+from ..files import atomic_directory
 
 MM = 1e-3
 FORMAT = "waamopt-loop"

@@ -1,0 +1,142 @@
+"""The step-wise runtime step on a real cell (`waamopt update SCAN_FILE --plan DIR`): ingest the last layer's
+scan, write the next layer's speed profile and its re-timed weld trajectory.
+
+Reads the plan folder `waamopt plan` writes (summary.json: material, feed, nominal speed, caps, the steps and
+their trajectory files; layers.csv: every layer's points, build directions and thickness), the scan
+(waamopt-scan .npz). The scan's header names the layer; the next layer's weld trajectory CSV gives the planned
+joint motion along the path (its samples with increasing path position), which is re-timed with the new
+speeds. The carry of the speed update is kept in DIR/updates/state.json between layers. Everything for layer
+N+1 appears at once in DIR/updates/L<N+1>/ (speeds.csv, update.json, weld_trajectory.csv).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from ..errors import InvalidInput
+from ..files import atomic_directory, write_atomically
+from ..paths import JointPath
+from ..slicing.layer import Layer
+from .store import update_json, write_command_csv
+
+MM = 1e-3
+
+
+def read_plan_layers(path: Path) -> dict[int, Layer]:
+    """layers.csv of a plan folder -> {index: Layer} (part frame, m)."""
+    rows: dict[int, list] = {}
+    try:
+        with Path(path).open(newline="") as handle:
+            for row in csv.DictReader(handle):
+                rows.setdefault(int(row["layer"]), []).append(row)
+    except (OSError, KeyError, ValueError) as exc:
+        raise InvalidInput(f"{path}: not a readable plan layers.csv ({exc})") from None
+    layers = {}
+    for index, items in rows.items():
+        points = np.array([[float(r[k]) for k in ("x_mm", "y_mm", "z_mm")] for r in items]) * MM
+        normals = np.array([[float(r[k]) for k in ("nx", "ny", "nz")] for r in items])
+        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+        thickness = np.array([float(r["thickness_mm"]) for r in items]) * MM
+        layers[index] = Layer(index, points, normals, thickness, base=bool(int(items[0]["base"])))
+    return layers
+
+
+def read_weld_path(path: Path, cell, layer: int) -> JointPath:
+    """The planned weld JointPath from its trajectory CSV: samples at increasing path position."""
+    try:
+        with Path(path).open(newline="") as handle:
+            reader = csv.reader(handle)
+            header = next(reader)
+            data = np.array([[float(v) for v in row] for row in reader])
+    except (OSError, StopIteration, ValueError) as exc:
+        raise InvalidInput(f"{path}: not a readable trajectory CSV ({exc})") from None
+    joints = [f"{j.group}.{j.name}_deg" for j in cell.joints]
+    if header[:3] != ["t_s", "s_mm", "speed_mm_s"] or header[3:] != joints:
+        raise InvalidInput(f"{path}: columns do not match cell {cell.name!r} (expected t_s, s_mm, speed_mm_s, {joints[0]}...)")
+    s, q = data[:, 1] * MM, np.radians(data[:, 3:])
+    keep = np.concatenate([[True], np.diff(s) > 1e-7])
+    s, q = s[keep], q[keep]
+    moving = tuple(g.name for g in cell.groups if np.ptp(q[:, g.start:g.stop], axis=0).max() > 1e-9)
+    q[:, [i for g in cell.groups if g.name not in moving for i in g.indices]] = q[0, [i for g in cell.groups
+                                                                                       if g.name not in moving for i in g.indices]]
+    return JointPath("weld", layer, s - s[0], q, moving)
+
+
+def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: float = 0.05) -> Path:
+    """Compute and write the next layer's speeds (speed QP) from the scan of the last layer; returns the
+    folder DIR/updates/L###/ of the next layer."""
+    from ..cell import load_cell
+    from ..process import deposition_model
+    from ..retiming import retime
+    from ..scanning import ScanSettings, height_profile, read_scan
+    from ..speed import SpeedCaps, SpeedUpdateInput, solve_speed_update
+    from .strategies import Command, layer_height_of, segment_heights, segments_of
+
+    plan_dir = Path(plan_dir)
+    summary_path = plan_dir / "summary.json"
+    if not summary_path.is_file():
+        raise InvalidInput(f"{plan_dir}: not a plan folder (no summary.json)")
+    summary = json.loads(summary_path.read_text())
+    if summary.get("mode") != "stepwise":
+        raise InvalidInput(f"{plan_dir}: update is the step-wise runtime step; this plan is {summary.get('mode')!r}")
+    layers = read_plan_layers(plan_dir / "layers.csv")
+    scan = read_scan(scan_file)
+    if scan.layer not in layers:
+        raise InvalidInput(f"{scan_file}: scan of layer {scan.layer}, which the plan does not have")
+    nxt = scan.layer + 1
+    weld_rows = [r for r in summary["steps"] if r["kind"] == "weld" and r["layer"] == nxt]
+    if nxt not in layers or not weld_rows:
+        raise InvalidInput(f"{scan_file}: layer {scan.layer} is the plan's last welded layer; nothing to update")
+    cell = cell or load_cell()
+    if scan.cell and scan.cell != cell.name:
+        raise InvalidInput(f"{scan_file}: recorded on cell {scan.cell!r}, not {cell.name!r} (pass the right cell)")
+    profile = height_profile(scan, cell, layers[scan.layer], settings=ScanSettings(bin_width=0.5e-3))
+    path = read_weld_path(plan_dir / weld_rows[0]["file"], cell, nxt)
+    layer = layers[nxt]
+    segments = segments_of(float(path.s[-1]))
+    heights = segment_heights(profile.top_points[profile.valid], layer, segments)
+    model = deposition_model(summary["material"], summary["feed_ipm"])
+    v_min, v_max = (v * MM for v in summary["speed_caps_mm_s"])
+    state_path = plan_dir / "updates" / "state.json"
+    state = json.loads(state_path.read_text()) if state_path.is_file() else {}
+    carry = float(state.get("carry_m", 0.0)) if state.get("layer") == scan.layer - 1 or state.get("layer") is None else 0.0
+    inp = SpeedUpdateInput(segments, heights, layer_height_of(layer, segments), SpeedCaps(v_min, v_max, acceleration), carry)
+    update = solve_speed_update(inp, model)
+    command = Command(update.to_speed_profile(), update, "closed_loop", segments, heights)
+    trajectory = retime(path, cell, command.profile)
+    from ..output import write_trajectory_csv
+
+    target = plan_dir / "updates" / f"L{nxt:03d}"
+    with atomic_directory(target, force=True) as tmp:
+        achieved = np.maximum(command.profile.speeds - trajectory.shortfall, 1e-4)
+        write_command_csv(tmp / "speeds.csv", command, achieved)
+        data = dict(update_json(command), scan=str(Path(scan_file).resolve()), scanned_layer=scan.layer,
+                    layer=nxt, valid_bins=int(profile.valid.sum()), bins=len(profile.valid))
+        (tmp / "update.json").write_text(json.dumps(data, indent=1) + "\n")
+        write_trajectory_csv(tmp / "weld_trajectory.csv", trajectory, cell, summary.get("sample_period_s", 0.02))
+    predicted = model.height_mm(np.clip(achieved / MM, *model.speed_range_mm_s)) * MM
+    from ..speed.targets import interior_mean
+
+    write_atomically(state_path, json.dumps({"layer": scan.layer, "carry_m": interior_mean(segments, update.desired - predicted)}) + "\n")
+    return target
+
+
+def cell_of_plan(plan_dir: Path, cell_file: Optional[str]):
+    """The cell to register scans with: `cell_file`, else the plan's problem's cell, else the bundled one."""
+    from ..cell import load_cell
+
+    if cell_file:
+        return load_cell(cell_file)
+    summary = json.loads((Path(plan_dir) / "summary.json").read_text())
+    try:
+        from ..problem import load_problem
+
+        problem = load_problem(summary["problem"])
+        return load_cell(problem.cell_path)
+    except (InvalidInput, KeyError):
+        return load_cell()
