@@ -7,3 +7,5 @@ process:
   scan_speed_mm_s: 5
 planning:
   path_spacing_mm: 2.0
+simulation:
+  scenario: aluminium   # problems/scenarios/aluminium.yaml (ER4043)

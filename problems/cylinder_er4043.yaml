@@ -8,3 +8,5 @@ process:
   scan_standoff_mm: 95
 planning:
   path_spacing_mm: 2.0
+simulation:
+  scenario: aluminium   # problems/scenarios/aluminium.yaml (ER4043)

@@ -1,4 +1,5 @@
-"""Parametric meshes (trimesh, metres) of the three test parts: a straight wall, a fan blade, a thin tube.
+"""Parametric meshes (trimesh, metres) of the three test parts: a straight wall, a fan blade, a thin tube
+(and the benchmark's variants of them).
 
 They stand on z = 0 with their footprint roughly centred at the origin and are closed solids (`is_volume`).
 `write_bundled_meshes(directory)` writes the bundled parts/*.stl (in millimetres, as the part specs say);
@@ -7,6 +8,7 @@ They stand on z = 0 with their footprint roughly centred at the origin and are c
 
 from __future__ import annotations
 
+import functools
 import math
 import sys
 from pathlib import Path
@@ -92,11 +94,19 @@ def _grid_solid(grid: np.ndarray) -> trimesh.Trimesh:
     return mesh
 
 
-BUNDLED = {"wall": wall_mesh, "blade": blade_mesh, "cylinder": tube_mesh}
+BUNDLED = {
+    "wall": wall_mesh,
+    "blade": blade_mesh,
+    "cylinder": tube_mesh,
+    # variants of the benchmark suite that stress the planners (problems/wall_tall.yaml, blade_twist.yaml)
+    "wall_tall": functools.partial(wall_mesh, height=0.120),
+    "blade_twist": functools.partial(blade_mesh, twist_deg=45.0),
+}
 
 
 def write_bundled_meshes(directory) -> list[Path]:
-    """Write wall.stl, blade.stl, cylinder.stl (binary STL, millimetres) with default parameters."""
+    """Write the bundled parts/*.stl (binary STL, millimetres): wall, blade, cylinder with default parameters
+    and the benchmark variants (a 120 mm wall, a blade twisted by 45 deg)."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     written = []

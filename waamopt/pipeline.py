@@ -141,6 +141,9 @@ def plan_part(problem: Problem, progress: Optional[Callable[[int, int], None]] =
         if problem.mode is not None and problem.mode != part.mode:
             raise InvalidInput(f"{problem.source}: mode {problem.mode!r} does not fit part {part.name!r} (mode {part.mode!r})")
         nominal, caps, thickness = speed_settings(problem, part)
+        if problem.spec.planning.resolver == "baseline" and part.mode == "continuous":
+            raise InvalidInput(f"{problem.source}: planning.resolver 'baseline' plans step-wise parts only "
+                               f"(the published point-by-point method has no continuous mode; part {part.name!r})")
     placement = problem.spec.placement
     yaw = placement.yaw_deg if placement is not None else (None if part.yaw is None else math.degrees(part.yaw))
     offset = placement.offset_mm if placement is not None else tuple(v / MM for v in part.offset)
@@ -295,6 +298,17 @@ class _Planner:
         self.previous["retract"] = up
         return up_from_start.path.reversed("approach"), replace(up.path, kind="retract")
 
+    def baseline_weld(self, resolver, tool, q: np.ndarray):
+        """The weld by the published point-by-point method (Drake IK with a fixed torch orientation on the
+        closed-form positioner, redundancy/baseline.py), timed and checked like the NLP's resolution."""
+        from .redundancy.baseline import resolve_weld_baseline
+        from .redundancy.resolve import Resolution
+
+        t0 = time.perf_counter()
+        points = Layer(tool.layer, tool.points, tool.normals, np.ones(len(tool.points)))  # thickness unused
+        path = replace(resolve_weld_baseline(points, self.cell, q), speeds=tool.speeds)
+        return Resolution(path, 0, time.perf_counter() - t0, "baseline", *resolver._errors("weld", tool, path.q))
+
     # ----- step-wise -----
     def stepwise_layer(self, k: int, layer: Layer, q: np.ndarray, n_weld: int, n_scan: int) -> np.ndarray:
         """Weld, then scan one layer: move, approach, weld, retract, torch away, scanner in, scan, scanner
@@ -306,7 +320,10 @@ class _Planner:
         below, with_layer = self.deposited(self.layers[:k]), self.deposited(self.layers[: k + 1])
         with self.clock.stage("resolve"):
             tool = weld_path(layer, self.nominal, n_weld)
-            weld = resolver.resolve_weld(tool, q, previous=self.previous.get("weld"))
+            if self.planning.resolver == "baseline":
+                weld = self.baseline_weld(resolver, tool, q)
+            else:
+                weld = resolver.resolve_weld(tool, q, previous=self.previous.get("weld"))
             approach, retract = self.approach_and_retract(tool, weld.path.q[0], weld.path.q[-1])
             welder_parked = np.where(self.weld_arm, cell.home, retract.q[-1])  # the torch leaves before the scan
             scan_tool = scan_path(layer, process.scan_speed_mm_s * MM, process.scan_standoff_mm * MM, self.extension, n_scan)

@@ -36,6 +36,9 @@ class PlanningSpec(_Strict):
     clearance_window_mm: float = Field(default=25.0, gt=0.0)  # clearances are measured exactly below this
     # welds: "aligned" positioner in closed form + R1 NLP, or "optimised" (the 8-axis NLP), see ResolutionSettings
     positioner_mode: Literal["aligned", "optimised"] = "aligned"
+    # welds: our NLP ("nlp"), or the published point-by-point Drake IK with a fixed torch orientation and the
+    # closed-form positioner ("baseline", redundancy/baseline.py; step-wise only, for benchmarks)
+    resolver: Literal["nlp", "baseline"] = "nlp"
 
 
 class PlacementSpec(_Strict):

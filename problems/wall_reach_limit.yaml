@@ -1,0 +1,16 @@
+# Stress variant: the paper's wall placed 110 mm off the plate centre (its end 142.5 mm out on the 150 mm
+# plate). It plans: the scanning robot's wrist (R2.T) works at its 2 deg limit margin, the closest approach
+# of the arms drops to ~3 mm. (Placed 130 mm out along -y instead, layer 16's move collides: R1 vs R2.)
+name: wall_reach_limit
+part: ../parts/wall.yaml
+mode: stepwise
+process:
+  scan_speed_mm_s: 10
+  scan_standoff_mm: 95
+planning:
+  path_spacing_mm: 2.0
+placement:
+  yaw_deg: null
+  offset_mm: [110, 0]
+simulation:
+  scenario: aluminium
