@@ -9,7 +9,9 @@ speed update's target T = mean(e) + layer_height + carry asks every segment for 
 layer's planned thickness pattern for a perfect part (exact for planar layers, and the fan's linearly varying
 thickness for non-planar ones).
 
-- `open_loop`: nominal speed, always.
+- `open_loop`: the model's feed-forward for the planned thickness, v_k = f^-1(thickness_k) within the caps:
+  the constant nominal speed on planar layers; on fan layers the speed that lays the fan's varying
+  thickness (the plan welds at one constant speed; that would leave the fan unmade). Base layers likewise.
 - `inversion`: the paper's per-segment inversion (speed/direct.py).
 - `qp`: the speed QP (speed/qp.py, OSQP fast path).
 - `edge_learning`: the QP plus an iterative-learning feed-forward of the *repeatable* per-segment error, i.e.
@@ -122,9 +124,15 @@ class Strategy:
         return self.name in ("inversion", "qp", "edge_learning")
 
     # ----- commands -------------------------------------------------------------------------------------
-    def nominal_command(self, length: float, kind: str = "nominal") -> Command:
+    def nominal_command(self, layer: Layer, length: float, kind: str = "nominal") -> Command:
+        """The feed-forward speeds of the planned thickness (exactly the nominal speed where that is constant)."""
         segments = segments_of(length)
-        return Command(SpeedProfile(segments.breaks, np.full(segments.n, self.nominal)), None, kind, segments)
+        thickness = np.interp(segments.centres, layer.arclength * (length / layer.length), layer.thickness)
+        lo, hi = self.caps.bounds(segments.n)
+        speeds = np.clip(self.model.speed_mm_s(thickness / MM, extrapolate=True) * MM, lo, hi)
+        if np.allclose(speeds, self.nominal, rtol=1e-6, atol=0):
+            speeds = np.full(segments.n, self.nominal)
+        return Command(SpeedProfile(segments.breaks, speeds), None, kind, segments)
 
     def command(self, layer: Layer, length: float, top_points: Optional[np.ndarray], recorded=None) -> Command:
         """The speeds for `layer` (weld path `length` m) from the top points of the layer below (None: no
@@ -138,9 +146,9 @@ class Strategy:
             segments = SegmentedLayer.from_breaks(recorded.breaks)
             return Command(recorded, None, "replay", segments)
         if not self.closed or layer.base:
-            return self.nominal_command(length)
+            return self.nominal_command(layer, length)
         if top_points is None:
-            return self.nominal_command(length, "nominal_no_scan")
+            return self.nominal_command(layer, length, "nominal_no_scan")
         segments = segments_of(length)
         heights = segment_heights(top_points, layer, segments)
         inp = SpeedUpdateInput(segments, heights, layer_height_of(layer, segments), self.caps, self.carry)

@@ -1,0 +1,141 @@
+"""Closed-loop results on the simulated process, beside the paper's table, and the 50-layer timing.
+
+    python benchmarks/bench_loop.py --out benchmarks/results/loop.json [--cases wall_er4043 ...] [--no-timing]
+
+Per case: plan once (the planning time is reported separately; the loop never re-solves the NLP), then every
+strategy on the same plan and seed: open_loop, inversion (the paper's per-segment inversion), qp,
+edge_learning (ours, beyond the paper), and replay (edge_learning's recorded speeds welded open loop on a new
+part, seed + 1). Improvements are against open loop: 100 (1 - strategy / open loop).
+Timing: a 50-layer wall (the paper's wall, 50 layers of 2.34 mm: 117 mm tall) closed loop with the QP, the
+loop alone (planning reported beside it), every layer scanned through the full point-cloud chain.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import yaml
+
+from waamopt.loop import simulate
+from waamopt.loop.metrics import improvement
+from waamopt.pipeline import plan_part
+from waamopt.problem import load_problem
+from waamopt.resources import data_path
+
+PAPER = {  # reference/process.md: open loop -> scan-n-print, improvement %
+    "wall_er4043": {"height_std_mm": (1.38, 0.47, 66), "height_std_no_edges_mm": (0.33, 0.13, 60),
+                    "cad_mean_mm": (0.39, 0.34, 13), "cad_max_mm": (5.38, 1.52, 72)},
+    "blade_er4043": {"height_std_mm": (0.85, 0.24, 53), "rmse_mm": (0.90, 0.49, 45),
+                     "cad_mean_mm": (0.75, 0.65, 13), "cad_max_mm": (2.23, 2.11, 5)},
+    "wall_er70s6": {"height_std_mm": (0.74, 0.55, 26), "height_std_no_edges_mm": (0.31, 0.28, 10)},
+    "cylinder_er4043": {"note": "per-layer height STD 'significantly lower' than open loop (no numbers)"},
+}
+STRATEGIES = ("open_loop", "inversion", "qp", "edge_learning")
+METRICS = ("height_std_mm", "height_std_no_edges_mm", "rmse_mm", "cad_mean_mm", "cad_max_mm")
+
+
+def problem_file(name: str, folder: Path) -> Path:
+    """The bundled problem, or for wall_er70s6 (if not bundled yet) the paper's steel wall: the wall part in
+    ER70S-6 at 200 ipm, 1.35 mm layers (7 mm/s)."""
+    bundled = data_path("problems", f"{name}.yaml")
+    if bundled.is_file():
+        return bundled
+    if name == "wall_er70s6":
+        part = yaml.safe_load(data_path("parts", "wall.yaml").read_text())
+        part.update(name="wall_er70s6", material="ER70S-6", feed_ipm=200, layer_height_mm=1.35,
+                    mesh=str(data_path("parts", part["mesh"])))
+        (folder / "wall_er70s6_part.yaml").write_text(yaml.safe_dump(part))
+        problem = yaml.safe_load(data_path("problems", "wall_er4043.yaml").read_text())
+        problem.update(name="wall_er70s6", part=str(folder / "wall_er70s6_part.yaml"))
+        (folder / "wall_er70s6.yaml").write_text(yaml.safe_dump(problem))
+        return folder / "wall_er70s6.yaml"
+    raise SystemExit(f"no problem {name!r}")
+
+
+def tall_wall(folder: Path, layers: int = 50) -> Path:
+    """The paper's wall, `layers` layers of 2.34 mm tall (ER4043, 100 ipm)."""
+    from waamopt.part_meshes import wall_mesh
+
+    mesh = wall_mesh(height=layers * 2.34e-3)
+    mesh.apply_scale(1e3)
+    mesh.export(folder / "tall_wall.stl")
+    part = yaml.safe_load(data_path("parts", "wall.yaml").read_text())
+    part.update(name="tall_wall", mesh=str(folder / "tall_wall.stl"))
+    (folder / "tall_wall_part.yaml").write_text(yaml.safe_dump(part))
+    problem = yaml.safe_load(data_path("problems", "wall_er4043.yaml").read_text())
+    problem.update(name="tall_wall_er4043", part=str(folder / "tall_wall_part.yaml"))
+    (folder / "tall_wall.yaml").write_text(yaml.safe_dump(problem))
+    return folder / "tall_wall.yaml"
+
+
+def run_case(name: str, folder: Path, seed: int) -> dict:
+    problem = load_problem(problem_file(name, folder))
+    t0 = time.perf_counter()
+    plan = plan_part(problem)
+    plan_time = time.perf_counter() - t0
+    results = {}
+    for strategy in STRATEGIES:
+        out = folder / f"{name}_{strategy}" if strategy == "edge_learning" else None
+        results[strategy] = simulate(problem, strategy, seed=seed, plan=plan, out=out).summary()
+        print(f"{name:>16} {strategy:>14}: " + ", ".join(f"{k} {results[strategy][k]}" for k in METRICS[:3]), flush=True)
+    if plan.layers and not any(layer.helical for layer in plan.layers):
+        results["replay"] = simulate(problem, "replay", seed=seed + 1, plan=plan,
+                                     replay_from=folder / f"{name}_edge_learning").summary()
+    else:
+        results["replay"] = None  # continuous replay needs a stored run; see docs/loop.md
+    base = results["open_loop"]
+    for strategy, entry in results.items():
+        if entry is None or strategy == "open_loop":
+            continue
+        entry["improvement_pct"] = {k: improvement(base[k], entry[k]) for k in METRICS
+                                    if base.get(k) is not None and entry.get(k) is not None}
+    return {"plan_time_s": round(plan_time, 2), "layers": results["open_loop"]["layers"], "strategies": results,
+            "paper": PAPER.get(name)}
+
+
+def timing(folder: Path, seed: int) -> dict:
+    problem = load_problem(tall_wall(folder))
+    t0 = time.perf_counter()
+    plan = plan_part(problem)
+    plan_time = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    result = simulate(problem, "qp", seed=seed, plan=plan)
+    loop = time.perf_counter() - t0
+    s = result.summary()
+    return {"layers": s["layers"], "loop_s": round(loop, 2), "loop_per_layer_s": round(loop / s["layers"], 3),
+            "plan_s": round(plan_time, 2), "target_s": 60, "storage": "none (out=None)",
+            "height_std_mm": s["height_std_mm"], "height_std_no_edges_mm": s["height_std_no_edges_mm"]}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results/loop.json"))
+    parser.add_argument("--cases", nargs="*", default=["wall_er4043", "wall_er70s6", "blade_er4043", "cylinder_er4043"])
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--no-timing", action="store_true")
+    args = parser.parse_args()
+    folder = Path(tempfile.mkdtemp(prefix="bench_loop_"))
+    try:
+        report = {"cases": {}}
+        for name in args.cases:
+            report["cases"][name] = run_case(name, folder, args.seed)
+        if not args.no_timing:
+            report["timing_50_layers"] = timing(folder, args.seed)
+            print("50-layer wall:", report["timing_50_layers"], flush=True)
+        import os
+
+        report["load_average"] = [round(v, 2) for v in os.getloadavg()]
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(report, indent=2) + "\n")
+        print(f"-> {args.out}")
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
