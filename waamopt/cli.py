@@ -126,6 +126,24 @@ def cmd_plan(args) -> int:
     return EXIT_OK
 
 
+def cmd_bench(args) -> int:
+    """Run a benchmark suite; 0 when every combination ran (failed plans are results), 1 if a worker crashed."""
+    from .bench.runner import progress_bar, run_bench
+
+    update, close = progress_bar(args.quiet)
+    try:
+        run = run_bench(args.problems, args.out, planners=args.planners, strategies=args.strategies, seeds=args.seeds,
+                        workers=args.workers, scheduler=args.scheduler, max_layers=args.max_layers,
+                        retry_failed=args.retry_failed, progress=update)
+    finally:
+        close()
+    for note in run.notes:
+        print(f"note: {note}")
+    print(f"{run.ran} runs ({run.failed} failed, {run.skipped} finished before) of {run.planned} in {run.wall_time_s:.1f} s "
+          f"on {run.workers} workers (runs' own time {run.run_time_s:.1f} s) -> {args.out}/results.csv, {args.out}/report.md")
+    return EXIT_CHECK_FAILED if run.crashed else EXIT_OK
+
+
 def cmd_validate(args) -> int:
     """Check INFORM job files: print FILE:LINE: message per problem; 0 all valid, 1 problems, 2 unreadable."""
     from .export import validate_file
@@ -295,6 +313,25 @@ def build_parser() -> argparse.ArgumentParser:
     update.add_argument("--plan", required=True, type=Path, help="plan folder written by `waamopt plan`")
     update.add_argument("--cell", default=None, help="cell YAML file (default: the plan's problem's cell, else the bundled one)")
     update.set_defaults(run=cmd_update)
+
+    bench = sub.add_parser("bench", help="benchmark planners and loop strategies on a suite of problems",
+                           description="Run every combination of problems x planners x strategies x seeds in parallel "
+                                       "(local processes, or a Dask cluster with --scheduler); one record per run in "
+                                       "OUT/runs/ (a re-run skips finished ones), then OUT/results.csv and OUT/report.md.")
+    bench.add_argument("problems", nargs="+", metavar="PROBLEM", help="problem files, bundled names or folders of them")
+    bench.add_argument("--out", required=True, type=Path, help="output folder (kept between runs)")
+    bench.add_argument("--planners", nargs="+", default=None, metavar="NAME",
+                       help="nlp, nlp_optimised, baseline (default: each problem's own planning keys)")
+    bench.add_argument("--strategies", nargs="+", default=["plan"], metavar="NAME",
+                       help="closed-loop speed updates: open_loop, inversion, qp, edge_learning; 'plan' = planning "
+                            "only (default)")
+    bench.add_argument("--seeds", type=int, default=1, help="seeds 0..N-1 per combination (default 1)")
+    bench.add_argument("--workers", type=int, default=None, help="local worker processes (default: one per core)")
+    bench.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="run on this Dask scheduler's workers")
+    bench.add_argument("--max-layers", type=int, default=None, help="plan only the first N layers (fast suites)")
+    bench.add_argument("--retry-failed", action="store_true", help="run failed combinations again")
+    bench.add_argument("--quiet", action="store_true", help="no progress bar")
+    bench.set_defaults(run=cmd_bench)
 
     check = sub.add_parser("validate", help="check INFORM job files (.JBI): structure, counts, line endings, limits",
                            description="Check Motoman INFORM job files: CRLF line endings, ASCII, sections, NPOS "
