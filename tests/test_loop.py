@@ -217,7 +217,7 @@ def test_continuous_mode_closes_the_loop_along_the_helix(tmp_path):
 
 
 def test_simulate_command_writes_summary_and_plots(tmp_path, capsys):
-    problem = fast_problem(tmp_path, max_layers=3)
+    problem = fast_problem(tmp_path, max_layers=3)  # 2 base layers + 1: the form, not the figures
     out = tmp_path / "sim"
     assert main(["simulate", str(problem), "--out", str(out), "--quiet"]) == 0
     summary = json.loads((out / "summary.json").read_text())
@@ -229,6 +229,7 @@ def test_simulate_command_writes_summary_and_plots(tmp_path, capsys):
         assert (out / "plots" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (out / "qp" / "layers" / "L002" / "state.json").is_file()
     assert main(["simulate", str(problem), "--out", str(out), "--quiet"]) == 2  # not empty, no --resume
+    # resumed: qp is complete (nothing re-run), replay runs from it
     assert main(["simulate", str(problem), "--out", str(out), "--quiet", "--resume", "--strategy", "qp",
                  "--strategy", "replay"]) == 0
     summary = json.loads((out / "summary.json").read_text())
