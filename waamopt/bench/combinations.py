@@ -91,7 +91,8 @@ def combinations(problems: Sequence[str], planners: Optional[Sequence[str]] = No
                  strategies: Sequence[Optional[str]] = (None,), seeds: int = 1,
                  max_layers: Optional[int] = None) -> tuple[list[Combination], list[str]]:
     """Every (problem, planner, strategy, seed) of a suite, and notes on the combinations left out (the baseline
-    plans step-wise parts only). planners None: each problem's own planner (its planning keys)."""
+    plans step-wise parts only). problems: files, bundled names or folders of problem files; planners None:
+    each problem's own planner (its planning keys)."""
     if seeds < 1:
         raise InvalidInput(f"seeds must be >= 1, got {seeds}")
     if max_layers is not None and max_layers < 1:
@@ -105,7 +106,7 @@ def combinations(problems: Sequence[str], planners: Optional[Sequence[str]] = No
         raise InvalidInput(f"unknown strategy(ies) {', '.join(map(repr, unknown))} "
                            f"(known: {', '.join(STRATEGIES)}, or '{PLAN_ONLY}' for planning only)")
     combos, notes, names = [], [], {}
-    for source in problems:
+    for source in problem_files(problems):
         problem = load_problem(source)
         if problem.name in names:
             raise InvalidInput(f"{source}: problem name {problem.name!r} is also the name of {names[problem.name]}")

@@ -262,7 +262,8 @@ def write_plots(rows: Sequence[dict], folder: Path) -> list[Path]:
         for bar, bad in zip(bars, failed):
             if bad:
                 ax.annotate("failed", (bar.get_x() + bar.get_width() / 2, 1.0), ha="center", va="bottom", rotation=90, fontsize=8)
-    ax.set_yscale("log")
+    if any(r["status"] == "ok" for r in rows):
+        ax.set_yscale("log")
     ax.set_xticks(x, problems, rotation=25, ha="right")
     ax.set_ylabel("planning time, median (s)")
     ax.legend()

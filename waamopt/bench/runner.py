@@ -17,10 +17,11 @@ from typing import Callable, Optional, Sequence
 
 from ..errors import InvalidInput
 from ..files import write_atomically
-from .combinations import Combination, combinations, problem_files, with_planner
+from .combinations import Combination, combinations, with_planner
 from .metrics import loop_metrics, plan_metrics
 
 RUNS = "runs"
+CONNECT_TIMEOUT_S = 20.0  # how long to try to reach a Dask scheduler
 
 
 def _now() -> str:
@@ -142,7 +143,7 @@ class _DaskPool:
         except ImportError:
             raise InvalidInput("--scheduler needs Dask: pip install 'dask[distributed]'") from None
         try:
-            self.client = Client(scheduler, timeout="20s")
+            self.client = Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S}s")
         except (OSError, TimeoutError) as exc:
             raise InvalidInput(f"Dask scheduler {scheduler}: cannot connect ({exc})") from None
         self.workers = max(1, sum(w.get("nthreads", 1) for w in self.client.scheduler_info()["workers"].values()))
@@ -173,7 +174,7 @@ def run_bench(problems: Sequence[str], out, planners: Optional[Sequence[str]] = 
     out = Path(out)
     if workers is not None and workers < 1:
         raise InvalidInput(f"workers must be >= 1, got {workers}")
-    combos, notes = combinations(problem_files(problems), planners, strategies, seeds, max_layers)
+    combos, notes = combinations(problems, planners, strategies, seeds, max_layers)
     if any(c.strategy for c in combos):
         try:
             import waamopt.loop  # noqa: F401
