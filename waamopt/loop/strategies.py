@@ -77,10 +77,31 @@ def segment_heights(top_points: np.ndarray, layer: Layer, segments: SegmentedLay
         return np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
 
 
+def planned_thickness(layer: Layer, segments: SegmentedLayer) -> np.ndarray:
+    """(n,) m: the layer's planned thickness at the segment centres (the weld path's length mapped onto the
+    layer's)."""
+    scale = layer.length / float(segments.breaks[-1])
+    return np.interp(segments.centres * scale, layer.arclength, layer.thickness)
+
+
 def layer_height_of(layer: Layer, segments: SegmentedLayer) -> float:
     """Length-weighted interior mean (m) of the layer's planned thickness at the segment centres."""
-    thickness = np.interp(segments.centres, layer.arclength, layer.thickness)
-    return interior_mean(segments, thickness)
+    return interior_mean(segments, planned_thickness(layer, segments))
+
+
+def feedforward_speeds(model: DepositionModel, layer: Layer, segments: SegmentedLayer) -> np.ndarray:
+    """(n,) m/s: v_d,k = f^-1(planned thickness_k), the model's speed for the planned layer, within its range."""
+    v = model.speed_mm_s(planned_thickness(layer, segments) / MM, extrapolate=True)
+    return np.clip(v, *model.speed_range_mm_s) * MM
+
+
+def layer_caps(model: DepositionModel, layer: Layer, segments: SegmentedLayer, caps: SpeedCaps,
+               nominal: float) -> SpeedCaps:
+    """The caps of each segment: `caps` (set around the `nominal` speed, m/s) moved to the segment's
+    feed-forward speed, as the paper caps its blade at [v_d / 1.5, min(2 v_d, 20)] with v_d varying along a
+    fan layer; on planar layers v_d is the nominal speed and the caps are `caps`."""
+    limits = tuple(v * MM for v in model.speed_range_mm_s)
+    return caps.around(feedforward_speeds(model, layer, segments), nominal, limits)
 
 
 @dataclass(frozen=True)
@@ -127,9 +148,7 @@ class Strategy:
     def nominal_command(self, layer: Layer, length: float, kind: str = "nominal") -> Command:
         """The feed-forward speeds of the planned thickness (exactly the nominal speed where that is constant)."""
         segments = segments_of(length)
-        thickness = np.interp(segments.centres, layer.arclength * (length / layer.length), layer.thickness)
-        lo, hi = self.caps.bounds(segments.n)
-        speeds = np.clip(self.model.speed_mm_s(thickness / MM, extrapolate=True) * MM, lo, hi)
+        speeds = feedforward_speeds(self.model, layer, segments)
         if np.allclose(speeds, self.nominal, rtol=1e-6, atol=0):
             speeds = np.full(segments.n, self.nominal)
         return Command(SpeedProfile(segments.breaks, speeds), None, kind, segments)
@@ -151,10 +170,11 @@ class Strategy:
             return self.nominal_command(layer, length, "nominal_no_scan")
         segments = segments_of(length)
         heights = segment_heights(top_points, layer, segments)
-        inp = SpeedUpdateInput(segments, heights, layer_height_of(layer, segments), self.caps, self.carry)
+        caps = layer_caps(self.model, layer, segments, self.caps, self.nominal)
+        inp = SpeedUpdateInput(segments, heights, layer_height_of(layer, segments), caps, self.carry)
         if self.name == "edge_learning" and self.learned_layers:
             learned = self.learned(segments)
-            inp = SpeedUpdateInput(segments, heights + learned, inp.layer_height, self.caps,
+            inp = SpeedUpdateInput(segments, heights + learned, inp.layer_height, caps,
                                    self.carry - interior_mean(segments, learned))
         method = "direct" if self.name == "inversion" else "fast"
         update = solve_speed_update(inp, self.model, self.settings, method)

@@ -139,6 +139,18 @@ class SpeedCaps:
             raise InvalidInput(f"speed caps: per-segment caps have {np.size(self.v_min)}/{np.size(self.v_max)} "
                                f"values for a layer of {n} segments") from None
 
+    def around(self, speeds, nominal: float, limits: tuple[float, float]) -> "SpeedCaps":
+        """Per-segment caps around feed-forward speeds `speeds` (n,) m/s: these scalar caps, set around the
+        `nominal` speed (m/s), scaled by speeds / nominal and kept within `limits` (m/s, the deposition model's
+        range). The paper's blade caps [v_d / 1.5, min(2 v_d, 20 mm/s)] with v_d varying along a fan layer."""
+        if self.v_min.ndim or self.v_max.ndim:
+            raise InvalidInput("speed caps: around() scales scalar caps; these are per segment already")
+        if not (math.isfinite(nominal) and nominal > 0):
+            raise InvalidInput(f"speed caps: nominal = {nominal} m/s must be finite and > 0")
+        scale = np.asarray(speeds, dtype=float) / nominal
+        lo, hi = limits
+        return SpeedCaps(np.clip(self.v_min * scale, lo, hi), np.clip(self.v_max * scale, lo, hi), self.acceleration)
+
     def key(self) -> tuple:
         return (self.v_min.tobytes(), self.v_min.shape, self.v_max.tobytes(), self.v_max.shape, self.acceleration)
 
