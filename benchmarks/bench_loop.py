@@ -39,22 +39,12 @@ STRATEGIES = ("open_loop", "inversion", "qp", "edge_learning")
 METRICS = ("height_std_mm", "height_std_no_edges_mm", "rmse_mm", "cad_mean_mm", "cad_max_mm")
 
 
-def problem_file(name: str, folder: Path) -> Path:
-    """The bundled problem, or for wall_er70s6 (if not bundled yet) the paper's steel wall: the wall part in
-    ER70S-6 at 200 ipm, 1.35 mm layers (7 mm/s)."""
-    bundled = data_path("problems", f"{name}.yaml")
-    if bundled.is_file():
-        return bundled
-    if name == "wall_er70s6":
-        part = yaml.safe_load(data_path("parts", "wall.yaml").read_text())
-        part.update(name="wall_er70s6", material="ER70S-6", feed_ipm=200, layer_height_mm=1.35,
-                    mesh=str(data_path("parts", part["mesh"])))
-        (folder / "wall_er70s6_part.yaml").write_text(yaml.safe_dump(part))
-        problem = yaml.safe_load(data_path("problems", "wall_er4043.yaml").read_text())
-        problem.update(name="wall_er70s6", part=str(folder / "wall_er70s6_part.yaml"))
-        (folder / "wall_er70s6.yaml").write_text(yaml.safe_dump(problem))
-        return folder / "wall_er70s6.yaml"
-    raise SystemExit(f"no problem {name!r}")
+def problem_file(name: str) -> Path:
+    """The bundled problem `name` (problems/<name>.yaml)."""
+    path = data_path("problems", f"{name}.yaml")
+    if not path.is_file():
+        raise SystemExit(f"no bundled problem {name!r}")
+    return path
 
 
 def tall_wall(folder: Path, layers: int = 50) -> Path:
@@ -74,7 +64,7 @@ def tall_wall(folder: Path, layers: int = 50) -> Path:
 
 
 def run_case(name: str, folder: Path, seed: int) -> dict:
-    problem = load_problem(problem_file(name, folder))
+    problem = load_problem(problem_file(name))
     t0 = time.perf_counter()
     plan = plan_part(problem)
     plan_time = time.perf_counter() - t0

@@ -17,29 +17,30 @@ from waamopt.loop import LoopSettings, StopRun, simulate
 from waamopt.loop.identification import identify_in_loop
 from waamopt.pipeline import plan_part
 from waamopt.problem import load_problem
+from waamopt.process import identification_schedule
 from waamopt.scanning import Scan, read_scan
 
 FAST = LoopSettings(save_scans=False)
 
 
 @pytest.fixture(scope="session")
-def full(tmp_path_factory):
-    """The bundled wall planned whole (22 layers: what the identification print needs)."""
-    problem = load_problem(fast_problem(tmp_path_factory.mktemp("wall22"), max_layers=22))
+def short(tmp_path_factory):
+    """The bundled wall planned for its first 6 layers (2 base + 4): the loop tests' plan (one planning),
+    its scanner at 150 points a profile (400 in the scenario) to keep the tests quick."""
+    problem = load_problem(fast_problem(tmp_path_factory.mktemp("wall6"), max_layers=6,
+                                        simulation__scanner={"points_per_profile": 150}))
     return problem, plan_part(problem)
 
 
 @pytest.fixture(scope="session")
-def short(full):
-    """The same plan cut to its first 6 layers (2 base + 4): the loop tests' plan."""
-    problem, plan = full
-    return problem, dataclasses.replace(plan, steps=tuple(s for s in plan.steps if s.layer < 6))
-
-
-@pytest.fixture(scope="session")
-def runs(short):
+def runs(short, tmp_path_factory):
+    """Every scanning strategy on the short plan; qp stored with its scans, edge_learning stored without
+    (the resume, replay and update tests read these folders instead of running again)."""
     problem, plan = short
-    return {name: simulate(problem, name, plan=plan, settings=FAST)
+    folder = tmp_path_factory.mktemp("runs")
+    stored = {"qp": LoopSettings(), "edge_learning": FAST}
+    return {name: simulate(problem, name, plan=plan, out=folder / name if name in stored else None,
+                           settings=stored.get(name, FAST))
             for name in ("open_loop", "inversion", "qp", "edge_learning")}
 
 
@@ -61,15 +62,62 @@ def test_closed_loop_strategies_flatten_the_wall(runs):
     assert abs(runs["edge_learning"].figures.final_mean) < abs(runs["qp"].figures.final_mean)
 
 
+def test_fan_layer_caps_follow_the_feed_forward_speed_along_the_layer():
+    from waamopt.loop.strategies import feedforward_speeds, layer_caps, segments_of
+    from waamopt.process import deposition_model
+    from waamopt.slicing.layer import Layer
+    from waamopt.speed import SpeedCaps
+
+    model = deposition_model("ER4043", 100)
+    x = np.linspace(0.0, 0.08, 81)
+    fan = Layer(2, np.c_[x, 0 * x, 0.01 + 0 * x], np.tile([0.0, 0.0, 1.0], (81, 1)), np.linspace(2.85e-3, 1.69e-3, 81))
+    segments = segments_of(0.08)
+    nominal = float(model.speed_mm_s(2.34)) * 1e-3
+    v_d = feedforward_speeds(model, fan, segments)
+    assert v_d[0] < 3.7e-3 and v_d[-1] > 8.3e-3  # the thick end slow, the thin end fast
+    lo, hi = layer_caps(model, fan, segments, SpeedCaps(nominal / 1.5, 2 * nominal, 0.05), nominal).bounds(segments.n)
+    np.testing.assert_allclose(lo, v_d / 1.5, rtol=1e-9)  # the paper's blade caps, per segment
+    np.testing.assert_allclose(hi, np.minimum(2 * v_d, 0.02), rtol=1e-9)
+    # the thick end may deposit up to 3.6 mm (0.75 mm over its 2.85), where the nominal caps allowed 3.0 mm
+    assert model.height_mm(lo[0] / 1e-3) > 3.6 > 3.05 > model.height_mm(nominal / 1.5 / 1e-3)
+
+
+def test_learning_keeps_what_repeats_and_forgets_what_does_not():
+    from waamopt.loop.strategies import Strategy, segments_of
+    from waamopt.process import deposition_model
+    from waamopt.speed import SpeedCaps
+
+    beta, gamma = 0.9, 0.4
+    strategy = Strategy("edge_learning", deposition_model("ER4043", 100), 5e-3, SpeedCaps(3.3e-3, 10e-3, 0.05),
+                        learning_rate=gamma, forgetting=beta)
+    segments = segments_of(0.065)
+    c = segments.centres
+    dip = np.where(c > 0.065 - 7.5e-3, -1.5e-3, 0.0) + 0.1e-3  # an arc-off dip and a bias, every layer
+    rng = np.random.default_rng(0)
+    ok = np.ones(segments.n, dtype=bool)
+    for _ in range(30):
+        strategy._learn(segments, dip + rng.normal(0, 0.1e-3, segments.n), ok)
+    steady = beta * gamma / (1 - beta * (1 - gamma))  # the ends: F = beta (F + gamma (E - F)) at rest
+    learned = strategy.learned(segments)
+    assert abs(learned[-1] - (0.1e-3 + steady * -1.5e-3)) < 0.15e-3  # the repeatable dip, point by point
+    assert abs(np.mean(learned[(c > 0.015) & (c < 0.05)]) - 0.1e-3) < 0.03e-3  # the interior: its mean (bias)
+    assert np.ptp(learned[(c > 0.015) & (c < 0.05)]) < 1e-12  # ... not the noise
+    with pytest.raises(InvalidInput, match="forgetting"):
+        Strategy("edge_learning", strategy.model, 5e-3, strategy.caps, forgetting=0.0)
+    for _ in range(20):  # the error stops: the learned one decays
+        strategy._learn(segments, np.zeros(segments.n), ok)
+    assert np.abs(strategy.learned(segments)).max() < 0.02 * 1.5e-3
+
+
 def test_summary_has_the_contract_keys(runs):
     s = runs["qp"].summary()
     for key in ("height_std_mm", "height_std_no_edges_mm", "rmse_mm", "cad_mean_mm", "cad_max_mm", "layers", "time_s"):
         assert key in s and s[key] is not None and math.isfinite(s[key])
 
 
-def test_resume_after_a_kill_equals_the_uninterrupted_run(short, tmp_path):
+def test_resume_after_a_kill_equals_the_uninterrupted_run(short, runs, tmp_path):
     problem, plan = short
-    whole = simulate(problem, "edge_learning", plan=plan, out=tmp_path / "whole")
+    whole = runs["edge_learning"]
 
     def kill(done, total):
         if done == 3:
@@ -155,10 +203,10 @@ def test_bad_scans_are_rescanned_or_leave_nominal_speeds_never_nan(short):
     assert all(np.all(np.isfinite(s)) for s in speeds)
 
 
-def test_replay_welds_the_recorded_speeds_blind(short, tmp_path):
+def test_replay_welds_the_recorded_speeds_blind(short, runs, tmp_path):
     problem, plan = short
-    recorded = simulate(problem, "edge_learning", plan=plan, out=tmp_path / "rec", settings=FAST)
-    replay = simulate(problem, "replay", seed=1, plan=plan, out=tmp_path / "rep", replay_from=tmp_path / "rec")
+    recorded = runs["edge_learning"]
+    replay = simulate(problem, "replay", seed=1, plan=plan, out=tmp_path / "rep", replay_from=recorded.out)
     for a, b in zip(recorded.commands, replay.commands):
         np.testing.assert_array_equal(a.speeds, b.speeds)
         np.testing.assert_array_equal(a.breaks, b.breaks)
@@ -169,10 +217,13 @@ def test_replay_welds_the_recorded_speeds_blind(short, tmp_path):
         simulate(problem, "replay", plan=plan)
 
 
-def test_identification_print_recovers_the_plants_true_coefficients(full):
-    problem, plan = full
-    result = identify_in_loop(problem, plan)
-    assert result.schedule.n_layers == 22 and np.isnan(result.heights_mm[:2]).all()
+def test_identification_print_recovers_the_plants_true_coefficients(short):
+    # one layer per speed (2 base + 20 -> 2 mm/s: 12 layers); beyond the plan's 6 layers the print reuses the
+    # last planned layer's motions (the plant has no torch-distance effect, the scanner's window covers it)
+    problem, plan = short
+    schedule = identification_schedule(base_layers=2, layers_per_speed=1, base_speed_mm_s=plan.nominal_speed / 1e-3)
+    result = identify_in_loop(problem, plan, schedule=schedule)
+    assert result.schedule.n_layers == 12 and np.isnan(result.heights_mm[:2]).all()
     assert result.heights_mm[-1] > 3 * result.heights_mm[2]  # 2 mm/s layers are much taller than 20 mm/s ones
     off_a, off_b = result.sigmas_off()
     assert off_a < 3 and off_b < 3
@@ -216,10 +267,21 @@ def test_continuous_mode_closes_the_loop_along_the_helix(tmp_path):
         assert abs(s["speed_updates"] - layers[-1].length / 0.8e-3) < 2
 
 
-def test_simulate_command_writes_summary_and_plots(tmp_path, capsys):
-    problem = fast_problem(tmp_path, max_layers=3)  # 2 base layers + 1: the form, not the figures
+def test_simulate_command_writes_summary_and_plots(short, tmp_path, monkeypatch, capsys):
+    # the command's form, not the figures: its planning is the short plan cut to 2 base layers + 1
+    problem, plan = short
+    three = dataclasses.replace(plan, steps=tuple(s for s in plan.steps if s.layer < 3))
+    planned = []
+
+    def plan_part(problem, progress=None):
+        planned.append(problem.source)
+        return three
+
+    monkeypatch.setattr("waamopt.pipeline.plan_part", plan_part)
+    problem = problem.source
     out = tmp_path / "sim"
     assert main(["simulate", str(problem), "--out", str(out), "--quiet"]) == 0
+    assert planned == [problem]
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary["strategies"]) == {"open_loop", "inversion", "qp", "edge_learning"}
     for entry in summary["strategies"].values():
@@ -236,13 +298,13 @@ def test_simulate_command_writes_summary_and_plots(tmp_path, capsys):
     assert set(summary["strategies"]) == {"qp", "replay"}
 
 
-def test_update_command_on_a_plan_folder(short, tmp_path, capsys):
+def test_update_command_on_a_plan_folder(short, runs, tmp_path, capsys):
     from waamopt.output import write_plan
 
     problem, plan = short
     folder = write_plan(plan, tmp_path / "plan", jobs=False, plots=False, view=False)
-    run = simulate(problem, "qp", plan=plan, out=tmp_path / "run")
-    scan = tmp_path / "run" / "layers" / "L002" / "scan.npz"
+    run = runs["qp"]
+    scan = run.out / "layers" / "L002" / "scan.npz"
     assert main(["update", str(scan), "--plan", str(folder)]) == 0
     target = folder / "updates" / "L003"
     update = json.loads((target / "update.json").read_text())
@@ -252,5 +314,5 @@ def test_update_command_on_a_plan_folder(short, tmp_path, capsys):
     rows = (target / "weld_trajectory.csv").read_text().splitlines()
     assert rows[0].startswith("t_s,s_mm,speed_mm_s") and len(rows) > 100
     assert json.loads((folder / "updates" / "state.json").read_text())["layer"] == 2
-    last = tmp_path / "run" / "layers" / "L005" / "scan.npz"
+    last = run.out / "layers" / "L005" / "scan.npz"
     assert main(["update", str(last), "--plan", str(folder)]) == 2  # the last planned layer: nothing to update

@@ -296,6 +296,20 @@ def test_caps_outside_the_model_range_are_invalid():
         solve_speed_update(wall_input(flat(), caps=SpeedCaps(1 * MM, 10 * MM, 0.01)), MODEL)
 
 
+def test_caps_around_feed_forward_speeds_scale_per_segment_within_the_model_range():
+    v_d = np.array([2.5, 5.0, 8.0, 12.0]) * MM  # a fan layer's feed-forward speeds
+    caps = CAPS.around(v_d, V_NOM, (2 * MM, 20 * MM))
+    lo, hi = caps.bounds(4)
+    np.testing.assert_allclose(lo, np.maximum(v_d / 1.5, 2 * MM), rtol=1e-12)  # the paper: v_d / 1.5 ...
+    np.testing.assert_allclose(hi, np.minimum(2 * v_d, 20 * MM), rtol=1e-12)  # ... min(2 v_d, 20 mm/s)
+    assert caps.acceleration == CAPS.acceleration
+    flat_caps = CAPS.around(np.full(3, V_NOM), V_NOM, (2 * MM, 20 * MM))  # at the nominal speed: the caps
+    np.testing.assert_allclose(flat_caps.bounds(3)[0], CAPS.v_min)
+    np.testing.assert_allclose(flat_caps.bounds(3)[1], CAPS.v_max)
+    with pytest.raises(InvalidInput, match="scalar"):
+        caps.around(v_d, V_NOM, (2 * MM, 20 * MM))
+
+
 # --- residual bookkeeping over layers --------------------------------------------------------------------------
 
 

@@ -10,9 +10,10 @@ ln(dh) = a ln(v) + b with its covariance.
 
 The layers are not where the plan put them (a 20 mm/s layer is 1 mm, a 2 mm/s layer 4 mm), so each layer's
 target curve is the planned one moved to the layer below's measured mean top plus the library model's guess
-(only the scan's search window depends on it, not the fit). The weld and scan joint motions stay the plan's:
-the simulated plant has no torch-to-work-distance effect and the scanner's standoff window (65-125 mm) covers
-the offset; a real identification print needs its own plan.
+(only the scan's search window depends on it, not the fit). The weld and scan joint motions stay the plan's,
+and layers beyond the plan's last reuse its motions: the simulated plant has no torch-to-work-distance effect
+and the scanner's standoff window (65-125 mm) covers offsets up to 30 mm (beyond, the scan is refused:
+ScanError); a real identification print needs its own plan.
 """
 
 from __future__ import annotations
@@ -55,16 +56,18 @@ class Identification:
                 "heights_mm": [None if not math.isfinite(h) else round(float(h), 5) for h in self.heights_mm]}
 
 
-def _moved(layer: Layer, z: float) -> Layer:
+def _moved(layer: Layer, z: float, index: int, base: bool) -> Layer:
+    """`layer` moved to mean height z (m) as layer `index` of the print."""
     points = np.array(layer.points, dtype=float)
     points[:, 2] += z - float(np.mean(points[:, 2]))
-    return Layer(layer.index, points, layer.normals, layer.thickness, layer.closed, layer.helical, layer.base)
+    return Layer(index, points, layer.normals, layer.thickness, layer.closed, layer.helical, base)
 
 
 def identify_in_loop(problem, plan=None, seed: int = 0, schedule: Optional[IdentificationSchedule] = None,
                      base_speed_mm_s: Optional[float] = None) -> Identification:
-    """Print the identification schedule on the simulated process of `problem` (a planar step-wise part with
-    at least as many planned layers as the schedule) and fit the deposition model from the scans."""
+    """Print the identification schedule on the simulated process of `problem` (a planar step-wise part; layer
+    j is welded and scanned along the motions of planned layer j, or of the last planned layer beyond the
+    plan) and fit the deposition model from the scans."""
     from ..pipeline import plan_part
     from ..problem import Problem, load_problem
     from ..retiming import retime
@@ -80,24 +83,24 @@ def identify_in_loop(problem, plan=None, seed: int = 0, schedule: Optional[Ident
     welds = {s.layer: s for s in plan.steps if s.kind == "weld"}
     scans = {s.layer: s for s in plan.steps if s.kind == "scan"}
     layers = [plan.layers[i] for i in sorted(welds)]
-    if len(layers) < schedule.n_layers or any(layer.closed or layer.helical for layer in layers):
-        raise InvalidInput(f"identification of {problem.name}: needs {schedule.n_layers} planned open step-wise layers, "
-                           f"the plan has {len(layers)}")
+    if not layers or any(layer.closed or layer.helical for layer in layers) or set(scans) < set(welds):
+        raise InvalidInput(f"identification of {problem.name}: needs a plan of open step-wise layers, each welded "
+                           f"and scanned")
     scenario, model, plant = loop_context(problem, plan, seed)
     scanner = SimulatedScanner(plan.cell, scenario.scanner, scenario.seed)
     settings = ScanSettings(bin_width=1e-3)
     heights = np.full(schedule.n_layers, np.nan)
     below = None  # measured interior mean top of the layer below (m)
     for j, v_mm in enumerate(schedule.speeds_mm_s):
-        planned = layers[j]
+        planned = layers[min(j, len(layers) - 1)]
         guess = float(model.height_mm(v_mm, extrapolate=True)) * MM
         z = (below if below is not None else 0.0) + guess
-        layer = _moved(planned, z)
+        layer = _moved(planned, z, j, bool(schedule.base[j]))
         weld = welds[planned.index]
         length = float(weld.path.s[-1] - weld.path.s[0])
         trajectory = retime(weld.path, plan.cell, SpeedProfile.constant(length, v_mm * MM))
         plant.deposit(layer, trajectory)
-        scan = scanner.scan(scans[planned.index].trajectory, plant.surface, planned.index)
+        scan = scanner.scan(scans[planned.index].trajectory, plant.surface, j)
         try:
             profile = height_profile(scan, plan.cell, layer, settings=settings)
         except ScanError as exc:

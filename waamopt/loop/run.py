@@ -53,12 +53,14 @@ class StopRun(Exception):
 @dataclass(frozen=True)
 class LoopSettings:
     """acceleration m/s^2: the torch acceleration cap of the speed update; learning_rate: edge_learning's
-    gain per layer (0..1]; scan_attempts: scans of a layer before it is given up (the next layer then keeps
+    gain per layer (0..1]; forgetting: its forgetting factor per layer (0..1], step-wise (what does not
+    repeat decays; 1: none); scan_attempts: scans of a layer before it is given up (the next layer then keeps
     nominal speeds); save_scans: store every scan (.npz, ~5 MB a layer); sample_period s: of the stored
     trajectory CSVs; speed: SpeedSettings of the update; bin_width m: the height profile's bins."""
 
     acceleration: float = 0.05
     learning_rate: float = 0.4
+    forgetting: float = 0.8
     scan_attempts: int = 2
     save_scans: bool = True
     sample_period: float = 0.02
@@ -66,7 +68,7 @@ class LoopSettings:
     bin_width: float = 0.5e-3
 
     def as_json(self) -> dict:
-        d = {k: getattr(self, k) for k in ("acceleration", "learning_rate", "scan_attempts", "bin_width")}
+        d = {k: getattr(self, k) for k in ("acceleration", "learning_rate", "forgetting", "scan_attempts", "bin_width")}
         d["speed"] = dict(self.speed.__dict__)
         return d
 
@@ -177,7 +179,7 @@ class _Stepwise:
             raise InvalidInput(f"simulate {problem.name}: the plan has no weld")
         self.scenario, self.model, self.plant = loop_context(problem, plan, self.seed)
         self.strategy = Strategy(strategy, self.model, plan.nominal_speed, speed_caps(plan, settings), settings.speed,
-                                 settings.learning_rate, self.replay_from)
+                                 settings.learning_rate, settings.forgetting, self.replay_from)
         self.store = RunStore(out) if out is not None else None
         self.resume = resume
         self.scan_settings = ScanSettings(bin_width=settings.bin_width)

@@ -75,7 +75,7 @@ def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: f
     from ..retiming import retime
     from ..scanning import ScanSettings, height_profile, read_scan
     from ..speed import SpeedCaps, SpeedUpdateInput, solve_speed_update
-    from .strategies import Command, layer_height_of, segment_heights, segments_of
+    from .strategies import Command, layer_caps, layer_height_of, segment_heights, segments_of
 
     plan_dir = Path(plan_dir)
     summary_path = plan_dir / "summary.json"
@@ -105,7 +105,8 @@ def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: f
     state_path = plan_dir / "updates" / "state.json"
     state = json.loads(state_path.read_text()) if state_path.is_file() else {}
     carry = float(state.get("carry_m", 0.0)) if state.get("layer") == scan.layer - 1 or state.get("layer") is None else 0.0
-    inp = SpeedUpdateInput(segments, heights, layer_height_of(layer, segments), SpeedCaps(v_min, v_max, acceleration), carry)
+    caps = layer_caps(model, layer, segments, SpeedCaps(v_min, v_max, acceleration), summary["nominal_speed_mm_s"] * MM)
+    inp = SpeedUpdateInput(segments, heights, layer_height_of(layer, segments), caps, carry)
     update = solve_speed_update(inp, model)
     command = Command(update.to_speed_profile(), update, "closed_loop", segments, heights)
     trajectory = retime(path, cell, command.profile)

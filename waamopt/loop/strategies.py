@@ -9,18 +9,25 @@ speed update's target T = mean(e) + layer_height + carry asks every segment for 
 layer's planned thickness pattern for a perfect part (exact for planar layers, and the fan's linearly varying
 thickness for non-planar ones).
 
-- `open_loop`: the model's feed-forward for the planned thickness, v_k = f^-1(thickness_k) within the caps:
+Caps: every segment's are the plan's caps moved to its feed-forward speed v_d,k = f^-1(planned thickness_k)
+(`layer_caps`: the paper's blade caps [v_d / 1.5, min(2 v_d, 20)] with v_d varying along a fan layer; the
+plan's own caps on planar layers).
+
+- `open_loop`: the model's feed-forward for the planned thickness, v_k = f^-1(thickness_k):
   the constant nominal speed on planar layers; on fan layers the speed that lays the fan's varying
   thickness (the plan welds at one constant speed; that would leave the fan unmade). Base layers likewise.
 - `inversion`: the paper's per-segment inversion (speed/direct.py).
 - `qp`: the speed QP (speed/qp.py, OSQP fast path).
 - `edge_learning`: the QP plus an iterative-learning feed-forward of the *repeatable* per-segment error, i.e.
-  what the plant deposited minus what the model predicted at the speeds it reached, estimated layer to layer
-  as a function of the distance from arc on (first half of a layer) and from arc off (second half), in
-  travel order (so alternating directions share one estimate): point by point within LEARN_ZONE (15 mm,
-  twice the edges: the arc start and stop transients) of either end, as one mean in between (the interior
-  error is mostly noise that does not repeat, except the model's bias). The QP is asked for D_k - E_k; the
-  interior mean of E (the bias) is corrected too, so the part also keeps to the planned height.
+  what the plant deposited minus what the model predicted at the speeds it reached, E_j, learned layer to
+  layer as F_{j+1} = F_j + gamma (E_j - F_j) (gain gamma = learning_rate), as a function of the distance from
+  arc on (first half of a layer) and from arc off (second half), in travel order (so alternating directions
+  share one estimate): point by point within LEARN_ZONE (15 mm, twice the edges: the arc start and stop
+  transients) of either end, as one mean in between (the interior error is noise that does not repeat,
+  except the model's bias). The ends' departure from that mean is multiplied by the forgetting factor beta
+  (`forgetting`) every layer, so what does not repeat there decays; the bias is kept.
+  The QP is asked for D_k - F_k; the interior mean of F (the bias) is corrected too, so the part also keeps
+  to the planned height.
 - `replay`: the speed profiles of a recorded closed-loop run, open loop (no scanning).
 
 State that a resumed run needs is plain data (`state()` / `restore()`); the QP is solved from a cold start
@@ -120,7 +127,7 @@ class Strategy:
     """One named strategy's control law with its state (see the module docstring)."""
 
     def __init__(self, name: str, model: DepositionModel, nominal: float, caps: SpeedCaps,
-                 settings: SpeedSettings = SpeedSettings(), learning_rate: float = 0.4,
+                 settings: SpeedSettings = SpeedSettings(), learning_rate: float = 0.4, forgetting: float = 0.8,
                  replay_from: Optional[Path] = None):
         if name not in STEPWISE:
             raise InvalidInput(f"strategy {name!r}: unknown; known: {', '.join(STEPWISE)}")
@@ -128,8 +135,10 @@ class Strategy:
             raise InvalidInput("strategy 'replay' needs the folder of a recorded closed-loop run (replay_from)")
         if not 0 < learning_rate <= 1:
             raise InvalidInput(f"strategy {name!r}: learning_rate = {learning_rate} must lie in (0, 1]")
+        if not 0 < forgetting <= 1:
+            raise InvalidInput(f"strategy {name!r}: forgetting = {forgetting} must lie in (0, 1]")
         self.name, self.model, self.nominal, self.caps, self.settings = name, model, nominal, caps, settings
-        self.learning_rate = learning_rate
+        self.learning_rate, self.forgetting = learning_rate, forgetting
         self.replay_from = None if replay_from is None else Path(replay_from)
         self.carry = 0.0
         self.learned_start = np.zeros(0)  # m, E at distances 0, LEARN_GRID, ... from arc on (travel order)
@@ -219,8 +228,10 @@ class Strategy:
         start = np.where(u < LEARN_ZONE, np.interp(u, c[ok], error[ok]), bias)
         end = np.where(u < LEARN_ZONE, np.interp(L - u, c[ok], error[ok]), bias)
         gamma = self.learning_rate if self.learned_layers else 1.0
-        self.learned_start = _blend(self.learned_start, start, gamma)
-        self.learned_end = _blend(self.learned_end, end, gamma)
+        start, end = _blend(self.learned_start, start, gamma), _blend(self.learned_end, end, gamma)
+        bias = start[-1]  # beyond LEARN_ZONE: the interior mean (the model's bias persists: not forgotten)
+        self.learned_start = bias + self.forgetting * (start - bias)
+        self.learned_end = bias + self.forgetting * (end - bias)
         self.learned_layers += 1
 
     def learned(self, segments: SegmentedLayer) -> np.ndarray:
