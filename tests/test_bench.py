@@ -134,13 +134,16 @@ def test_planner_summary_counts_failures_at_the_time_limit_and_compares_with_the
 
 def test_strict_tolerance_refuses_joint_jumps_and_thin_clearances():
     rows = rows_of([record("blade", "baseline", weld_max_step_deg=135.0), record("blade", "nlp"),
-                    record("wall", "nlp", min_clearance_mm=1.0), record("wall", "baseline", t=5000.0)])
+                    record("wall", "nlp", min_clearance_mm=1.0), record("wall", "baseline", t=5000.0),
+                    record("cube", "baseline", min_joint_margin_deg=-14.4)])
     strict, default = TOLERANCES["strict"], TOLERANCES["default"]
     assert {r["key"]: strict.success(r) for r in rows} == {"blade.baseline.plan.s0": False, "blade.nlp.plan.s0": True,
-                                                          "wall.nlp.plan.s0": False, "wall.baseline.plan.s0": False}
+                                                          "wall.nlp.plan.s0": False, "wall.baseline.plan.s0": False,
+                                                          "cube.baseline.plan.s0": False}
     assert {r["key"]: default.success(r) for r in rows} == {"blade.baseline.plan.s0": True, "blade.nlp.plan.s0": True,
                                                            "wall.nlp.plan.s0": True,
-                                                           "wall.baseline.plan.s0": False}  # 5000 s: beyond the limit
+                                                           "wall.baseline.plan.s0": False,  # 5000 s: beyond the limit
+                                                           "cube.baseline.plan.s0": False}  # beyond a joint limit
 
 
 def test_report_has_a_table_per_problem_the_failures_and_loop_columns_only_with_loop_runs():
@@ -205,6 +208,20 @@ def test_local_runner_records_every_run_survives_a_failure_and_skips_finished_ru
     assert "speed caps [40, 20] mm/s" in json.loads((out / "runs" / "wall_too_fast.nlp.plan.s0.L1.json").read_text())["error"]
     retried = run_bench([str(broken)], out, planners=["baseline"], max_layers=1, workers=1, retry_failed=True)
     assert retried.ran == 1
+
+
+def test_an_interrupted_suite_keeps_its_finished_runs_and_resumes(tmp_path, broken):
+    out = tmp_path / "interrupted"
+
+    def interrupt(done, total, record):
+        if record is not None:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_bench([str(broken)], out, planners=["nlp", "baseline"], workers=1, progress=interrupt, report=False)
+    assert len(load_records(out)) == 1
+    resumed = run_bench([str(broken)], out, planners=["nlp", "baseline"], workers=1)
+    assert (resumed.ran, resumed.skipped) == (1, 1) and len(load_records(out)) == 2
 
 
 def test_dask_cluster_on_loopback_runs_the_suite(tmp_path, broken, monkeypatch):

@@ -47,7 +47,8 @@ class Tolerance:
 
 
 TOLERANCES = {
-    "default": Tolerance("default", time_limit_s=1800.0),
+    # default: a plan the cell can run (every motion inside the joint limits and collision-free, as planned)
+    "default": Tolerance("default", time_limit_s=1800.0, min_clearance_mm=0.0, min_joint_margin_deg=0.0),
     # strict: room to spare for a real cell (calibration errors, path deviations) and a weld the controller runs at
     # the commanded speed without joint jumps
     "strict": Tolerance("strict", time_limit_s=600.0, min_clearance_mm=3.0, min_joint_margin_deg=5.0,

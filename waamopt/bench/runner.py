@@ -129,7 +129,14 @@ class _LocalPool:
 
         return as_completed(futures)
 
-    def close(self):
+    def close(self, abort: bool = False):
+        """Wait for the workers; abort (an interrupt, an error in the runner): stop them now, their runs have
+        no record and run again on a re-run."""
+        if abort:
+            processes = list((getattr(self.pool, "_processes", None) or {}).values())  # no public way before 3.14
+            self.pool.shutdown(wait=False, cancel_futures=True)
+            for process in processes:
+                process.terminate()
         self.pool.shutdown(wait=True, cancel_futures=True)
 
 
@@ -156,8 +163,8 @@ class _DaskPool:
 
         return as_completed(futures)
 
-    def close(self):
-        self.client.close()
+    def close(self, abort: bool = False):
+        self.client.close()  # the futures this client holds are released (and cancelled) with it
 
 
 def run_bench(problems: Sequence[str], out, planners: Optional[Sequence[str]] = None,
@@ -205,8 +212,10 @@ def run_bench(problems: Sequence[str], out, planners: Optional[Sequence[str]] = 
                 run_time += record.get("run_time_s") or 0.0
                 if progress:
                     progress(ran, len(todo), record)
-        finally:
-            pool.close()
+        except BaseException:
+            pool.close(abort=True)
+            raise
+        pool.close()
     wall = time.perf_counter() - t0
     if report:
         from .report import write_outputs
