@@ -344,3 +344,18 @@ def test_icp_recovers_a_known_offset():
     bumped = moved.copy()
     bumped[np.flatnonzero(on_top)[:10]] += [0, 0, 5e-3]  # a few top points 5 mm too high
     assert distance_to_cad(bumped, box).max > 4e-3
+
+
+def test_plate_fit_is_repeatable_on_the_same_points():
+    """open3d's RANSAC is threaded; the refined plane must still be a function of the points alone (the
+    closed loop's resume gives identical results only then)."""
+    from waamopt.scanning.clean import fit_plate
+
+    rng = np.random.default_rng(1)
+    points = np.column_stack([rng.uniform(-0.1, 0.1, 30000), rng.uniform(-0.1, 0.1, 30000),
+                              0.0005 + 2e-4 * rng.standard_normal(30000)])
+    points[:3000, 2] += rng.uniform(0.002, 0.01, 3000)  # a bead on the plate
+    planes = {(tuple(p.normal), p.offset, p.inliers) for p in (fit_plate(points) for _ in range(30))}
+    assert len(planes) == 1
+    (normal, offset, _), = planes
+    assert abs(normal[2]) > 0.9999 and abs(offset + 0.0005) < 2e-5

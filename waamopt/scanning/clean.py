@@ -125,9 +125,22 @@ def fit_plate(points: np.ndarray, threshold: float = 0.75e-3, min_points: int = 
     (a, b, c, d), index = _cloud(points).segment_plane(distance_threshold=threshold, ransac_n=3, num_iterations=200)
     if len(index) < 0.5 * len(points):
         return None
-    n = np.array([a, b, c], dtype=float)
-    scale = np.linalg.norm(n) * (1.0 if c >= 0 else -1.0)
-    return Plane(n / scale, float(d / scale), len(index))
+    # open3d's RANSAC runs threaded and is not repeatable to the last digit: refine by least squares on the
+    # inliers until the inlier set settles, which makes the plane a function of the points alone
+    n, d = np.array([a, b, c], dtype=float), float(d)
+    for _ in range(5):
+        scale = np.linalg.norm(n)
+        inliers = np.abs(points @ (n / scale) + d / scale) <= threshold
+        centre = points[inliers].mean(axis=0)
+        n_new = np.linalg.svd(points[inliers] - centre, full_matrices=False)[2][-1]
+        d_new = -float(n_new @ centre)
+        settled = np.array_equal(inliers, np.abs(points @ n_new + d_new) <= threshold)
+        n, d = n_new, d_new
+        if settled:
+            break
+    sign = 1.0 if n[2] >= 0 else -1.0
+    count = int(np.count_nonzero(np.abs(points @ n + d) <= threshold))
+    return Plane(sign * n, sign * d, count)
 
 
 # ----------------------------------------------------------------------------------------------------------
