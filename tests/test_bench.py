@@ -120,13 +120,15 @@ def record(problem, planner, status="ok", t=10.0, weld=1.0, strategy=None, seed=
 
 def test_planner_summary_counts_failures_at_the_time_limit_and_compares_with_the_baseline():
     records = [record("wall", "nlp", t=4.0, weld=0.5), record("blade", "nlp", t=9.0, weld=1.0),
-               record("wall", "baseline", t=8.0, weld=2.0), record("blade", "baseline", status="failed")]
+               record("wall", "baseline", t=8.0, weld=2.0), record("blade", "baseline", status="failed"),
+               record("wall", "nlp", t=50.0, strategy="qp")]  # loop runs plan again: not in the planner summary
     summary = planner_summary(rows_of(records))
     nlp, base = summary["planners"]["nlp"], summary["planners"]["baseline"]
     limit = TOLERANCES["default"].time_limit_s
     assert summary["problems"] == ["blade", "wall"]
     assert nlp["sgm_t_plan_s"] == pytest.approx(shifted_geometric_mean([4.0, 9.0], 1.0))
     assert base["sgm_t_plan_s"] == pytest.approx(shifted_geometric_mean([8.0, limit], 1.0))
+    assert base["sgm_t_weld_resolve_s"] == pytest.approx(2.0)  # the runs that planned
     assert nlp["ratio_t_plan_s"] == pytest.approx(nlp["sgm_t_plan_s"] / base["sgm_t_plan_s"])
     assert base["ratio_t_plan_s"] == pytest.approx(1.0)
     assert (nlp["success_default"], base["success_default"]) == (1.0, 0.5)
@@ -158,7 +160,7 @@ def test_report_has_a_table_per_problem_the_failures_and_loop_columns_only_with_
     assert "`blade.nlp.plan.s0` (failed): Unreachable: layer 3: weld point 7 of 34: no IK" in text
     assert "more detail" not in text  # first line of the message only
     assert "cylinder: baseline left out" in text and "![planning_time](plots/planning_time.png)" in text
-    assert re.search(r"\| nlp \| 3 \| 67 % \|", text)  # 2 of 3 nlp runs planned
+    assert re.search(r"\| nlp \| 2 \| 50 % \|", text)  # plan-only runs: 1 of 2 planned (the qp run is a loop run)
 
 
 def test_results_csv_has_every_documented_column_and_one_row_per_run():

@@ -101,9 +101,11 @@ def _median(rows, column) -> Optional[float]:
 
 
 def planner_summary(rows: Sequence[dict], tolerance: Tolerance = TOLERANCES["default"]) -> dict:
-    """Per planner (plan-only runs and loop runs alike): runs, successes, and the shifted geometric mean of the
-    planning time and of the weld resolution time over the problems every planner ran (failures at the time
-    limit), with ratios to the baseline's. Returns {"problems": [...], "planners": {name: {...}}}."""
+    """Per planner: runs, success rates, the shifted geometric mean of the planning time over the problems every
+    planner ran (runs failing `tolerance` at its time limit) and of the weld resolution time (over the runs
+    that planned), with ratios to the baseline's. The plan-only runs when there are any (loop runs plan the
+    same again). Returns {"problems": [...], "planners": {name: {...}}}."""
+    rows = [r for r in rows if r["strategy"] == PLAN_ONLY] or list(rows)
     by_planner = _groups(rows, "planner")
     problem_sets = [{r["problem"] for r in group} for group in by_planner.values()]
     common = sorted(set.intersection(*problem_sets)) if problem_sets else []
@@ -113,10 +115,11 @@ def planner_summary(rows: Sequence[dict], tolerance: Tolerance = TOLERANCES["def
         for name, tol in TOLERANCES.items():
             entry[f"success_{name}"] = sum(tol.success(r) for r in group) / len(group)
         on_common = [r for r in group if r["problem"] in common]
-        for column in ("t_plan_s", "t_weld_resolve_s"):
-            times = [number(r[column]) if tolerance.success(r) and number(r[column]) is not None else tolerance.time_limit_s
-                     for r in on_common]
-            entry[f"sgm_{column}"] = shifted_geometric_mean(times, SGM_SHIFT_S) if times else math.nan
+        times = [number(r["t_plan_s"]) if tolerance.success(r) else tolerance.time_limit_s for r in on_common]
+        entry["sgm_t_plan_s"] = shifted_geometric_mean(times, SGM_SHIFT_S) if times else math.nan
+        welds = [number(r["t_weld_resolve_s"]) for r in on_common
+                 if r["status"] == "ok" and number(r["t_weld_resolve_s"]) is not None]
+        entry["sgm_t_weld_resolve_s"] = shifted_geometric_mean(welds, SGM_SHIFT_S) if welds else math.nan
         out[planner] = entry
     base = out.get(BASELINE)
     for entry in out.values():
@@ -160,7 +163,7 @@ def headline_table(rows: Sequence[dict]) -> list[str]:
     planning and weld resolution time with their ratios to the baseline."""
     summary = planner_summary(rows)
     header = ["planner", "runs", *(f"success ({name})" for name in TOLERANCES),
-              f"planning time, SGM (s)", "ratio to baseline", "weld resolution, SGM (s)", "ratio to baseline"]
+              "planning time, SGM (s)", "ratio to baseline", "weld resolution, SGM of planned runs (s)", "ratio to baseline"]
     body = [[planner, e["runs"], *(f"{100 * e[f'success_{n}']:.0f} %" for n in TOLERANCES),
              _fmt(e["sgm_t_plan_s"]), _fmt(e["ratio_t_plan_s"]), _fmt(e["sgm_t_weld_resolve_s"]),
              _fmt(e["ratio_t_weld_resolve_s"])]
@@ -183,9 +186,10 @@ def report_markdown(rows: Sequence[dict], notes: Sequence[str] = (), plots: Sequ
              + (f"; workers on {', '.join(hosts)}" if hosts else "") + f" (report built on {platform.node()}).",
              "",
              f"Times are wall-clock seconds inside the worker (pipeline stage clocks). SGM: shifted geometric mean "
-             f"(shift {SGM_SHIFT_S:g} s) over the runs of the problems every planner ran "
-             f"({', '.join(summary['problems']) or 'none'}); a run that fails the tolerance counts at its time "
-             f"limit. Ratios are to the baseline's SGM (below 1: faster).", "",
+             f"(shift {SGM_SHIFT_S:g} s) over the plan-only runs (if any) of the problems every planner ran "
+             f"({', '.join(summary['problems']) or 'none'}); for planning time a run that fails the default "
+             f"tolerance counts at its time limit, weld resolution counts the runs that planned. Ratios are to the "
+             f"baseline's SGM (below 1: faster).", "",
              "Tolerances: " + "; ".join(_describe(t) for t in TOLERANCES.values()) + ".", "",
              "## Summary", "", *headline_table(rows), ""]
     if notes:
@@ -262,7 +266,8 @@ def write_plots(rows: Sequence[dict], folder: Path) -> list[Path]:
         bars = ax.bar(x + (k - (len(planners) - 1) / 2) * width, heights, width, label=planner)
         for bar, bad in zip(bars, failed):
             if bad:
-                ax.annotate("failed", (bar.get_x() + bar.get_width() / 2, 1.0), ha="center", va="bottom", rotation=90, fontsize=8)
+                ax.annotate("failed", (bar.get_x() + bar.get_width() / 2, 0.03), xycoords=("data", "axes fraction"),
+                            ha="center", va="bottom", rotation=90, fontsize=8, color=bar.get_facecolor())
     if any(r["status"] == "ok" for r in rows):
         ax.set_yscale("log")
     ax.set_xticks(x, problems, rotation=25, ha="right")
