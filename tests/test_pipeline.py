@@ -164,3 +164,26 @@ def test_cli_plan_failure_leaves_no_folder(tmp_path, capsys):
     out = tmp_path / "never"
     assert main(["plan", str(problem), "--out", str(out), "--quiet"]) == 2
     assert not out.exists() and not any(p.name.startswith(".never") for p in tmp_path.iterdir())
+
+
+def test_a_timed_motion_that_leaves_a_joint_limit_is_refused(tmp_path, monkeypatch):
+    """Samples inside the limits do not make the timed motion inside them (a spline can overshoot between
+    samples): plan_part checks the retimed trajectory itself."""
+    import dataclasses
+
+    import waamopt.retiming as retiming
+
+    real = retiming.retime
+
+    def overshooting(path, cell, speeds=None, settings=None):
+        trajectory = real(path, cell, speeds, settings) if settings is not None else real(path, cell, speeds)
+        if path.kind != "weld":
+            return trajectory
+        q = trajectory.q.copy()
+        q[len(q) // 2, 13] = cell.upper[13] + np.radians(3.0)  # S1.rotate 3 deg past its limit mid-weld
+        return dataclasses.replace(trajectory, q=q)
+
+    monkeypatch.setattr(retiming, "retime", overshooting)
+    problem = load_problem(fast_problem(tmp_path, max_layers=1, placement__yaw_deg=0.0))
+    with pytest.raises(Unreachable, match=r"layer 0, weld: S1.rotate leaves its limit by 3.00 deg"):
+        plan_part(problem)

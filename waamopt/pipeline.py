@@ -153,7 +153,11 @@ def plan_part(problem: Problem, progress: Optional[Callable[[int, int], None]] =
     failures = []
     for candidate in candidates:
         with clock.stage("place"):
-            placed = place(part, yaw_deg=candidate, offset_mm=offset, plate_radius=plate_radius(cell, table))
+            try:
+                placed = place(part, yaw_deg=candidate, offset_mm=offset, plate_radius=plate_radius(cell, table))
+            except InvalidInput as exc:  # e.g. this yaw puts the part over the plate's edge: try the next
+                failures.append((candidate, exc))
+                continue
         with clock.stage("slice"):
             from .slicing import slice_part
 
@@ -172,7 +176,8 @@ def plan_part(problem: Problem, progress: Optional[Callable[[int, int], None]] =
     if len(failures) == 1:
         raise failures[0][1]
     detail = "; ".join(f"yaw {c:.1f} deg: {e}" for c, e in failures)
-    raise type(failures[-1][1])(f"{problem.name}: no placement of part {part.name!r} works: {detail}")
+    kind = next((type(e) for _, e in failures if not isinstance(e, InvalidInput)), InvalidInput)
+    raise kind(f"{problem.name}: no placement of part {part.name!r} works: {detail}")
 
 
 def _positioner_tcp(cell: Cell) -> str:
@@ -242,6 +247,14 @@ class _Planner:
             return
         with self.clock.stage("retime"):
             trajectory = retime(path, self.cell, settings=retiming or RetimingSettings())
+        inside = self.cell.within_limits(trajectory.q)
+        if not np.all(inside):  # a path inside the limits at its samples can still leave them between them
+            k = int(np.argmin(inside))
+            over = np.maximum(self.cell.lower - trajectory.q[k], trajectory.q[k] - self.cell.upper)
+            j = int(np.argmax(over))
+            joint = self.cell.joints[j]
+            raise Unreachable(f"layer {path.layer}, {step_kind}: {joint.group}.{joint.name} leaves its limit by "
+                              f"{math.degrees(over[j]):.2f} deg at t = {trajectory.t[k]:.3f} s of the timed motion")
         with self.clock.stage("collision"):
             report = self.checker.check_trajectory(trajectory.q, part=part_so_far, max_step=math.radians(0.5))
         report.raise_if_colliding(f"layer {path.layer}, {step_kind}")
@@ -347,6 +360,8 @@ class _Planner:
         return scanner_parked
 
     def stepwise(self, layers, q: np.ndarray) -> np.ndarray:
+        if not layers:
+            return q
         longest = max(layer.length for layer in layers)
         n_weld = max(3, math.ceil(longest / self.spacing) + 1)
         n_scan = max(3, math.ceil((longest + 2 * self.extension) / self.spacing) + 1)
