@@ -3,7 +3,6 @@ report built from run records, and the runner end to end (local processes and a 
 real plans of one wall layer, a failing problem recorded without stopping the others, re-runs that skip)."""
 
 import csv
-import importlib.util
 import json
 import math
 import os
@@ -22,7 +21,6 @@ from waamopt.errors import InvalidInput
 from waamopt.problem import load_problem
 from waamopt.resources import data_path
 
-LOOP = importlib.util.find_spec("waamopt.loop") is not None
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "bench.md"
 
 
@@ -258,13 +256,6 @@ def test_cli_bench_runs_skips_and_reports(tmp_path, broken, capsys):
 # ------------------------------------------------------------------------------------------ the loop
 
 
-@pytest.mark.skipif(LOOP, reason="waamopt.loop is there: the strategy runs below are tested instead")
-def test_strategies_need_the_closed_loop():
-    with pytest.raises(InvalidInput, match="waamopt.loop"):
-        run_bench(["wall_er4043"], "unused", strategies=["qp"])
-
-
-@pytest.mark.skipif(not LOOP, reason="waamopt.loop (the closed loop, another issue) is not importable yet")
 def test_strategy_combinations_run_the_closed_loop(tmp_path):
     out = tmp_path / "loop"
     run = run_bench(["wall_er4043"], out, planners=["nlp"], strategies=["plan", "qp"], max_layers=3, workers=2)
