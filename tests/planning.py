@@ -19,3 +19,21 @@ def fast_problem(tmp_path: Path, name: str = "wall_er4043", max_layers: int = 2,
     path = Path(tmp_path) / f"{name}.yaml"
     path.write_text(yaml.safe_dump(data))
     return path
+
+
+def short_tube_problem(folder: Path, layers: int) -> Path:
+    """The bundled cylinder problem on a tube only `layers` x 1.8 mm tall (2 base layers, the rest helix
+    turns), on the multi-turn cell variant: continuous mode at test cost."""
+    from waamopt.part_meshes import tube_mesh
+
+    folder = Path(folder)
+    mesh = tube_mesh(height=0.0018 * layers)
+    mesh.apply_scale(1e3)
+    mesh.export(folder / "tube.stl")
+    spec = yaml.safe_load(data_path("parts", "cylinder.yaml").read_text())
+    spec.update(name="short_tube", mesh="tube.stl")
+    (folder / "tube.yaml").write_text(yaml.safe_dump(spec))
+    problem = yaml.safe_load(data_path("problems", "cylinder_er4043.yaml").read_text())
+    problem.update(part=str(folder / "tube.yaml"), cell=str(data_path("cell", "rpi_testbed_multiturn.yaml")))
+    (folder / "problem.yaml").write_text(yaml.safe_dump(problem))
+    return folder / "problem.yaml"

@@ -3,27 +3,16 @@ positioner turning the part under a still torch, the scanner half a turn ahead o
 
 import numpy as np
 import pytest
-import yaml
 
-from waamopt.part_meshes import tube_mesh
+from planning import short_tube_problem
 from waamopt.pipeline import plan_part
 from waamopt.problem import load_problem
-from waamopt.resources import data_path
 
 
 @pytest.fixture(scope="module")
 def plan(tmp_path_factory):
-    d = tmp_path_factory.mktemp("tube")
-    mesh = tube_mesh(height=0.0018 * 5)  # 2 base layers + 3 turns of 1.8 mm
-    mesh.apply_scale(1e3)
-    mesh.export(d / "tube.stl")
-    spec = yaml.safe_load(data_path("parts", "cylinder.yaml").read_text())
-    spec.update(name="short_tube", mesh="tube.stl")
-    (d / "tube.yaml").write_text(yaml.safe_dump(spec))
-    problem = yaml.safe_load(data_path("problems", "cylinder_er4043.yaml").read_text())
-    problem.update(part=str(d / "tube.yaml"), cell=str(data_path("cell", "rpi_testbed_multiturn.yaml")))
-    (d / "problem.yaml").write_text(yaml.safe_dump(problem))
-    return plan_part(load_problem(d / "problem.yaml"))
+    # 2 base layers + 3 turns of 1.8 mm
+    return plan_part(load_problem(short_tube_problem(tmp_path_factory.mktemp("tube"), 5)))
 
 
 def helix_step(plan):

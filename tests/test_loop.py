@@ -8,7 +8,6 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-import yaml
 from planning import fast_problem
 
 from waamopt.cli import main
@@ -232,22 +231,11 @@ def test_identification_print_recovers_the_plants_true_coefficients(short):
 
 def test_continuous_mode_closes_the_loop_along_the_helix(tmp_path):
     from waamopt.part import load_part, place
-    from waamopt.part_meshes import tube_mesh
+    from planning import short_tube_problem
     from waamopt.pipeline import speed_settings
-    from waamopt.resources import data_path
     from waamopt.sim import TorchMotion
     from waamopt.slicing import slice_part
-    d = tmp_path
-    mesh = tube_mesh(height=0.0018 * 7)
-    mesh.apply_scale(1e3)
-    mesh.export(d / "tube.stl")
-    spec = yaml.safe_load(data_path("parts", "cylinder.yaml").read_text())
-    spec.update(name="short_tube", mesh="tube.stl")
-    (d / "tube.yaml").write_text(yaml.safe_dump(spec))
-    problem_spec = yaml.safe_load(data_path("problems", "cylinder_er4043.yaml").read_text())
-    problem_spec.update(part=str(d / "tube.yaml"), cell=str(data_path("cell", "rpi_testbed_multiturn.yaml")))
-    (d / "problem.yaml").write_text(yaml.safe_dump(problem_spec))
-    problem = load_problem(d / "problem.yaml")
+    problem = load_problem(short_tube_problem(tmp_path, 7))
     part = place(load_part(problem.part_path), yaw_deg=0.0, offset_mm=(0, 0), plate_radius=0.15)
     nominal, caps, thickness = speed_settings(problem, part)
     layers = slice_part(part, thickness)
