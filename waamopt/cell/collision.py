@@ -109,15 +109,31 @@ class CollisionReport:
 
 def thin(qs: np.ndarray, max_step: float) -> np.ndarray:
     """Indices of a subset of samples, first and last included, such that every dropped sample lies within
-    max_step (rad, every joint) of the kept sample before it: dense time samples -> what is worth checking."""
+    max_step (rad, every joint) of the kept sample before it: dense time samples -> what is worth checking.
+    (Greedy: from each kept sample, the next kept one is the last before the first sample beyond max_step;
+    searched in growing vectorised windows.)"""
+    n = len(qs)
+    if n <= 2:
+        return np.arange(n)
     keep = [0]
-    anchor = qs[0]
-    for i in range(1, len(qs) - 1):
-        if np.abs(qs[i + 1] - anchor).max() > max_step:
-            keep.append(i)
-            anchor = qs[i]
-    if len(qs) > 1:
-        keep.append(len(qs) - 1)
+    anchor, window = 0, 16
+    while True:
+        # the first j >= anchor + 2 with |qs[j] - qs[anchor]| > max_step keeps j - 1
+        lo = anchor + 2
+        if lo >= n:
+            break
+        hi = min(n, lo + window)
+        beyond = np.flatnonzero(np.abs(qs[lo:hi] - qs[anchor]).max(axis=1) > max_step)
+        if len(beyond):
+            anchor = lo + int(beyond[0]) - 1
+            keep.append(anchor)
+            window = max(16, 2 * (anchor - keep[-2]))
+        elif hi == n:
+            break
+        else:
+            window *= 4
+            continue
+    keep.append(n - 1)
     return np.asarray(keep)
 
 
@@ -126,14 +142,15 @@ def densify(qs: np.ndarray, max_step: float) -> tuple[np.ndarray, np.ndarray]:
 
     Returns the dense samples and, for each, the index of the input sample at or before it.
     """
-    steps = np.abs(np.diff(qs, axis=0)).max(axis=1) if len(qs) > 1 else np.zeros(0)
+    if len(qs) < 2:
+        return qs.copy(), np.zeros(len(qs), dtype=int)
+    steps = np.abs(np.diff(qs, axis=0)).max(axis=1)
     pieces = np.maximum(1, np.ceil(steps / max_step).astype(int))
-    dense, origin = [qs[:1]], [np.zeros(1, dtype=int)]
-    for i, n in enumerate(pieces):
-        s = np.arange(1, n + 1)[:, None] / n
-        dense.append(qs[i] + s * (qs[i + 1] - qs[i]))
-        origin.append(np.where(s[:, 0] < 1.0, i, i + 1))
-    return np.concatenate(dense), np.concatenate(origin)
+    interval = np.repeat(np.arange(len(pieces)), pieces)  # the input interval of each inserted sample
+    fraction = (np.arange(len(interval)) - np.repeat(np.cumsum(pieces) - pieces, pieces) + 1) / pieces[interval]
+    inserted = qs[interval] + fraction[:, None] * (qs[interval + 1] - qs[interval])
+    origin = np.where(fraction < 1.0, interval, interval + 1)
+    return np.concatenate([qs[:1], inserted]), np.concatenate([[0], origin])
 
 
 class CollisionChecker:

@@ -72,6 +72,7 @@ class Resolution:
     x: Optional[np.ndarray] = field(default=None, repr=False)  # solver primal and dual, for warm starts
     lam_x: Optional[np.ndarray] = field(default=None, repr=False)
     lam_g: Optional[np.ndarray] = field(default=None, repr=False)
+    cost: float = float("nan")  # the NLP's objective at the solution
 
 
 def _roles(cell: Cell, role: str) -> list[int]:
@@ -111,13 +112,14 @@ def wrist_spheres(cell: Cell, group: str) -> list[tuple[str, np.ndarray, float]]
 
 
 class _Shape:
-    """A built NLP and its IPOPT solver for one (kind, n points, moving joints) shape."""
+    """A built NLP and its IPOPT solvers for one (kind, n points, moving joints) shape: `solver` for cold
+    starts and `warm_solver` (primal-dual warm start), each built on first use (a build costs ~0.5-1 s)."""
 
     def __init__(self, nlp: NLP, moving: list[int], fixed: list[int], n: int, settings: ResolutionSettings):
         import casadi as ca
 
         self.nlp, self.moving, self.fixed, self.n = nlp, moving, fixed, n
-        opts = {
+        self.options = {
             "ipopt.print_level": 0,
             "print_time": False,
             "ipopt.max_iter": settings.max_iterations,
@@ -128,14 +130,31 @@ class _Shape:
             "ipopt.mu_strategy": "adaptive",
             "ipopt.sb": "yes",
         }
-        problem = {"x": nlp.x, "p": nlp.p, "f": nlp.cost, "g": nlp.g}
-        self.solver = ca.nlpsol("resolve", "ipopt", problem, opts)
-        warm = {**opts, "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": settings.warm_mu_init,
-                "ipopt.warm_start_bound_push": 1e-9, "ipopt.warm_start_bound_frac": 1e-9,
-                "ipopt.warm_start_slack_bound_push": 1e-9, "ipopt.warm_start_slack_bound_frac": 1e-9,
-                "ipopt.warm_start_mult_bound_push": 1e-9}
-        self.warm_solver = ca.nlpsol("resolve_warm", "ipopt", problem, warm)
+        self.warm_options = {**self.options, "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": settings.warm_mu_init,
+                             "ipopt.warm_start_bound_push": 1e-9, "ipopt.warm_start_bound_frac": 1e-9,
+                             "ipopt.warm_start_slack_bound_push": 1e-9, "ipopt.warm_start_slack_bound_frac": 1e-9,
+                             "ipopt.warm_start_mult_bound_push": 1e-9}
         self.g_function = ca.Function("g", [nlp.x, nlp.p], [nlp.g])
+        self._solvers: dict[str, object] = {}
+        self.build_time = 0.0
+
+    def _solver(self, name: str, options: dict):
+        if name not in self._solvers:
+            import casadi as ca
+
+            t0 = time.perf_counter()
+            problem = {"x": self.nlp.x, "p": self.nlp.p, "f": self.nlp.cost, "g": self.nlp.g}
+            self._solvers[name] = ca.nlpsol(name, "ipopt", problem, options)
+            self.build_time += time.perf_counter() - t0
+        return self._solvers[name]
+
+    @property
+    def solver(self):
+        return self._solver("resolve", self.options)
+
+    @property
+    def warm_solver(self):
+        return self._solver("resolve_warm", self.warm_options)
 
 
 CHUNK = 9  # points per chunk of a continued cold-start guess
@@ -169,7 +188,12 @@ class Resolver:
         self.scanner = _tool_frame(cell, "scan", "scanner")
         self.table = _tool_frame(cell, "positioner", "tcp")
         self._shapes: dict[tuple, _Shape] = {}
-        self.build_time = 0.0
+        self._nlp_build_time = 0.0
+
+    @property
+    def build_time(self) -> float:
+        """Seconds spent building NLPs and their solvers so far."""
+        return self._nlp_build_time + sum(shape.build_time for shape in self._shapes.values())
 
     # ----- problem construction -----
     def _shape(self, kind: str, n: int, positioner_free: bool = True) -> _Shape:
@@ -178,7 +202,7 @@ class Resolver:
             t0 = time.perf_counter()
             nlp, moving, fixed = self.build(kind, n, positioner_free)
             self._shapes[key] = _Shape(nlp, moving, fixed, n, self.settings)
-            self.build_time += time.perf_counter() - t0
+            self._nlp_build_time += time.perf_counter() - t0
         return self._shapes[key]
 
     def build(self, kind: str, n: int, positioner_free: bool = True) -> tuple[NLP, list[int], list[int]]:
@@ -354,7 +378,7 @@ class Resolver:
 
     def _resolve(self, kind: str, path: ToolPath, q_start, previous, positioner, pin_start: bool = False,
                  seed: Optional[np.ndarray] = None, rest: Optional[np.ndarray] = None,
-                 guess: Optional[np.ndarray] = None) -> "Resolution":
+                 guess: Optional[np.ndarray] = None, cold: bool = False) -> "Resolution":
         cell, st = self.cell, self.settings
         q_start = np.asarray(q_start, dtype=float)
         if q_start.shape != (cell.n_joints,) or not np.all(np.isfinite(q_start)):
@@ -395,8 +419,8 @@ class Resolver:
             lbx[:nm] = ubx[:nm] = np.clip(q_start[shape.moving], lbx[:nm], ubx[:nm])
 
         args = dict(p=p, lbx=lbx, ubx=ubx, lbg=shape.nlp.lbg, ubg=shape.nlp.ubg)
-        solver = shape.solver
-        if previous is not None and previous.shape_key == key:
+        warm = previous is not None and previous.shape_key == key
+        if warm:
             # reversed if this path runs against the previous one (alternating layers), judged by the travel
             # directions point by point (end points alone are ambiguous for closed loops)
             reverse = previous.tangents is not None and (
@@ -412,17 +436,19 @@ class Resolver:
                 Q0[:, self.positioner_joints] = self._aligning(path, Q0[0])
             x0 = self._moved_onto(kind, path, Q0)[:, shape.moving].ravel()
             args.update(x0=np.clip(x0, lbx, ubx), lam_x0=lam_x, lam_g0=lam_g)
-            solver = shape.warm_solver
-        elif guess is not None:  # a whole-path start (n, n_joints), e.g. the aligned solution
-            args["x0"] = np.clip(np.asarray(guess)[:, shape.moving].ravel(), lbx, ubx)
-        elif n <= CHUNK:
+        elif n <= CHUNK and guess is None:
             if seed is None:
                 seed = q_start if n == 2 else self._seed(kind, path, q_start, positioner, pin_start, rest)
             args["x0"] = np.clip(np.tile(seed[shape.moving], n), lbx, ubx)
-        else:  # cold start of a long path: a guess continued chunk by chunk along it
-            guess = self._continued_guess(kind, path, q_start, positioner, pin_start, seed, rest)
-            args["x0"] = np.clip(guess[:, shape.moving].ravel(), lbx, ubx)
+        else:  # a whole-path start: given (e.g. the aligned solution) or continued chunk by chunk along it
+            if guess is None:
+                guess = self._continued_guess(kind, path, q_start, positioner, pin_start, seed, rest)
+            args["x0"] = np.clip(np.asarray(guess)[:, shape.moving].ravel(), lbx, ubx)
+            if not cold:  # near-optimal already: the warm solver from it (no multipliers) takes a few steps
+                args.update(lam_x0=np.zeros(len(lbx)), lam_g0=np.zeros(len(shape.nlp.lbg)))
+                warm = True
 
+        solver = shape.warm_solver if warm else shape.solver
         t0 = time.perf_counter()
         sol = solver(**args)
         solve_time = time.perf_counter() - t0
@@ -431,8 +457,9 @@ class Resolver:
         g = np.array(shape.g_function(x, p)).ravel()
         tol = {"mm": st.position_tolerance_mm}
         bad = [v for v in shape.nlp.violations(g) if v[0] > tol.get(v[1].unit, 1e-6)]
-        if bad and solver is shape.warm_solver:  # a warm start that went astray: solve again from scratch
-            return self._resolve(kind, path, q_start, None, positioner, pin_start, seed, rest, guess)
+        if bad and warm:  # a warm start that went astray: solve again from scratch
+            return self._resolve(kind, path, q_start, None, positioner, pin_start, seed, rest, guess,
+                                 cold=guess is not None)
         if bad:
             excess, term, point, value = bad[0]
             raise Unreachable(
@@ -445,7 +472,8 @@ class Resolver:
         joint_path = JointPath(kind, path.layer, path.s, Q, self._groups(moved), path.speeds)
         return Resolution(joint_path, int(stats["iter_count"]), solve_time, stats["return_status"],
                           *self._errors(kind, path, Q), shape_key=key, tangents=path.tangents, x=x,
-                          lam_x=np.array(sol["lam_x"]).ravel(), lam_g=np.array(sol["lam_g"]).ravel())
+                          lam_x=np.array(sol["lam_x"]).ravel(), lam_g=np.array(sol["lam_g"]).ravel(),
+                          cost=float(sol["f"]))
 
     def _moved_onto(self, kind: str, path: ToolPath, Q: np.ndarray) -> np.ndarray:
         """One batched Newton step of the arm alone that moves its tool point onto the path, keeping the
@@ -497,11 +525,43 @@ class Resolver:
         failure = None
         for candidate in self._postures(kind, path, q_start):
             try:
-                return self._resolve(kind, head, candidate, None, fixed, seed=candidate, rest=rest).path.q[0]
+                found = self._resolve(kind, head, candidate, None, fixed, seed=candidate, rest=rest)
             except Unreachable as exc:
                 failure = exc
+                continue
+            # the same tool pose on the other wrist branch may be far better (e.g. away from a limit, and
+            # not sweeping the tool through the forearm on the way there): keep the cheaper of the two
+            twin = self._wrist_twin(kind, found.path.q[0])
+            if twin is not None:
+                try:
+                    other = self._resolve(kind, head, twin, None, fixed, seed=twin, rest=rest)
+                    if other.cost < found.cost:
+                        found = other
+                except Unreachable:
+                    pass
+            return found.path.q[0]
         raise Unreachable(f"layer {path.layer}: no {kind} configuration reaches the path's first point "
                           f"(tried {len(self._postures(kind, path, q_start))} starts; last: {failure})")
+
+    def _wrist_twin(self, kind: str, q: np.ndarray) -> Optional[np.ndarray]:
+        """The configuration with the arm's wrist on its other branch (R + pi, -B, T + pi, each turned by
+        the sign that stays within the limits) if it gives the same tool pose, else None."""
+        arm = self.weld_joints if kind == "weld" else self.scan_joints
+        r, b, t = arm[-3:]
+        twin = np.asarray(q, dtype=float).copy()
+        twin[b] = -twin[b]
+        for j in (r, t):
+            turned = [twin[j] + d for d in (np.pi, -np.pi)
+                      if self.cell.lower[j] <= twin[j] + d <= self.cell.upper[j]]
+            if not turned:
+                return None
+            twin[j] = min(turned, key=abs)
+        if not (self.cell.lower[b] <= twin[b] <= self.cell.upper[b]):
+            return None
+        tool = self.torch if kind == "weld" else self.scanner
+        if not np.allclose(self.cell.pose(twin, tool), self.cell.pose(q, tool), atol=1e-9):
+            return None
+        return twin
 
     def _postures(self, kind: str, path: ToolPath, q_start: np.ndarray) -> list[np.ndarray]:
         """q_start, then q_start with the arm in generic postures (first joint turned towards the target;

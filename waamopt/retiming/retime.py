@@ -85,10 +85,14 @@ class RetimingProblem:
             limits = np.repeat(np.vstack([vlim, [0.0, 0.0]])[None], len(sigma_grid), axis=0)
             limits[:, -1, 0], limits[:, -1, 1] = -bound, bound
 
+            at_gridpoint = {float(x): i for i, x in enumerate(sigma_grid)}  # toppra asks at the gridpoints
+
             def vlim_at(sigma):
-                i = int(np.clip(np.searchsorted(sigma_grid, sigma), 0, len(sigma_grid) - 1))
-                if i > 0 and abs(sigma_grid[i - 1] - sigma) < abs(sigma_grid[i] - sigma):
-                    i -= 1
+                i = at_gridpoint.get(float(sigma))
+                if i is None:  # elsewhere: the nearest gridpoint's
+                    i = int(np.clip(np.searchsorted(sigma_grid, sigma), 0, len(sigma_grid) - 1))
+                    if i > 0 and abs(sigma_grid[i - 1] - sigma) < abs(sigma_grid[i] - sigma):
+                        i -= 1
                 return limits[i]
 
             constraints = [toppra.constraint.JointVelocityConstraintVarying(vlim_at),

@@ -30,11 +30,11 @@ class RetimingSettings:
     """
 
     grid_spacing: float = 1e-3
-    min_gridpoints: int = 100
+    min_gridpoints: int = 30
     max_gridpoints: int = 4000
     gridpoints_per_sample: int = 1
     refine_fractions: tuple[float, ...] = (0.02, 0.1, 0.3)
-    move_gridpoints: int = 200
+    move_gridpoints: int = 50
     derate: float = 0.95
     move_speed_factor: float = 0.3
     sample_period: float = 2e-3
