@@ -102,3 +102,16 @@ def test_weld_through_the_singular_region_is_gravity_aligned_and_smooth(cell, ti
     assert np.all(speed <= cell.max_velocity + 1e-9)  # joint speeds within limits at the commanded speed
     exact = aligning_positioner(cell, "S1.tcp", tilted_weld.normals, tilted_weld.s, cell.home, 1e-9)
     assert max_rotate_step(q[:, S1]) <= 0.75 * max_rotate_step(exact)
+
+
+@pytest.mark.parametrize("kind,frame,arm", [("weld", "R1.torch", slice(0, 6)), ("scan", "R2.scanner", slice(6, 12))])
+def test_the_wrist_twin_reaches_the_same_pose_on_the_other_branch(cell, kind, frame, arm):
+    resolver = Resolver(cell)
+    q = cell.home.copy()
+    q[arm] = np.radians([20.0, 30.0, 10.0, -148.0, 73.7, -155.9])  # a flipped wrist, as a cold start found
+    twin = resolver._wrist_twin(kind, q)
+    np.testing.assert_allclose(cell.pose(twin, frame), cell.pose(q, frame), atol=1e-9)
+    np.testing.assert_allclose(np.degrees(twin[arm][3:]), [32.0, -73.7, 24.1], atol=1e-9)
+    np.testing.assert_array_equal(twin[arm][:3], q[arm][:3])
+    q[arm.start + 4] = np.radians(-120.0)  # B = -120: its twin (+120) is beyond the B limit (+90)
+    assert resolver._wrist_twin(kind, q) is None

@@ -144,12 +144,15 @@ def test_thinning_keeps_every_dropped_sample_near_a_kept_one():
     from waamopt.cell.collision import thin
 
     rng = np.random.default_rng(0)
-    qs = np.cumsum(rng.normal(scale=0.002, size=(500, 3)), axis=0)
-    kept = thin(qs, 0.01)
-    assert kept[0] == 0 and kept[-1] == 499 and len(kept) < 250
-    for i in range(500):
-        before = kept[kept <= i].max()
-        assert np.abs(qs[i] - qs[before]).max() <= 0.01 + 1e-12
+    walk = np.cumsum(rng.normal(scale=0.002, size=(500, 3)), axis=0)
+    spike = np.array([[0.0], [1.0], [0.0], [0.0]])  # out and back within one sample: must not be dropped
+    for qs in (walk, spike):
+        kept = thin(qs, 0.01)
+        assert kept[0] == 0 and kept[-1] == len(qs) - 1
+        for i in range(len(qs)):
+            before = kept[kept <= i].max()
+            assert np.abs(qs[i] - qs[before]).max() <= 0.01 + 1e-12
+    assert len(thin(walk, 0.01)) < 250
 
 
 def test_positioner_clears_its_own_base_over_the_tilt_range(cell, checker):
@@ -158,3 +161,58 @@ def test_positioner_clears_its_own_base_over_the_tilt_range(cell, checker):
             q = cell.home.copy()
             q[12:] = tilt, rotate
             assert not checker.collides(q), f"S1 at tilt {np.degrees(tilt):.0f} deg"
+
+
+def _greedy_thin(qs, max_step):
+    """The definition of thinning, one sample at a time (reference for the vectorised `thin`)."""
+    keep = [0]
+    for i in range(1, len(qs)):
+        if np.abs(qs[i] - qs[keep[-1]]).max() > max_step:
+            if i - 1 > keep[-1]:
+                keep.append(i - 1)
+            if np.abs(qs[i] - qs[keep[-1]]).max() > max_step:
+                keep.append(i)
+    if keep[-1] != len(qs) - 1:
+        keep.append(len(qs) - 1)
+    return np.asarray(keep)
+
+
+def test_thinning_equals_the_one_by_one_definition():
+    from waamopt.cell.collision import thin
+
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        n = int(rng.integers(1, 300))
+        still = rng.random((n, 1)) < rng.uniform(0.0, 0.9)  # stretches where nothing moves
+        qs = np.cumsum(rng.normal(scale=rng.uniform(1e-4, 0.05), size=(n, 3)) * ~still, axis=0)
+        step = rng.uniform(0.002, 0.1)
+        np.testing.assert_array_equal(thin(qs, step), _greedy_thin(qs, step))
+
+
+def test_densify_equals_linear_interpolation_of_each_interval():
+    rng = np.random.default_rng(4)
+    for _ in range(100):
+        qs = np.cumsum(rng.normal(scale=0.05, size=(int(rng.integers(1, 30)), 4)), axis=0)
+        dense, origin = densify(qs, 0.02)
+        expected, source = [qs[:1]], [0]
+        for i in range(len(qs) - 1):
+            pieces = max(1, int(np.ceil(np.abs(qs[i + 1] - qs[i]).max() / 0.02)))
+            for k in range(1, pieces + 1):
+                expected.append(qs[i:i + 1] + k / pieces * (qs[i + 1] - qs[i]))
+                source.append(i if k < pieces else i + 1)
+        np.testing.assert_allclose(dense, np.concatenate(expected), atol=1e-12)
+        np.testing.assert_array_equal(origin, source)
+
+
+def test_sparser_clearance_still_checks_every_sample(cell, checker):
+    q_free, q_hit = cell.home.copy(), into_positioner(cell)
+    path = np.array([q_free, q_hit, q_free])
+    every, sparse = (checker.check_trajectory(path, max_step=np.radians(1.0), distance_every=k) for k in (1, 5))
+    assert every.collides and sparse.collides
+    assert {(p.a, p.b) for p in every.collisions} == {(p.a, p.b) for p in sparse.collisions}
+    free = np.array([cell.home, cell.home + np.r_[np.zeros(6), np.radians([20, 0, 0, 0, 0, 0]), 0, 0]])
+    exact, sampled = (checker.check_trajectory(free, max_step=np.radians(0.5), distance_every=k) for k in (1, 4))
+    assert not exact.collides and not sampled.collides
+    assert sampled.closest.distance >= exact.closest.distance - 1e-12  # a subset of the same samples
+    with pytest.raises(InvalidInput, match="distance_every"):
+        checker.check_trajectory(free, distance_every=0)

@@ -187,3 +187,16 @@ def test_a_timed_motion_that_leaves_a_joint_limit_is_refused(tmp_path, monkeypat
     problem = load_problem(fast_problem(tmp_path, max_layers=1, placement__yaw_deg=0.0))
     with pytest.raises(Unreachable, match=r"layer 0, weld: S1.rotate leaves its limit by 3.00 deg"):
         plan_part(problem)
+
+
+def test_the_wall_plans_at_its_first_placement_candidate(plan):
+    """The PCA yaw works: a cold start on a flipped scanner wrist (whose move from its park sweeps the scanner
+    through the forearm) once made the first two candidates fail."""
+    from waamopt.part import load_part, placement_candidates
+
+    X = plan.part.X_S_part
+    yaw = np.degrees(np.arctan2(X[1, 0], X[0, 0]))
+    first = list(placement_candidates(load_part(plan.problem.part_path)))[0]
+    assert abs((yaw - first + 180) % 360 - 180) < 1e-6
+    scan = next(s for s in plan.steps if s.kind == "scan")
+    assert np.abs(np.degrees(scan.path.q[:, 9])).max() < 120  # R2's R axis far from its +-150 deg limits

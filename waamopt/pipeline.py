@@ -19,6 +19,9 @@ from .problem import Problem
 from .slicing.layer import Layer
 
 MM = 1e-3
+# Joint-space moves (between layers, away from the part) are checked for collision at every 0.5 deg sample;
+# their clearance is measured at every 4th (2 deg). Process motions measure it at every sample.
+MOVE_CLEARANCE_EVERY = 4
 
 
 @dataclass(frozen=True, eq=False)
@@ -229,13 +232,13 @@ class _Planner:
 
     # ----- helpers -----
     def straight(self, layer: int, start, end, normal):
-        """A 3-point straight tool path (approach / retract) at 4x the nominal speed."""
+        """A 5-point straight tool path (approach / retract) at 4x the nominal speed."""
         from .slicing.curves import arclength
         from .toolpaths import WeldPath, tangents_of
 
-        points = np.linspace(start, end, 3)
+        points = np.linspace(start, end, 5)
         s = arclength(points)
-        return WeldPath(layer, points, np.tile(normal, (3, 1)), tangents_of(points), s,
+        return WeldPath(layer, points, np.tile(normal, (len(points), 1)), tangents_of(points), s,
                         SpeedProfile.constant(s[-1], 4 * self.nominal))
 
     def add(self, step_kind: str, path: Optional[JointPath], part_so_far: PartGeometry, retiming=None,
@@ -256,7 +259,8 @@ class _Planner:
             raise Unreachable(f"layer {path.layer}, {step_kind}: {joint.group}.{joint.name} leaves its limit by "
                               f"{math.degrees(over[j]):.2f} deg at t = {trajectory.t[k]:.3f} s of the timed motion")
         with self.clock.stage("collision"):
-            report = self.checker.check_trajectory(trajectory.q, part=part_so_far, max_step=math.radians(0.5))
+            report = self.checker.check_trajectory(trajectory.q, part=part_so_far, max_step=math.radians(0.5),
+                                                   distance_every=MOVE_CLEARANCE_EVERY if step_kind == "move" else 1)
         report.raise_if_colliding(f"layer {path.layer}, {step_kind}")
         self.steps.append(PlanStep(path.layer, step_kind, path, trajectory, report, solve_time))
 
@@ -305,9 +309,9 @@ class _Planner:
         start, end = tool.points[0], tool.points[-1]
         n0, n1 = tool.normals[0], tool.normals[-1]
         up_from_start = self.resolver.resolve_weld(self.straight(layer, start, start + self.approach * n0, n0), q_first,
-                                                   previous=self.previous.get("retract"), pin_start=True)
+                                                   pin_start=True)
         up = self.resolver.resolve_weld(self.straight(layer, end, end + self.approach * n1, n1), q_last,
-                                        previous=up_from_start, pin_start=True)
+                                        pin_start=True)
         self.previous["retract"] = up
         return up_from_start.path.reversed("approach"), replace(up.path, kind="retract")
 

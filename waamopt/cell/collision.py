@@ -110,30 +110,24 @@ class CollisionReport:
 def thin(qs: np.ndarray, max_step: float) -> np.ndarray:
     """Indices of a subset of samples, first and last included, such that every dropped sample lies within
     max_step (rad, every joint) of the kept sample before it: dense time samples -> what is worth checking.
-    (Greedy: from each kept sample, the next kept one is the last before the first sample beyond max_step;
-    searched in growing vectorised windows.)"""
+    Greedy: from a kept sample a, the next kept one is the last sample before the first one beyond max_step
+    of qs[a] (or that one itself if it is a's neighbour); searched in growing vectorised windows."""
     n = len(qs)
     if n <= 2:
         return np.arange(n)
-    keep = [0]
-    anchor, window = 0, 16
-    while True:
-        # the first j >= anchor + 2 with |qs[j] - qs[anchor]| > max_step keeps j - 1
-        lo = anchor + 2
-        if lo >= n:
-            break
-        hi = min(n, lo + window)
+    keep, window = [0], 16
+    while keep[-1] < n - 1:
+        anchor = keep[-1]
+        lo, hi = anchor + 1, min(n, anchor + 1 + window)
         beyond = np.flatnonzero(np.abs(qs[lo:hi] - qs[anchor]).max(axis=1) > max_step)
         if len(beyond):
-            anchor = lo + int(beyond[0]) - 1
-            keep.append(anchor)
-            window = max(16, 2 * (anchor - keep[-2]))
+            j = lo + int(beyond[0])
+            keep.append(j - 1 if j - 1 > anchor else j)
+            window = max(16, 2 * (keep[-1] - anchor))
         elif hi == n:
-            break
+            keep.append(n - 1)
         else:
             window *= 4
-            continue
-    keep.append(n - 1)
     return np.asarray(keep)
 
 
@@ -232,12 +226,15 @@ class CollisionChecker:
 
     def check_trajectory(
         self, qs, part: Optional[PartGeometry] = None, max_step: Optional[float] = np.radians(1.0),
-        distances: bool = True,
+        distances: bool = True, distance_every: int = 1,
     ) -> CollisionReport:
         """Check samples (N, n_joints) rad so that no joint moves more than `max_step` rad between checks:
         samples closer than that are thinned out, farther ones interpolated (None: the samples as given).
         Sample indices in the report refer to the input rows. distances=False: only yes/no per sample (fast;
-        pairs are named where a sample collides, and no closest pair is reported)."""
+        pairs are named where a sample collides, and no closest pair is reported). distance_every=k: every
+        sample is checked yes/no, clearances are measured at every k-th checked sample (and the last)."""
+        if int(distance_every) != distance_every or distance_every < 1:
+            raise InvalidInput(f"distance_every must be an integer >= 1, got {distance_every}")
         qs = self._configs(qs)
         self._set_part(part)
         if max_step is not None and len(qs) > 1:
@@ -248,11 +245,13 @@ class CollisionChecker:
             dense, origin = qs, np.arange(len(qs))
         first: dict[tuple[str, str], Proximity] = {}
         closest: Optional[Proximity] = None
-        for q, sample in zip(dense, origin):
+        last = len(dense) - 1
+        for i, (q, sample) in enumerate(zip(dense, origin)):
             query = self._query(q)
-            if not distances and not query.HasCollisions():
+            measured = distances and (i % distance_every == 0 or i == last)
+            if not measured and not query.HasCollisions():
                 continue
-            pairs = query.ComputeSignedDistancePairwiseClosestPoints(self.max_distance if distances else 0.0)
+            pairs = query.ComputeSignedDistancePairwiseClosestPoints(self.max_distance if measured else 0.0)
             if not pairs:
                 continue
             nearest = min(pairs, key=lambda p: p.distance)

@@ -19,6 +19,7 @@ limit is exceeded by more than the tolerance, the limits given to TOPP-RA are de
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 from typing import Optional
 
 import numpy as np
@@ -77,8 +78,8 @@ class RetimingProblem:
         alim = np.column_stack([-self.amax, self.amax]) * acceleration_scale
         if self.speeds is None:
             tpath = toppra.SplineInterpolator(sigma_samples, waypoints)
-            constraints = [toppra.constraint.JointVelocityConstraint(vlim),
-                           toppra.constraint.JointAccelerationConstraint(alim)]
+            constraints = [_limit_constraint("velocity", tuple(vlim.ravel())),
+                           _limit_constraint("acceleration", tuple(alim.ravel()))]
         else:
             tpath = toppra.SplineInterpolator(sigma_samples, np.column_stack([waypoints, sigma_samples]))
             bound = self.grid_speed / self.v_ref
@@ -96,8 +97,7 @@ class RetimingProblem:
                 return limits[i]
 
             constraints = [toppra.constraint.JointVelocityConstraintVarying(vlim_at),
-                           toppra.constraint.JointAccelerationConstraint(
-                               np.vstack([alim, [-UNBOUNDED, UNBOUNDED]]))]
+                           _limit_constraint("acceleration", tuple(np.vstack([alim, [-UNBOUNDED, UNBOUNDED]]).ravel()))]
         return toppra.algorithm.TOPPRA(constraints, tpath, gridpoints=sigma_grid, solver_wrapper="seidel",
                                        parametrizer="ParametrizeConstAccel")
 
@@ -116,6 +116,19 @@ class RetimingProblem:
         if np.any(sd[:-1] + sd[1:] <= 0):
             raise WaamError(f"retiming {self.where}: TOPP-RA returned a path speed of zero inside the path")
         return sd
+
+
+@lru_cache(maxsize=256)
+def _limit_constraint(kind: str, limits: tuple[float, ...]):
+    """The toppra joint velocity or acceleration constraint of `limits` ((lower, upper) per coordinate,
+    flattened; rad/s or rad/s^2): made once per distinct limits and shared (toppra constraints hold no state
+    of a path; their constructor formats a description of the limits, which costs more than a solve of a move)."""
+    import toppra.constraint
+
+    box = np.array(limits, dtype=float).reshape(-1, 2)
+    if kind == "velocity":
+        return toppra.constraint.JointVelocityConstraint(box)
+    return toppra.constraint.JointAccelerationConstraint(box)
 
 
 def _check_path(path, cell: Cell) -> tuple[int, ...]:
