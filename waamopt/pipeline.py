@@ -271,16 +271,21 @@ class _Planner:
         cell = self.cell
         if np.abs(q_to - q_from).max() <= 1e-9:
             return
-        for route in self._routes(q_from, q_to):
+        routes = self._routes(q_from, q_to)
+        next(routes)  # straight, the common case: timed and checked as the step itself
+        try:
+            self.add("move", _move(q_from, q_to, cell, layer), part_so_far)
+            return
+        except CollisionFound as exc:
+            straight = exc.report
+        for route in routes:  # phased routes, each leg checked (yes / no, 1 deg) before any is added
             if all(not self.checker.check_trajectory(np.array([a, b]), part=part_so_far, max_step=math.radians(1.0),
                                                      distances=False).collides
                    for a, b in zip(route, route[1:])):
                 for a, b in zip(route, route[1:]):
                     self.add("move", _move(a, b, cell, layer), part_so_far)
                 return
-        report = self.checker.check_trajectory(np.array([q_from, q_to]), part=part_so_far, max_step=math.radians(1.0),
-                                               distances=False)
-        report.raise_if_colliding(f"layer {layer}, move (no free route found)")
+        straight.raise_if_colliding(f"layer {layer}, move (no free route found)")
 
     def _routes(self, q_from: np.ndarray, q_to: np.ndarray):
         """Candidate routes (lists of configurations) from q_from to q_to, simplest first."""

@@ -251,7 +251,10 @@ class CollisionChecker:
             measured = distances and (i % distance_every == 0 or i == last)
             if not measured and not query.HasCollisions():
                 continue
-            pairs = query.ComputeSignedDistancePairwiseClosestPoints(self.max_distance if measured else 0.0)
+            # pairs farther apart than the closest found so far cannot change the report: a window that shrinks
+            # to it keeps the broadphase from handing every nearby part box to the narrowphase
+            window = min(self.max_distance, max(closest.distance, 0.0)) if closest is not None else self.max_distance
+            pairs = query.ComputeSignedDistancePairwiseClosestPoints(window if measured else 0.0)
             if not pairs:
                 continue
             nearest = min(pairs, key=lambda p: p.distance)
