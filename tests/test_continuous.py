@@ -1,12 +1,25 @@
 """Continuous mode end to end on a short tube (2 base layers + 3 helix turns): one weld along the helix, the
-positioner turning the part under a still torch, the scanner half a turn ahead on the same motion."""
+positioner turning the part under a still torch, the scanner half a turn ahead on the same motion; the closed
+loop along it through the real scan chain (chunks of simulated profiles registered, cleaned and binned),
+stored per turn and resumed bit for bit."""
+
+import dataclasses
+import json
 
 import numpy as np
 import pytest
 
 from planning import short_tube_problem
+from waamopt.errors import InvalidInput
+from waamopt.loop import StopRun, simulate
+from waamopt.loop.continuous import simulate_continuous
 from waamopt.pipeline import plan_part
 from waamopt.problem import load_problem
+from waamopt.scanning import Scan, chunk_heights, read_scan
+from waamopt.scanning.profile import PathFrame
+from waamopt.scanning.stream import STREAM_SETTINGS
+
+MM = 1e-3
 
 
 @pytest.fixture(scope="module")
@@ -59,3 +72,186 @@ def test_continuous_plan_is_collision_free_and_joined(plan):
         np.testing.assert_allclose(a.trajectory.q[-1], b.trajectory.q[0], atol=1e-7)
     assert not any(s.collision.collides for s in plan.steps)
     assert all(np.all(plan.cell.within_limits(s.trajectory.q)) for s in plan.steps)
+
+
+# ----- the closed loop along the helix: the real scan chain, per-turn storage, resume -----------------------
+
+def _no_return(scan):
+    return dataclasses.replace(scan, x=np.full_like(scan.x, np.nan), z=np.full_like(scan.z, np.nan))
+
+
+def _out_of_window(scan):
+    return dataclasses.replace(scan, z=np.full_like(scan.z, 0.2))
+
+
+def _short_logs(scan):
+    logs = tuple(dataclasses.replace(log, t=log.t[: len(log.t) // 3], q=log.q[: len(log.t) // 3]) for log in scan.joint_logs)
+    return dataclasses.replace(scan, joint_logs=logs)
+
+
+def _wrong_layer(scan):
+    return dataclasses.replace(scan, layer=scan.layer + 1)
+
+
+def _empty(scan):
+    return Scan(scan.layer, np.zeros(0), np.zeros(1, dtype=np.int64), np.zeros(0), np.zeros(0), scan.joint_logs,
+                cell=scan.cell, latency=scan.latency)
+
+
+BAD = {5: _no_return, 9: _out_of_window, 13: _short_logs, 17: _wrong_layer, 21: _empty}
+
+
+def _faults(scan, layer, chunk):
+    return BAD.get(chunk, lambda s: s)(scan)
+
+
+@pytest.fixture(scope="module")
+def problem(plan, tmp_path_factory):
+    """The tube's problem with the scanner at 150 points a profile (400 in the scenario): test cost."""
+    import yaml
+
+    path = plan.problem.source
+    data = yaml.safe_load(path.read_text())
+    data["simulation"] = {"scenario": "aluminium", "scanner": {"points_per_profile": 150}}
+    fast = path.parent / "problem_150.yaml"
+    fast.write_text(yaml.safe_dump(data))
+    return load_problem(fast)
+
+
+@pytest.fixture(scope="module")
+def stored(plan, problem, tmp_path_factory):
+    """edge_learning along the helix, stored turn by turn with its scan chunks; five chunks made bad."""
+    out = tmp_path_factory.mktemp("runs") / "whole"
+    return simulate_continuous(problem, plan, "edge_learning", 0, out, None, faults=_faults)
+
+
+def _samples(run_folder):
+    """Every chunk's (bin positions, deviations) from a run's stored turns, by chunk."""
+    out = {}
+    for folder in sorted((run_folder / "turns").iterdir()):
+        state = json.loads((folder / "state.json").read_text())["samples"]
+        for c, s, e in zip(state["chunk"], state["s_m"], state["deviation_m"]):
+            out[c] = (np.array(s), np.array([np.nan if v is None else v for v in e], dtype=float))
+    return out
+
+
+def _truth_under(result, s):
+    """The plant's true top one turn below path positions s (m), along the helix's build direction at s,
+    relative to the helix's target there (what the chain measures)."""
+    truth = result.deposited[0]
+    turn = result.extra["turn_length_mm"] * MM
+    p, n = truth.frame.at(s)
+    pb, nb = truth.frame.at(s - turn)
+    return np.einsum("ij,ij->i", n, pb + truth.deviation_at(s - turn)[:, None] * nb - p)
+
+
+def test_the_chunks_measure_the_simulated_truth_through_the_scan_chain(plan, stored):
+    turn = stored.extra["turn_length_mm"] * MM
+    samples = _samples(stored.out)
+    s = np.concatenate([v[0] for v in samples.values()])
+    e = np.concatenate([v[1] for v in samples.values()])
+    ok = np.isfinite(e) & (s > turn + 2e-3)  # the turns above the first (which sees the base)
+    assert ok.sum() > 0.8 * (s > turn + 2e-3).sum()
+    d = e[ok] - _truth_under(stored, s[ok])
+    spread = np.abs(d - np.median(d))
+    assert abs(np.median(d)) < 0.05 * MM  # the crest's quantile lies a little below it
+    assert np.percentile(spread, 95) < 0.03 * MM and spread.max() < 0.4 * MM  # (worst: the seam's 2 mm step)
+    assert np.std(_truth_under(stored, s[ok])) > 0.2 * MM  # there was something to measure
+    # a stored chunk is an ordinary scan file: processed again it gives the heights the loop used
+    path = sorted((stored.out / "turns" / "T001" / "scans").glob("C*.npz"))[3]
+    chunk = int(path.stem[1:])
+    scan = read_scan(path)
+    assert scan.layer == helix_step(plan)[0].index and {log.group for log in scan.joint_logs} == {"R2", "S1"}
+    steps = np.diff(scan.t) / 0.01  # 100 Hz, a dropped profile now and then
+    assert steps.min() > 1 - 1e-6 and np.allclose(steps, np.round(steps), atol=1e-6)
+    positions, heights = samples[chunk]
+    again = chunk_heights(scan, plan.cell, PathFrame(helix_step(plan)[0], 0.5e-3), positions)  # the loop's settings
+    assert again.gap is None
+    np.testing.assert_allclose(again.deviation, heights, atol=1e-9)
+
+
+def test_spatter_does_not_leak_into_the_heights(plan, stored):
+    path = sorted((stored.out / "turns" / "T001" / "scans").glob("C*.npz"))[5]
+    scan, positions = read_scan(path), _samples(stored.out)[int(path.stem[1:])][0]
+    curve = PathFrame(helix_step(plan)[0], 0.5e-3)
+    clean = chunk_heights(scan, plan.cell, curve, positions)
+    rng = np.random.default_rng(3)
+    z = scan.z.copy()
+    valid = np.flatnonzero(np.isfinite(z))
+    hit = rng.choice(valid, len(valid) // 20, replace=False)  # 5 % of the returns read 1-15 mm too close
+    z[hit] -= rng.uniform(1e-3, 15e-3, len(hit))
+    for i in rng.choice(scan.n_profiles - 3, 15, replace=False):  # and 15 blobs over 3 profiles
+        for k in range(i, i + 3):
+            a = scan.offsets[k] + rng.integers(0, np.diff(scan.offsets)[k] - 12)
+            z[a:a + 12] -= 4e-3
+    spattered = dataclasses.replace(scan, z=z)
+    dirty = chunk_heights(spattered, plan.cell, curve, positions)
+    both = clean.valid & dirty.valid
+    assert both.sum() >= 0.7 * clean.valid.sum()  # a bin under a blob may go (a gap), none may be wrong
+    assert np.abs(dirty.deviation[both] - clean.deviation[both]).max() < 0.05 * MM
+    # without the cleaning and the spike test, with the bin's maximum, the same spatter shows: the test can fail
+    naive = chunk_heights(spattered, plan.cell, curve, positions,
+                          settings=dataclasses.replace(STREAM_SETTINGS, cleaning=None, top="max", spike=None))
+    assert np.nanmax(naive.deviation - clean.deviation) > 0.5 * MM
+
+
+@pytest.mark.parametrize("fault", BAD.values(), ids=[f.__name__ for f in BAD.values()])
+def test_a_bad_chunk_is_a_flagged_gap_not_nan(plan, stored, fault):
+    path = sorted((stored.out / "turns" / "T001" / "scans").glob("C*.npz"))[0]
+    scan, positions = read_scan(path), _samples(stored.out)[int(path.stem[1:])][0]
+    helix = helix_step(plan)[0]
+    samples = chunk_heights(fault(scan), plan.cell, PathFrame(helix, 0.5e-3), positions, helix.index)
+    assert samples.gap and np.isnan(samples.deviation).all() and len(samples.s) == len(positions)
+
+
+def test_the_loop_keeps_going_through_gaps_and_beats_open_loop(plan, problem, stored):
+    assert stored.extra["scan_gaps"] == len(BAD)
+    gaps = [n for n in stored.notes if "a gap" in n]
+    assert len(gaps) == len(BAD) and all(f"chunk {c} " in " ".join(gaps) for c in BAD)
+    v = stored.commands[0].speeds
+    lo, hi = plan.speed_range
+    assert np.all(np.isfinite(v)) and v.min() >= lo * (1 - 1e-9) and v.max() <= hi * (1 + 1e-9)
+    helix = helix_step(plan)[0]
+    assert abs(stored.extra["speed_updates"] - helix.length / 0.8e-3) < 2
+    assert stored.extra["scan_chunks"] > 90 and stored.extra["learned_bias_mm"] != 0.0
+    open_loop = simulate(problem, "open_loop", plan=plan).summary()
+    closed = stored.summary()
+    assert open_loop["mode"] == "continuous" and open_loop["layers"] == closed["layers"] == 2 + 3
+    assert closed["height_std_no_edges_mm"] < 0.8 * open_loop["height_std_no_edges_mm"]
+    assert closed["rmse_mm"] < 0.85 * open_loop["rmse_mm"]
+    scanned = [m for m in stored.metrics if m.measured_std is not None]  # the scanned STD beside the truth
+    assert scanned and all(abs(m.measured_std - m.std) < 0.25 * m.std + 0.02 * MM for m in scanned)
+
+
+def test_killed_after_a_turn_the_run_resumes_bit_for_bit(plan, problem, stored, tmp_path):
+    out = tmp_path / "cut"
+
+    def stop(done, total):
+        if done == 2 + 1:  # the base layers and the first turn are stored
+            raise StopRun()
+
+    with pytest.raises(StopRun):
+        simulate_continuous(problem, plan, "edge_learning", 0, out, stop, faults=_faults)
+    assert [p.name for p in (out / "turns").iterdir()] == ["T000"] and (out / "layers" / "L001" / "state.json").is_file()
+    with pytest.raises(InvalidInput, match="seed"):  # the meta check of the step-wise runs
+        simulate_continuous(problem, plan, "edge_learning", 1, out, None, resume=True, faults=_faults)
+    resumed = simulate_continuous(problem, plan, "edge_learning", 0, out, None, resume=True, faults=_faults)
+    np.testing.assert_array_equal(resumed.commands[0].speeds, stored.commands[0].speeds)
+    np.testing.assert_array_equal(resumed.commands[0].breaks, stored.commands[0].breaks)
+    assert resumed.metrics == stored.metrics and resumed.notes == stored.notes
+    np.testing.assert_array_equal(resumed.deposited[0].deviation, stored.deposited[0].deviation)
+    assert resumed.extra == stored.extra
+    for name in ("T001", "T002"):  # the turns written after the restart are the uninterrupted run's
+        a, b = (json.loads((run / "turns" / name / "state.json").read_text()) for run in (out, stored.out))
+        a.pop("elapsed_s"), b.pop("elapsed_s")
+        assert a == b, name
+        assert ((out / "turns" / name / "heights.csv").read_text()
+                == (stored.out / "turns" / name / "heights.csv").read_text())
+
+
+def test_replay_welds_the_recorded_continuous_speeds_blind(plan, problem, stored, tmp_path):
+    replay = simulate(problem, "replay", seed=1, plan=plan, out=tmp_path / "rep", replay_from=stored.out)
+    np.testing.assert_array_equal(replay.commands[0].speeds, stored.commands[0].speeds)
+    assert not list((tmp_path / "rep").rglob("*.npz")) and replay.extra["scan_chunks"] == 0
+    with pytest.raises(InvalidInput, match="complete continuous run"):
+        simulate(problem, "replay", plan=plan, replay_from=tmp_path / "rep" / "turns")

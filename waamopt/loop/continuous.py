@@ -2,46 +2,72 @@
 
 The base layers are welded step-wise at the nominal speed (the plant's own `deposit`). Then the torch runs
 along the helix; every `tick` of path (0.8 mm, the published update spacing) the controller commands the
-speed for the torch position, the torch travels the next tick at it (the controller's acceleration cap is
-the torch's), and the scanner's samples captured meanwhile at its rate (100 Hz) enter the LookAheadBuffer
-keyed by the path position the torch will weld them at (half a turn ahead of it).
+speed for the torch position and the torch travels the next tick at it (the controller's acceleration cap is
+the torch's). The joint motion is the plan's helix JointPath (R1 + S1 welding, R2 riding half a perimeter
+ahead on the same positioner motion) at the travelled path positions, linear in time over each tick (not
+retimed).
+
+The scanner goes through the real chain. Every CHUNK_TICKS ticks (6.4 mm of path, about half a second) close
+a chunk: `SimulatedScanner` ray-casts its profiles (100 Hz, standoff window, fan, occlusion, range noise,
+spatter, dropouts) from R2 + S1 at the capture times and logs R2 / S1 with timing error, as a `Scan` of the
+helix layer (the on-disk scan format) on the run's clock. The surface it sees is meshed around the stretch the
+chunk looks at: the helix laid one turn below it (HelixPlant's top, crowned bead, sides to the plate) and,
+in the first turn, the base's top - all of it final by then (half a turn behind the torch). Once the joint
+log covers the chunk (its margin after the window), `scanning.chunk_heights` registers it through the
+kinematics and cleans and bins it along the helix at the path positions the torch will weld at; the valid
+bins enter the LookAheadBuffer (a refused chunk - empty, all NaN, outside the window - is a noted gap: the
+controller fills from neighbours or keeps the nominal speed; never a NaN speed).
 
 `HelixPlant` deposits the helix incrementally with the plant's physics (true model, drift per turn, arc on /
 off at the helix ends, correlated noise, pool smoothing, levelling against the turn below): a cell is laid
-once the torch is past its pool, on the top of the cell one turn back (the base top on the first turn). The
-scanner here is a height sensor stand-in (the true top under the key plus the scanner's range noise and
-dropouts; no ray casting and no registration: a profile every 10 ms through the point-cloud chain is what
-the step-wise loop already exercises). The joint motion is the planned helix JointPath at the travelled
-path positions (joint speeds scale with the torch speed; not retimed).
+once the torch is past its pool, on the top of the cell one turn back (the base top on the first turn).
 
-Strategies: open_loop (nominal speed), inversion and qp (both the ContinuousSpeedController: in continuous
-mode the update is a per-position inversion; there is no per-layer QP), edge_learning (the controller plus a
-learned model bias: the measured deposition one turn back minus the model's prediction, fed forward into the
-controller's target), replay (a recorded run's commands, open loop). Per-turn metrics ("layers").
+Strategies: open_loop (nominal speed; scanned and stored, not used), inversion and qp (both the
+ContinuousSpeedController: in continuous mode the update is a per-position inversion; there is no per-layer
+QP), edge_learning (the controller plus a learned model bias: the measured deposition one turn back minus the
+model's prediction, fed forward into the controller's target), replay (a recorded run's commands, open loop,
+no scanning). Per-turn metrics ("layers") from the plant's truth, with the scanned STD beside them.
+
+Storage (`out`): the base layers as layers/L###/state.json (their truth), then one folder per helix turn,
+turns/T###/, renamed into place whole when the torch passes the turn's end (the last at the helix end):
+commands.csv, heights.csv (the samples the chunks gave), scans/C#####.npz (the chunks processed during the
+turn, LoopSettings.save_scans), state.json (what the turn added to the plant, the tick log, the samples, and
+everything the next tick needs: the controller and its look-ahead buffer, the learned bias, the tick and chunk
+counters; floats exact, no pickle). `resume=True` rebuilds from the stored turns and continues after the
+last complete one, bit for bit the uninterrupted run (the plant's noise and every chunk's scanner draws are
+seeded by (seed, layer[, chunk]), no generator state is carried). At the end: continuous/ (commands.csv,
+helix_truth.csv, metrics.json).
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import time
 from pathlib import Path
-from typing import Optional
+from typing import Callable, Optional
 
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
 from ..errors import InvalidInput
+from ..scanning import chunk_heights, write_scan
 from ..scanning.profile import PathFrame
-from ..sim import DepositedLayer, PartSurface, correlated_noise
+from ..scanning.stream import STREAM_SETTINGS
+from ..sim import DepositedLayer, JointSamples, PartSurface, SimulatedScanner, correlated_noise
 from ..slicing.layer import Layer
 from ..speed import ContinuousSettings, ContinuousSpeedController
 from .metrics import LayerMetrics, deviation_metrics, truth_metrics
-from .store import RunStore
+from .store import RunStore, optional
 
 MM = 1e-3
 TICK = 0.8e-3  # m of path between speed commands (the published implementation)
+CHUNK_TICKS = 8  # ticks per scan chunk
+STRIP_MARGIN = 5e-3  # m of surface meshed beyond the stretch a chunk looks at
+CREST = 0.3  # the chunks' top is taken within +-CREST bead widths of the path (the crest; see stream.py)
+STRATEGIES = ("open_loop", "inversion", "qp", "edge_learning", "replay")
 
 
 def _raised_cosine(u: np.ndarray) -> np.ndarray:
@@ -83,11 +109,13 @@ class HelixPlant:
         self.support = np.full(self.n, np.nan)
         self.top = np.full(self.n, np.nan)
         self.laid = 0  # cells [0, laid) are final
+        self.travelled = 0  # cells [0, travelled) have their speed
 
     def travel(self, s0: float, s1: float, speed: float) -> None:
         """The torch moved from s0 to s1 (m) at `speed` (m/s)."""
         i0, i1 = int(math.ceil(s0 / self.grid - 1e-9)), int(math.ceil(s1 / self.grid - 1e-9))
         self.speed[i0:min(i1, self.n)] = speed
+        self.travelled = max(self.travelled, min(i1, self.n))
 
     def lay(self, torch: float, final: bool = False) -> None:
         """Lay the cells the torch (at `torch` m) has left behind its pool (all if `final`)."""
@@ -124,6 +152,23 @@ class HelixPlant:
             out[above] = np.einsum("ij,ij->i", n[jj], below - p[jj])
         return out
 
+    def strip(self, start: float, end: float) -> Optional[DepositedLayer]:
+        """The laid helix over path positions [start, end] m (clipped to what is laid) as a DepositedLayer,
+        or None if nothing of it is laid."""
+        j0 = max(0, int(math.floor(start / self.grid)))
+        j1 = min(self.laid - 1, int(math.ceil(end / self.grid)))
+        if j1 - j0 < 2:
+            return None
+        sub = Layer(self.helix.index, self.frame.points[j0:j1 + 1], self.frame.normals[j0:j1 + 1],
+                    np.ones(j1 + 1 - j0), helical=True)
+        frame = PathFrame(sub, self.grid)
+        s = frame.s + self.s[j0]
+        deviation = np.interp(s, self.s[j0:j1 + 1], self.top[j0:j1 + 1])
+        deposited = np.interp(s, self.s[j0:j1 + 1], self.top[j0:j1 + 1] - self.support[j0:j1 + 1])
+        speed = np.interp(s, self.s[j0:j1 + 1], self.speed[j0:j1 + 1])
+        return DepositedLayer(sub, frame.s, deviation, deposited, speed, self.plant.width, self.spec.bead_crown_mm * MM,
+                              frame)
+
     def deposited_layer(self, start: float = 0.0) -> DepositedLayer:
         """The helix (from path position `start` m on) as a plant DepositedLayer."""
         keep = self.s >= start - 1e-12
@@ -139,139 +184,442 @@ class HelixPlant:
         return DepositedLayer(sub, s, deviation, deposited, speed, self.plant.width, self.spec.bead_crown_mm * MM, frame)
 
 
+class LocalSurface:
+    """What the scanner sees around one chunk, as a ray-casting scene: the given deposited layers' meshes
+    (crowned top, sides down to the plate, end faces; `PartSurface.mesh`) and the plate."""
+
+    def __init__(self, layers, plate_half_size: float, base_mesh=None):
+        from ..deps import open3d
+
+        meshes = [base_mesh] if base_mesh is not None else []
+        meshes += [PartSurface((layer,), plate_half_size).mesh() for layer in layers]
+        if not meshes:
+            meshes = [PartSurface((), plate_half_size).mesh()]
+        vertices, triangles, offset = [], [], 0
+        for v, f in meshes:
+            vertices.append(v)
+            triangles.append(f + offset)
+            offset += len(v)
+        o3d = open3d()
+        self.raycasting_scene = o3d.t.geometry.RaycastingScene()
+        self.raycasting_scene.add_triangles(o3d.core.Tensor(np.concatenate(vertices).astype(np.float32)),
+                                            o3d.core.Tensor(np.concatenate(triangles).astype(np.uint32)))
+
+
 def simulate_continuous(problem, plan, strategy: str, seed: int, out: Optional[Path], progress, *, resume: bool = False,
-                        replay_from: Optional[Path] = None, settings=None):
+                        replay_from: Optional[Path] = None, settings=None, faults: Optional[Callable] = None):
     """Continuous-mode run (module docstring); returns a LoopResult with one metrics entry per base layer and
-    per helix turn."""
-    from ..sim import SimulatedPlant  # noqa: F401 (type of plant)
-    from .run import LoopResult, cad_distance, loop_context, run_meta, speed_caps
+    per helix turn. `faults(scan, layer, chunk) -> Scan` alters simulated scan chunks (tests of bad input);
+    `progress(done, total)` after every base layer and helix turn (raise StopRun in it to stop)."""
+    from .run import LoopSettings
 
-    if strategy not in ("open_loop", "inversion", "qp", "edge_learning", "replay"):
-        raise InvalidInput(f"continuous mode: unknown strategy {strategy!r}")
-    if strategy == "replay" and replay_from is None:
-        raise InvalidInput("strategy 'replay' needs the folder of a recorded run (replay_from)")
-    t_start = time.perf_counter()
-    scenario, model, plant = loop_context(problem, plan, seed)
-    welds = {s.layer: s for s in plan.steps if s.kind == "weld"}
-    helix = next(layer for layer in plan.layers if layer.helical)
-    if helix.index not in welds:
-        raise InvalidInput(f"simulate {problem.name}: the plan has no weld of the helix (layer {helix.index})")
-    metrics, commands_out, notes = [], [], []
-    reference = math.nan
-    for layer in plan.layers:
-        if layer.helical or layer.index not in welds:
-            continue
-        done = plant.deposit(layer, welds[layer.index].trajectory)
-        m = truth_metrics(done, reference)
-        metrics.append(m)
-        reference = m.mean
-    dh = float(np.mean(helix.thickness))
-    turns = max(1.0, (helix.points[-1, 2] - helix.points[0, 2]) / dh)
-    turn = helix.length / turns
-    hp = HelixPlant(plant, helix, turn)
-    store = None
-    if out is not None:
-        store = RunStore(out)
-        store.open(run_meta(problem, plan, strategy, seed, scenario, settings, [helix.index], replay_from), resume)
-    caps = speed_caps(plan, settings)
-    nominal = plan.nominal_speed
-    controller = None
-    if strategy in ("inversion", "qp", "edge_learning"):
-        controller = ContinuousSpeedController(model, caps, dh, hp.turn, settings=ContinuousSettings(window=TICK),
-                                               start_speed=nominal)
-    recorded = _recorded(replay_from) if strategy == "replay" else None
-    rng = np.random.default_rng([scenario.seed, helix.index, 11])
-    spec = scenario.scanner
-    dropout = spec.dropout_fraction + spec.profile_dropout
-    rise = dh / hp.turn
-    learned_bias, observed = 0.0, []
-    ticks = int(math.ceil(hp.length / TICK))
-    s, t, last_t_scan = 0.0, 0.0, -1.0 / spec.rate_hz
-    log = []  # (t, s, v, desired, flags)
-    for i in range(ticks):
-        if controller is not None:
-            if strategy == "edge_learning":
-                controller.layer_height = dh - learned_bias
-            c = controller.command(s)
-            v, desired, flags = c.speed, c.desired, c.flags
-        elif recorded is not None:
-            v, desired, flags = float(np.interp(s, recorded[0], recorded[1])), math.nan, 0
-        else:
-            v, desired, flags = nominal, math.nan, 0
-        s1 = min(hp.length, s + TICK)
-        dt = (s1 - s) / v
-        log.append((t, s, v, desired, flags))
-        hp.travel(s, s1, v)
-        # the scanner's samples during this tick: half a turn ahead of the torch
-        t_scan = np.arange(last_t_scan + 1.0 / spec.rate_hz, t + dt, 1.0 / spec.rate_hz)
-        if len(t_scan):
-            last_t_scan = float(t_scan[-1])
-            key = s + (t_scan - t) * v + 0.5 * hp.turn
-            key = key[key < hp.length]
-            h = hp.surface_under(key) + rise * key + rng.normal(0.0, spec.range_noise_mm * MM, len(key))
-            h[rng.random(len(key)) < dropout] = np.nan
+    return _Continuous(problem, plan, strategy, int(seed), out, progress, resume, replay_from,
+                       settings if settings is not None else LoopSettings(), faults).run()
+
+
+class _Continuous:
+    def __init__(self, problem, plan, strategy, seed, out, progress, resume, replay_from, settings, faults):
+        from .run import loop_context, speed_caps
+
+        if strategy not in STRATEGIES:
+            raise InvalidInput(f"continuous mode: unknown strategy {strategy!r}; known: {', '.join(STRATEGIES)}")
+        if strategy == "replay" and replay_from is None:
+            raise InvalidInput("strategy 'replay' needs the folder of a recorded run (replay_from)")
+        self.problem, self.plan, self.name, self.seed = problem, plan, strategy, seed
+        self.progress, self.resume, self.settings, self.faults = progress, resume, settings, faults
+        self.replay_from = None if replay_from is None else Path(replay_from)
+        self.scenario, self.model, self.plant = loop_context(problem, plan, seed)
+        self.welds = {s.layer: s for s in plan.steps if s.kind == "weld"}
+        self.helix = next((layer for layer in plan.layers if layer.helical), None)
+        if self.helix is None or self.helix.index not in self.welds:
+            raise InvalidInput(f"simulate {problem.name}: the plan has no weld of a helix")
+        self.path = getattr(self.welds[self.helix.index], "path", None)
+        self.scans = strategy != "replay"
+        if self.scans and (self.path is None or getattr(plan, "cell", None) is None):
+            raise InvalidInput(f"simulate {problem.name}: continuous mode needs the plan's cell and helix JointPath "
+                               "(the scanner rides on its R2 + S1 motion)")
+        self.base_layers = [layer for layer in plan.layers if not layer.helical and layer.index in self.welds]
+        self.dh = float(np.mean(self.helix.thickness))
+        self.turns = max(1.0, (self.helix.points[-1, 2] - self.helix.points[0, 2]) / self.dh)
+        self.perimeter = self.helix.length / self.turns  # the plan's: its scanner looks half of it ahead
+        grid = self.plant.spec.grid_spacing_mm * MM  # HelixPlant's turn (whole cells) and turn count
+        self.n_turns = math.ceil(self.helix.length / (max(1, round(self.perimeter / grid)) * grid) - 1e-6)
+        self.caps = speed_caps(plan, settings)
+        self.store = RunStore(out) if out is not None else None
+        self.scan_settings = dataclasses.replace(STREAM_SETTINGS, bin_width=settings.bin_width,
+                                                 cross_window=CREST * self.plant.width)
+
+    # ----- the run ---------------------------------------------------------------------------------------
+    def run(self):
+        from .run import LoopResult, cad_distance, run_meta
+
+        t_start = time.perf_counter()
+        helix = self.helix
+        done_layers: list[int] = []
+        if self.store is not None:
+            meta = run_meta(self.problem, self.plan, self.name, self.seed, self.scenario, self.settings,
+                            [layer.index for layer in self.base_layers] + [helix.index], self.replay_from)
+            done_layers = self.store.open(meta, self.resume)
+        metrics, reference = [], math.nan
+        total = len(self.base_layers) + self.n_turns
+        for k, layer in enumerate(self.base_layers):  # deterministic and fast: recomputed on a resume
+            done = self.plant.deposit(layer, self.welds[layer.index].trajectory)
+            m = truth_metrics(done, reference)
+            metrics.append(m)
+            reference = m.mean
+            if self.store is not None and layer.index not in done_layers:
+                self._write_base(done, m)
+            if self.progress and layer.index not in done_layers:
+                self.progress(k + 1, total)
+        self._start_helix()
+        self._mark()
+        turns_done = self._restore() if self.store is not None else 0
+        if turns_done < self.n_turns:
+            self._loop(turns_done, total)
+        hp = self.hp
+        metrics.extend(self._turn_metrics(reference))
+        surface = PartSurface((hp.deposited_layer(max(0.0, hp.length - hp.turn)),), self.plant.surface.plate_half_size)
+        cad = cad_distance(self.plan, surface, helix)
+        elapsed = self.elapsed + (time.perf_counter() - t_start)  # the stored turns' and this session's
+        log = np.array(self.rows)
+        extra = {"controller": "ContinuousSpeedController" if self.controller is not None else self.name,
+                 "turn_length_mm": round(hp.turn / MM, 3), "turns": self.n_turns, "speed_updates": int(len(log)),
+                 "scan_chunks": self.processed, "scan_gaps": self.gaps}
+        notes = list(self.notes)
+        if self.name == "qp":
+            notes.append("continuous mode: 'qp' runs the continuous look-ahead controller (same as 'inversion')")
+        if self.name == "edge_learning":
+            extra["learned_bias_mm"] = round(self.learned_bias / MM, 4)
+        if self.store is not None:
+            self._write_summary(log, metrics)
+        from ..paths import SpeedProfile
+
+        profile = SpeedProfile(np.append(log[:, 1], hp.length), log[:, 2])
+        return LoopResult(self.problem.name, self.name, self.seed, "continuous", tuple(metrics), (profile,),
+                          (hp.deposited_layer(),), cad, elapsed, 0.0, None if self.store is None else self.store.out,
+                          tuple(notes), extra)
+
+    def _start_helix(self) -> None:
+        """The helix plant on the base as deposited, the controller, the scanner and the run's state at the
+        helix start (a resume then fills the state from the stored turns)."""
+        hp = self.hp = HelixPlant(self.plant, self.helix, self.perimeter)
+        if self.n_turns != math.ceil(hp.length / hp.turn - 1e-6):  # pragma: no cover - a helix of a few cells
+            raise InvalidInput(f"simulate {self.problem.name}: the helix is too short for its turns")
+        self.ticks = int(math.ceil(hp.length / TICK))
+        self.rise = self.dh / hp.turn
+        self.controller = None
+        if self.name in ("inversion", "qp", "edge_learning"):
+            self.controller = ContinuousSpeedController(self.model, self.caps, self.dh, hp.turn,
+                                                        settings=ContinuousSettings(window=TICK),
+                                                        start_speed=self.plan.nominal_speed)
+        self.recorded = _recorded(self.replay_from) if self.name == "replay" else None
+        if self.scans:
+            self.scanner = SimulatedScanner(self.plan.cell, self.scenario.scanner, self.scenario.seed)
+            base = self.plant.surface.top
+            self.base_mesh = PartSurface((base,) if base is not None else (), self.plant.surface.plate_half_size).mesh()
+        # the run's state: the tick log (t, s, speed, desired, flags), the tick boundaries, the chunks
+        self.rows: list[tuple] = []
+        self.T, self.S = [0.0], [0.0]
+        self.processed = 0
+        self.chunk_s: list[np.ndarray] = []  # per processed chunk: bin positions, measured deviation, counts
+        self.chunk_e: list[np.ndarray] = []
+        self.chunk_n: list[np.ndarray] = []
+        self.chunk_ids: list[int] = []
+        self.observed: list[tuple[np.ndarray, np.ndarray]] = []
+        self.learned_bias = 0.0
+        self.notes: list[str] = []
+        self.gaps = 0
+        self.pending_scans: list[tuple[int, object]] = []
+        self.elapsed = 0.0
+
+    def _loop(self, turn: int, total: int) -> None:
+        hp, controller = self.hp, self.controller
+        s, t = self.S[-1], self.T[-1]
+        t_turn = time.perf_counter()
+        for i in range(len(self.rows), self.ticks):
             if controller is not None:
-                controller.buffer.insert(key, h)
-            if strategy == "edge_learning" and len(key):
-                observed.append((key, h))
-        s, t = s1, t + dt
-        hp.lay(s)
-        if strategy == "edge_learning" and observed and i % 50 == 0:
-            learned_bias = _bias(observed, hp, model, rise, learned_bias, settings.learning_rate)
-        if progress and (i + 1) % max(1, ticks // 50) == 0:
-            progress(min(len(metrics) + int(s / hp.turn), len(metrics) + int(math.ceil(turns))),
-                     len(metrics) + int(math.ceil(turns)))
-    hp.lay(s, final=True)
-    log = np.array(log)
-    commands_out = (log[:, 1], log[:, 2])
-    # per-turn metrics of the truth
-    n_turns = int(math.ceil(hp.length / hp.turn - 1e-6))
-    for k in range(n_turns):
-        sel = (hp.s >= k * hp.turn) & (hp.s < (k + 1) * hp.turn)
-        s_turn = hp.s[sel] - k * hp.turn
-        m = deviation_metrics(helix.index + k, False, s_turn, hp.top[sel], hp.turn, reference, edges=False)
-        ends = sel & ((hp.s < 7.5e-3) | (hp.s > hp.length - 7.5e-3))
-        core = sel & ~ends
-        if ends.any():  # the first and last turns hold arc on / off
-            from .metrics import binned
+                if self.name == "edge_learning":
+                    controller.layer_height = self.dh - self.learned_bias
+                c = controller.command(s)
+                v, desired, flags = c.speed, c.desired, c.flags
+            elif self.recorded is not None:
+                v, desired, flags = float(np.interp(s, self.recorded[0], self.recorded[1])), math.nan, 0
+            else:
+                v, desired, flags = self.plan.nominal_speed, math.nan, 0
+            s1 = min(hp.length, s + TICK)
+            dt = (s1 - s) / v
+            self.rows.append((t, s, v, desired, flags))
+            hp.travel(s, s1, v)
+            s, t = s1, t + dt
+            self.T.append(t)
+            self.S.append(s)
+            hp.lay(s)
+            if self.scans:
+                self._scan_chunks(final=False)
+            if self.name == "edge_learning" and self.observed and i % 50 == 0:
+                self.learned_bias = _bias(self.observed, hp, self.model, self.rise, self.learned_bias,
+                                          self.settings.learning_rate)
+            if turn < self.n_turns - 1 and s >= (turn + 1) * hp.turn - 1e-12:
+                now = time.perf_counter()
+                self._checkpoint(turn, now - t_turn)
+                t_turn = now
+                turn += 1
+                if self.progress:
+                    self.progress(len(self.base_layers) + turn, total)
+        hp.lay(s, final=True)
+        if self.scans:
+            self._scan_chunks(final=True)
+        self._checkpoint(turn, time.perf_counter() - t_turn, final=True)
+        if self.progress:
+            self.progress(total, total)
 
-            _, e_core = binned(hp.s[core] - k * hp.turn, hp.top[core], hp.turn)
-            m = LayerMetrics(m.index, False, m.std, float(e_core.std()), m.rmse, m.mean)
-        metrics.append(m)
-        reference = m.mean
-    surface = PartSurface((hp.deposited_layer(max(0.0, hp.length - hp.turn)),), plant.surface.plate_half_size)
-    cad = cad_distance(plan, surface, helix)
-    elapsed = time.perf_counter() - t_start
-    extra = {"controller": "ContinuousSpeedController" if controller is not None else strategy,
-             "turn_length_mm": round(hp.turn / MM, 3), "turns": n_turns, "speed_updates": int(len(log))}
-    if strategy == "qp":
-        notes.append("continuous mode: 'qp' runs the continuous look-ahead controller (same as 'inversion')")
-    if strategy == "edge_learning":
-        extra["learned_bias_mm"] = round(learned_bias / MM, 4)
-    if store is not None:
-        _store(store, log, hp, metrics)
-    from ..paths import SpeedProfile
+    # ----- the scanner and the chain ---------------------------------------------------------------------
+    def _scan_chunks(self, final: bool) -> None:
+        """Scan and process every closed chunk whose joint log the motion so far covers (all if `final`)."""
+        done_ticks = len(self.rows)
+        closed = done_ticks // CHUNK_TICKS + (1 if final and done_ticks % CHUNK_TICKS else 0)
+        margin = self.scenario.scanner.margin_s
+        while self.processed < closed:
+            c = self.processed
+            a, b = c * CHUNK_TICKS, min((c + 1) * CHUNK_TICKS, done_ticks)
+            if not final and self.T[-1] < self.T[b] + margin:
+                return
+            self._chunk(c, a, b)
+            self.processed += 1
 
-    profile = SpeedProfile(np.append(log[:, 1], hp.length), log[:, 2])
-    return LoopResult(problem.name, strategy, int(seed), "continuous", tuple(metrics), (profile,),
-                      (hp.deposited_layer(),), cad, elapsed, 0.0, None if out is None else Path(out), tuple(notes), extra)
+    def _chunk(self, c: int, a: int, b: int) -> None:
+        hp, T, S = self.hp, self.T, self.S
+        t0, t1 = T[a], T[b]
+        lo, hi = S[a] + 0.5 * self.perimeter, min(S[b] + 0.5 * self.perimeter, hp.length)
+        width = self.scan_settings.bin_width
+        j0, j1 = int(math.ceil(lo / width - 0.5)), int(math.ceil(hi / width - 0.5))
+        positions = (np.arange(j0, j1) + 0.5) * width
+        positions = positions[positions <= hp.length]
+        if not len(positions):
+            return  # the look-ahead has passed the helix end: nothing left to measure
+        margin = self.scenario.scanner.margin_s
+        ia = max(0, int(np.searchsorted(T, t0 - margin, side="right")) - 1)
+        ib = min(len(T), int(np.searchsorted(T, t1 + margin, side="left")) + 1)
+        motion = JointSamples(np.array(T[ia:ib]), self.path.at(np.array(S[ia:ib])))
+        scan = self.scanner.scan(motion, self._surface(lo, hi), self.helix.index, window=(t0, t1), chunk=c,
+                                 metadata={"chunk": c, "window_s": [t0, t1], "torch_s_m": [S[a], S[b]],
+                                           "looks_at_s_m": [lo, hi]})
+        if self.faults is not None:
+            scan = self.faults(scan, self.helix.index, c)
+        samples = chunk_heights(scan, self.plan.cell, hp.frame, positions, self.helix.index, self.scan_settings)
+        if samples.gap is not None:
+            self.gaps += 1
+            self.notes.append(f"helix chunk {c} (looking at {lo / MM:.1f}-{hi / MM:.1f} mm): a gap ({samples.gap}); "
+                              "the controller fills it from its neighbours or keeps the nominal speed")
+        self._take(c, samples.s, samples.deviation, samples.counts)
+        if self.settings.save_scans and self.store is not None:
+            self.pending_scans.append((c, scan))
+
+    def _take(self, c: int, s: np.ndarray, e: np.ndarray, counts: np.ndarray) -> None:
+        """Book a chunk's samples (bin positions s, deviations e with NaN gaps, m): the look-ahead buffer
+        (heights with the helix's rise, the controller's convention) and the learning's observations."""
+        self.chunk_ids.append(c)
+        self.chunk_s.append(s)
+        self.chunk_e.append(e)
+        self.chunk_n.append(counts)
+        ok = np.isfinite(e)
+        key, h = s[ok], e[ok] + self.rise * s[ok]
+        if self.controller is not None:
+            self.controller.buffer.insert(key, h)
+        if self.name == "edge_learning" and len(key):
+            self.observed.append((key, h))
+
+    def _surface(self, lo: float, hi: float) -> LocalSurface:
+        """The surface around the stretch [lo, hi] m a chunk looks at: the helix one turn below it (laid
+        half a turn behind the torch), and the base while that reaches below the helix start."""
+        start, end = lo - self.hp.turn - STRIP_MARGIN, hi - self.hp.turn + STRIP_MARGIN
+        strip = self.hp.strip(start, end) if end > 0 else None
+        base = self.base_mesh if start < STRIP_MARGIN else None
+        return LocalSurface(() if strip is None else (strip,), self.plant.surface.plate_half_size, base)
+
+    # ----- per-turn metrics ------------------------------------------------------------------------------
+    def _turn_metrics(self, reference: float) -> list[LayerMetrics]:
+        from .metrics import binned
+
+        hp = self.hp
+        s_meas = np.concatenate(self.chunk_s) if self.chunk_s else np.zeros(0)
+        e_meas = np.concatenate(self.chunk_e) if self.chunk_e else np.zeros(0)
+        ok = np.isfinite(e_meas)
+        s_meas, e_meas = s_meas[ok], e_meas[ok]
+        out = []
+        for k in range(self.n_turns):
+            sel = (hp.s >= k * hp.turn) & (hp.s < (k + 1) * hp.turn)
+            s_turn = hp.s[sel] - k * hp.turn
+            m = deviation_metrics(self.helix.index + k, False, s_turn, hp.top[sel], hp.turn, reference, edges=False)
+            ends = sel & ((hp.s < 7.5e-3) | (hp.s > hp.length - 7.5e-3))
+            core = sel & ~ends
+            if ends.any():  # the first and last turns hold arc on / off
+                _, e_core = binned(hp.s[core] - k * hp.turn, hp.top[core], hp.turn)
+                m = LayerMetrics(m.index, False, m.std, float(e_core.std()), m.rmse, m.mean)
+            # turn k's top was scanned from the positions one turn above it (a helix with a constant rise)
+            seen = (s_meas >= (k + 1) * hp.turn) & (s_meas < (k + 2) * hp.turn)
+            if seen.sum() > 0.5 * hp.turn / self.scan_settings.bin_width:
+                below = s_meas[seen] - hp.turn  # where the scanned cells lie
+                centres, e = binned(below - k * hp.turn, e_meas[seen], hp.turn)
+                inner = (below >= 7.5e-3) & (below <= hp.length - 7.5e-3)
+                _, e_core = binned(below[inner] - k * hp.turn, e_meas[seen][inner], hp.turn) if inner.any() else (0, e)
+                m = LayerMetrics(m.index, m.base, m.std, m.std_core, m.rmse, m.mean, float(e.std()), float(e_core.std()))
+            out.append(m)
+            reference = m.mean
+        return out
+
+    # ----- storage and resume ----------------------------------------------------------------------------
+    def _mark(self) -> None:
+        """Remember where the current turn's records start (what its checkpoint adds)."""
+        hp = getattr(self, "hp", None)
+        self.marks = {"rows": len(self.rows), "chunks": len(self.chunk_ids), "notes": len(self.notes),
+                      "laid": 0 if hp is None else hp.laid, "travelled": 0 if hp is None else hp.travelled}
+
+    def _checkpoint(self, turn: int, elapsed: float, final: bool = False) -> None:
+        if self.store is None:
+            self._mark()
+            return
+        hp, marks = self.hp, self.marks
+        rows = self.rows[marks["rows"]:]
+        c0 = marks["chunks"]
+        state = {"turn": turn, "final": final, "elapsed_s": elapsed, "tick": len(self.rows), "processed": self.processed,
+                 "gaps": self.gaps, "learned_bias_m": self.learned_bias, "notes": self.notes[marks["notes"]:],
+                 "end": {"t_s": self.T[-1], "s_m": self.S[-1]},
+                 "commands": {"t_s": [r[0] for r in rows], "s_m": [r[1] for r in rows], "speed_m_s": [r[2] for r in rows],
+                              "desired_m": [optional(r[3]) for r in rows], "flags": [int(r[4]) for r in rows]},
+                 "plant": {"laid": [marks["laid"], hp.laid], "top_m": hp.top[marks["laid"]:hp.laid].tolist(),
+                           "support_m": hp.support[marks["laid"]:hp.laid].tolist(),
+                           "travelled": [marks["travelled"], hp.travelled],
+                           "speed_m_s": hp.speed[marks["travelled"]:hp.travelled].tolist()},
+                 "samples": {"chunk": self.chunk_ids[c0:], "s_m": [a.tolist() for a in self.chunk_s[c0:]],
+                             "deviation_m": [[optional(v) for v in a] for a in self.chunk_e[c0:]],
+                             "counts": [a.tolist() for a in self.chunk_n[c0:]]},
+                 "controller": None if self.controller is None else _controller_state(self.controller)}
+        scans, self.pending_scans = self.pending_scans, []
+
+        def write(tmp: Path):
+            _write_commands_csv(tmp / "commands.csv", rows)
+            with (tmp / "heights.csv").open("w", newline="") as handle:
+                w = csv.writer(handle)
+                w.writerow(["chunk", "s_mm", "deviation_mm", "points"])
+                for c, s, e, n in zip(self.chunk_ids[c0:], self.chunk_s[c0:], self.chunk_e[c0:], self.chunk_n[c0:]):
+                    for si, ei, ni in zip(s, e, n):
+                        w.writerow([c, f"{si / MM:.4f}", "" if not np.isfinite(ei) else f"{ei / MM:.5f}", int(ni)])
+            if scans:
+                (tmp / "scans").mkdir()
+                for c, scan in scans:
+                    write_scan(scan, tmp / "scans" / f"C{c:05d}.npz")
+            (tmp / "state.json").write_text(json.dumps(state, allow_nan=False) + "\n")
+
+        self.store.write_turn(turn, write)
+        self._mark()
+
+    def _restore(self) -> int:
+        """Rebuild the run from its stored turns (a prefix); returns how many there are."""
+        turns = self.store.complete_turns()
+        if turns != list(range(len(turns))):
+            raise InvalidInput(f"{self.store.out}: stored helix turns {turns} are not 0, 1, 2, ...")
+        hp = self.hp
+        state = None
+        for k in turns:
+            state = self.store.turn_state(k)
+            cmd = state["commands"]
+            self.rows.extend(zip(cmd["t_s"], cmd["s_m"], cmd["speed_m_s"],
+                                 [math.nan if d is None else d for d in cmd["desired_m"]], cmd["flags"]))
+            p = state["plant"]
+            if p["laid"][0] != hp.laid or p["travelled"][0] != hp.travelled:
+                raise InvalidInput(f"{self.store.out}: helix turn {k} does not continue the turn before it")
+            hp.top[p["laid"][0]:p["laid"][1]] = p["top_m"]
+            hp.support[p["laid"][0]:p["laid"][1]] = p["support_m"]
+            hp.speed[p["travelled"][0]:p["travelled"][1]] = p["speed_m_s"]
+            hp.laid, hp.travelled = p["laid"][1], p["travelled"][1]
+            sm = state["samples"]
+            for c, s, e, n in zip(sm["chunk"], sm["s_m"], sm["deviation_m"], sm["counts"]):
+                s, e = np.array(s, dtype=float), np.array([math.nan if v is None else v for v in e], dtype=float)
+                self.chunk_ids.append(c)
+                self.chunk_s.append(s)
+                self.chunk_e.append(e)
+                self.chunk_n.append(np.array(n, dtype=np.int64))
+                ok = np.isfinite(e)
+                if self.name == "edge_learning" and ok.any():
+                    self.observed.append((s[ok], e[ok] + self.rise * s[ok]))
+            self.notes.extend(state["notes"])
+            self.elapsed += state["elapsed_s"]
+        if state is None:
+            return 0
+        if len(self.rows) != state["tick"]:
+            raise InvalidInput(f"{self.store.out}: the stored helix turns hold {len(self.rows)} ticks, not {state['tick']}")
+        self.T = [r[0] for r in self.rows] + [state["end"]["t_s"]]
+        self.S = [r[1] for r in self.rows] + [state["end"]["s_m"]]
+        self.processed, self.gaps, self.learned_bias = state["processed"], state["gaps"], state["learned_bias_m"]
+        if self.controller is not None:
+            _restore_controller(self.controller, state["controller"])
+        self._mark()
+        return self.n_turns if state["final"] else len(turns)
+
+    def _write_base(self, done, m: LayerMetrics) -> None:
+        state = {"layer": done.index, "kind": "base (nominal speed; recomputed on a resume)", "metrics": m.as_json(),
+                 "truth": {"s_m": done.s.tolist(), "deviation_m": done.deviation.tolist(),
+                           "deposited_m": done.deposited.tolist(), "speed_m_s": done.speed.tolist(),
+                           "width_m": done.width, "crown_m": done.crown}}
+        self.store.write_layer(done.index, lambda tmp: (tmp / "state.json").write_text(json.dumps(state) + "\n"))
+
+    def _write_summary(self, log, metrics) -> None:
+        """The whole run at the end: continuous/ (commands.csv, helix_truth.csv, metrics.json)."""
+        from ..files import atomic_directory
+
+        hp = self.hp
+        with atomic_directory(self.store.out / "continuous", force=True) as tmp:
+            _write_commands_csv(tmp / "commands.csv", self.rows)
+            with (tmp / "helix_truth.csv").open("w", newline="") as handle:
+                w = csv.writer(handle)
+                w.writerow(["s_mm", "deviation_mm", "support_mm", "speed_mm_s"])
+                for s, e, b, v in zip(hp.s, hp.top, hp.support, hp.speed):
+                    w.writerow([f"{s / MM:.3f}", f"{e / MM:.5f}", f"{b / MM:.5f}", f"{v / MM:.5f}"])
+            (tmp / "metrics.json").write_text(json.dumps([m.as_json() for m in metrics], indent=1) + "\n")
+
+
+def _write_commands_csv(path: Path, rows) -> None:
+    with path.open("w", newline="") as handle:
+        w = csv.writer(handle)
+        w.writerow(["t_s", "s_mm", "speed_mm_s", "desired_mm", "flags"])
+        for t, s, v, d, f in rows:
+            w.writerow([f"{t:.4f}", f"{s / MM:.4f}", f"{v / MM:.5f}", "" if not np.isfinite(d) else f"{d / MM:.5f}", int(f)])
+
+
+def _controller_state(c: ContinuousSpeedController) -> dict:
+    """The ContinuousSpeedController's evolving state (plain data, floats exact)."""
+    return {"speed_m_s": c.speed, "position_m": c.position, "reference_m": c.reference, "layer_height_m": c.layer_height,
+            "carry_window_m": None if c._carry_window is None else list(c._carry_window),
+            "history_s_m": list(c._history_s), "history_integral_m2": list(c._history_integral),
+            "history_start": c._history_start,
+            "buffer": {"s_m": c.buffer.positions.tolist(), "h_m": c.buffer.heights.tolist()}}
+
+
+def _restore_controller(c: ContinuousSpeedController, state: dict) -> None:
+    c.speed, c.position, c.reference = state["speed_m_s"], state["position_m"], state["reference_m"]
+    c.layer_height = state["layer_height_m"]
+    c._carry_window = None if state["carry_window_m"] is None else tuple(state["carry_window_m"])
+    c._history_s, c._history_integral = list(state["history_s_m"]), list(state["history_integral_m2"])
+    c._history_start = int(state["history_start"])
+    c.buffer._s = np.array(state["buffer"]["s_m"], dtype=float)
+    c.buffer._h = np.array(state["buffer"]["h_m"], dtype=float)
 
 
 def _bias(observed, hp: HelixPlant, model, rise, current: float, gamma: float) -> float:
     """The model's bias (m): measured deposition (the surface one turn after minus the one under the torch
-    there) minus the model at the speed travelled, over the cells measured on both, blended into `current`."""
+    there) minus the model at the speed travelled, over the last turn of cells measured on both, blended
+    into `current`."""
     keys = np.concatenate([k for k, _ in observed])
     heights = np.concatenate([h for _, h in observed])
-    ok = np.isfinite(heights)
-    keys, heights = keys[ok], heights[ok]
     if len(keys) < 100:
         return current
-    order = np.argsort(keys)
+    order = np.argsort(keys, kind="stable")
     keys, heights = keys[order], heights[order]
     later = keys[keys >= keys[0] + hp.turn]
     if len(later) < 50:
         return current
-    later = later[-min(len(later), 2000):]
+    later = later[later >= later[-1] - hp.turn]
     after = np.interp(later, keys, heights) - rise * later
     before = np.interp(later - hp.turn, keys, heights) - rise * (later - hp.turn)
     cells = np.clip(np.rint((later - hp.turn) / hp.grid).astype(np.int64), 0, hp.n - 1)
@@ -285,30 +633,14 @@ def _bias(observed, hp: HelixPlant, model, rise, current: float, gamma: float) -
 
 
 def _recorded(folder: Optional[Path]):
-    path = Path(folder) / "continuous" / "commands.json"
-    if not path.is_file():
-        raise InvalidInput(f"replay: {path} does not exist (not a recorded continuous run)")
-    data = json.loads(path.read_text())
-    return np.array(data["s_m"]), np.array(data["speed_m_s"])
-
-
-def _store(store: RunStore, log, hp, metrics):
-    """Continuous runs are stored whole at the end (commands at full precision, per-turn metrics and CSVs);
-    a continuous `resume` simply recomputes: the run is deterministic and takes seconds."""
-    folder = store.out / "continuous"
-    from ..files import atomic_directory
-
-    with atomic_directory(folder, force=True) as tmp:
-        (tmp / "commands.json").write_text(json.dumps({"s_m": log[:, 1].tolist(), "speed_m_s": log[:, 2].tolist()}))
-        with (tmp / "commands.csv").open("w", newline="") as handle:
-            w = csv.writer(handle)
-            w.writerow(["t_s", "s_mm", "speed_mm_s", "desired_mm", "flags"])
-            for row in log:
-                w.writerow([f"{row[0]:.4f}", f"{row[1] / MM:.4f}", f"{row[2] / MM:.5f}",
-                            "" if not np.isfinite(row[3]) else f"{row[3] / MM:.5f}", int(row[4])])
-        with (tmp / "helix_truth.csv").open("w", newline="") as handle:
-            w = csv.writer(handle)
-            w.writerow(["s_mm", "deviation_mm", "support_mm", "speed_mm_s"])
-            for s, e, b, v in zip(hp.s, hp.top, hp.support, hp.speed):
-                w.writerow([f"{s / MM:.3f}", f"{e / MM:.5f}", f"{b / MM:.5f}", f"{v / MM:.5f}"])
-        (tmp / "metrics.json").write_text(json.dumps([m.as_json() for m in metrics], indent=1) + "\n")
+    """(s, speed) of every tick (m, m/s) of a recorded continuous run, from its stored helix turns."""
+    store = RunStore(Path(folder))
+    turns = store.complete_turns()
+    if not turns or turns != list(range(len(turns))) or not store.turn_state(turns[-1])["final"]:
+        raise InvalidInput(f"replay: {store.turns_dir} does not hold a complete continuous run (turns {turns})")
+    s, v = [], []
+    for k in turns:
+        cmd = store.turn_state(k)["commands"]
+        s.extend(cmd["s_m"])
+        v.extend(cmd["speed_m_s"])
+    return np.array(s), np.array(v)

@@ -10,6 +10,9 @@
         state.json           what the next layer needs: the plant's new layer (arrays), the strategy's state
                              (carry, learned error), the measured top points, the command (full precision),
                              the layer's metrics. No pickle: plain JSON, floats round-trip exactly.
+    OUT/turns/T###/          continuous mode: one folder per complete helix turn, atomic likewise (the base
+                             layers are layers/L###); its contents are continuous.py's (commands, heights,
+                             scans/C#####.npz, state.json)
 
 The plant's noise and the scanner are seeded per (seed, layer), so no random-generator state is carried.
 """
@@ -32,6 +35,7 @@ MM = 1e-3
 FORMAT = "waamopt-loop"
 VERSION = 1
 _LAYER = re.compile(r"^L(\d{3,})$")
+_TURN = re.compile(r"^T(\d{3,})$")
 
 
 def versions() -> dict:
@@ -49,6 +53,7 @@ class RunStore:
     def __init__(self, out: Path):
         self.out = Path(out)
         self.layers_dir = self.out / "layers"
+        self.turns_dir = self.out / "turns"
 
     def open(self, meta: dict, resume: bool) -> list[int]:
         """Start a new run (refused if `out` holds anything unless resuming) or resume one whose run.json
@@ -62,7 +67,7 @@ class RunStore:
                 if stored.get(key) != meta.get(key):
                     raise InvalidInput(f"{self.out}: cannot resume: the stored run's {key!r} differs from this one's "
                                        f"({_short(stored.get(key))} vs {_short(meta.get(key))})")
-            for stray in self.layers_dir.glob(".L*"):  # a layer folder that was being written when killed
+            for stray in [*self.layers_dir.glob(".L*"), *self.turns_dir.glob(".T*")]:  # being written when killed
                 shutil.rmtree(stray, ignore_errors=True)
             return self.complete_layers()
         if self.out.exists() and (not self.out.is_dir() or any(self.out.iterdir())):
@@ -88,6 +93,26 @@ class RunStore:
     def write_layer(self, index: int, write) -> Path:
         """Write layer `index`'s folder with write(tmp_folder), renamed into place only when complete."""
         target = self.layer_dir(index)
+        with atomic_directory(target, force=True) as tmp:
+            write(tmp)
+        return target
+
+    # continuous mode: helix turns
+    def complete_turns(self) -> list[int]:
+        if not self.turns_dir.is_dir():
+            return []
+        found = [int(m.group(1)) for p in self.turns_dir.iterdir() if p.is_dir() and (m := _TURN.match(p.name))]
+        return sorted(i for i in found if (self.turn_dir(i) / "state.json").is_file())
+
+    def turn_dir(self, turn: int) -> Path:
+        return self.turns_dir / f"T{turn:03d}"
+
+    def turn_state(self, turn: int) -> dict:
+        return json.loads((self.turn_dir(turn) / "state.json").read_text())
+
+    def write_turn(self, turn: int, write) -> Path:
+        """Write helix turn `turn`'s folder with write(tmp_folder), renamed into place only when complete."""
+        target = self.turn_dir(turn)
         with atomic_directory(target, force=True) as tmp:
             write(tmp)
         return target

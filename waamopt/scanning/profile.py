@@ -48,7 +48,10 @@ class ScanSettings:
     off are edges; min_coverage: a scan with fewer valid bins than this fraction is a ScanError;
     max_offset: a median deviation beyond this means the scan is not of this layer (ScanError);
     level_plate / plate_threshold / plate_clearance / plate_band: RANSAC plate levelling on points farther
-    than plate_clearance across the path and within plate_band of z = 0.
+    than plate_clearance across the path and within plate_band of z = 0; spike (None = off): a bin whose
+    top departs by more than this from the median of the valid bins within spike_window (m, centred) is
+    invalid (what is left of spatter that the cleaning let through: a blob over a few profiles fills a bin
+    or two; a step of the surface passes a median unchanged).
     """
 
     latency: Optional[float] = None
@@ -69,6 +72,8 @@ class ScanSettings:
     path_spacing: float = 0.25e-3
     cleaning: Optional[CleaningSettings] = CleaningSettings()  # None: no outlier removal
     top: Literal["quantile", "max"] = "quantile"
+    spike: Optional[float] = None
+    spike_window: float = 2e-3
 
 
 @dataclass(frozen=True)
@@ -278,6 +283,21 @@ def bin_tops(s: np.ndarray, e: np.ndarray, edges: np.ndarray, quantile: float, k
     return tops, counts
 
 
+def spike_mask(centres: np.ndarray, tops: np.ndarray, valid: np.ndarray, threshold: float, window: float) -> np.ndarray:
+    """(n,) True for valid bins whose top departs by more than `threshold` (m) from the median of the valid
+    tops within +-window / 2 (m) of its centre (itself included)."""
+    out = np.zeros(len(tops), dtype=bool)
+    if valid.sum() < 3:
+        return out
+    half = window / 2
+    lo = np.searchsorted(centres, centres - half - 1e-12, side="left")
+    hi = np.searchsorted(centres, centres + half + 1e-12, side="right")
+    for i in np.flatnonzero(valid):
+        near = tops[lo[i]:hi[i]][valid[lo[i]:hi[i]]]
+        out[i] = len(near) >= 3 and abs(tops[i] - np.median(near)) > threshold
+    return out
+
+
 def height_profile(scan: Scan, cell: Cell, layer: Layer, weld_path_positions=None,
                    settings: ScanSettings = ScanSettings(), sensor: LaserSensor = LaserSensor(),
                    part_frame: str = "S1.tcp") -> HeightProfile:
@@ -345,6 +365,10 @@ def profile_from_points(points: np.ndarray, layer: Layer, weld_path_positions=No
     centres, edges = bin_positions(curve.length, weld_path_positions, settings.bin_width)
     tops, counts = bin_tops(s[keep], e[keep], edges, settings.top_quantile, settings.top)
     valid = (counts >= settings.min_bin_points) & np.isfinite(tops)
+    if settings.spike is not None:
+        spikes = spike_mask(centres, tops, valid, settings.spike, settings.spike_window)
+        valid &= ~spikes
+        info["spikes"] = int(spikes.sum())
     coverage = valid.mean()
     if coverage < settings.min_coverage:
         raise ScanError(f"{where}: only {valid.sum()} of {len(valid)} bins along the path have a measured top "

@@ -53,16 +53,28 @@ class SimulatedScanner:
         self.scanner_frame, self.part_frame = scanner_frame, part_frame
         self.groups = needed_groups(cell, (scanner_frame, part_frame))
 
-    def scan(self, trajectory, surface: PartSurface, layer: int, metadata: dict | None = None) -> Scan:
-        """Scan `surface` along `trajectory` (anything with `duration` (s) and `at(t)` -> (k, n_joints) rad,
-        e.g. a retimed scan Trajectory), labelled as a scan of `layer`."""
+    def scan(self, trajectory, surface: PartSurface, layer: int, metadata: dict | None = None, *,
+             window: tuple[float, float] | None = None, chunk: int | None = None) -> Scan:
+        """Scan `surface` (anything with a `raycasting_scene`, e.g. a PartSurface) along `trajectory`
+        (anything with `duration` (s) and `at(t)` -> (k, n_joints) rad, e.g. a retimed scan Trajectory),
+        labelled as a scan of `layer`. `window` (t0, t1) s: only the profiles captured in [t0, t1) on the
+        scanner's 1 / rate_hz clock of the trajectory's time (a chunk of a running acquisition; its joint
+        log spans the window with the margin), `chunk` the chunk's number (its own random draws)."""
         spec, sensor = self.spec, self.sensor
         o3d = open3d()
         duration = float(trajectory.duration)
         if not np.isfinite(duration) or duration <= 0:
             raise InvalidInput(f"simulated scanner: layer {layer}: the scan trajectory has no duration")
-        rng = np.random.default_rng([self.seed, layer, 7])
-        captured = np.arange(0.0, duration, 1.0 / spec.rate_hz)
+        rng = np.random.default_rng([self.seed, layer, 7] + ([] if chunk is None else [int(chunk)]))
+        if window is None:
+            t0, t1 = 0.0, duration
+            captured = np.arange(0.0, duration, 1.0 / spec.rate_hz)
+        else:
+            t0, t1 = (float(v) for v in window)
+            if not (np.isfinite(t0) and np.isfinite(t1) and 0.0 <= t0 < t1):
+                raise InvalidInput(f"simulated scanner: layer {layer}: window {window} s must be 0 <= t0 < t1")
+            first, last = (int(np.ceil(v * spec.rate_hz - 1e-9)) for v in (t0, t1))
+            captured = np.arange(first, last) * (1.0 / spec.rate_hz)
         captured = captured[rng.random(len(captured)) >= spec.profile_dropout]
         k, n = len(captured), spec.points_per_profile
         q = trajectory.at(captured)
@@ -94,7 +106,7 @@ class SimulatedScanner:
         lo, hi = np.asarray(spec.spatter_range_mm) * MM
         isolated = rng.random(t_range.shape) < spec.spatter_fraction
         t_range[isolated] -= rng.uniform(lo, hi, int(isolated.sum()))
-        for _ in range(rng.poisson(spec.spatter_blobs_per_s * duration)):
+        for _ in range(rng.poisson(spec.spatter_blobs_per_s * (t1 - t0)) if k else 0):
             k0, j0 = rng.integers(k), rng.integers(n)
             rows = slice(k0, min(k, k0 + int(rng.integers(1, 4))))
             cols = slice(j0, min(n, j0 + int(rng.integers(4, 16))))
@@ -105,16 +117,22 @@ class SimulatedScanner:
         X, Z = -x_c, z_c  # sensor sample (X, Z) <- scanner point (-X, 0, Z)
         outside = ~sensor.in_window(X, Z)
         X[outside], Z[outside] = np.nan, np.nan
-        logs = self._joint_logs(trajectory, duration, rng)
+        logs = self._joint_logs(trajectory, duration, rng, None if window is None else (t0, t1))
         latency = spec.latency_ms * MM
         meta = {"source": "waamopt.sim.SimulatedScanner", "seed": self.seed, "rate_hz": spec.rate_hz}
         meta.update(metadata or {})
         return Scan(layer, captured + latency, np.arange(k + 1, dtype=np.int64) * n, X.ravel(), Z.ravel(), logs,
                     cell=self.cell.name, latency=latency, metadata=meta)
 
-    def _joint_logs(self, trajectory, duration: float, rng: np.random.Generator) -> tuple[JointLog, ...]:
+    def _joint_logs(self, trajectory, duration: float, rng: np.random.Generator,
+                    window: tuple[float, float] | None = None) -> tuple[JointLog, ...]:
         spec = self.spec
-        t_true = np.arange(-spec.margin_s, duration + spec.margin_s, 1.0 / spec.joint_rate_hz)
+        if window is None:
+            t_true = np.arange(-spec.margin_s, duration + spec.margin_s, 1.0 / spec.joint_rate_hz)
+        else:  # a chunk: the log's own clock, from the margin before the window to the margin after it
+            first = int(np.ceil((window[0] - spec.margin_s) * spec.joint_rate_hz - 1e-9))
+            last = int(np.floor((window[1] + spec.margin_s) * spec.joint_rate_hz + 1e-9))
+            t_true = np.arange(first, last + 1) * (1.0 / spec.joint_rate_hz)
         q = trajectory.at(np.clip(t_true, 0.0, duration))
         stamp = t_true + spec.joint_clock_offset_ms * MM + rng.normal(0.0, spec.joint_jitter_ms * MM, len(t_true))
         twice = np.flatnonzero(rng.random(len(t_true)) < spec.joint_duplicates)
