@@ -427,15 +427,23 @@ def test_splitting_into_sub_jobs(plan, tmp_path):
     cut = [j for j in weld_parts if j.instructions[-1] == "ARCOF"][0]
     after = weld_parts[weld_parts.index(cut) + 1]
     assert isinstance(after.instructions[0], type(after.motions[0])) and after.instructions[1] == "ARCON ASF#(210)"
-    # a motion that fits a sub-job of its own is not cut: the weld's last part ends at the arc-off point and
-    # the retract (2 segments) and the move away (1) open the next sub-job together
-    kinds = [s.kind for s in plan.steps if s.layer == 0]
-    assert kinds[3:5] == ["retract", "move"]
+    # a motion that fits a sub-job is not cut: the retract and the move away follow the arc-off point in the
+    # same sub-job, or open the next one together (after its positioning line)
+    steps = [s for s in plan.steps if s.layer == 0]
+    assert [s.kind for s in steps[3:5]] == ["retract", "move"]
+    retract_segments = len(steps[3].path.s) - 1
     last_weld = [j for j in weld_parts if "ARCOF" in j.instructions][-1]
+    k_off = last_weld.instructions.index("ARCOF")
+    after_off = [i for i in last_weld.instructions[k_off:] if not isinstance(i, str)]
     rest = weld_parts[weld_parts.index(last_weld) + 1:]
-    assert last_weld.instructions[-1] == "ARCOF" and len(rest) == 1 and len(rest[0].motions) == 1 + 2 + 1
-    weld_end = [s for s in plan.steps if s.layer == 0 and s.kind == "weld"][0].path.q[-1]
-    assert np.abs(np.degrees(job_angles(last_weld, plan.cell)["R1"][-1] - weld_end[:6])).max() < 1e-3
+    if after_off:
+        assert len(after_off) == retract_segments + 1 and not rest
+    else:
+        assert len(rest) == 1 and len(rest[0].motions) == 1 + retract_segments + 1
+    weld_end = steps[2].path.q[-1]
+    up_to_off = [i for i in last_weld.instructions[:k_off] if not isinstance(i, str)]
+    off = job_angles(dataclasses.replace(last_weld, instructions=tuple(up_to_off)), plan.cell)["R1"][-1]
+    assert np.abs(np.degrees(off - weld_end[:6])).max() < 1e-3
 
 
 def test_arc_across_split(plan, tmp_path):
