@@ -1,11 +1,13 @@
 """Closed-loop results on the simulated process, beside the paper's table, and the 50-layer timing.
 
-    python benchmarks/bench_loop.py --out benchmarks/results/loop.json [--cases wall_er4043 ...] [--no-timing]
+    python benchmarks/bench_loop.py --out benchmarks/results/loop.json [--cases wall_er4043 ...] [--no-timing] [--update]
 
 Per case: plan once (the planning time is reported separately; the loop never re-solves the NLP), then every
 strategy on the same plan and seed: open_loop, inversion (the paper's per-segment inversion), qp,
 edge_learning (ours, beyond the paper), and replay (edge_learning's recorded speeds welded open loop on a new
-part, seed + 1). Improvements are against open loop: 100 (1 - strategy / open loop).
+part, seed + 1; the recorded run is stored without its scans). Improvements are against open loop:
+100 (1 - strategy / open loop). `--update`: the cases measured replace theirs in an existing --out file, the
+rest of it (other cases, the 50-layer timing unless measured) is kept.
 Timing: a 50-layer wall (the paper's wall, 50 layers of 2.34 mm: 117 mm tall) closed loop with the QP, the
 loop alone (planning reported beside it), every layer scanned through the full point-cloud chain.
 """
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import tempfile
 import time
@@ -21,7 +24,8 @@ from pathlib import Path
 
 import yaml
 
-from waamopt.loop import simulate
+from waamopt.files import write_atomically
+from waamopt.loop import LoopSettings, simulate
 from waamopt.loop.metrics import improvement
 from waamopt.pipeline import plan_part
 from waamopt.problem import load_problem
@@ -71,13 +75,12 @@ def run_case(name: str, folder: Path, seed: int) -> dict:
     results = {}
     for strategy in STRATEGIES:
         out = folder / f"{name}_{strategy}" if strategy == "edge_learning" else None
-        results[strategy] = simulate(problem, strategy, seed=seed, plan=plan, out=out).summary()
-        print(f"{name:>16} {strategy:>14}: " + ", ".join(f"{k} {results[strategy][k]}" for k in METRICS[:3]), flush=True)
-    if plan.layers and not any(layer.helical for layer in plan.layers):
-        results["replay"] = simulate(problem, "replay", seed=seed + 1, plan=plan,
-                                     replay_from=folder / f"{name}_edge_learning").summary()
-    else:
-        results["replay"] = None  # continuous replay needs a stored run; see docs/loop.md
+        settings = LoopSettings(save_scans=False) if out is not None else LoopSettings()
+        results[strategy] = simulate(problem, strategy, seed=seed, plan=plan, out=out, settings=settings).summary()
+        print(f"{name:>16} {strategy:>14}: " + ", ".join(f"{k} {results[strategy][k]}" for k in METRICS[:3])
+              + f" ({results[strategy]['time_s']} s)", flush=True)
+    results["replay"] = simulate(problem, "replay", seed=seed + 1, plan=plan,
+                                 replay_from=folder / f"{name}_edge_learning").summary()
     base = results["open_loop"]
     for strategy, entry in results.items():
         if entry is None or strategy == "open_loop":
@@ -108,20 +111,23 @@ def main() -> None:
     parser.add_argument("--cases", nargs="*", default=["wall_er4043", "wall_er70s6", "blade_er4043", "cylinder_er4043"])
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-timing", action="store_true")
+    parser.add_argument("--update", action="store_true", help="replace only the cases measured in an existing --out")
     args = parser.parse_args()
     folder = Path(tempfile.mkdtemp(prefix="bench_loop_"))
     try:
         report = {"cases": {}}
+        if args.update and args.out.is_file():
+            report = json.loads(args.out.read_text())
         for name in args.cases:
             report["cases"][name] = run_case(name, folder, args.seed)
+            report["cases"][name]["load_average"] = [round(v, 2) for v in os.getloadavg()]
         if not args.no_timing:
             report["timing_50_layers"] = timing(folder, args.seed)
             print("50-layer wall:", report["timing_50_layers"], flush=True)
-        import os
-
-        report["load_average"] = [round(v, 2) for v in os.getloadavg()]
+        if not args.update:  # (an update keeps the full run's; each case has its own)
+            report["load_average"] = [round(v, 2) for v in os.getloadavg()]
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(report, indent=2) + "\n")
+        write_atomically(args.out, json.dumps(report, indent=2) + "\n")
         print(f"-> {args.out}")
     finally:
         shutil.rmtree(folder, ignore_errors=True)
