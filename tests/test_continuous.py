@@ -120,9 +120,10 @@ def problem(plan, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def stored(plan, problem, tmp_path_factory):
-    """edge_learning along the helix, stored turn by turn with its scan chunks; five chunks made bad."""
+    """edge_learning along the helix through `simulate`, stored turn by turn with its scan chunks; five chunks
+    made bad."""
     out = tmp_path_factory.mktemp("runs") / "whole"
-    return simulate_continuous(problem, plan, "edge_learning", 0, out, None, faults=_faults)
+    return simulate(problem, "edge_learning", 0, out, plan=plan, faults=_faults)  # faults reach continuous mode
 
 
 def _samples(run_folder):

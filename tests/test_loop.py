@@ -4,7 +4,6 @@ identification in the loop, continuous mode, and the simulate / update commands.
 import dataclasses
 import json
 import math
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -227,32 +226,6 @@ def test_identification_print_recovers_the_plants_true_coefficients(short):
     off_a, off_b = result.sigmas_off()
     assert off_a < 3 and off_b < 3
     assert result.model.standard_errors[0] < 0.05 and result.model.rmse_mm < 0.2  # an informative fit
-
-
-def test_continuous_mode_closes_the_loop_along_the_helix(tmp_path):
-    from waamopt.part import load_part, place
-    from planning import short_tube_problem
-    from waamopt.pipeline import speed_settings
-    from waamopt.sim import TorchMotion
-    from waamopt.slicing import slice_part
-    problem = load_problem(short_tube_problem(tmp_path, 7))
-    part = place(load_part(problem.part_path), yaw_deg=0.0, offset_mm=(0, 0), plate_radius=0.15)
-    nominal, caps, thickness = speed_settings(problem, part)
-    layers = slice_part(part, thickness)
-    # a plan-like value: the continuous runner reads the layers, the base welds' motions and the caps
-    steps = [SimpleNamespace(kind="weld", layer=layer.index,
-                             trajectory=None if layer.helical else TorchMotion.constant_speed(layer.length, nominal))
-             for layer in layers]
-    plan = SimpleNamespace(layers=layers, steps=steps, part=part, nominal_speed=nominal, speed_range=caps, problem=problem)
-    results = {name: simulate(problem, name, plan=plan) for name in ("open_loop", "inversion", "edge_learning")}
-    base = results["open_loop"].summary()
-    assert base["mode"] == "continuous" and base["layers"] == 2 + 5
-    for name in ("inversion", "edge_learning"):
-        s = results[name].summary()
-        assert s["height_std_no_edges_mm"] < 0.8 * base["height_std_no_edges_mm"], name
-        v = results[name].commands[0].speeds
-        assert np.all(np.isfinite(v)) and v.min() >= caps[0] * (1 - 1e-9) and v.max() <= caps[1] * (1 + 1e-9)
-        assert abs(s["speed_updates"] - layers[-1].length / 0.8e-3) < 2
 
 
 def test_simulate_command_writes_summary_and_plots(short, tmp_path, monkeypatch, capsys):

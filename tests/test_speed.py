@@ -451,3 +451,21 @@ def test_continuous_carry_makes_up_a_capped_turn():
     shortfall = CYL_DH - CYL.height_mm(1.3 * CYL_NOM / MM) * MM
     assert dev[1] == pytest.approx(-shortfall, rel=0.1)  # the capped turn left this lag
     assert max(abs(d) for d in dev[2:]) < 0.02 * shortfall  # made up by the next turn, and stays so
+
+
+def test_a_restored_controller_continues_identically():
+    import json
+
+    caps = SpeedCaps(CYL_NOM / 1.5, min(2 * CYL_NOM, 0.02), 0.05)
+    dip = lambda x: -0.4e-3 * np.exp(-(((x - 0.6 * TURN) / 0.004) ** 2))
+    ctl = ContinuousSpeedController(CYL, caps, CYL_DH, TURN)
+    _run_helix(ctl, 2, bump=dip)  # a turn and more of history, a reference and a filled buffer
+    twin = ContinuousSpeedController(CYL, caps, CYL_DH, TURN)
+    twin.restore(json.loads(json.dumps(ctl.state())))
+    assert len(twin.buffer) == len(ctl.buffer) > 0
+    s0 = ctl.position
+    for s in s0 + np.arange(1, 200) * 0.8e-3:
+        a, b = ctl.command(s), twin.command(s)
+        assert a == b  # every field, bit for bit
+    with pytest.raises(InvalidInput, match="increasing"):
+        twin.buffer.restore({"s_m": [0.2, 0.1], "h_m": [0.0, 0.0]})

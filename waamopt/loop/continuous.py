@@ -499,7 +499,7 @@ class _Continuous:
                  "samples": {"chunk": self.chunk_ids[c0:], "s_m": [a.tolist() for a in self.chunk_s[c0:]],
                              "deviation_m": [[optional(v) for v in a] for a in self.chunk_e[c0:]],
                              "counts": [a.tolist() for a in self.chunk_n[c0:]]},
-                 "controller": None if self.controller is None else _controller_state(self.controller)}
+                 "controller": None if self.controller is None else self.controller.state()}
         scans, self.pending_scans = self.pending_scans, []
 
         def write(tmp: Path):
@@ -558,7 +558,7 @@ class _Continuous:
         self.S = [r[1] for r in self.rows] + [state["end"]["s_m"]]
         self.processed, self.gaps, self.learned_bias = state["processed"], state["gaps"], state["learned_bias_m"]
         if self.controller is not None:
-            _restore_controller(self.controller, state["controller"])
+            self.controller.restore(state["controller"])
         self._mark()
         return self.n_turns if state["final"] else len(turns)
 
@@ -590,25 +590,6 @@ def _write_commands_csv(path: Path, rows) -> None:
         w.writerow(["t_s", "s_mm", "speed_mm_s", "desired_mm", "flags"])
         for t, s, v, d, f in rows:
             w.writerow([f"{t:.4f}", f"{s / MM:.4f}", f"{v / MM:.5f}", "" if not np.isfinite(d) else f"{d / MM:.5f}", int(f)])
-
-
-def _controller_state(c: ContinuousSpeedController) -> dict:
-    """The ContinuousSpeedController's evolving state (plain data, floats exact)."""
-    return {"speed_m_s": c.speed, "position_m": c.position, "reference_m": c.reference, "layer_height_m": c.layer_height,
-            "carry_window_m": None if c._carry_window is None else list(c._carry_window),
-            "history_s_m": list(c._history_s), "history_integral_m2": list(c._history_integral),
-            "history_start": c._history_start,
-            "buffer": {"s_m": c.buffer.positions.tolist(), "h_m": c.buffer.heights.tolist()}}
-
-
-def _restore_controller(c: ContinuousSpeedController, state: dict) -> None:
-    c.speed, c.position, c.reference = state["speed_m_s"], state["position_m"], state["reference_m"]
-    c.layer_height = state["layer_height_m"]
-    c._carry_window = None if state["carry_window_m"] is None else tuple(state["carry_window_m"])
-    c._history_s, c._history_integral = list(state["history_s_m"]), list(state["history_integral_m2"])
-    c._history_start = int(state["history_start"])
-    c.buffer._s = np.array(state["buffer"]["s_m"], dtype=float)
-    c.buffer._h = np.array(state["buffer"]["h_m"], dtype=float)
 
 
 def _bias(observed, hp: HelixPlant, model, rise, current: float, gamma: float) -> float:

@@ -119,7 +119,7 @@ def simulate(problem: Union[Problem, str, Path], strategy: str, seed: int = 0, o
     seed + `seed`), planning it first unless `plan` is given. `out`: store every layer (and resume with
     `resume=True`). `progress(done, total)` after every layer (raise StopRun in it to stop). `replay_from`:
     the recorded run folder for "replay". `faults(scan, layer, attempt) -> Scan`: alters simulated scans
-    (tests of bad input)."""
+    (tests of bad input; in continuous mode `faults(scan, layer, chunk)` alters the scan chunks)."""
     if strategy not in STRATEGIES:
         raise InvalidInput(f"simulate: unknown strategy {strategy!r}; known: {', '.join(STRATEGIES)}")
     if not isinstance(problem, Problem):
@@ -135,7 +135,7 @@ def simulate(problem: Union[Problem, str, Path], strategy: str, seed: int = 0, o
         from .continuous import simulate_continuous
 
         result = simulate_continuous(problem, plan, strategy, seed, out, progress, resume=resume,
-                                     replay_from=replay_from, settings=settings)
+                                     replay_from=replay_from, settings=settings, faults=faults)
     else:
         result = _Stepwise(problem, plan, strategy, seed, out, progress, resume, replay_from, settings, faults).run()
     return replace(result, plan_time_s=plan_time)

@@ -106,6 +106,17 @@ class LookAheadBuffer:
         _, h = self.window(start, end)
         return (float(h.mean()) if len(h) else math.nan), len(h)
 
+    def state(self) -> dict:
+        """The stored samples as plain data (floats exact through JSON), for `restore`."""
+        return {"s_m": self._s.tolist(), "h_m": self._h.tolist()}
+
+    def restore(self, state: dict) -> None:
+        """Replace the samples with those of a `state()`."""
+        s, h = np.array(state["s_m"], dtype=float), np.array(state["h_m"], dtype=float)
+        if s.shape != h.shape or s.ndim != 1 or np.any(np.diff(s) <= 0):
+            raise InvalidInput("look-ahead buffer: a restored state needs matching, increasing positions")
+        self._s, self._h = s, h
+
 
 @dataclass(frozen=True)
 class ContinuousSettings:
@@ -172,6 +183,25 @@ class ContinuousSpeedController:
         self._history_s: list[float] = []  # residual history: positions and the running integral of residual ds
         self._history_integral: list[float] = []
         self._history_start = 0
+
+    def state(self) -> dict:
+        """What the controller has accumulated (last command, reference, residual history, the buffer) as
+        plain data, floats exact through JSON: a controller built alike and `restore`d continues identically."""
+        return {"speed_m_s": self.speed, "position_m": self.position, "reference_m": self.reference,
+                "layer_height_m": self.layer_height,
+                "carry_window_m": None if self._carry_window is None else list(self._carry_window),
+                "history_s_m": list(self._history_s), "history_integral_m2": list(self._history_integral),
+                "history_start": self._history_start, "buffer": self.buffer.state()}
+
+    def restore(self, state: dict) -> None:
+        """Continue from a `state()` of a controller with the same model, caps and settings."""
+        self.speed, self.position, self.reference = state["speed_m_s"], state["position_m"], state["reference_m"]
+        self.layer_height = state["layer_height_m"]
+        window = state["carry_window_m"]
+        self._carry_window = None if window is None else (float(window[0]), float(window[1]))
+        self._history_s, self._history_integral = list(state["history_s_m"]), list(state["history_integral_m2"])
+        self._history_start = int(state["history_start"])
+        self.buffer.restore(state["buffer"])
 
     def set_caps(self, caps: SpeedCaps) -> None:
         """Change the caps from the next command on (e.g. tighter ones for the first turns). If the last speed
