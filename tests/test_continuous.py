@@ -9,13 +9,14 @@ import json
 import numpy as np
 import pytest
 
+import scan_faults
 from planning import short_tube_problem
 from waamopt.errors import InvalidInput
 from waamopt.loop import StopRun, simulate
 from waamopt.loop.continuous import simulate_continuous
 from waamopt.pipeline import plan_part
 from waamopt.problem import load_problem
-from waamopt.scanning import Scan, chunk_heights, read_scan
+from waamopt.scanning import chunk_heights, read_scan
 from waamopt.scanning.profile import PathFrame
 from waamopt.scanning.stream import STREAM_SETTINGS
 
@@ -76,29 +77,8 @@ def test_continuous_plan_is_collision_free_and_joined(plan):
 
 # ----- the closed loop along the helix: the real scan chain, per-turn storage, resume -----------------------
 
-def _no_return(scan):
-    return dataclasses.replace(scan, x=np.full_like(scan.x, np.nan), z=np.full_like(scan.z, np.nan))
-
-
-def _out_of_window(scan):
-    return dataclasses.replace(scan, z=np.full_like(scan.z, 0.2))
-
-
-def _short_logs(scan):
-    logs = tuple(dataclasses.replace(log, t=log.t[: len(log.t) // 3], q=log.q[: len(log.t) // 3]) for log in scan.joint_logs)
-    return dataclasses.replace(scan, joint_logs=logs)
-
-
-def _wrong_layer(scan):
-    return dataclasses.replace(scan, layer=scan.layer + 1)
-
-
-def _empty(scan):
-    return Scan(scan.layer, np.zeros(0), np.zeros(1, dtype=np.int64), np.zeros(0), np.zeros(0), scan.joint_logs,
-                cell=scan.cell, latency=scan.latency)
-
-
-BAD = {5: _no_return, 9: _out_of_window, 13: _short_logs, 17: _wrong_layer, 21: _empty}
+BAD = {5: scan_faults.no_return, 9: scan_faults.out_of_window, 13: scan_faults.short_logs, 17: scan_faults.wrong_layer,
+       21: scan_faults.empty}
 
 
 def _faults(scan, layer, chunk):

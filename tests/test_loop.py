@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+import scan_faults
 from planning import fast_problem
 
 from waamopt.cli import main
@@ -16,7 +17,7 @@ from waamopt.loop.identification import identify_in_loop
 from waamopt.pipeline import plan_part
 from waamopt.problem import load_problem
 from waamopt.process import identification_schedule
-from waamopt.scanning import Scan, read_scan
+from waamopt.scanning import read_scan
 
 FAST = LoopSettings(save_scans=False)
 
@@ -142,29 +143,7 @@ def test_resume_after_a_kill_equals_the_uninterrupted_run(short, runs, tmp_path)
     assert run["strategy"] == "edge_learning" and run["scenario"]["name"] == "aluminium"
 
 
-def _empty(scan):
-    return Scan(scan.layer, np.zeros(0), np.zeros(1, dtype=np.int64), np.zeros(0), np.zeros(0), scan.joint_logs,
-                cell=scan.cell, latency=scan.latency)
-
-
-def _no_return(scan):
-    return dataclasses.replace(scan, x=np.full_like(scan.x, np.nan), z=np.full_like(scan.z, np.nan))
-
-
-def _out_of_window(scan):
-    return dataclasses.replace(scan, z=np.full_like(scan.z, 0.2))
-
-
-def _short_logs(scan):
-    logs = tuple(dataclasses.replace(log, t=log.t[: len(log.t) // 2], q=log.q[: len(log.t) // 2]) for log in scan.joint_logs)
-    return dataclasses.replace(scan, joint_logs=logs)
-
-
-def _wrong_layer(scan):
-    return dataclasses.replace(scan, layer=scan.layer - 1)
-
-
-@pytest.mark.parametrize("fault", [_empty, _no_return, _out_of_window, _short_logs, _wrong_layer])
+@pytest.mark.parametrize("fault", scan_faults.ALL)
 def test_each_bad_scan_is_refused_by_the_scan_chain(short, fault):
     from waamopt.scanning import height_profile
     from waamopt.sim import SimulatedPlant, SimulatedScanner, problem_scenario
@@ -183,7 +162,8 @@ def test_each_bad_scan_is_refused_by_the_scan_chain(short, fault):
 
 def test_bad_scans_are_rescanned_or_leave_nominal_speeds_never_nan(short):
     problem, plan = short
-    faults = {(2, 0): _no_return, (3, 0): _wrong_layer, (3, 1): _out_of_window, (4, 0): _short_logs, (4, 1): _empty}
+    faults = {(2, 0): scan_faults.no_return, (3, 0): scan_faults.wrong_layer, (3, 1): scan_faults.out_of_window,
+              (4, 0): scan_faults.short_logs, (4, 1): scan_faults.empty}
 
     def inject(scan, layer, attempt):
         return faults.get((layer, attempt), lambda s: s)(scan)

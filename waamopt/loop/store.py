@@ -34,8 +34,7 @@ from ..files import atomic_directory
 MM = 1e-3
 FORMAT = "waamopt-loop"
 VERSION = 1
-_LAYER = re.compile(r"^L(\d{3,})$")
-_TURN = re.compile(r"^T(\d{3,})$")
+_NUMBERED = re.compile(r"^([LT])(\d{3,})$")  # L### layer folders, T### helix-turn folders
 
 
 def versions() -> dict:
@@ -79,10 +78,7 @@ class RunStore:
         return []
 
     def complete_layers(self) -> list[int]:
-        if not self.layers_dir.is_dir():
-            return []
-        found = [int(m.group(1)) for p in self.layers_dir.iterdir() if p.is_dir() and (m := _LAYER.match(p.name))]
-        return sorted(i for i in found if (self.layers_dir / f"L{i:03d}" / "state.json").is_file())
+        return _complete(self.layers_dir, "L")
 
     def layer_dir(self, index: int) -> Path:
         return self.layers_dir / f"L{index:03d}"
@@ -92,17 +88,11 @@ class RunStore:
 
     def write_layer(self, index: int, write) -> Path:
         """Write layer `index`'s folder with write(tmp_folder), renamed into place only when complete."""
-        target = self.layer_dir(index)
-        with atomic_directory(target, force=True) as tmp:
-            write(tmp)
-        return target
+        return _write_whole(self.layer_dir(index), write)
 
     # continuous mode: helix turns
     def complete_turns(self) -> list[int]:
-        if not self.turns_dir.is_dir():
-            return []
-        found = [int(m.group(1)) for p in self.turns_dir.iterdir() if p.is_dir() and (m := _TURN.match(p.name))]
-        return sorted(i for i in found if (self.turn_dir(i) / "state.json").is_file())
+        return _complete(self.turns_dir, "T")
 
     def turn_dir(self, turn: int) -> Path:
         return self.turns_dir / f"T{turn:03d}"
@@ -112,10 +102,7 @@ class RunStore:
 
     def write_turn(self, turn: int, write) -> Path:
         """Write helix turn `turn`'s folder with write(tmp_folder), renamed into place only when complete."""
-        target = self.turn_dir(turn)
-        with atomic_directory(target, force=True) as tmp:
-            write(tmp)
-        return target
+        return _write_whole(self.turn_dir(turn), write)
 
 
 def recorded_command(run_folder: Path, index: int):
@@ -189,3 +176,19 @@ def plan_fingerprint(plan, layers) -> dict:
 
 def optional(value: Optional[float]) -> Optional[float]:
     return None if value is None or not np.isfinite(value) else float(value)
+
+
+def _complete(folder: Path, prefix: str) -> list[int]:
+    """Numbers of the complete `prefix`### folders in `folder` (those holding a state.json), sorted."""
+    if not folder.is_dir():
+        return []
+    matches = (_NUMBERED.match(p.name) for p in folder.iterdir() if p.is_dir())
+    found = [int(m.group(2)) for m in matches if m and m.group(1) == prefix]
+    return sorted(i for i in found if (folder / f"{prefix}{i:03d}" / "state.json").is_file())
+
+
+def _write_whole(target: Path, write) -> Path:
+    """Fill `target` with write(tmp_folder) in a temporary folder renamed into place only when complete."""
+    with atomic_directory(target, force=True) as tmp:
+        write(tmp)
+    return target
