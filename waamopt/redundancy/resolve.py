@@ -48,7 +48,6 @@ class ResolutionSettings:
     weight_continuity: float = 0.01  # first point near the previous layer's last
     max_iterations: int = 500
     position_tolerance_mm: float = 0.01  # accepted residual after the solve
-    warm_mu_init: float = 1e-5  # IPOPT barrier start when warm-started from the previous layer
     # Welds. "aligned": the positioner follows the closed-form posture that turns the build directions up
     # (redundancy/alignment.py) and the NLP resolves R1 on it; the 8-axis NLP only where that fails.
     # "optimised": the 8-axis NLP, started from the aligned solution. "turning" (closed loops, helices): the
@@ -130,7 +129,8 @@ class _Shape:
             "ipopt.mu_strategy": "adaptive",
             "ipopt.sb": "yes",
         }
-        self.warm_options = {**self.options, "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": settings.warm_mu_init,
+        # (no mu_init: with the adaptive barrier strategy IPOPT reads it in monotone mode only)
+        self.warm_options = {**self.options, "ipopt.warm_start_init_point": "yes",
                              "ipopt.warm_start_bound_push": 1e-9, "ipopt.warm_start_bound_frac": 1e-9,
                              "ipopt.warm_start_slack_bound_push": 1e-9, "ipopt.warm_start_slack_bound_frac": 1e-9,
                              "ipopt.warm_start_mult_bound_push": 1e-9}
