@@ -341,3 +341,43 @@ def test_unplaced_part_and_bad_range_are_refused():
 def test_part_shorter_than_its_base_is_refused():
     with pytest.raises(InvalidInput, match="no room"):
         slice_part(placed(wall_mesh(height=0.005), base_layers=2), RANGE)
+
+
+def _box_corners(center, size, rotation):
+    unit = np.array(np.meshgrid(*[[-0.5, 0.5]] * 3)).reshape(3, -1).T
+    return (unit * size) @ np.asarray(rotation).T + center
+
+
+def _inside_some_box(points, geometry, tol=1e-9):
+    return any(np.all(np.abs((points - c) @ R) <= s / 2 + tol)
+               for c, s, R in zip(geometry.centers, geometry.sizes, geometry.rotations))
+
+
+def _layer(index, points, dh):
+    from waamopt.slicing.layer import Layer
+
+    points = np.asarray(points, dtype=float)
+    return Layer(index, points, np.tile([0.0, 0.0, 1.0], (len(points), 1)), np.full(len(points), dh))
+
+
+def test_stacked_layers_become_one_box_that_bounds_them():
+    from waamopt.slicing.deposited import deposited_geometry
+
+    dh, x = 2e-3, np.linspace(-0.0325, 0.0325, 14)
+    wall = [_layer(k, np.column_stack([x if k % 2 == 0 else x[::-1], 0 * x, np.full_like(x, (k + 1) * dh)]), dh)
+            for k in range(10)]  # alternating travel directions
+    per_layer = deposited_geometry(wall, 4e-3, stack_tolerance=0)
+    merged = deposited_geometry(wall, 4e-3)
+    assert len(per_layer.centers) == 10 and len(merged.centers) == 1
+    np.testing.assert_allclose(merged.sizes[0], [0.065, 4e-3, 10 * dh], atol=1e-12)
+    np.testing.assert_allclose(merged.centers[0], [0.0, 0.0, 5 * dh], atol=1e-12)
+    # an arc of a tube stacked 6 times with a slight twist on the last 3: the twisted ones stay apart
+    t = np.linspace(0.0, 1.0, 20)
+    ring = lambda k, twist: np.column_stack([0.035 * np.cos(t + twist), 0.035 * np.sin(t + twist), np.full_like(t, (k + 1) * dh)])
+    stack = [_layer(k, ring(k, 0.0 if k < 3 else 0.02 * (k - 2)), dh) for k in range(6)]
+    separate = deposited_geometry(stack, 4e-3, stack_tolerance=0)
+    together = deposited_geometry(stack, 4e-3)
+    boxes_per_arc = len(separate.centers) // 6
+    assert len(together.centers) == boxes_per_arc * (1 + 3)  # the first three stacked, the twisted ones not
+    for c, s, R in zip(separate.centers, separate.sizes, separate.rotations):
+        assert _inside_some_box(_box_corners(c, s, R), together)  # never less volume
