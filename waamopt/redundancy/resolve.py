@@ -420,8 +420,9 @@ class Resolver:
 
         args = dict(p=p, lbx=lbx, ubx=ubx, lbg=shape.nlp.lbg, ubg=shape.nlp.ubg)
         warm = previous is not None and previous.shape_key == key
-        if pin_start and not warm and guess is None:  # continuing a motion: q_start moved onto each point
-            guess = self._moved_onto(kind, path, np.tile(q_start, (n, 1)))
+        if pin_start and not warm and guess is None:
+            # continuing a motion: q_start (and the given positioner motion, both in Q_fixed) moved onto each point
+            guess = self._moved_onto(kind, path, Q_fixed)
         if warm:
             # reversed if this path runs against the previous one (alternating layers), judged by the travel
             # directions point by point (end points alone are ambiguous for closed loops)
