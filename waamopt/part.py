@@ -73,7 +73,8 @@ class Part:
     """A part to print, SI units. The mesh (metres) must not be mutated; `place` makes a new Part.
 
     layer_height (m): desired layer height dh; base_layer_height (m, default layer_height) for the first
-    `base_layers` layers; bead_width (m); point_spacing (m) of the weld curves; mode: "stepwise" or
+    `base_layers` layers; bead_width (m); point_spacing (m) of the weld curves; corner_deviation_ratio: how
+    far (in bead widths) a weld curve may cut a sharp corner of the section (slicing/corners.py); mode: "stepwise" or
     "continuous"; yaw (rad, None = automatic by PCA) and offset (m, x y) are the placement the spec asks for;
     X_S_part (4x4): the part (file) frame in the positioner TCP frame once placed, else None;
     notes: human-readable mesh repairs done on loading.
@@ -87,6 +88,7 @@ class Part:
     base_layer_height: Optional[float] = None
     slicing: Slicing = PlanarSlicing()
     point_spacing: float = 1e-3
+    corner_deviation_ratio: float = 0.25
     mode: str = "stepwise"
     material: str = "ER4043"
     feed_ipm: float = 100.0
@@ -107,6 +109,8 @@ class Part:
             value = getattr(self, key)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise InvalidInput(f"{where}: {key} must be a positive number, got {value!r}")
+        if not (math.isfinite(self.corner_deviation_ratio) and 0 <= self.corner_deviation_ratio <= 1):
+            raise InvalidInput(f"{where}: corner_deviation_ratio must be in [0, 1] bead widths, got {self.corner_deviation_ratio!r}")
         if not isinstance(self.base_layers, (int, np.integer)) or self.base_layers < 0:
             raise InvalidInput(f"{where}: base_layers must be an integer >= 0, got {self.base_layers!r}")
         if self.mode not in ("stepwise", "continuous"):
@@ -175,6 +179,7 @@ class PartSpec(_Strict):
     nonplanar: Optional[_NonplanarSpec] = None
     helical: Optional[_HelicalSpec] = None
     point_spacing_mm: float = Field(default=1.0, gt=0)
+    corner_deviation_ratio: float = Field(default=0.25, ge=0.0, le=1.0)  # bead widths a blended corner may cut
     mode: Literal["stepwise", "continuous"]
     placement: _PlacementSpec = _PlacementSpec()
 
@@ -215,6 +220,7 @@ def load_part(path: Union[str, Path]) -> Part:
         base_layer_height=None if spec.base_layer_height_mm is None else spec.base_layer_height_mm * MM,
         slicing=spec.slicing_settings(),
         point_spacing=spec.point_spacing_mm * MM,
+        corner_deviation_ratio=spec.corner_deviation_ratio,
         mode=spec.mode,
         material=spec.material,
         feed_ipm=spec.feed_ipm,

@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import shapely
 import trimesh
 
 
@@ -33,6 +34,36 @@ def tube_mesh(radius: float = 0.035, wall: float = 0.004, height: float = 0.050,
     mesh = trimesh.creation.annulus(r_min=radius - wall / 2, r_max=radius + wall / 2, height=height, sections=sections)
     mesh.apply_translation((0.0, 0.0, height / 2))
     return mesh
+
+
+def prism_mesh(outline, height: float) -> trimesh.Trimesh:
+    """A vertical prism (m) of a shapely (multi)polygon `outline` (m, xy) from z = 0 to `height`."""
+    polygons = list(getattr(outline, "geoms", [outline]))
+    return trimesh.util.concatenate([trimesh.creation.extrude_polygon(p, height) for p in polygons])
+
+
+def polygon_tube_mesh(sides: int = 4, width: float = 0.040, wall: float = 0.003, height: float = 0.020,
+                      star_depth: float = 0.0) -> trimesh.Trimesh:
+    """A tube (m) with a regular polygon of `sides` sides as its outline: `width` across the flats of the
+    outside (a square tube 40 x 40 with sides = 4), `wall` thick, sharp corners; star_depth > 0 makes a star
+    of 2 * sides points (the inner points at star_depth of the outer radius)."""
+    outer = width / 2 / math.cos(math.pi / sides)  # corner radius of the outside
+    if star_depth:
+        angles = np.arange(2 * sides) * math.pi / sides
+        radii = np.where(np.arange(2 * sides) % 2, outer * star_depth, outer)
+    else:
+        angles = np.arange(sides) * 2 * math.pi / sides + math.pi / sides
+        radii = np.full(sides, outer)
+    shape = shapely.Polygon(np.column_stack([radii * np.cos(angles), radii * np.sin(angles)]))
+    ring = shape.difference(shape.buffer(-wall, join_style="mitre", mitre_limit=10.0))
+    return prism_mesh(ring, height)
+
+
+def polyline_wall_mesh(points_xy, thickness: float = 0.004, height: float = 0.030) -> trimesh.Trimesh:
+    """A wall (m) of `thickness` along an open polyline (xy, m) with sharp (mitred) corners and square ends
+    (an L, a zigzag)."""
+    line = shapely.LineString(np.asarray(points_xy, dtype=float))
+    return prism_mesh(line.buffer(thickness / 2, cap_style="flat", join_style="mitre", mitre_limit=10.0), height)
 
 
 def blade_mesh(
@@ -101,6 +132,12 @@ BUNDLED = {
     # variants of the benchmark suite that stress the planners (problems/wall_tall.yaml, blade_twist.yaml)
     "wall_tall": functools.partial(wall_mesh, height=0.120),
     "blade_twist": functools.partial(blade_mesh, twist_deg=45.0),
+    # parts with sharp corners (problems/*_tube_er4043.yaml, l_wall_er4043.yaml)
+    "square_tube": functools.partial(polygon_tube_mesh, 4, width=0.040, wall=0.004, height=0.020),
+    "hex_tube": functools.partial(polygon_tube_mesh, 6, width=0.050, wall=0.004, height=0.020),
+    "star_tube": functools.partial(polygon_tube_mesh, 5, width=0.070, wall=0.004, height=0.020, star_depth=0.6),
+    "l_wall": functools.partial(polyline_wall_mesh, [[-0.03, -0.02], [0.03, -0.02], [0.03, 0.03]], thickness=0.004,
+                                height=0.030),
 }
 
 

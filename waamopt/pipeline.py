@@ -348,7 +348,8 @@ class _Planner:
                 weld = resolver.resolve_weld(tool, q, previous=self.previous.get("weld"))
             approach, retract = self.approach_and_retract(tool, weld.path.q[0], weld.path.q[-1])
             welder_parked = np.where(self.weld_arm, cell.home, retract.q[-1])  # the torch leaves before the scan
-            scan_tool = scan_path(layer, process.scan_speed_mm_s * MM, process.scan_standoff_mm * MM, self.extension, n_scan)
+            scan_tool = scan_path(layer, process.scan_speed_mm_s * MM, process.scan_standoff_mm * MM, self.extension, n_scan,
+                                  math.radians(process.scan_turn_rate_deg_s))
             # the positioner is free in the scan but stays near the weld's gravity-aligned motion
             along = np.clip(scan_tool.s - (self.extension if not layer.closed else 0.0), 0.0, weld.path.s[-1])
             rest = np.tile(welder_parked, (len(along), 1))
@@ -371,9 +372,10 @@ class _Planner:
     def stepwise(self, layers, q: np.ndarray) -> np.ndarray:
         if not layers:
             return q
-        longest = max(layer.length for layer in layers)
-        n_weld = max(3, math.ceil(longest / self.spacing) + 1)
-        n_scan = max(3, math.ceil((longest + 2 * self.extension) / self.spacing) + 1)
+        from .toolpaths import path_samples
+
+        n_weld = max(path_samples(layer, self.spacing) for layer in layers)
+        n_scan = max(path_samples(layer, self.spacing, self.extension) for layer in layers)
         for layer in layers:
             q = self.stepwise_layer(layer.index, layer, q, n_weld, n_scan)
             self.progress(layer.index + 1)

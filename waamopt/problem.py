@@ -23,6 +23,8 @@ class ProcessSpec(_Strict):
     scan_speed_mm_s: float = Field(default=10.0, gt=0)
     scan_standoff_mm: float = Field(default=95.0, ge=65.0, le=125.0)
     scan_extension_mm: float = Field(default=10.0, ge=0.0)
+    # the scan slows down at corners so that its laser line (across the travel direction) turns at most this fast
+    scan_turn_rate_deg_s: float = Field(default=60.0, gt=0.0, le=360.0)
     speed_min_mm_s: Optional[float] = Field(default=None, gt=0)  # default v_d / 1.5 (the paper's caps)
     speed_max_mm_s: Optional[float] = Field(default=None, gt=0)  # default min(2 v_d, 20)
 

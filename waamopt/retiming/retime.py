@@ -296,6 +296,29 @@ def segment_shortfall(problem: RetimingProblem, grid_sd: np.ndarray, cell: Cell,
     return shortfall
 
 
+def refined(problem: RetimingProblem, trajectory: Trajectory, cell: Cell, tolerance: float) -> RetimingProblem:
+    """The problem with a gridpoint added in the middle of every grid interval (and its neighbours) where the
+    dense samples of `trajectory` exceed the limits it was timed with by more than `tolerance` (TOPP-RA
+    enforces limits at gridpoints only; between them, where the path bends sharply, they can be exceeded).
+    The same problem if the grid is full (`max_gridpoints`)."""
+    moving = list(trajectory.moving)
+    ratio = np.maximum(np.abs(trajectory.qd[:, moving]) / (cell.max_velocity[moving] * trajectory.velocity_scale),
+                       np.abs(trajectory.qdd[:, moving]) / (cell.max_acceleration[moving] * trajectory.acceleration_scale))
+    over = ratio.max(axis=1) > 1 + tolerance
+    grid = problem.grid
+    room = problem.settings.max_gridpoints - len(grid)
+    if not over.any() or room <= 0:
+        return problem
+    hit = np.unique(np.clip(np.searchsorted(grid, trajectory.s[over], side="right") - 1, 0, len(grid) - 2))
+    hit = np.unique(np.clip(np.concatenate([hit - 1, hit, hit + 1]), 0, len(grid) - 2))[:room]
+    added = (grid[hit] + grid[hit + 1]) / 2
+    bound = (np.full(len(added), np.inf) if problem.speeds is None
+             else problem.speeds.at(np.clip(added - problem.geometry.s_start, 0.0, problem.speeds.length)).astype(float))
+    order = np.argsort(np.concatenate([grid, added]), kind="stable")
+    return replace(problem, grid=frozen_array(np.concatenate([grid, added])[order]),
+                   grid_speed=frozen_array(np.concatenate([problem.grid_speed, bound])[order]))
+
+
 def retime(path: JointPath, cell: Cell, speeds: Optional[SpeedProfile] = None,
            settings: RetimingSettings = RetimingSettings()) -> Trajectory:
     """Time a JointPath from rest to rest (see the module docstring).
@@ -303,6 +326,7 @@ def retime(path: JointPath, cell: Cell, speeds: Optional[SpeedProfile] = None,
     speeds: the commanded speed (m/s) of the tool relative to the part along a weld or scan path (default
     `path.speeds`); must be None for moves. Raises InvalidInput for bad input and WaamError if no timing
     within the joint limits is found (the message names the path kind, layer and the violated limit).
+    Where the dense check finds a limit exceeded, the limits are derated and the grid refined there.
     """
     problem = build_retiming(path, cell, speeds, settings)
     factor = problem.limit_factor
@@ -315,6 +339,7 @@ def retime(path: JointPath, cell: Cell, speeds: Optional[SpeedProfile] = None,
         acceleration_excess = report.acceleration_ratio / factor
         if velocity_excess <= 1 + settings.tolerance and acceleration_excess <= 1 + settings.tolerance:
             return replace(trajectory, report=report)
+        problem = refined(problem, trajectory, cell, settings.tolerance)
         if velocity_excess > 1 + settings.tolerance:
             velocity_rel *= settings.derate / velocity_excess
         if acceleration_excess > 1 + settings.tolerance:
@@ -326,4 +351,6 @@ def retime(path: JointPath, cell: Cell, speeds: Optional[SpeedProfile] = None,
     raise WaamError(
         f"retiming {problem.where}: after {settings.max_attempts} attempt(s) joint {joint} still reaches "
         f"{excess:.3f} times its allowed {quantity} ({factor:g} of the cell limit) on the dense sampling "
-        f"(tolerance {settings.tolerance:g}); refine the grid or smooth the path")
+        f"(tolerance {settings.tolerance:g}, {len(problem.grid)} gridpoints); the path bends too sharply for "
+        "its samples: a larger corner_deviation_ratio (part file) or a smaller planning.path_spacing_mm (problem "
+        "file) smooths it")

@@ -12,6 +12,7 @@ import numpy as np
 
 from ..errors import InvalidInput
 from ..part import Part
+from .corners import blend_corners
 from .curves import closest_points, orient_loop, resample, start_at_angle, tangents
 from .layer import Layer
 from .medial import medial_curve
@@ -40,7 +41,8 @@ def stack_layers(part: Part, tops: Sequence[HeightPlane], cuts: Sequence[HeightP
         points, closed = section_curve(part, cut, f"part {part.name!r}: layer {k}")
         points = lift(points, top, curves)
         points, start = travel_order(points, closed, k, part.slicing.seam_angle, start)
-        curves.append(Curve(resample(points, part.point_spacing, closed), closed))
+        points = blend_corners(points, closed, part.corner_deviation_ratio * part.bead_width, part.point_spacing)
+        curves.append(Curve(points, closed))
     layers = []
     for k, (curve, normals) in enumerate(zip(curves, growth_directions(curves, above))):
         below = tops[k - 1] if k else PLATE

@@ -51,10 +51,40 @@ def tangents_of(points: np.ndarray) -> np.ndarray:
     return tangents(points)
 
 
-def resample(points: np.ndarray, normals: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """n points uniformly spaced in arclength along the polyline (normals interpolated, renormalised)."""
+MAX_TURN_PER_SAMPLE = np.radians(10.0)  # tool path samples are denser where the curve bends sharper
+
+
+def curvature(points: np.ndarray) -> np.ndarray:
+    """(n,) 1/m at each point of an open polyline: one over the circumradius of it and its neighbours (0 at
+    the ends)."""
+    a, b, c = points[:-2], points[1:-1], points[2:]
+    sides = np.linalg.norm(b - a, axis=1) * np.linalg.norm(c - b, axis=1) * np.linalg.norm(a - c, axis=1)
+    twice_area = np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    return np.concatenate([[0.0], 2 * twice_area / np.maximum(sides, 1e-300), [0.0]])
+
+
+def _sample_mass(points: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """Arclength s (m) of the polyline's points and the number of samples wanted up to each of them: one per
+    `spacing` (m), more where the curve bends so that a step turns the direction by MAX_TURN_PER_SAMPLE at
+    most."""
     s = arclength(points)
-    target = np.linspace(0.0, s[-1], n)
+    density = np.sqrt(1.0 + (spacing * curvature(points) / MAX_TURN_PER_SAMPLE) ** 2) / spacing  # per metre
+    return s, np.concatenate([[0.0], np.cumsum(0.5 * (density[1:] + density[:-1]) * np.diff(s))])
+
+
+def path_samples(layer: Layer, spacing: float, extension: float = 0.0) -> int:
+    """How many samples a tool path over the layer needs for steps of about `spacing` (m) on its straight
+    stretches and finer ones where it bends (see `resample`); `extension` (m): added at each open end."""
+    points, _ = _polyline(layer)
+    return max(3, int(np.ceil(_sample_mass(points, spacing)[1][-1] + (0 if layer.closed else 2 * extension / spacing))) + 1)
+
+
+def resample(points: np.ndarray, normals: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """n points along the polyline (normals interpolated, renormalised): evenly spaced in arclength where it
+    is straight or gently curved, closer where it bends sharply (a blended corner): a step there turns the
+    direction by about MAX_TURN_PER_SAMPLE when n is `path_samples`."""
+    s, mass = _sample_mass(points, arclength(points)[-1] / max(n - 1, 1))
+    target = np.interp(np.linspace(0.0, mass[-1], n), mass, s)
     p = np.column_stack([np.interp(target, s, points[:, k]) for k in range(3)])
     m = np.column_stack([np.interp(target, s, normals[:, k]) for k in range(3)])
     return p, m / np.linalg.norm(m, axis=1, keepdims=True)
@@ -77,10 +107,26 @@ def weld_path(layer: Layer, speed: float, n_points: int | None = None) -> WeldPa
                     SpeedProfile.constant(s[-1], speed), base=layer.base)
 
 
+def turn_limited_speeds(points: np.ndarray, speed: float, turn_rate: float) -> SpeedProfile:
+    """Speed (m/s) per segment of a polyline: `speed`, lowered where the travel direction turns so that it
+    turns at most `turn_rate` (rad/s) (the scanner's laser line follows it round a corner); consecutive
+    segments of equal speed are merged."""
+    t = tangents_of(points)
+    s = arclength(points)
+    turn = np.arccos(np.clip(np.einsum("ij,ij->i", t[:-1], t[1:]), -1.0, 1.0))  # rad over each segment
+    ds = np.diff(s)
+    v = np.minimum(speed, turn_rate * ds / np.maximum(turn, 1e-12))
+    v = np.round(v / speed, 3) * speed  # 0.1 % steps: merges the runs of (nearly) equal speed
+    change = np.concatenate([[True], v[1:] != v[:-1]])
+    return SpeedProfile(np.append(s[:-1][change], s[-1]), v[change])
+
+
 def scan_path(layer: Layer, speed: float, standoff: float = 0.095, extension: float = 0.010,
-              n_points: int | None = None) -> ScanPath:
+              n_points: int | None = None, turn_rate: float = np.inf) -> ScanPath:
     """The scan path over a layer's top: open curves are extended by `extension` (m) past both ends along
-    their end tangents, so the bead's start and end are inside the scanned stretch."""
+    their end tangents, so the bead's start and end are inside the scanned stretch. The speed is `speed`
+    (m/s), lowered at corners so that the travel direction (and the laser line across it) turns at most
+    `turn_rate` (rad/s)."""
     if not 0.065 <= standoff <= 0.125:
         raise InvalidInput(f"scan standoff {standoff * 1e3:.1f} mm is outside the scanner's 65-125 mm window")
     points, normals = _polyline(layer)
@@ -93,4 +139,4 @@ def scan_path(layer: Layer, speed: float, standoff: float = 0.095, extension: fl
     s = arclength(points)
     return ScanPath(layer.index, frozen_array(points), frozen_array(normals),
                     frozen_array(tangents_of(points)), frozen_array(s),
-                    SpeedProfile.constant(s[-1], speed), standoff=standoff)
+                    turn_limited_speeds(points, speed, turn_rate), standoff=standoff)

@@ -1,0 +1,11 @@
+# five-pointed star tube (inner points at 0.6 of the outer radius), 4 mm wall, 20 mm tall, planar layers: ER4043 at 100 ipm, step-wise scan-n-print.
+name: star_tube_er4043
+part: ../parts/star_tube.yaml
+mode: stepwise
+process:
+  scan_speed_mm_s: 10
+  scan_standoff_mm: 95
+planning:
+  path_spacing_mm: 2.0
+simulation:
+  scenario: aluminium
