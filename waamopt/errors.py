@@ -29,6 +29,17 @@ class MaterialFileError(SpecFileError):
     """A material file is malformed."""
 
 
+class NoScanner(InvalidInput):
+    """Something needs a scanning robot and the cell has none (a weld-only cell): plans for it are open loop.
+    The message names the cell file and what needed the scanner."""
+
+    def __init__(self, cell_file: object, needed_by: str):
+        self.cell_file = str(cell_file)
+        self.needed_by = needed_by
+        super().__init__(f"{self.cell_file}: the cell has no group with role 'scan' (a weld-only cell, no scanning "
+                         f"robot): {needed_by} needs one; a weld-only cell plans open-loop jobs only (`waamopt plan`)")
+
+
 class Unreachable(WaamError):
     """A pose cannot be reached within the joint limits."""
 

@@ -23,8 +23,9 @@ def load_cell(path: Union[str, Path, None] = None) -> Cell:
     """Load a cell file; None loads the bundled reference cell (R1 MA2010, R2 MA1440, S1 D500B).
 
     A file may start with `extends: OTHER.yaml` (relative to it) and give only what differs: mappings merge
-    key by key, lists of named entries (groups, joints, links, obstacles) merge by `name`, anything else
-    replaces. E.g. a calibrated base pose, or the positioner's multi-turn rotate axis."""
+    key by key, lists of named entries (groups, joints, links, obstacles) merge by `name` (an entry
+    `{name: X, remove: true}` drops X), anything else replaces. E.g. a calibrated base pose, the positioner's
+    multi-turn rotate axis, or the cell without its scanning robot (`groups: [{name: R2, remove: true}]`)."""
     path = Path(path) if path is not None else data_path("cell", REFERENCE_CELL)
     data = _read_with_extends(path, seen=())
     return _CellBuilder(path, validate(CellSpec, data, path, CellFileError)).build()
@@ -55,8 +56,17 @@ def _merge(base, override, path: Path, key: str):
         out = [dict(i) for i in base]
         index = {item["name"]: n for n, item in enumerate(out)}
         for item in override:
-            if item["name"] in index:
-                out[index[item["name"]]] = _merge(out[index[item["name"]]], item, path, f"{key}[{item['name']}]")
+            where = f"{key}[{item['name']}]"
+            if "remove" in item:
+                if item.get("remove") is not True or set(item) != {"name", "remove"}:
+                    raise CellFileError(path, f"{where}.remove", "must be `true`, with `name` its only other key")
+                if item["name"] not in index:
+                    raise CellFileError(path, where, f"cannot remove {item['name']!r}: the extended file has no "
+                                        f"such entry (entries: {list(index)})")
+                del out[index.pop(item["name"])]
+                index = {entry["name"]: n for n, entry in enumerate(out)}
+            elif item["name"] in index:
+                out[index[item["name"]]] = _merge(out[index[item["name"]]], item, path, where)
             else:
                 out.append(item)
         return out

@@ -14,7 +14,7 @@ from typing import Mapping, Optional
 
 import numpy as np
 
-from ..errors import InvalidInput
+from ..errors import InvalidInput, NoScanner
 from . import kinematics
 
 WORLD = "world"
@@ -126,6 +126,27 @@ class Cell:
             if group.name == name:
                 return group
         raise InvalidInput(f"cell {self.name!r}: unknown group {name!r} (groups: {[g.name for g in self.groups]})")
+
+    def role_group(self, role: str) -> Optional[Group]:
+        """The group with this role ('weld', 'scan', 'positioner'), None if the cell has none; InvalidInput if
+        it has several."""
+        groups = [g for g in self.groups if g.role == role]
+        if len(groups) > 1:
+            raise InvalidInput(f"{self.source}: cell {self.name!r} has {len(groups)} groups with role {role!r} "
+                               f"({[g.name for g in groups]}); at most one is supported")
+        return groups[0] if groups else None
+
+    @property
+    def scans(self) -> bool:
+        """True if the cell has a scanning robot (a group with role 'scan'); False for a weld-only cell."""
+        return self.role_group("scan") is not None
+
+    def scanner_group(self, needed_by: str) -> Group:
+        """The scanning robot's group; NoScanner (naming the cell file and `needed_by`) if there is none."""
+        group = self.role_group("scan")
+        if group is None:
+            raise NoScanner(self.source, needed_by)
+        return group
 
     @cached_property
     def lower(self) -> np.ndarray:
