@@ -29,7 +29,7 @@ class PlanStep:
     """One motion of the plan: its joint path, its timed trajectory and its collision report."""
 
     layer: int
-    kind: str  # "move", "approach", "weld", "retract", "scan"
+    kind: str  # "move", "approach", "weld", "retract", "scan" (only on a cell with a scanning robot)
     path: JointPath
     trajectory: object  # retiming.Trajectory
     collision: CollisionReport
@@ -52,6 +52,12 @@ class Plan:
     solver_stats: dict = field(default_factory=dict)
 
     @property
+    def scanning(self) -> bool:
+        """True if the plan scans its layers (its cell has a scanning robot): closed-loop capable. False for a
+        weld-only cell: the plan, and its jobs, are open loop."""
+        return self.cell.scans
+
+    @property
     def cycle_time(self) -> float:
         """Total duration of all motions (s), welding and scanning included (no dwell or cooling)."""
         return float(sum(step.trajectory.duration for step in self.steps))
@@ -67,6 +73,8 @@ class Plan:
             "problem": self.problem.name,
             "part": self.part.name,
             "cell": cell.name,
+            "cell_file": str(cell.source),
+            "scanning": self.scanning,  # False: a weld-only cell, an open-loop plan (no scan steps)
             "mode": self.part.mode,
             "material": self.part.material,
             "feed_ipm": self.part.feed_ipm,
@@ -226,6 +234,7 @@ class _Planner:
         self.extension = self.process.scan_extension_mm * MM
         self.approach = self.planning.approach_mm * MM
         self.weld_arm, self.scan_arm = _role_mask(cell, "weld"), _role_mask(cell, "scan")
+        self.scanning = cell.scans  # a weld-only cell: no scans, open-loop plans (decided here, once)
         self.steps: list[PlanStep] = []
         self.iterations = {"weld": [], "scan": []}
         self.previous = {}  # warm starts: "weld", "scan", "retract"
@@ -332,12 +341,11 @@ class _Planner:
         return Resolution(path, 0, time.perf_counter() - t0, "baseline", *resolver._errors("weld", tool, path.q))
 
     # ----- step-wise -----
-    def stepwise_layer(self, k: int, layer: Layer, q: np.ndarray, n_weld: int, n_scan: int) -> np.ndarray:
-        """Weld, then scan one layer: move, approach, weld, retract, torch away, scanner in, scan, scanner
-        away. Returns the configuration after it (both robots parked)."""
-        from .toolpaths import scan_path, weld_path
+    def weld_layer(self, k: int, layer: Layer, q: np.ndarray, n_weld: int):
+        """Weld one layer: move, approach, weld, retract, torch away. Returns the weld's Resolution and the
+        configuration after it (the welder parked)."""
+        from .toolpaths import weld_path
 
-        cell, process = self.cell, self.process
         resolver = self.turning if layer.closed else self.resolver
         below, with_layer = self.deposited(self.layers[:k]), self.deposited(self.layers[: k + 1])
         with self.clock.stage("resolve"):
@@ -347,52 +355,63 @@ class _Planner:
             else:
                 weld = resolver.resolve_weld(tool, q, previous=self.previous.get("weld"))
             approach, retract = self.approach_and_retract(tool, weld.path.q[0], weld.path.q[-1])
-            welder_parked = np.where(self.weld_arm, cell.home, retract.q[-1])  # the torch leaves before the scan
-            scan_tool = scan_path(layer, process.scan_speed_mm_s * MM, process.scan_standoff_mm * MM, self.extension, n_scan)
-            # the positioner is free in the scan but stays near the weld's gravity-aligned motion
-            along = np.clip(scan_tool.s - (self.extension if not layer.closed else 0.0), 0.0, weld.path.s[-1])
-            rest = np.tile(welder_parked, (len(along), 1))
-            rest[:, ~(self.weld_arm | self.scan_arm)] = weld.path.at(along)[:, ~(self.weld_arm | self.scan_arm)]
-            scan = resolver.resolve_scan(scan_tool, welder_parked, previous=self.previous.get("scan"), rest=rest)
-        self.previous.update(weld=weld, scan=scan)
+        self.previous["weld"] = weld
         self.iterations["weld"].append(weld.iterations)
-        self.iterations["scan"].append(scan.iterations)
-        scanner_parked = np.where(self.scan_arm, cell.home, scan.path.q[-1])
+        welder_parked = np.where(self.weld_arm, self.cell.home, retract.q[-1])  # the torch leaves the part
         self.move(q, approach.q[0], k, below)
         self.add("approach", approach, below)
         self.add("weld", weld.path, below, solve_time=weld.solve_time)
         self.add("retract", retract, with_layer)
         self.move(retract.q[-1], welder_parked, k, with_layer)
-        self.move(welder_parked, scan.path.q[0], k, with_layer)
+        return weld, welder_parked
+
+    def scan_layer(self, k: int, layer: Layer, weld, q: np.ndarray, n_scan: int) -> np.ndarray:
+        """Scan one welded layer from q (the welder parked): scanner in, scan, scanner away. Returns the
+        configuration after it (both robots parked)."""
+        from .toolpaths import scan_path
+
+        process, resolver = self.process, self.turning if layer.closed else self.resolver
+        with_layer = self.deposited(self.layers[: k + 1])
+        with self.clock.stage("resolve"):
+            scan_tool = scan_path(layer, process.scan_speed_mm_s * MM, process.scan_standoff_mm * MM, self.extension, n_scan)
+            # the positioner is free in the scan but stays near the weld's gravity-aligned motion
+            along = np.clip(scan_tool.s - (self.extension if not layer.closed else 0.0), 0.0, weld.path.s[-1])
+            rest = np.tile(q, (len(along), 1))
+            rest[:, ~(self.weld_arm | self.scan_arm)] = weld.path.at(along)[:, ~(self.weld_arm | self.scan_arm)]
+            scan = resolver.resolve_scan(scan_tool, q, previous=self.previous.get("scan"), rest=rest)
+        self.previous["scan"] = scan
+        self.iterations["scan"].append(scan.iterations)
+        scanner_parked = np.where(self.scan_arm, self.cell.home, scan.path.q[-1])
+        self.move(q, scan.path.q[0], k, with_layer)
         self.add("scan", scan.path, with_layer, solve_time=scan.solve_time)
         self.move(scan.path.q[-1], scanner_parked, k, with_layer)
         return scanner_parked
 
     def stepwise(self, layers, q: np.ndarray) -> np.ndarray:
+        """Every step-wise layer: welded, then scanned when the cell has a scanning robot (`scanning`), so a
+        weld-only cell's layers are move, approach, weld, retract, park."""
         if not layers:
             return q
         longest = max(layer.length for layer in layers)
         n_weld = max(3, math.ceil(longest / self.spacing) + 1)
         n_scan = max(3, math.ceil((longest + 2 * self.extension) / self.spacing) + 1)
         for layer in layers:
-            q = self.stepwise_layer(layer.index, layer, q, n_weld, n_scan)
+            weld, q = self.weld_layer(layer.index, layer, q, n_weld)
+            if self.scanning:
+                q = self.scan_layer(layer.index, layer, weld, q, n_scan)
             self.progress(layer.index + 1)
         return q
 
     # ----- continuous -----
     def continuous(self, helix: Layer, q: np.ndarray) -> np.ndarray:
         """One weld along the whole helix, the positioner turning the part under a torch that stays put, the
-        scanner riding half a perimeter ahead on the positioner's motion. Solved window by window (one turn
-        each), every window pinned to the last and warm-started from its motion repeated."""
-        from .slicing.curves import arclength
-        from .toolpaths import ScanPath, WeldPath, tangents_of
-
-        from .redundancy.resolve import continued
-
-        from .redundancy.resolve import Resolver, turning
+        scanner (when the cell has one) riding half a perimeter ahead on the positioner's motion. Solved window
+        by window (one turn each), every window pinned to the last and warm-started from its motion repeated."""
+        from .redundancy.resolve import Resolver, continued, turning
+        from .toolpaths import WeldPath, tangents_of
 
         cell = self.cell
-        with self.clock.stage("build"):  # the arms work side by side: keep their wrists apart
+        with self.clock.stage("build"):  # two arms work side by side: keep their wrists apart (one arm: no term)
             resolver = Resolver(cell, replace(turning(self.problem.resolution_settings), separation_margin_mm=5.0))
         self.helix_resolver = resolver
         k = helix.index
@@ -416,41 +435,52 @@ class _Planner:
             points, normals = on_helix(s)
             weld_tool = WeldPath(k, points, normals, tangents_of(points), s - s[0],
                                  SpeedProfile.constant(s[-1] - s[0], self.nominal))
-            # the scanner looks half a turn ahead of the torch, at the surface there: the turn deposited half
-            # a turn ago (on the first half turn, the base top one layer below the helix)
-            dh = float(np.mean(helix.thickness))
-            behind, behind_n = on_helix(s - perimeter / 2)
-            first, first_n = on_helix(s + perimeter / 2)
-            early = (s < perimeter / 2)[:, None]
-            ahead = np.where(early, first - dh * first_n, behind)
-            ahead_n = np.where(early, first_n, behind_n)
-            scan_s = arclength(ahead)
-            scan_tool = ScanPath(k, ahead, ahead_n, tangents_of(ahead), scan_s,
-                                 SpeedProfile(np.array([0.0, scan_s[-1]]), np.array([self.nominal * scan_s[-1] / (s[-1] - s[0])])),
-                                 standoff=self.process.scan_standoff_mm * MM)
             with self.clock.stage("resolve"):
                 start = q if q_window is None else q_window
                 if previous_weld is not None:  # repeat the last window's motion (one more turn of the table)
                     previous_weld = continued(previous_weld)
                 weld = resolver._resolve("weld", weld_tool, start, previous_weld, None, pin_start=q_window is not None)
-                positioner = weld.path.q[:, resolver.positioner_joints]
-                if previous_scan is not None:
-                    previous_scan = continued(previous_scan)
-                scan = resolver._resolve("scan", scan_tool, np.where(self.scan_arm, start, weld.path.q[0]),
-                                         previous_scan, positioner, pin_start=q_window is not None)
             self.iterations["weld"].append(weld.iterations)
-            self.iterations["scan"].append(scan.iterations)
             combined = weld.path.q.copy()
-            combined[:, self.scan_arm] = scan.path.q[:, self.scan_arm]
+            if self.scanning:
+                previous_scan = self.scan_ahead(resolver, helix, s, on_helix, perimeter, start, weld, previous_scan,
+                                                pinned=q_window is not None)
+                combined[:, self.scan_arm] = previous_scan.path.q[:, self.scan_arm]
             windows_q.append(combined if w == 0 else combined[1:])
             q_window = combined[-1]
-            previous_weld, previous_scan = weld, scan
+            previous_weld = weld
             self.progress(len(base_layers) + (w + 1) / n_windows)
         q_helix = np.concatenate(windows_q)
         s_helix = np.concatenate([np.linspace(edges[w], edges[w + 1], n)[(0 if w == 0 else 1):] for w in range(n_windows)])
         path = JointPath("weld", k, s_helix, q_helix, tuple(g.name for g in cell.groups),
                          SpeedProfile.constant(s_all[-1], self.nominal))
         return self.continuous_motions(helix, path, base_layers, q)
+
+    def scan_ahead(self, resolver, helix: Layer, s: np.ndarray, on_helix, perimeter: float, start: np.ndarray, weld,
+                   previous, pinned: bool):
+        """The scanner's motion over one helix window (path positions s), on the weld's positioner motion:
+        it looks half a turn ahead of the torch, at the surface there: the turn deposited half a turn ago (on
+        the first half turn, the base top one layer below the helix). Warm-started from the last window's."""
+        from .redundancy.resolve import continued
+        from .slicing.curves import arclength
+        from .toolpaths import ScanPath, tangents_of
+
+        dh = float(np.mean(helix.thickness))
+        behind, behind_n = on_helix(s - perimeter / 2)
+        first, first_n = on_helix(s + perimeter / 2)
+        early = (s < perimeter / 2)[:, None]
+        ahead = np.where(early, first - dh * first_n, behind)
+        ahead_n = np.where(early, first_n, behind_n)
+        scan_s = arclength(ahead)
+        scan_tool = ScanPath(helix.index, ahead, ahead_n, tangents_of(ahead), scan_s,
+                             SpeedProfile(np.array([0.0, scan_s[-1]]), np.array([self.nominal * scan_s[-1] / (s[-1] - s[0])])),
+                             standoff=self.process.scan_standoff_mm * MM)
+        with self.clock.stage("resolve"):
+            positioner = weld.path.q[:, resolver.positioner_joints]
+            scan = resolver._resolve("scan", scan_tool, np.where(self.scan_arm, start, weld.path.q[0]),
+                                     None if previous is None else continued(previous), positioner, pin_start=pinned)
+        self.iterations["scan"].append(scan.iterations)
+        return scan
 
     def continuous_motions(self, helix: Layer, path: JointPath, base_layers, q: np.ndarray) -> np.ndarray:
         from .retiming import RetimingSettings
@@ -485,8 +515,9 @@ def _plan_layers(problem: Problem, cell: Cell, part, layers, nominal: float, clo
     if helix:
         q = planner.continuous(helix[0], q)
     planner.move(q, nearest_equivalent(cell, cell.home, q), layers[-1].index, planner.deposited(layers))
-    stats = {"weld_iterations_median": float(np.median(planner.iterations["weld"])),
-             "scan_iterations_median": float(np.median(planner.iterations["scan"])),
+    median = lambda values: float(np.median(values)) if values else None  # a weld-only cell has no scans
+    stats = {"weld_iterations_median": median(planner.iterations["weld"]),
+             "scan_iterations_median": median(planner.iterations["scan"]),
              "solver_build_s": round(sum(r.build_time for r in (planner.resolver, planner.turning,
                                                                  getattr(planner, "helix_resolver", None)) if r), 3)}
     return planner.steps, stats

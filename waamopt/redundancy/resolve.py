@@ -5,7 +5,7 @@ local build direction against gravity (each within a tolerance), joint limits wi
 within their limits at the commanded torch speed; the free roll about the torch axis and what the
 positioner leaves are spent on smooth joint motion, alignment and distance from the joint limits.
 Scan (R2 + S1, or R2 alone on a given positioner motion): the scanner at its standoff on the layer normal,
-looking along it, its laser line across the bead.
+looking along it, its laser line across the bead (cells with a scanning robot only).
 One solver per problem shape, reused and warm-started layer to layer.
 """
 
@@ -74,18 +74,32 @@ class Resolution:
     cost: float = float("nan")  # the NLP's objective at the solution
 
 
-def _roles(cell: Cell, role: str) -> list[int]:
-    groups = [g for g in cell.groups if g.role == role]
-    if len(groups) != 1:
-        raise InvalidInput(f"cell {cell.name!r}: need exactly one group with role {role!r}, found {[g.name for g in groups]}")
-    return list(groups[0].indices)
+@dataclass(frozen=True)
+class Arm:
+    """The robot that moves a tool along one kind of path ("weld": the torch, "scan": the scanner): its
+    group, joint indices and tool frame. Chosen once per kind when the Resolver is built."""
+
+    kind: str
+    group: str
+    joints: tuple[int, ...]
+    tool: str
+
+    @classmethod
+    def of(cls, cell: Cell, kind: str, group, tool: str) -> "Arm":
+        return cls(kind, group.name, tuple(group.indices), _tool_frame(cell, group, tool))
 
 
-def _tool_frame(cell: Cell, role: str, preferred: str) -> str:
-    group = next(g for g in cell.groups if g.role == role)
-    name = f"{group.name}.{preferred}"
+def _required(cell: Cell, role: str):
+    group = cell.role_group(role)
+    if group is None:
+        raise InvalidInput(f"{cell.source}: cell {cell.name!r} needs a group with role {role!r}")
+    return group
+
+
+def _tool_frame(cell: Cell, group, tool: str) -> str:
+    name = f"{group.name}.{tool}"
     if name not in cell.frame_specs:
-        raise InvalidInput(f"cell {cell.name!r}: group {group.name} has no frame {name!r}")
+        raise InvalidInput(f"{cell.source}: cell {cell.name!r}: group {group.name} has no frame {name!r}")
     return name
 
 
@@ -177,18 +191,28 @@ def turning(settings: ResolutionSettings) -> ResolutionSettings:
 
 
 class Resolver:
-    """Resolves weld and scan paths on one cell. Keeps one solver per problem shape (reuse across layers)."""
+    """Resolves weld and scan paths on one cell. Keeps one solver per problem shape (reuse across layers).
+
+    The cell needs a weld robot and a positioner; a scanning robot is optional (a weld-only cell resolves
+    welds only, and asking it for a scan raises NoScanner)."""
 
     def __init__(self, cell: Cell, settings: ResolutionSettings = ResolutionSettings()):
         self.cell, self.settings = cell, settings
-        self.weld_joints = _roles(cell, "weld")
-        self.scan_joints = _roles(cell, "scan")
-        self.positioner_joints = _roles(cell, "positioner")
-        self.torch = _tool_frame(cell, "weld", "torch")
-        self.scanner = _tool_frame(cell, "scan", "scanner")
-        self.table = _tool_frame(cell, "positioner", "tcp")
+        self.arms: dict[str, Arm] = {"weld": Arm.of(cell, "weld", _required(cell, "weld"), "torch")}
+        scanner = cell.role_group("scan")
+        if scanner is not None:  # optional: a weld-only cell has none
+            self.arms["scan"] = Arm.of(cell, "scan", scanner, "scanner")
+        positioner = _required(cell, "positioner")
+        self.positioner_joints = list(positioner.indices)
+        self.table = _tool_frame(cell, positioner, "tcp")
         self._shapes: dict[tuple, _Shape] = {}
         self._nlp_build_time = 0.0
+
+    def arm(self, kind: str) -> Arm:
+        """The arm of a path kind; NoScanner for "scan" on a cell without a scanning robot."""
+        if kind not in self.arms:
+            self.cell.scanner_group(f"resolving a {kind} path")
+        return self.arms[kind]
 
     @property
     def build_time(self) -> float:
@@ -210,7 +234,7 @@ class Resolver:
         import casadi as ca
 
         cell, st = self.cell, self.settings
-        arm = self.weld_joints if kind == "weld" else self.scan_joints
+        arm = list(self.arm(kind).joints)
         moving = arm + (self.positioner_joints if positioner_free else [])
         fixed = [j for j in range(cell.n_joints) if j not in moving]
         nm, nf = len(moving), len(fixed)
@@ -235,8 +259,7 @@ class Resolver:
         Sf[fixed, range(nf)] = 1.0
         Q = ca.mtimes(ca.DM(Sm), X) + ca.mtimes(ca.DM(Sf), P_fixed)  # (n_joints, n)
 
-        tool = self.torch if kind == "weld" else self.scanner
-        f_tool = cell.casadi_pose(tool).map(n)
+        f_tool = cell.casadi_pose(self.arm(kind).tool).map(n)
         f_table = cell.casadi_pose(self.table).map(n)
         X_WT = f_tool(Q)  # 4 x 4n
         X_WS = f_table(Q)
@@ -289,8 +312,9 @@ class Resolver:
             ]
         constraints.append(Term("joint velocity limit", ca.vec(speed_use), -1.0, 1.0, nm, "of limit",
                                 along="segments", odd=True))
-        if st.separation_margin_mm is not None:
-            constraints.append(self._separation(kind, Q, n))
+        others = [a for a in self.arms.values() if a.kind != kind]
+        if st.separation_margin_mm is not None and others:  # two arms side by side (none to keep apart from: none)
+            constraints.append(self._separation(self.arm(kind), others[0], Q, n))
         # Positioner motion costs more: it swings the whole part (and its scan) around.
         w_joint = np.array([st.positioner_motion_weight if j in self.positioner_joints else 1.0 for j in moving])
         costs = [
@@ -308,15 +332,13 @@ class Resolver:
         p = ca.vertcat(*[ca.vec(v) for v in params])
         return build_nlp(x, p, constraints, costs), moving, fixed
 
-    def _separation(self, kind: str, Q, n: int) -> Term:
+    def _separation(self, mine: Arm, other: Arm, Q, n: int) -> Term:
         """Rows (per point, per sphere pair): distance between the two arms' wrist/tool spheres minus their
         radii and the margin, >= 0 (m)."""
         import casadi as ca
 
         cell = self.cell
-        mine, other = ("weld", "scan") if kind == "weld" else ("scan", "weld")
-        group = lambda role: next(g.name for g in cell.groups if g.role == role)
-        a, b = wrist_spheres(cell, group(mine)), wrist_spheres(cell, group(other))
+        a, b = wrist_spheres(cell, mine.group), wrist_spheres(cell, other.group)
         frames = sorted({f for f, _, _ in a + b})
         poses = {f: cell.casadi_pose(f).map(n)(Q) for f in frames}
         margin = self.settings.separation_margin_mm / MM
@@ -373,7 +395,9 @@ class Resolver:
                      positioner: Optional[np.ndarray] = None, seed: Optional[np.ndarray] = None,
                      rest: Optional[np.ndarray] = None) -> "Resolution":
         """Joint path of R2 (+ S1 unless `positioner` (n, 2) rad gives the positioner's motion). rest
-        (n, n_joints): positioner postures to stay near along the path (default: q_start's)."""
+        (n, n_joints): positioner postures to stay near along the path (default: q_start's). NoScanner on a
+        cell without a scanning robot."""
+        self.arm("scan")
         return self._resolve("scan", path, q_start, previous, positioner, seed=seed, rest=rest)
 
     def _resolve(self, kind: str, path: ToolPath, q_start, previous, positioner, pin_start: bool = False,
@@ -404,7 +428,7 @@ class Resolver:
         # A scan keeps the positioner near where the weld left it (no swinging of the part between them).
         # A scan keeps the positioner where the weld left it; with arm_still_weight > 0 the tool's arm stays
         # put along the path and the positioner turns the part under it (closed loops, helices).
-        arm = self.weld_joints if kind == "weld" else self.scan_joints
+        arm = self.arm(kind).joints
         rest_weight = np.array([st.scan_positioner_rest_weight if kind == "scan" and j in self.positioner_joints
                                 else 0.0 for j in shape.moving])
         still_weight = np.array([st.arm_still_weight if j in arm else 0.0 for j in shape.moving])
@@ -481,8 +505,7 @@ class Resolver:
     def _moved_onto(self, kind: str, path: ToolPath, Q: np.ndarray) -> np.ndarray:
         """One batched Newton step of the arm alone that moves its tool point onto the path, keeping the
         tool orientation: turns the previous layer's solution into a near-feasible start for this one."""
-        arm = self.weld_joints if kind == "weld" else self.scan_joints
-        tool = self.torch if kind == "weld" else self.scanner
+        arm, tool = list(self.arm(kind).joints), self.arm(kind).tool
         target = path.points + (path.standoff * path.normals if isinstance(path, ScanPath) else 0.0)
         X_WS = self.cell.pose(Q, self.table)
         p_W = np.einsum("nij,nj->ni", X_WS[:, :3, :3], target) + X_WS[:, :3, 3]
@@ -549,7 +572,7 @@ class Resolver:
     def _wrist_twin(self, kind: str, q: np.ndarray) -> Optional[np.ndarray]:
         """The configuration with the arm's wrist on its other branch (R + pi, -B, T + pi, each turned by
         the sign that stays within the limits) if it gives the same tool pose, else None."""
-        arm = self.weld_joints if kind == "weld" else self.scan_joints
+        arm, tool = self.arm(kind).joints, self.arm(kind).tool
         r, b, t = arm[-3:]
         twin = np.asarray(q, dtype=float).copy()
         twin[b] = -twin[b]
@@ -561,7 +584,6 @@ class Resolver:
             twin[j] = min(turned, key=abs)
         if not (self.cell.lower[b] <= twin[b] <= self.cell.upper[b]):
             return None
-        tool = self.torch if kind == "weld" else self.scanner
         if not np.allclose(self.cell.pose(twin, tool), self.cell.pose(q, tool), atol=1e-9):
             return None
         return twin
@@ -569,8 +591,7 @@ class Resolver:
     def _postures(self, kind: str, path: ToolPath, q_start: np.ndarray) -> list[np.ndarray]:
         """q_start, then q_start with the arm in generic postures (first joint turned towards the target;
         shoulder, elbow and wrist bend on a coarse grid), sorted by how near their tool point is to it."""
-        arm = self.weld_joints if kind == "weld" else self.scan_joints
-        tool = self.torch if kind == "weld" else self.scanner
+        arm, tool = list(self.arm(kind).joints), self.arm(kind).tool
         X_WS = self.cell.pose(q_start, self.table)
         offset = path.standoff * path.normals[0] if isinstance(path, ScanPath) else 0.0
         target = X_WS[:3, :3] @ (path.points[0] + offset) + X_WS[:3, 3]
@@ -592,14 +613,13 @@ class Resolver:
     def _errors(self, kind: str, path: ToolPath, Q: np.ndarray) -> tuple[float, float, float]:
         """Independent numpy check: max tool position error (m), axis error (deg), normal error (deg)."""
         X_WS = self.cell.pose(Q, self.table)
+        X_WT = self.cell.pose(Q, self.arm(kind).tool)
         if kind == "weld":
-            X_WT = self.cell.pose(Q, self.torch)
             target = path.points
             axis_err = np.degrees(np.arccos(np.clip(-X_WT[:, 2, 2], -1, 1)))
             n_W = np.einsum("nij,nj->ni", X_WS[:, :3, :3], path.normals)
             normal_err = np.degrees(np.arccos(np.clip(n_W[:, 2], -1, 1)))
         else:
-            X_WT = self.cell.pose(Q, self.scanner)
             target = path.points + path.standoff * path.normals
             n_W = np.einsum("nij,nj->ni", X_WS[:, :3, :3], path.normals)
             axis_err = np.degrees(np.arccos(np.clip(-np.einsum("ni,ni->n", X_WT[:, :3, 2], n_W), -1, 1)))
