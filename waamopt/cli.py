@@ -173,15 +173,18 @@ def cmd_validate(args) -> int:
 def cmd_simulate(args) -> int:
     """Closed loop on the simulated process: plan once, run every strategy (one subfolder each), plots and
     OUT/summary.json {"strategies": {name: {height_std_mm, height_std_no_edges_mm, rmse_mm, ...}}}."""
+    from .cell import load_cell
     from .files import write_atomically
     from .loop import DEFAULT_STRATEGIES, simulate
     from .loop.metrics import improvement
     from .loop.plots import write_loop_plots
+    from .loop.strategies import require_scanner
     from .pipeline import plan_part
     from .problem import load_problem
 
     problem = load_problem(args.problem)
     names = list(dict.fromkeys(args.strategy or DEFAULT_STRATEGIES))
+    require_scanner(load_cell(problem.cell_path), names, "`waamopt simulate`")  # before any planning
     if "replay" in names and not any(n in names for n in ("qp", "edge_learning", "inversion")) and args.replay_from is None:
         raise InvalidInput("--strategy replay needs a closed-loop strategy in the same run or --replay-from FOLDER")
     out = Path(args.out)

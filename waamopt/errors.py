@@ -37,7 +37,7 @@ class NoScanner(InvalidInput):
         self.cell_file = str(cell_file)
         self.needed_by = needed_by
         super().__init__(f"{self.cell_file}: the cell has no group with role 'scan' (a weld-only cell, no scanning "
-                         f"robot): {needed_by} needs one; a weld-only cell plans open-loop jobs only (`waamopt plan`)")
+                         f"robot): {needed_by} needs one; a weld-only cell plans open-loop jobs (`waamopt plan`)")
 
 
 class Unreachable(WaamError):

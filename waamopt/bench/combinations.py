@@ -1,6 +1,10 @@
 """What a benchmark runs: planners and loop strategies by name, and the combinations (problem, planner,
 strategy or none, seed) of a suite.
 
+A problem on a weld-only cell (no group with role `scan`) runs plan-only or open loop: a closed-loop strategy
+needs every layer's scan. Named explicitly with one, the suite is refused (NoScanner); found in a folder, its
+closed-loop combinations are left out with a note.
+
 A planner is a set of `planning:` keys of the problem file (PlanningSpec), so a problem names its own planner
 (`planning.resolver`, `planning.positioner_mode`) and `--planners` overrides it. A strategy is the speed update
 of the closed loop (`waamopt.loop.simulate(problem, strategy, ...)`); no strategy = plan only.
@@ -14,7 +18,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Optional, Sequence
 
+from ..cell import load_cell
 from ..errors import InvalidInput
+from ..loop.strategies import CLOSED_LOOP, require_scanner
 from ..problem import PlanningSpec, Problem, load_problem
 from ..specfile import read_mapping
 
@@ -106,8 +112,17 @@ def combinations(problems: Sequence[str], planners: Optional[Sequence[str]] = No
         raise InvalidInput(f"unknown strategy(ies) {', '.join(map(repr, unknown))} "
                            f"(known: {', '.join(STRATEGIES)}, or '{PLAN_ONLY}' for planning only)")
     combos, notes, names = [], [], {}
+    closed = [s for s in strategies if s in CLOSED_LOOP]
+    named = {item for item in problems if not Path(item).is_dir()}
     for source in problem_files(problems):
         problem = load_problem(source)
+        runs, cell = strategies, load_cell(problem.cell_path) if closed else None
+        if cell is not None and not cell.scans:  # a weld-only cell: plan-only / open loop
+            if source in named:
+                require_scanner(cell, closed, f"`waamopt bench` of {problem.name!r}")
+            runs = [s for s in strategies if s not in CLOSED_LOOP]
+            notes.append(f"{problem.name}: strategies {', '.join(closed)} left out (a weld-only cell, "
+                         f"{cell.source}, has no scanning robot: plan-only or open loop)")
         if problem.name in names:
             raise InvalidInput(f"{source}: problem name {problem.name!r} is also the name of {names[problem.name]}")
         names[problem.name] = source
@@ -116,7 +131,7 @@ def combinations(problems: Sequence[str], planners: Optional[Sequence[str]] = No
             if planner == "baseline" and part_mode(problem) == "continuous":
                 notes.append(f"{problem.name}: planner 'baseline' left out (it plans step-wise parts only)")
                 continue
-            for strategy in dict.fromkeys(strategies):
+            for strategy in dict.fromkeys(runs):
                 for seed in range(seeds):
                     combos.append(Combination(problem.name, str(source), planner, strategy, seed, max_layers, sha))
     return combos, notes

@@ -239,7 +239,7 @@ class _Continuous:
         if self.helix is None or self.helix.index not in self.welds:
             raise InvalidInput(f"simulate {problem.name}: the plan has no weld of a helix")
         self.path = getattr(self.welds[self.helix.index], "path", None)
-        self.scans = strategy != "replay"
+        self.scans = strategy != "replay" and plan.scanning  # a weld-only plan welds blind (open loop)
         if self.scans and (self.path is None or getattr(plan, "cell", None) is None):
             raise InvalidInput(f"simulate {problem.name}: continuous mode needs the plan's cell and helix JointPath "
                                "(the scanner rides on its R2 + S1 motion)")

@@ -22,6 +22,7 @@ from typing import Callable, Optional, Sequence, Union
 
 import numpy as np
 
+from ..cell import load_cell
 from ..errors import InvalidInput, ScanError
 from ..paths import SpeedProfile
 from ..problem import Problem, load_problem
@@ -39,7 +40,7 @@ from .store import (
     write_command_csv,
     write_profile_csv,
 )
-from .strategies import STEPWISE, Strategy
+from .strategies import STEPWISE, Strategy, require_scanner
 
 MM = 1e-3
 STRATEGIES = STEPWISE
@@ -124,6 +125,7 @@ def simulate(problem: Union[Problem, str, Path], strategy: str, seed: int = 0, o
         raise InvalidInput(f"simulate: unknown strategy {strategy!r}; known: {', '.join(STRATEGIES)}")
     if not isinstance(problem, Problem):
         problem = load_problem(problem)
+    require_scanner(plan.cell if plan is not None else load_cell(problem.cell_path), [strategy], "simulate")
     plan_time = 0.0
     if plan is None:
         from ..pipeline import plan_part
@@ -174,6 +176,7 @@ class _Stepwise:
         self.cell = plan.cell
         self.welds = {s.layer: s for s in plan.steps if s.kind == "weld"}
         self.scans = {s.layer: s for s in plan.steps if s.kind == "scan"}
+        self.measures = plan.scanning  # a weld-only plan: open loop without measuring (nothing to scan with)
         self.layers = [plan.layers[i] for i in sorted(self.welds)]
         if not self.layers:
             raise InvalidInput(f"simulate {problem.name}: the plan has no weld")
@@ -249,7 +252,7 @@ class _Stepwise:
         done = self.plant.deposit(layer, trajectory)
         self._last = {"trajectory": trajectory, "done": done, "scans": [], "profile": None}
         notes, profile = [], None
-        if self.strategy.scans:
+        if self.strategy.scans and self.measures:
             profile, notes = self._measure(layer)
         after = None if profile is None else profile.top_points[profile.valid]
         self.strategy.observe(layer, command, trajectory.shortfall, top, after)

@@ -18,13 +18,14 @@ from typing import Optional
 
 import numpy as np
 
-from ..errors import InvalidInput
+from ..errors import InvalidInput, NoScanner
 from ..files import atomic_directory, write_atomically
 from ..paths import JointPath
 from ..slicing.layer import Layer
 from .store import update_json, write_command_csv
 
 MM = 1e-3
+NEEDS = "`waamopt update` (the runtime step reads the last layer's scan)"
 
 
 def read_plan_layers(path: Path) -> dict[int, Layer]:
@@ -69,8 +70,7 @@ def read_weld_path(path: Path, cell, layer: int) -> JointPath:
 
 def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: float = 0.05) -> Path:
     """Compute and write the next layer's speeds (speed QP) from the scan of the last layer; returns the
-    folder DIR/updates/L###/ of the next layer."""
-    from ..cell import load_cell
+    folder DIR/updates/L###/ of the next layer. NoScanner for the plan of a weld-only cell."""
     from ..process import deposition_model
     from ..retiming import retime
     from ..scanning import ScanSettings, height_profile, read_scan
@@ -82,6 +82,10 @@ def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: f
     if not summary_path.is_file():
         raise InvalidInput(f"{plan_dir}: not a plan folder (no summary.json)")
     summary = json.loads(summary_path.read_text())
+    if summary.get("scanning") is False:  # a weld-only cell's plan: open loop
+        raise NoScanner(summary.get("cell_file", summary.get("cell")), NEEDS)
+    cell = cell or cell_of_plan(plan_dir, None)
+    cell.scanner_group(NEEDS)
     if summary.get("mode") != "stepwise":
         raise InvalidInput(f"{plan_dir}: update is the step-wise runtime step; this plan is {summary.get('mode')!r}")
     layers = read_plan_layers(plan_dir / "layers.csv")
@@ -92,7 +96,6 @@ def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: f
     weld_rows = [r for r in summary["steps"] if r["kind"] == "weld" and r["layer"] == nxt]
     if nxt not in layers or not weld_rows:
         raise InvalidInput(f"{scan_file}: layer {scan.layer} is the plan's last welded layer; nothing to update")
-    cell = cell or load_cell()
     if scan.cell and scan.cell != cell.name:
         raise InvalidInput(f"{scan_file}: recorded on cell {scan.cell!r}, not {cell.name!r} (pass the right cell)")
     profile = height_profile(scan, cell, layers[scan.layer], settings=ScanSettings(bin_width=0.5e-3))
@@ -128,12 +131,15 @@ def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: f
 
 
 def cell_of_plan(plan_dir: Path, cell_file: Optional[str]):
-    """The cell to register scans with: `cell_file`, else the plan's problem's cell, else the bundled one."""
+    """The cell to register scans with: `cell_file`, else the plan's (summary.json `cell_file`, else its
+    problem's cell), else the bundled one."""
     from ..cell import load_cell
 
     if cell_file:
         return load_cell(cell_file)
     summary = json.loads((Path(plan_dir) / "summary.json").read_text())
+    if summary.get("cell_file") and Path(summary["cell_file"]).is_file():
+        return load_cell(summary["cell_file"])
     try:
         from ..problem import load_problem
 

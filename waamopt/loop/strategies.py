@@ -59,6 +59,17 @@ LEARN_ZONE = 15e-3  # m: the error is learned point by point this close to arc o
 
 STEPWISE = ("open_loop", "inversion", "qp", "edge_learning", "replay")
 SCANNING = ("open_loop", "inversion", "qp", "edge_learning")  # replay welds blind
+# the laws that need the last layer's scan (a scanning robot): open_loop scans only to measure, replay not at all
+CLOSED_LOOP = ("inversion", "qp", "edge_learning")
+
+
+def require_scanner(cell, strategies, command: str) -> None:
+    """NoScanner (naming the cell file) if any of `strategies` is closed loop and the cell has no scanning
+    robot: a weld-only cell runs plan-only or open loop."""
+    closed = [name for name in strategies if name in CLOSED_LOOP]
+    if closed and not cell.scans:
+        cell.scanner_group(f"{command} with the closed-loop strateg{'ies' if len(closed) > 1 else 'y'} "
+                           f"{', '.join(map(repr, closed))} (a closed-loop speed update reads every layer's scan)")
 
 
 def segments_of(length: float) -> SegmentedLayer:
@@ -151,7 +162,7 @@ class Strategy:
 
     @property
     def closed(self) -> bool:
-        return self.name in ("inversion", "qp", "edge_learning")
+        return self.name in CLOSED_LOOP
 
     # ----- commands -------------------------------------------------------------------------------------
     def nominal_command(self, layer: Layer, length: float, kind: str = "nominal") -> Command:
