@@ -80,5 +80,13 @@ def test_problem_plans_with_fast_settings(path, tmp_path):
     cell = plan.cell
     for a, b in zip(plan.steps, plan.steps[1:]):  # one motion continues the last
         np.testing.assert_allclose(a.trajectory.q[-1], b.trajectory.q[0], atol=1e-7)
+    # a problem on a weld-only cell (no scanning robot) plans open loop: no scans (its scenario serves the
+    # open-loop simulation; closed-loop runs refuse it, tests/test_weld_only.py)
+    scanned = {s.layer for s in plan.steps if s.kind == "scan"}
+    assert plan.scanning == cell.scans
+    if cell.scans and plan.part.mode == "stepwise":
+        assert scanned == planned
+    if not cell.scans:
+        assert not scanned and plan.summary()["scanning"] is False
     assert not any(s.collision.collides for s in plan.steps)
     assert all(np.all(cell.within_limits(s.trajectory.q)) for s in plan.steps)
