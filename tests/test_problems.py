@@ -15,6 +15,8 @@ from waamopt.resources import data_path
 from waamopt.sim.scenario import problem_scenario
 from waamopt.specfile import read_mapping
 
+from plan_checks import assert_limits_hold_densely, assert_welds_follow_the_plan
+
 PROBLEMS = sorted(data_path("problems").glob("*.yaml"))
 HELIX_TURNS = 2
 
@@ -43,7 +45,7 @@ def fast(problem, tmp_path):
 def test_the_suite_has_the_issue_problems():
     names = {load_problem(p).name for p in PROBLEMS}
     assert {"wall_er4043", "wall_er70s6", "blade_er4043", "cylinder_er4043", "wall_reach_limit", "wall_tall",
-            "blade_twist"} <= names
+            "blade_twist", "square_tube_er4043", "hex_tube_er4043", "star_tube_er4043", "l_wall_er4043"} <= names
 
 
 @pytest.mark.parametrize("name, material, feed_ipm, dh_mm, speed_mm_s, mode", [
@@ -80,5 +82,15 @@ def test_problem_plans_with_fast_settings(path, tmp_path):
     cell = plan.cell
     for a, b in zip(plan.steps, plan.steps[1:]):  # one motion continues the last
         np.testing.assert_allclose(a.trajectory.q[-1], b.trajectory.q[0], atol=1e-7)
+    # a problem on a weld-only cell (no scanning robot) plans open loop: no scans (its scenario serves the
+    # open-loop simulation; closed-loop runs refuse it, tests/test_weld_only.py)
+    scanned = {s.layer for s in plan.steps if s.kind == "scan"}
+    assert plan.scanning == cell.scans
+    if cell.scans and plan.part.mode == "stepwise":
+        assert scanned == planned
+    if not cell.scans:
+        assert not scanned and plan.summary()["scanning"] is False
     assert not any(s.collision.collides for s in plan.steps)
     assert all(np.all(cell.within_limits(s.trajectory.q)) for s in plan.steps)
+    assert_limits_hold_densely(plan)  # joint limits, speeds and accelerations every millisecond
+    assert_welds_follow_the_plan(plan)  # torch speed relative to the part, gravity alignment between samples

@@ -12,7 +12,7 @@ from shapely.geometry import Point, box
 
 from waamopt.errors import InvalidInput
 from waamopt.part import HelicalSlicing, NonplanarSlicing, Part, PlanarSlicing, load_part, place, place_as_specified
-from waamopt.part_meshes import blade_mesh, tube_mesh, wall_mesh
+from waamopt.part_meshes import blade_mesh, prism_mesh, tube_mesh, wall_mesh
 from waamopt.resources import data_path
 from waamopt.slicing import medial_curve, slice_part
 
@@ -56,8 +56,8 @@ def check_layers(part, layers, thickness_range, surface_tol=0.3 * MM, stack_tol=
         assert len(layer.points) >= 2 and layer.length > 0
         np.testing.assert_allclose(np.linalg.norm(layer.normals, axis=1), 1.0, atol=1e-9)
         assert np.all(layer.thickness >= lo - 1e-9) and np.all(layer.thickness <= hi + 1e-9)
-        steps = layer.segment_lengths
-        assert np.all(np.abs(steps - part.point_spacing) <= 0.1 * part.point_spacing)
+        steps = layer.segment_lengths  # even, or (a blended corner) finer where the curve bends
+        assert np.all(steps <= 1.1 * part.point_spacing) and np.median(steps) >= 0.9 * part.point_spacing
         # normals are perpendicular to the curve
         tangent = np.gradient(layer.points, axis=0)
         cos = np.einsum("ij,ij->i", tangent, layer.normals) / np.linalg.norm(tangent, axis=1)
@@ -284,12 +284,39 @@ def test_gap_in_the_part_is_named():
         slice_part(part, RANGE)
 
 
-def test_two_walls_side_by_side_are_refused():
-    left, right = wall_mesh(), wall_mesh()
+def test_two_walls_side_by_side_are_two_regions_per_level():
+    left, right = wall_mesh(height=0.02), wall_mesh(length=0.04, height=0.02)
     left.apply_translation((0, -0.01, 0))
     right.apply_translation((0, 0.01, 0))
-    with pytest.raises(InvalidInput, match=r"layer 0: .* 2 separate regions"):
-        slice_part(placed(trimesh.util.concatenate([left, right])), RANGE)
+    part = placed(trimesh.util.concatenate([left, right]))
+    layers = slice_part(part, RANGE)
+    levels = sorted({layer.level for layer in layers})
+    assert [layer.index for layer in layers] == list(range(len(layers)))
+    assert len(layers) == 2 * len(levels)  # each level welds both walls, one after the other
+    for level in levels:
+        passes = [layer for layer in layers if layer.level == level]
+        assert sorted(p.region for p in passes) == [0, 1]
+        # each pass stays on its own wall (y = -10 or +10 mm) at its level's height, the same region as below
+        for p in passes:
+            assert np.abs(np.abs(p.points[:, 1]) - 0.01).max() < 0.5e-3
+        sides = {p.region: np.sign(p.points[0, 1]) for p in passes}
+        assert sides == {p.region: np.sign(p.points[0, 1]) for p in layers if p.level == levels[0]}
+    for a, b in zip(layers, layers[1:]):  # a level's passes before the next level's
+        assert b.level in (a.level, a.level + 1)
+    check_support_of = [layer for layer in layers if layer.level > 0]
+    assert all(np.all(layer.thickness > 0) for layer in check_support_of)
+
+
+def test_regions_are_welded_in_order_of_shortest_travel():
+    walls = []
+    for x in (-0.05, 0.0, 0.05):  # three short walls along x: the middle one is never skipped
+        wall = wall_mesh(length=0.02, height=0.006)
+        wall.apply_translation((x, 0, 0))
+        walls.append(wall)
+    layers = slice_part(placed(trimesh.util.concatenate(walls)), RANGE)
+    for level in sorted({layer.level for layer in layers}):
+        centres = [float(layer.points[:, 0].mean()) for layer in layers if layer.level == level]
+        assert centres == sorted(centres) or centres == sorted(centres, reverse=True)
 
 
 def test_thick_wall_is_refused():
@@ -381,3 +408,32 @@ def test_stacked_layers_become_one_box_that_bounds_them():
     assert len(together.centers) == boxes_per_arc * (1 + 3)  # the first three stacked, the twisted ones not
     for c, s, R in zip(separate.centers, separate.sizes, separate.rotations):
         assert _inside_some_box(_box_corners(c, s, R), together)  # never less volume
+
+
+def jogged_wall(jog: float, ratio: float):
+    """A wall whose upper half is shifted sideways by `jog` (m): a bead there sits off the one below."""
+    low = prism_mesh(shapely.box(-0.025, -0.002, 0.025, 0.002), 0.0105)
+    high = prism_mesh(shapely.box(-0.025, -0.002 + jog, 0.025, 0.002 + jog), 0.01)
+    high.apply_translation((0, 0, 0.0105))
+    part = Part("jog", trimesh.boolean.union([low, high]), layer_height=2.34e-3, bead_width=4e-3, base_layers=1,
+                max_bead_offset_ratio=ratio)
+    return place(part, yaw_deg=0.0)
+
+
+def test_a_bead_that_would_land_off_the_one_below_is_refused_with_its_setting():
+    layers = slice_part(jogged_wall(1.5e-3, 0.5), (1.2e-3, 3.5e-3))  # 1.5 mm off: lands on the bead below
+    offsets = [np.abs((b.points - b.thickness[:, None] * b.normals)[:, 1] - a.points[:, 1].mean()).max()
+               for a, b in zip(layers, layers[1:])]
+    assert 1e-3 < max(offsets) <= 2e-3  # one bead sits off the one below, within half a bead width
+    with pytest.raises(InvalidInput, match=r"layer \d point \d+ .* mm off the beads below, more than "
+                                           r"max_bead_offset_ratio = 0.25 bead widths"):
+        slice_part(jogged_wall(1.5e-3, 0.25), (1.2e-3, 3.5e-3))
+
+
+def test_a_leaning_wall_is_sliced_along_its_lean():
+    part = placed(wall_mesh(length=0.05, height=0.03, lean_deg=30.0))
+    layers = slice_part(part, (1.2e-3, 3.5e-3))
+    lean = [np.degrees(np.arccos(layer.normals[:, 2].mean())) for layer in layers[1:-1]]
+    np.testing.assert_allclose(lean, 30.0, atol=0.5)  # the build directions follow the wall
+    thick = np.concatenate([layer.thickness for layer in layers[1:]])
+    np.testing.assert_allclose(thick, part.layer_height / np.cos(np.radians(30.0)), rtol=0.02)

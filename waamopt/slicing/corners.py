@@ -13,7 +13,9 @@ deviation of the vertex, r = d / (1 / cos(theta / 2) - 1) with d = 7/8 deviation
 the neighbouring chords within what the arcs of the neighbours leave (at most half a chord each, none for a
 vertex that turns less than 1 deg), so arcs never overlap; on a smooth stretch the arcs of its chords
 rebuild the curve. The arc is sampled finely (its chords within a hundredth of the deviation) and the straight stretches
-at the point spacing: the points of a blended curve are not evenly spaced.
+at the point spacing: the points of a blended curve are not evenly spaced. A curve that nowhere turns its
+direction by 40 deg or more within 4 deviations of arclength has no corner: it is only resampled evenly (the
+bundled wall, blade and cylinder are sliced as before; so is a 12-sided polygon, whose 30 deg kinks stay).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ SIMPLIFY = 1 / 8  # Douglas-Peucker tolerance per unit of deviation
 ARC_CHORD_ERROR = 0.01  # arc sampling: chord sagitta per unit of deviation
 MERGE = 0.05  # points closer than this fraction of the spacing are one
 MERGE_CHORD = 4.0  # chords shorter than this many deviations are a cut corner: merged into one vertex
+CORNER_TURN = np.radians(40.0)  # a curve that never turns this much within MERGE_CHORD deviations has no corner
 MIN_TURN = np.radians(1.0)  # a vertex that turns the direction less than this keeps its (tiny) kink
 
 
@@ -42,7 +45,10 @@ def blend_corners(points: np.ndarray, closed: bool, deviation: float, spacing: f
     points = np.asarray(points, dtype=float)
     if deviation <= 0 or len(points) < 3:
         return resample(points, spacing, closed)
-    vertices = _merged(_simplified(points, closed, SIMPLIFY * deviation), closed, MERGE_CHORD * deviation)
+    simple = _simplified(points, closed, SIMPLIFY * deviation)
+    if not _has_corner(simple, closed, MERGE_CHORD * deviation):  # the curve as it is, evenly resampled
+        return resample(points, spacing, closed)
+    vertices = _merged(simple, closed, MERGE_CHORD * deviation)
     if len(vertices) < 3:
         return resample(points, spacing, closed)
     ring = np.vstack([vertices[-1:], vertices, vertices[:1]]) if closed else vertices
@@ -86,6 +92,26 @@ def _simplified(points: np.ndarray, closed: bool, tolerance: float) -> np.ndarra
     if simple.shape[1] == 2:  # (a curve in a plane z = const comes back 2D)
         simple = np.column_stack([simple, np.full(len(simple), points[0, 2])])
     return simple[:-1] if closed else simple
+
+
+def _has_corner(vertices: np.ndarray, closed: bool, window: float) -> bool:
+    """True if the polyline turns its direction by CORNER_TURN or more within `window` (m) of arclength
+    somewhere (summed over its vertices there): a corner, not a smooth bend."""
+    ring = np.vstack([vertices[-1:], vertices, vertices[:1]]) if closed else vertices
+    chords = np.diff(ring, axis=0)
+    lengths = np.linalg.norm(chords, axis=1)
+    units = chords / np.maximum(lengths, 1e-300)[:, None]
+    turn = np.arccos(np.clip(np.einsum("ij,ij->i", units[:-1], units[1:]), -1.0, 1.0))
+    if not len(turn):
+        return False
+    at = np.cumsum(lengths[:-1])  # arclength of each vertex of ring[1:-1]
+    if closed:  # the window wraps round a loop
+        total = lengths[1:].sum()
+        at, turn = np.concatenate([at - total, at, at + total]), np.tile(turn, 3)
+    csum = np.concatenate([[0.0], np.cumsum(turn)])
+    lo = np.searchsorted(at, at - window / 2, side="left")
+    hi = np.searchsorted(at, at + window / 2, side="right")
+    return bool(np.max(csum[hi] - csum[lo]) >= CORNER_TURN)
 
 
 def _merged(vertices: np.ndarray, closed: bool, shortest: float) -> np.ndarray:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 
@@ -19,6 +20,9 @@ class Layer:
     thickness (n,) m: the height this layer deposits at each point (measured along the normal).
     `closed`: the curve is a loop (the last point connects to the first); `helical`: one continuous path
     over many turns (continuous mode); `base`: a base layer (welded before the part proper).
+    A layer is one weld pass: `index` counts the passes in welding order; `level` (default: the index) is the
+    height level it belongs to and `region` which region of the section at that level it welds (a part of
+    several walls or islands has several layers per level, each continuing its region of the level below).
     """
 
     index: int
@@ -28,8 +32,12 @@ class Layer:
     closed: bool = False
     helical: bool = False
     base: bool = False
+    level: Optional[int] = None
+    region: int = 0
 
     def __post_init__(self):
+        if self.level is None:
+            object.__setattr__(self, "level", self.index)
         points = frozen_array(self.points)
         normals = frozen_array(self.normals)
         thickness = frozen_array(self.thickness)
@@ -47,6 +55,11 @@ class Layer:
             raise InvalidInput(f"layer {self.index}: thickness must be positive (point {int(np.argmin(thickness))})")
         for name, value in (("points", points), ("normals", normals), ("thickness", thickness)):
             object.__setattr__(self, name, value)
+
+    @property
+    def name(self) -> str:
+        """How messages name it: "layer <level>", with its region where that is not 0."""
+        return f"layer {self.level}" + (f" region {self.region}" if self.region else "")
 
     @property
     def segment_lengths(self) -> np.ndarray:

@@ -8,6 +8,7 @@ from ..errors import InvalidInput
 from ..part import HelicalSlicing, NonplanarSlicing, Part, PlanarSlicing
 from .fan import fan_layers
 from .helical import helical_layers
+from .curves import closest_points
 from .layer import Layer
 from .planar import planar_layers
 
@@ -50,8 +51,32 @@ def slice_part(part: Part, thickness_range: tuple[float, float]) -> tuple[Layer,
             i = int(bad[np.argmax(np.abs(layer.thickness[bad] - (lo + hi) / 2))])
             p = layer.points[i] * 1e3
             raise InvalidInput(
-                f"{where}: layer {layer.index} point {i} at ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) mm: thickness "
+                f"{where}: {layer.name} point {i} at ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) mm: thickness "
                 f"{layer.thickness[i] * 1e3:.3f} mm is outside the depositable range [{lo * 1e3:.3f}, "
                 f"{hi * 1e3:.3f}] mm ({len(bad)} points of the layer are)"
             )
+    check_support(part, layers)
     return tuple(layers)
+
+
+def check_support(part: Part, layers) -> None:
+    """Every bead lands on the one below: going back from a layer's points along their build directions by
+    their thickness ends on the layer below's curve, within `max_bead_offset_ratio` bead widths of it (the
+    positioner turns each build direction up, so a part that leans is printed along its lean; a step out
+    into the air is refused). Helical layers (their turns land on each other) and the first layer (on the
+    plate) are not checked."""
+    limit = part.max_bead_offset_ratio * part.bead_width
+    for layer in layers:
+        below = [b for b in layers if b.level == layer.level - 1 and not b.helical]
+        if layer.helical or not below:
+            continue
+        foot = layer.points - layer.thickness[:, None] * layer.normals
+        offset = np.min([np.linalg.norm(foot - closest_points(foot, b.points, b.closed), axis=1) for b in below], axis=0)
+        i = int(np.argmax(offset))
+        if offset[i] > limit:
+            p = layer.points[i] * 1e3
+            raise InvalidInput(
+                f"part {part.name!r}: {layer.name} point {i} at ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) mm sits "
+                f"{offset[i] * 1e3:.2f} mm off the beads below, more than max_bead_offset_ratio = "
+                f"{part.max_bead_offset_ratio:g} bead widths ({limit * 1e3:.2f} mm): an overhang with nothing "
+                "under it (a larger max_bead_offset_ratio in the part file accepts it)")

@@ -33,41 +33,100 @@ class Curve:
 
 def stack_layers(part: Part, tops: Sequence[HeightPlane], cuts: Sequence[HeightPlane],
                  above: Optional[Curve] = None) -> list[Layer]:
-    """Layers 0..len(tops)-1: layer k's curve is the medial curve of the section by cuts[k], lifted onto
-    tops[k] (the top of its bead) where the two differ; its thickness is measured back to tops[k-1] (the plate
-    for k = 0). `above`: the curve after the last one (e.g. the helix), for the last layer's build direction."""
-    curves, start = [], None
+    """The layers on the level surfaces tops[0..]: at level k, one layer (a weld pass) per region of the
+    section by cuts[k], its curve the region's medial curve lifted onto tops[k] (the top of its bead) where
+    the two differ, its thickness measured back to tops[k-1] (the plate for k = 0). A region continues the
+    region of the level below that it lies on (its `region` number; a region that splits gets a new one);
+    the regions of a level are welded in the order of shortest travel from the end of the last one.
+    `above`: the curve after the last level (e.g. the helix), for a one-region part's last build direction."""
+    tracks: list[list[tuple[int, Curve]]] = []  # per region: its (level, curve), oldest first
+    starts: list[Optional[np.ndarray]] = []  # per region: the canonical start of its open curve, for the next
+    spacing, deviation = part.point_spacing, part.corner_deviation_ratio * part.bead_width
     for k, (top, cut) in enumerate(zip(tops, cuts)):
-        points, closed = section_curve(part, cut, f"part {part.name!r}: layer {k}")
-        points = lift(points, top, curves)
-        points, start = travel_order(points, closed, k, part.slicing.seam_angle, start)
-        points = blend_corners(points, closed, part.corner_deviation_ratio * part.bead_width, part.point_spacing)
-        curves.append(Curve(points, closed))
-    layers = []
-    for k, (curve, normals) in enumerate(zip(curves, growth_directions(curves, above))):
+        taken = set()
+        for points, closed in section_curves(part, cut, f"part {part.name!r}: layer {k}"):
+            r = _continued_region(points, tracks, k, part.bead_width)
+            if r is None or r in taken:  # a new region (or a split): its history is the one it stands on
+                history = [] if r is None else [c for level, c in tracks[r] if level < k]
+                tracks.append([(-1, c) for c in history])
+                starts.append(None if r is None else starts[r])
+                r = len(tracks) - 1
+            taken.add(r)
+            below = [c for _, c in tracks[r]]
+            points = lift(points, top, below)
+            points, starts[r] = travel_order(points, closed, k, part.slicing.seam_angle, starts[r])
+            tracks[r].append((k, Curve(blend_corners(points, closed, deviation, spacing), closed)))
+    passes = []  # (level, region, curve, normals)
+    for r, track in enumerate(tracks):
+        curves = [c for _, c in track]
+        normals = growth_directions(curves, above if len(tracks) == 1 else None)
+        passes += [(level, r, c, n) for (level, c), n in zip(track, normals) if level >= 0]
+    layers, end = [], None
+    for k in range(len(tops)):
         below = tops[k - 1] if k else PLATE
-        thickness = below.distance_along(curve.points, normals)
-        layers.append(Layer(k, curve.points, normals, thickness, closed=curve.closed, base=k < part.base_layers))
+        for level, r, curve, normals in _shortest_travel([p for p in passes if p[0] == k], end):
+            thickness = below.distance_along(curve.points, normals)
+            layers.append(Layer(len(layers), curve.points, normals, thickness, closed=curve.closed,
+                                base=k < part.base_layers, level=k, region=r))
+            end = curve.points[0] if curve.closed else curve.points[-1]
     return layers
 
 
-def section_curve(part: Part, cut: HeightPlane, where: str) -> tuple[np.ndarray, bool]:
-    """The medial curve (m, 3) of the part's section by the plane `cut`, and whether it is closed."""
+def _continued_region(points: np.ndarray, tracks, level: int, bead_width: float) -> Optional[int]:
+    """The region whose curve one level below this curve lies on (mean distance within a bead width; the
+    nearest of several), or None."""
+    best, best_distance = None, bead_width
+    for r, track in enumerate(tracks):
+        if not track or track[-1][0] != level - 1:
+            continue
+        curve = track[-1][1]
+        distance = float(np.mean(np.linalg.norm(points - closest_points(points, curve.points, curve.closed), axis=1)))
+        if distance < best_distance:
+            best, best_distance = r, distance
+    return best
+
+
+def _shortest_travel(passes, end: Optional[np.ndarray]):
+    """The passes of one level in travel order: each next the one whose start is nearest the last one's end
+    (the first: nearest `end`, the end of the level below; with none, the one starting at the smallest x, y)."""
+    left = list(passes)
+    while left:
+        if end is None:
+            i = min(range(len(left)), key=lambda j: tuple(left[j][2].points[0, :2]))
+        else:
+            i = min(range(len(left)), key=lambda j: float(np.linalg.norm(left[j][2].points[0] - end)))
+        level, r, curve, normals = left.pop(i)
+        yield level, r, curve, normals
+        end = curve.points[0] if curve.closed else curve.points[-1]
+
+
+def section_curves(part: Part, cut: HeightPlane, where: str) -> list[tuple[np.ndarray, bool]]:
+    """The medial curve (m, 3) of each region of the part's section by the plane `cut`, and whether it is
+    closed. Raises InvalidInput if the section is empty or a region is too wide for one bead."""
     bead = part.bead_width
     regions, to_3D = section_regions(part.mesh, cut, min_area=(0.1 * bead) ** 2)
     if not regions:
         raise InvalidInput(f"{where}: the section at {cut.describe()} is empty (a gap or an overhang in the part?)")
-    if len(regions) > 1:
-        raise InvalidInput(f"{where}: the section at {cut.describe()} has {len(regions)} separate regions; "
-                           "one bead welds one connected wall")
-    medial = medial_curve(regions[0], bead / SAMPLES_PER_BEAD, where=f"{where} ({cut.describe()})")
-    if medial.width > MAX_WIDTH_BEADS * bead:
-        raise InvalidInput(
-            f"{where}: the wall is {medial.width * 1e3:.1f} mm thick at {cut.describe()}, more than "
-            f"{MAX_WIDTH_BEADS} bead widths ({MAX_WIDTH_BEADS * bead * 1e3:.1f} mm): not a one-bead wall"
-        )
-    flat = np.column_stack([medial.points, np.zeros(len(medial.points)), np.ones(len(medial.points))])
-    return (flat @ to_3D.T)[:, :3], medial.closed
+    curves = []
+    for i, region in enumerate(regions):
+        at = cut.describe() + (f" (region {i} of {len(regions)})" if len(regions) > 1 else "")
+        medial = medial_curve(region, bead / SAMPLES_PER_BEAD, where=f"{where} ({at})")
+        if medial.width > MAX_WIDTH_BEADS * bead:
+            raise InvalidInput(
+                f"{where}: the wall is {medial.width * 1e3:.1f} mm thick at {at}, more than {MAX_WIDTH_BEADS} bead "
+                f"widths ({MAX_WIDTH_BEADS * bead * 1e3:.1f} mm): not a one-bead wall (bead_width_mm in the part file)")
+        flat = np.column_stack([medial.points, np.zeros(len(medial.points)), np.ones(len(medial.points))])
+        curves.append(((flat @ to_3D.T)[:, :3], medial.closed))
+    return curves
+
+
+def section_curve(part: Part, cut: HeightPlane, where: str) -> tuple[np.ndarray, bool]:
+    """The medial curve of a section that must be one region (helical slicing), and whether it is closed."""
+    curves = section_curves(part, cut, where)
+    if len(curves) > 1:
+        raise InvalidInput(f"{where}: the section at {cut.describe()} has {len(curves)} separate regions; "
+                           "a helix follows one connected tube")
+    return curves[0]
 
 
 def lift(points: np.ndarray, top: HeightPlane, below: Sequence[Curve]) -> np.ndarray:

@@ -51,7 +51,7 @@ def tangents_of(points: np.ndarray) -> np.ndarray:
     return tangents(points)
 
 
-MAX_TURN_PER_SAMPLE = np.radians(10.0)  # tool path samples are denser where the curve bends sharper
+MAX_TURN_PER_SAMPLE = np.radians(6.0)  # tool path samples are denser where the curve bends sharper
 
 
 def curvature(points: np.ndarray) -> np.ndarray:
@@ -65,10 +65,10 @@ def curvature(points: np.ndarray) -> np.ndarray:
 
 def _sample_mass(points: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
     """Arclength s (m) of the polyline's points and the number of samples wanted up to each of them: one per
-    `spacing` (m), more where the curve bends so that a step turns the direction by MAX_TURN_PER_SAMPLE at
-    most."""
+    `spacing` (m), more where the curve bends so sharply that a step would turn the direction by more than
+    MAX_TURN_PER_SAMPLE (a gently curved path stays evenly sampled)."""
     s = arclength(points)
-    density = np.sqrt(1.0 + (spacing * curvature(points) / MAX_TURN_PER_SAMPLE) ** 2) / spacing  # per metre
+    density = np.maximum(1.0, spacing * curvature(points) / MAX_TURN_PER_SAMPLE) / spacing  # per metre
     return s, np.concatenate([[0.0], np.cumsum(0.5 * (density[1:] + density[:-1]) * np.diff(s))])
 
 

@@ -1,0 +1,18 @@
+# straight wall 50 x 4 mm, 30 mm tall, leaning 30 deg from vertical (planar layers, build directions along the lean).
+# Mesh: waamopt.part_meshes.wall_mesh(length=0.050, height=0.030, lean_deg=30.0) (python -m waamopt.part_meshes parts).
+name: leaning_wall
+description: straight wall 50 x 4 mm, 30 mm tall, leaning 30 deg from vertical (planar layers, build directions along the lean)
+mesh: leaning_wall.stl
+mesh_units: mm
+material: ER4043
+feed_ipm: 100
+layer_height_mm: 2.34
+base_layers: 1
+bead_width_mm: 4.0
+slicing: planar
+point_spacing_mm: 1.0
+max_bead_offset_ratio: 0.5   # a bead may sit at most half a bead width off the one below
+mode: stepwise
+placement:
+  yaw_deg: null
+  offset_mm: [0, 0]
