@@ -223,3 +223,30 @@ def test_occlusion_and_spatter_are_there(scanned, planned):
     assert np.abs(replay.z[same] - ideal.z[same]).max() < 1e-5
     raw = height_profile(scan, plan.cell, layer, settings=ScanSettings(cleaning=None, top="max", max_offset=0.02))
     assert np.abs(raw.height - truth.height_at(raw.s)).max() > 0.5e-3  # spatter ruins an uncleaned maximum
+
+
+def test_each_region_lands_on_its_own_previous_layer_and_the_scanner_sees_every_region():
+    from waamopt.slicing.layer import Layer
+
+    plant = SimulatedPlant.from_scenario(quiet(), ALUMINIUM)
+    a0, a1 = wall_layers(2, 2.34e-3)
+    shift = np.array([0.0, 0.03, 0.0])  # a second wall 30 mm over
+
+    def region(layer, r, index):
+        points = layer.points + (shift if r else 0.0)
+        return Layer(index, points, layer.normals, layer.thickness, level=layer.index, region=r)
+
+    passes = [region(a0, 0, 0), region(a0, 1, 1), region(a1, 0, 2), region(a1, 1, 3)]
+    slow = [5e-3, 2.5e-3, 5e-3, 5e-3]  # region 1's first layer is taller (slower)
+    done = [plant.deposit(p, TorchMotion.constant_speed(p.length, v)) for p, v in zip(passes, slow)]
+    middle = len(done[0].s) // 2
+    # level 1 of each region carries its own region's excess over (not the other region's)
+    step = done[0].deviation[middle]  # what one nominal layer leaves over its target (the quiet plant's model)
+    assert done[1].deviation[middle] > step + 0.5e-3  # region 1's slow first layer stands taller
+    assert done[2].deviation[middle] == pytest.approx(2 * step, abs=1e-6)  # region 0: untouched by region 1
+    assert done[3].deviation[middle] == pytest.approx(done[1].deviation[middle] + step, abs=1e-6)  # carried on
+    assert [t.layer.index for t in plant.surface.tops] == [2, 3]
+    vertices, _ = plant.surface.mesh()
+    crest = vertices[:, 2].max()
+    assert np.any(np.abs(vertices[:, 1] - 0.03) < 3e-3) and np.any(np.abs(vertices[:, 1]) < 3e-3)  # both walls
+    assert crest == pytest.approx(max(d.top_points()[:, 2].max() for d in done[2:]), abs=1e-9)

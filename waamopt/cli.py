@@ -120,7 +120,8 @@ def cmd_plan(args) -> int:
     writing.update_to(len(stages), len(stages), unit="part", postfix="done")
     writing.close()
     s = plan.summary()
-    print(f"planned {s['layers']} layers of {s['part']} ({s['mode']}) in {s['timings_s']['total']:.1f} s: "
+    passes = f" ({s['passes']} passes)" if s["passes"] != s["layers"] else ""
+    print(f"planned {s['layers']} layers{passes} of {s['part']} ({s['mode']}) in {s['timings_s']['total']:.1f} s: "
           f"cycle {s['cycle_time_s']:.0f} s, min clearance {s['min_collision_distance_mm']:.1f} mm, "
           f"min joint margin {s['min_joint_limit_margin_deg']:.1f} deg -> {args.out}")
     return EXIT_OK

@@ -66,6 +66,18 @@ def polyline_wall_mesh(points_xy, thickness: float = 0.004, height: float = 0.03
     return prism_mesh(line.buffer(thickness / 2, cap_style="flat", join_style="mitre", mitre_limit=10.0), height)
 
 
+def walls_mesh(count: int = 2, length: float = 0.050, thickness: float = 0.004, height: float = 0.020,
+               gap: float = 0.030) -> trimesh.Trimesh:
+    """`count` parallel straight walls along x (m), `gap` apart (centre to centre) along y, centred at the
+    origin: a part of several regions per layer."""
+    walls = []
+    for i in range(count):
+        wall = wall_mesh(length, thickness, height)
+        wall.apply_translation((0.0, (i - (count - 1) / 2) * gap, 0.0))
+        walls.append(wall)
+    return trimesh.util.concatenate(walls)
+
+
 def blade_mesh(
     chord: float = 0.080,
     thickness: float = 0.004,
@@ -136,6 +148,7 @@ BUNDLED = {
     "square_tube": functools.partial(polygon_tube_mesh, 4, width=0.040, wall=0.004, height=0.020),
     "hex_tube": functools.partial(polygon_tube_mesh, 6, width=0.050, wall=0.004, height=0.020),
     "star_tube": functools.partial(polygon_tube_mesh, 5, width=0.070, wall=0.004, height=0.020, star_depth=0.6),
+    "two_walls": walls_mesh,
     "leaning_wall": functools.partial(wall_mesh, length=0.050, height=0.030, lean_deg=30.0),
     "l_wall": functools.partial(polyline_wall_mesh, [[-0.03, -0.02], [0.03, -0.02], [0.03, 0.03]], thickness=0.004,
                                 height=0.030),

@@ -62,6 +62,12 @@ class Plan:
         """Total duration of all motions (s), welding and scanning included (no dwell or cooling)."""
         return float(sum(step.trajectory.duration for step in self.steps))
 
+    def _where(self, index: int) -> dict:
+        """The level and region of the layer (weld pass) with this index, for the summary."""
+        if not 0 <= index < len(self.layers):
+            return {}
+        return {"level": self.layers[index].level, "region": self.layers[index].region}
+
     def summary(self) -> dict:
         """Plain data for the plan summary JSON."""
         cell = self.cell
@@ -78,7 +84,8 @@ class Plan:
             "mode": self.part.mode,
             "material": self.part.material,
             "feed_ipm": self.part.feed_ipm,
-            "layers": len(self.layers),
+            "layers": len({layer.level for layer in self.layers}),  # levels (several regions: several passes each)
+            "passes": len(self.layers),
             "placement_yaw_deg": round(math.degrees(math.atan2(self.part.X_S_part[1, 0], self.part.X_S_part[0, 0])), 3),
             "nominal_speed_mm_s": round(self.nominal_speed / MM, 4),
             "speed_caps_mm_s": [round(v / MM, 4) for v in self.speed_range],
@@ -93,7 +100,7 @@ class Plan:
             "max_speed_shortfall_mm_s": round(max((float(np.max(s.trajectory.shortfall, initial=0)) for s in weld), default=0.0) / MM, 4),
             "solver": self.solver_stats,
             "steps": [
-                {"layer": s.layer, "kind": s.kind, "samples": len(s.path.s), "duration_s": round(s.trajectory.duration, 4),
+                {"layer": s.layer, **self._where(s.layer), "kind": s.kind, "samples": len(s.path.s), "duration_s": round(s.trajectory.duration, 4),
                  "min_distance_mm": round(s.collision.min_distance / MM, 3)}
                 for s in self.steps
             ],

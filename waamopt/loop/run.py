@@ -181,15 +181,22 @@ class _Stepwise:
         if not self.layers:
             raise InvalidInput(f"simulate {problem.name}: the plan has no weld")
         self.scenario, self.model, self.plant = loop_context(problem, plan, self.seed)
-        self.strategy = Strategy(strategy, self.model, plan.nominal_speed, speed_caps(plan, settings), settings.speed,
-                                 settings.learning_rate, settings.forgetting, self.replay_from)
+        self.strategies: dict[int, Strategy] = {}  # one control law per region (its own residual and learning)
         self.store = RunStore(out) if out is not None else None
         self.resume = resume
         self.scan_settings = ScanSettings(bin_width=settings.bin_width)
 
+    def strategy(self, region: int) -> Strategy:
+        """The control law of a region of the part (each region continues its own layer below)."""
+        if region not in self.strategies:
+            self.strategies[region] = Strategy(self.name, self.model, self.plan.nominal_speed,
+                                               speed_caps(self.plan, self.settings), self.settings.speed,
+                                               self.settings.learning_rate, self.settings.forgetting, self.replay_from)
+        return self.strategies[region]
+
     def run(self) -> LoopResult:
         metrics, commands, notes, elapsed = [], [], [], 0.0
-        top, reference, start = None, math.nan, 0
+        tops, references, start = {}, {}, 0  # per region: the last layer's measured top and true mean
         done_layers: list[int] = []
         if self.store is not None:
             meta = run_meta(self.problem, self.plan, self.name, self.seed, self.scenario, self.settings,
@@ -209,25 +216,26 @@ class _Stepwise:
                 commands.append(SpeedProfile(np.array(state["command"]["breaks_m"]), np.array(state["command"]["speeds_m_s"])))
                 notes.extend(state["notes"])
                 elapsed += state["elapsed_s"]
+                region = self.plan.layers[index].region  # the last stored layer of each region carries it on
+                self.strategy(region).restore(state["strategy"])
+                tops[region] = None if state["top_points_m"] is None else np.array(state["top_points_m"])
+                references[region] = metrics[-1].mean
             self.plant.surface = PartSurface(tuple(deposited), self.plant.surface.plate_half_size)
-            last = self.store.state(done_layers[-1])
-            self.strategy.restore(last["strategy"])
-            top = None if last["top_points_m"] is None else np.array(last["top_points_m"])
-            reference = metrics[-1].mean
             start = len(done_layers)
         total = len(self.layers)
         for k in range(start, total):
             t0 = time.perf_counter()
             layer = self.layers[k]
-            m, command, top, layer_notes = self._layer(layer, top, reference)
+            r = layer.region
+            m, command, tops[r], layer_notes = self._layer(layer, tops.get(r), references.get(r, math.nan))
             layer_elapsed = time.perf_counter() - t0
             elapsed += layer_elapsed
             metrics.append(m)
             commands.append(command.profile)
             notes.extend(layer_notes)
-            reference = m.mean
+            references[r] = m.mean
             if self.store is not None:
-                self._write(layer, command, top, m, layer_notes, layer_elapsed)
+                self._write(layer, command, tops[r], m, layer_notes, layer_elapsed)
             if self.progress:
                 self.progress(k + 1, total)
         t0 = time.perf_counter()
@@ -244,7 +252,8 @@ class _Stepwise:
         weld = self.welds[layer.index]
         length = float(weld.path.s[-1] - weld.path.s[0])
         recorded = recorded_command(self.replay_from, layer.index) if self.name == "replay" else None
-        command = self.strategy.command(layer, length, top, recorded)
+        strategy = self.strategy(layer.region)
+        command = strategy.command(layer, length, top, recorded)
         if np.all(command.profile.speeds == self.plan.nominal_speed):
             trajectory = weld.trajectory  # the plan's own timing at the nominal speed
         else:
@@ -252,10 +261,10 @@ class _Stepwise:
         done = self.plant.deposit(layer, trajectory)
         self._last = {"trajectory": trajectory, "done": done, "scans": [], "profile": None}
         notes, profile = [], None
-        if self.strategy.scans and self.measures:
+        if strategy.scans and self.measures:
             profile, notes = self._measure(layer)
         after = None if profile is None else profile.top_points[profile.valid]
-        self.strategy.observe(layer, command, trajectory.shortfall, top, after)
+        strategy.observe(layer, command, trajectory.shortfall, top, after)
         m = truth_metrics(done, reference)
         if profile is not None:
             from .metrics import deviation_metrics
@@ -297,13 +306,13 @@ class _Stepwise:
 
         last, settings = self._last, self.settings
         done, trajectory, profile = last["done"], last["trajectory"], last["profile"]
-        achieved = self.strategy.achieved(command, trajectory.shortfall)
+        achieved = self.strategy(layer.region).achieved(command, trajectory.shortfall)
         state = {"layer": layer.index, "notes": notes, "elapsed_s": elapsed, "metrics": m.as_json(),
                  "command": {"breaks_m": command.profile.breaks.tolist(), "speeds_m_s": command.profile.speeds.tolist()},
                  "truth": {"s_m": done.s.tolist(), "deviation_m": done.deviation.tolist(),
                            "deposited_m": done.deposited.tolist(), "speed_m_s": done.speed.tolist(),
                            "width_m": done.width, "crown_m": done.crown},
-                 "strategy": self.strategy.state(),
+                 "strategy": self.strategy(layer.region).state(),
                  "top_points_m": None if top is None else np.asarray(top).tolist()}
 
         def write(tmp: Path):

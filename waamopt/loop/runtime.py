@@ -43,7 +43,10 @@ def read_plan_layers(path: Path) -> dict[int, Layer]:
         normals = np.array([[float(r[k]) for k in ("nx", "ny", "nz")] for r in items])
         normals /= np.linalg.norm(normals, axis=1, keepdims=True)
         thickness = np.array([float(r["thickness_mm"]) for r in items]) * MM
-        layers[index] = Layer(index, points, normals, thickness, base=bool(int(items[0]["base"])))
+        first = items[0]  # (plan folders written before levels and regions have neither column)
+        layers[index] = Layer(index, points, normals, thickness, base=bool(int(first["base"])),
+                              closed=bool(int(first.get("closed") or 0)), level=int(first.get("level") or index),
+                              region=int(first.get("region") or 0))
     return layers
 
 

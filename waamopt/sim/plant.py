@@ -116,13 +116,23 @@ class PartSurface:
     def top(self) -> Optional[DepositedLayer]:
         return self.layers[-1] if self.layers else None
 
+    def top_of(self, region: int) -> Optional[DepositedLayer]:
+        """The latest deposited layer of a region of the part (None before its first)."""
+        return next((done for done in reversed(self.layers) if done.layer.region == region), None)
+
+    @property
+    def tops(self) -> tuple[DepositedLayer, ...]:
+        """The latest deposited layer of every region."""
+        return tuple(self.top_of(r) for r in sorted({done.layer.region for done in self.layers}))
+
     def mesh(self, across: int = 9) -> tuple[np.ndarray, np.ndarray]:
-        """Triangle mesh (vertices (V, 3) m, triangles (T, 3)) of the visible surface."""
+        """Triangle mesh (vertices (V, 3) m, triangles (T, 3)) of the visible surface: the plate and, for every
+        region, its latest layer's crowned top with the sides down to the plate."""
         h = self.plate_half_size
         verts = [np.array([[-h, -h, 0.0], [h, -h, 0.0], [h, h, 0.0], [-h, h, 0.0]])]
         tris = [np.array([[0, 1, 2], [0, 2, 3]])]
-        top = self.top
-        if top is not None:
+        base = 4
+        for top in self.tops:
             f = top.frame
             n = len(f.s)
             d = np.linspace(-top.width / 2, top.width / 2, across)
@@ -133,7 +143,6 @@ class PartSurface:
             foot[..., 2] = 0.0  # the sides go straight down to the plate
             grid = np.concatenate([foot[:, :1], cap, foot[:, -1:]], axis=1)  # (n, across + 2, 3)
             m = grid.shape[1]
-            base = 4
             verts.append(grid.reshape(-1, 3))
             rows = n if top.layer.closed else n - 1
             i, j = np.meshgrid(np.arange(rows), np.arange(m - 1), indexing="ij")
@@ -229,8 +238,8 @@ class SimulatedPlant:
         if n < 3:
             raise InvalidInput(f"plant: layer {layer.index} is shorter than three grid cells")
         speed = self._cell_speeds(layer, motion, s)
-        e_prev = self._support(frame)
-        drift_layers = layer.index if spec.drift_layers is None else min(layer.index, spec.drift_layers)
+        e_prev = self._support(frame, layer.region)
+        drift_layers = layer.level if spec.drift_layers is None else min(layer.level, spec.drift_layers)
         dh = self.true_height_mm(speed / MM) * MM * (1.0 + spec.drift_per_layer * drift_layers)
         pool = self.width / grid / 2  # the weld pool spreads the deposit over about a bead width
         dh = gaussian_filter1d(dh, pool, mode="wrap" if layer.closed else "nearest")
@@ -261,10 +270,10 @@ class SimulatedPlant:
         times = np.interp(mid, sp, t)
         return np.diff(mid) / np.maximum(np.diff(times), 1e-9)
 
-    def _support(self, frame: PathFrame) -> np.ndarray:
+    def _support(self, frame: PathFrame, region: int = 0) -> np.ndarray:
         """Elevation (m) of the surface the new bead lies on, along the new layer's build direction,
-        relative to its target points: the previous layer's top, or the plate (z = 0)."""
-        below = self.surface.top
+        relative to its target points: the top of the region's previous layer, or the plate (z = 0)."""
+        below = self.surface.top_of(region)
         points, normals = frame.points, frame.normals
         if below is None:
             return -points[:, 2] / np.maximum(normals[:, 2], 1e-6)
