@@ -122,3 +122,20 @@ def write_bundled_meshes(directory) -> list[Path]:
 if __name__ == "__main__":
     for written_path in write_bundled_meshes(sys.argv[1] if len(sys.argv) > 1 else "parts"):
         print(written_path)
+
+
+def funnel_mesh(radius: float = 0.025, wall: float = 0.004, height: float = 0.030, overhang_deg: float = 30.0,
+                sections: int = 256) -> trimesh.Trimesh:
+    """A thin conical tube (m) whose wall leans outwards by `overhang_deg` from vertical: `radius` is the
+    wall's centre-line radius at z = 0, growing by tan(overhang_deg) per metre of height; `wall` is the
+    horizontal wall thickness (what a planar slice cuts). Axis = z through the origin. The tube of
+    `tube_mesh` with every vertex moved radially by z tan(overhang_deg): the side faces stay on the cones."""
+    mesh = tube_mesh(radius=radius, wall=wall, height=height, sections=sections)
+    v = mesh.vertices.copy()
+    r = np.hypot(v[:, 0], v[:, 1])
+    grow = 1.0 + v[:, 2] * math.tan(math.radians(overhang_deg)) / r
+    v[:, :2] *= grow[:, None]
+    return trimesh.Trimesh(v, mesh.faces, process=True)
+
+
+BUNDLED["funnel"] = funnel_mesh  # parts/funnel.yaml: 30 mm tall, 30 deg overhang (the planning-scale benchmark)
