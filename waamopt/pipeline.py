@@ -16,6 +16,7 @@ from .cell.collision import CollisionChecker, CollisionReport, PartGeometry
 from .errors import CollisionFound, InvalidInput, Unreachable
 from .paths import JointPath, SpeedProfile
 from .problem import Problem
+from .slicing.deposited import LayerBoxes, banded_geometry, layer_boxes
 from .slicing.layer import Layer
 
 MM = 1e-3
@@ -229,6 +230,8 @@ class _Planner:
         self.steps: list[PlanStep] = []
         self.iterations = {"weld": [], "scan": []}
         self.previous = {}  # warm starts: "weld", "scan", "retract"
+        self.bead_boxes: dict[int, LayerBoxes] = {}  # layer index -> its bead as boxes (the part as deposited)
+        self.part_frame = _positioner_tcp(cell)
 
     # ----- helpers -----
     def straight(self, layer: int, start, end, normal):
@@ -301,10 +304,13 @@ class _Planner:
             yield [q_from, parked, np.where(arm, self.cell.home, q_to), q_to]  # through the parked arm
 
     def deposited(self, layers) -> PartGeometry:
-        from .slicing.deposited import deposited_geometry
-
+        """The part as deposited after `layers`, as the collision checker sees it: few convex shapes per layer
+        band and region (`banded_geometry`), the top layers tight. Each layer's bead boxes are made once."""
         with self.clock.stage("geometry"):
-            return deposited_geometry(layers, self.part.bead_width)
+            for layer in layers:
+                if layer.index not in self.bead_boxes:
+                    self.bead_boxes[layer.index] = layer_boxes(layer, self.part.bead_width)
+            return banded_geometry([self.bead_boxes[layer.index] for layer in layers], frame=self.part_frame)
 
     def approach_and_retract(self, tool, q_first: np.ndarray, q_last: np.ndarray):
         """Approach and retract along the normals at a weld path's ends, pinned to its end configurations (no

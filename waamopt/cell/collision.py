@@ -21,13 +21,17 @@ PART = "part"
 
 @dataclass(frozen=True, eq=False)
 class PartGeometry:
-    """The part built so far as boxes in one cell frame (normally the positioner TCP): centres, sizes (m),
-    and optional orientations (n, 3, 3) of the boxes in that frame (default: aligned with it)."""
+    """The part built so far as boxes and convex hulls in one cell frame (normally the positioner TCP):
+    box centres, sizes (m) and optional orientations (n, 3, 3) in that frame (default: aligned with it);
+    `hulls`, convex hulls given by their vertices (m_i >= 4, 3) in the frame (m); `labels`, one per shape
+    (boxes first, then hulls), naming it in reports as `part.<label>` (default `box_<i>`, `hull_<i>`)."""
 
     frame: str
     centers: np.ndarray  # (n, 3)
     sizes: np.ndarray  # (n, 3)
     rotations: Optional[np.ndarray] = None  # (n, 3, 3)
+    hulls: tuple = ()  # of (m_i, 3) vertex arrays
+    labels: Optional[tuple] = None  # of str, n + len(hulls)
 
     def __post_init__(self):
         centers = frozen_array(np.reshape(self.centers, (-1, 3)))
@@ -37,9 +41,22 @@ class PartGeometry:
         rotations = np.broadcast_to(np.eye(3), (len(centers), 3, 3)) if self.rotations is None else np.asarray(self.rotations, float)
         if rotations.shape != (len(centers), 3, 3):
             raise InvalidInput(f"part geometry: rotations must be ({len(centers)}, 3, 3), got {rotations.shape}")
+        hulls = tuple(frozen_array(h) for h in self.hulls)
+        for i, h in enumerate(hulls):
+            if h.ndim != 2 or h.shape[1] != 3 or len(h) < 4 or not np.all(np.isfinite(h)):
+                raise InvalidInput(f"part geometry: hull {i} needs (m >= 4, 3) finite vertices, got {h.shape}")
+            if np.linalg.matrix_rank(h - h.mean(axis=0), tol=1e-9) < 3:
+                raise InvalidInput(f"part geometry: hull {i} is flat (its {len(h)} vertices span no volume)")
+        n = len(centers) + len(hulls)
+        labels = tuple([f"box_{i}" for i in range(len(centers))] + [f"hull_{i}" for i in range(len(hulls))]) \
+            if self.labels is None else tuple(str(label) for label in self.labels)
+        if len(labels) != n or len(set(labels)) != n:
+            raise InvalidInput(f"part geometry: need {n} distinct labels (boxes, then hulls), got {len(labels)} ({len(set(labels))} distinct)")
         object.__setattr__(self, "centers", centers)
         object.__setattr__(self, "sizes", sizes)
         object.__setattr__(self, "rotations", frozen_array(rotations))
+        object.__setattr__(self, "hulls", hulls)
+        object.__setattr__(self, "labels", labels)
 
     @classmethod
     def stacked_layers(cls, frame: str, length: float, width: float, heights: Sequence[float]) -> "PartGeometry":
@@ -51,8 +68,13 @@ class PartGeometry:
         return cls(frame, centers, sizes)
 
     @property
+    def n_shapes(self) -> int:
+        return len(self.centers) + len(self.hulls)
+
+    @property
     def names(self) -> list[str]:
-        return [f"{PART}.box_{i}" for i in range(len(self.centers))]
+        """`part.<label>` of every shape: boxes, then hulls."""
+        return [f"{PART}.{label}" for label in self.labels]
 
 
 @dataclass(frozen=True)
@@ -178,16 +200,19 @@ class CollisionChecker:
             del self._names[gid]
         self._part_ids = []
         self._part = part
-        if part is None or len(part.centers) == 0:
+        if part is None or part.n_shapes == 0:
             return
         if part.frame not in self.drake.frames:
             raise InvalidInput(f"part geometry: unknown frame {part.frame!r} (frames: {list(self.cell.frames)})")
         frame = self.drake.frames[part.frame]
         frame_id = self.drake.plant.GetBodyFrameIdOrThrow(frame.body().index())
         X_BF = frame.GetFixedPoseInBodyFrame()
-        for name, center, size, rotation in zip(part.names, part.centers, part.sizes, part.rotations):
-            X_FG = RigidTransform(RotationMatrix(np.array(rotation)), center)
-            instance = GeometryInstance(X_BF @ X_FG, Box(*size), name)
+        names = part.names
+        shapes = [(RigidTransform(RotationMatrix(np.array(rotation)), center), Box(*size))
+                  for center, size, rotation in zip(part.centers, part.sizes, part.rotations)]
+        shapes += [(RigidTransform(), _convex(vertices, name)) for vertices, name in zip(part.hulls, names[len(part.centers):])]
+        for name, (X_FG, shape) in zip(names, shapes):
+            instance = GeometryInstance(X_BF @ X_FG, shape, name)
             instance.set_proximity_properties(ProximityProperties())
             gid = sg.RegisterGeometry(self._sg_context, source, frame_id, instance)
             self._part_ids.append(gid)
@@ -270,3 +295,12 @@ class CollisionChecker:
     def _proximity(self, pair, sample, q) -> Proximity:
         a, b = sorted((self._names[pair.id_A], self._names[pair.id_B]))
         return Proximity(a, b, float(pair.distance), int(sample), frozen_array(q))
+
+
+def _convex(vertices: np.ndarray, label: str):
+    """A Drake Convex from vertices (m): an OBJ of vertex lines in memory (Drake takes their convex hull)."""
+    from pydrake.common import MemoryFile
+    from pydrake.geometry import Convex, InMemoryMesh
+
+    obj = "".join(f"v {x:.12g} {y:.12g} {z:.12g}\n" for x, y, z in vertices)
+    return Convex(InMemoryMesh(mesh_file=MemoryFile(obj, ".obj", label)))

@@ -1,60 +1,170 @@
-"""The part as deposited so far, as collision boxes: Layers -> PartGeometry."""
+"""The part as deposited so far, as collision shapes: Layers -> boxes per layer (`layer_boxes`) ->
+PartGeometry (`deposited_geometry`: every box; `banded_geometry`: few convex hulls, what the planner checks)."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
+from scipy.spatial import ConvexHull
 
 from ..cell.collision import PartGeometry
+from ..cell.model import frozen_array
+from ..errors import InvalidInput
 from .layer import Layer
+
+
+@dataclass(frozen=True, eq=False)
+class LayerBoxes:
+    """The bead of one deposited layer as boxes (one per straight stretch), in the layers' frame: centres,
+    sizes (m, along the curve x bead width x thickness) and orientations (n, 3, 3)."""
+
+    layer: int
+    centers: np.ndarray  # (n, 3)
+    sizes: np.ndarray  # (n, 3)
+    rotations: np.ndarray  # (n, 3, 3)
+
+    def __post_init__(self):
+        for name, shape in (("centers", (-1, 3)), ("sizes", (-1, 3)), ("rotations", (-1, 3, 3))):
+            object.__setattr__(self, name, frozen_array(np.reshape(getattr(self, name), shape)))
+        if not len(self.centers) == len(self.sizes) == len(self.rotations):
+            raise InvalidInput(f"layer {self.layer} boxes: {len(self.centers)} centres, {len(self.sizes)} sizes, "
+                               f"{len(self.rotations)} rotations")
+
+    def corners(self) -> np.ndarray:
+        """(n, 8, 3) corners of every box."""
+        return self.centers[:, None, :] + np.einsum("kij,klj->kli", self.rotations, _UNIT * self.sizes[:, None, :])
+
+
+def layer_boxes(layer: Layer, bead_width: float, max_turn_deg: float = 8.0, max_box_length: float = 0.1) -> LayerBoxes:
+    """One box per straight stretch of a deposited layer: along the curve, bead_width (m) wide, the
+    layer's thickness tall, its top on the layer points. Consecutive segments whose direction turns less
+    than max_turn_deg are merged (a straight wall layer is one box), up to max_box_length (m)."""
+    centers, sizes, rotations = [], [], []
+    cos_turn = np.cos(np.radians(max_turn_deg))
+    pts = np.vstack([layer.points, layer.points[:1]]) if layer.closed else np.asarray(layer.points)
+    normals = np.vstack([layer.normals, layer.normals[:1]]) if layer.closed else np.asarray(layer.normals)
+    thick = np.append(layer.thickness, layer.thickness[0]) if layer.closed else np.asarray(layer.thickness)
+    d = np.diff(pts, axis=0)
+    lengths = np.linalg.norm(d, axis=1)
+    keep = lengths > 1e-9
+    start = 0
+    idx = np.flatnonzero(keep)
+    while start < len(idx):
+        end = start
+        u0 = d[idx[start]] / lengths[idx[start]]
+        run_length = lengths[idx[start]]
+        while end + 1 < len(idx):
+            u = d[idx[end + 1]] / lengths[idx[end + 1]]
+            if u @ u0 < cos_turn or run_length + lengths[idx[end + 1]] > max_box_length:
+                break
+            end += 1
+            run_length += lengths[idx[end]]
+        a, b = pts[idx[start]], pts[idx[end] + 1]
+        x = (b - a) / np.linalg.norm(b - a)
+        n = normals[idx[start] : idx[end] + 2].mean(axis=0)
+        z = n - (n @ x) * x
+        z /= np.linalg.norm(z)
+        y = np.cross(z, x)
+        h = float(thick[idx[start] : idx[end] + 2].mean())
+        centers.append((a + b) / 2 - z * h / 2)
+        sizes.append([np.linalg.norm(b - a), bead_width, h])
+        rotations.append(np.column_stack([x, y, z]))
+        start = end + 1
+    return LayerBoxes(layer.index, centers, sizes, rotations)
 
 
 def deposited_geometry(layers: Sequence[Layer], bead_width: float, frame: str = "S1.tcp",
                        max_turn_deg: float = 8.0, max_box_length: float = 0.1,
                        stack_tolerance: float = 0.2e-3) -> PartGeometry:
-    """One box per straight stretch of each deposited layer: along the curve, bead_width (m) wide, the
-    layer's thickness tall, its top on the layer points. Consecutive segments whose direction turns less
-    than max_turn_deg are merged (a straight wall layer is one box). Boxes stacked on one another with the
-    same orientation and footprint (within stack_tolerance, m; 0: never) become one box that bounds them
-    (a planar wall is one box): fewer shapes for every collision query, never less volume."""
-    centers, sizes, rotations = [], [], []
-    cos_turn = np.cos(np.radians(max_turn_deg))
-    for layer in layers:
-        pts = np.vstack([layer.points, layer.points[:1]]) if layer.closed else np.asarray(layer.points)
-        normals = np.vstack([layer.normals, layer.normals[:1]]) if layer.closed else np.asarray(layer.normals)
-        thick = np.append(layer.thickness, layer.thickness[0]) if layer.closed else np.asarray(layer.thickness)
-        d = np.diff(pts, axis=0)
-        lengths = np.linalg.norm(d, axis=1)
-        keep = lengths > 1e-9
-        start = 0
-        idx = np.flatnonzero(keep)
-        while start < len(idx):
-            end = start
-            u0 = d[idx[start]] / lengths[idx[start]]
-            run_length = lengths[idx[start]]
-            while end + 1 < len(idx):
-                u = d[idx[end + 1]] / lengths[idx[end + 1]]
-                if u @ u0 < cos_turn or run_length + lengths[idx[end + 1]] > max_box_length:
-                    break
-                end += 1
-                run_length += lengths[idx[end]]
-            a, b = pts[idx[start]], pts[idx[end] + 1]
-            x = (b - a) / np.linalg.norm(b - a)
-            n = normals[idx[start] : idx[end] + 2].mean(axis=0)
-            z = n - (n @ x) * x
-            z /= np.linalg.norm(z)
-            y = np.cross(z, x)
-            h = float(thick[idx[start] : idx[end] + 2].mean())
-            centers.append((a + b) / 2 - z * h / 2)
-            sizes.append([np.linalg.norm(b - a), bead_width, h])
-            rotations.append(np.column_stack([x, y, z]))
-            start = end + 1
+    """One box per straight stretch of each deposited layer (`layer_boxes`). Boxes stacked on one another
+    with the same orientation and footprint (within stack_tolerance, m; 0: never) become one box that bounds
+    them (a planar wall is one box): fewer shapes for every collision query, never less volume. What the
+    plots and the view draw; the planner's obstacle is `banded_geometry` (far fewer shapes)."""
+    boxes = [layer_boxes(layer, bead_width, max_turn_deg, max_box_length) for layer in layers]
+    centers = [c for b in boxes for c in b.centers]
+    sizes = [s for b in boxes for s in b.sizes]
+    rotations = [r for b in boxes for r in b.rotations]
     if not centers:
         return PartGeometry(frame, np.zeros((0, 3)), np.zeros((0, 3)))
     if stack_tolerance > 0:
-        centers, sizes, rotations = _stacked(centers, sizes, rotations, stack_tolerance)
+        centers, sizes, rotations, _ = _stacked(centers, sizes, rotations, stack_tolerance)
     return PartGeometry(frame, np.array(centers), np.array(sizes), np.array(rotations))
+
+
+@dataclass(frozen=True)
+class Banding:
+    """How `banded_geometry` groups the part's boxes into few convex shapes.
+
+    The top `tight_layers` layers stay tight: each layer alone, one convex hull per `tight_cell` (m) square of
+    the frame's xy plane (a cell holding one box keeps the box). The layers below form bands from the top
+    down, `band_layers` layers the first, each next band twice as many as the one above (so a part of n
+    layers has O(log n) bands), one hull per band and `band_cell` (m) square."""
+
+    tight_layers: int = 2
+    tight_cell: float = 0.02
+    band_layers: int = 4
+    band_cell: float = 0.04
+
+    def __post_init__(self):
+        if self.tight_layers < 1 or self.band_layers < 1 or not (self.tight_cell > 0 and self.band_cell > 0):
+            raise InvalidInput(f"banding: need tight_layers, band_layers >= 1 and positive cells, got {self}")
+
+    def groups(self, n: int) -> list[tuple[int, int, float]]:
+        """(first layer, last layer + 1, cell) of each group of n layers (positions in deposition order),
+        from the top down."""
+        out = [(k, k + 1, self.tight_cell) for k in range(n - 1, max(n - self.tight_layers, 0) - 1, -1)]
+        top, size = n - self.tight_layers, self.band_layers
+        while top > 0:
+            out.append((max(top - size, 0), top, self.band_cell))
+            top, size = top - size, 2 * size
+        return out
+
+
+def banded_geometry(boxes: Sequence[LayerBoxes], frame: str = "S1.tcp", banding: Banding = Banding(),
+                    stack_tolerance: float = 0.2e-3) -> PartGeometry:
+    """The part as deposited as few convex shapes for collision checking. In each layer group of `banding`,
+    boxes stacked with the same orientation and footprint become their bounding box (as in
+    `deposited_geometry`), and the boxes in each square cell of the frame's xy plane become their convex
+    hull (a cell holding a single box keeps it); boxes of different groups that stack are merged again
+    (a planar wall stays one box). Every bead box lies inside one shape (never less volume); a hull fills
+    the concave side of a curved bead within its cell (by the arc's sagitta over the cell: ~3 mm for a
+    20 mm cell on a 35 mm radius), never its convex side. Labels name the layers and the cell:
+    `layer12.cell_1_-2` (a tight layer), `layers0-7.cell_0_1` (a band), `layers0-21.stack` (merged)."""
+    found_boxes, found_hulls = [], []  # (centre, size, rotation, first layer, last layer, cell label) / (vertices, label)
+    for first, stop, cell in reversed(banding.groups(len(boxes))):  # bottom up: the order stacking expects
+        group = [b for b in boxes[first:stop] if len(b.centers)]
+        if not group:
+            continue
+        layer_of = np.concatenate([np.full(len(b.centers), b.layer) for b in group])
+        c, s, r, members = _stacked_layers(group, stack_tolerance)
+        cells, which = np.unique(np.floor(c[:, :2] / cell).astype(int), axis=0, return_inverse=True)
+        for j, (kx, ky) in enumerate(cells):
+            in_cell = np.flatnonzero(which.ravel() == j)
+            layers = layer_of[np.concatenate([members[k] for k in in_cell])]
+            a, z = int(layers.min()), int(layers.max())
+            label = f"{f'layer{a}' if a == z else f'layers{a}-{z}'}.cell_{kx}_{ky}"
+            if len(in_cell) == 1:
+                k = in_cell[0]
+                found_boxes.append((c[k], s[k], r[k], a, z, label))
+                continue
+            points = LayerBoxes(0, c[in_cell], s[in_cell], r[in_cell]).corners().reshape(-1, 3)
+            found_hulls.append((points[ConvexHull(points).vertices], label))
+    centers, sizes, rotations, labels = [], [], [], []
+    if found_boxes:  # boxes of neighbouring groups that stack (a wall's bands) become one
+        c, s, r, a, z, label = zip(*found_boxes)
+        for column in zip(*_stacked(c, s, r, stack_tolerance)):
+            held = column[3]
+            centers.append(column[0]), sizes.append(column[1]), rotations.append(column[2])
+            first, last = min(a[k] for k in held), max(z[k] for k in held)
+            labels.append(label[held[0]] if len(held) == 1 else f"layers{first}-{last}.stack{len(labels)}")
+    return PartGeometry(frame, np.reshape(centers, (-1, 3)), np.reshape(sizes, (-1, 3)),
+                        np.reshape(rotations, (-1, 3, 3)), tuple(h for h, _ in found_hulls),
+                        tuple(labels + [label for _, label in found_hulls]))
+
+
+_UNIT = np.array(np.meshgrid(*[[-0.5, 0.5]] * 3)).reshape(3, -1).T  # corners of the unit box
 
 
 _SAME_BOX = (np.eye(3), np.diag([-1.0, -1.0, 1.0]))
@@ -64,27 +174,79 @@ def _stacked(centers, sizes, rotations, tolerance: float):
     """Boxes (in deposition order) merged where one sits on another: same orientation (axes within
     tolerance / box size, up to a half turn about z), the same footprint and its bottom on the other's top
     (within tolerance, m). The merged box is the bounding box of both in the lower one's frame, so it
-    contains them. The latest matching column takes the box."""
+    contains them. The latest matching column takes the box. Returns the columns' centres, sizes, rotations
+    and the input indices each column holds."""
     n = len(centers)
     C, S, R = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3, 3))
     m = 0  # columns so far
-    unit = np.array(np.meshgrid(*[[-0.5, 0.5]] * 3)).reshape(3, -1).T  # corners of the unit box
-    for c, size, rot in zip(centers, sizes, rotations):
+    members: list[list[int]] = []
+    for i, (c, size, rot) in enumerate(zip(centers, sizes, rotations)):
         c, size, rot = np.asarray(c, float), np.asarray(size, float), np.asarray(rot, float)
-        relative = np.einsum("kji,jl->kil", R[:m], rot)  # each column's frame to the box's
+        # only a column whose top face is centred under this box's bottom can take it: centres this close
+        near = np.flatnonzero(np.linalg.norm(C[:m] - c, axis=1) <= (S[:m, 2] + size[2]) / 2 + 2 * tolerance)
+        relative = np.einsum("kji,jl->kil", R[near], rot)  # each column's frame to the box's
         turn = np.minimum(*(np.abs(relative - same).max(axis=(1, 2)) for same in _SAME_BOX)) * float(size.max())
-        local = np.einsum("kji,kj->ki", R[:m], c - C[:m])  # the box's centre in each column's frame
+        local = np.einsum("kji,kj->ki", R[near], c - C[near])  # the box's centre in each column's frame
         match = ((turn <= tolerance) & (np.abs(local[:, :2]).max(axis=1) <= tolerance)
-                 & (np.abs(size[:2] - S[:m, :2]).max(axis=1) <= tolerance)
-                 & (np.abs(local[:, 2] - size[2] / 2 - S[:m, 2] / 2) <= tolerance))
-        hits = np.flatnonzero(match)
+                 & (np.abs(size[:2] - S[near, :2]).max(axis=1) <= tolerance)
+                 & (np.abs(local[:, 2] - size[2] / 2 - S[near, 2] / 2) <= tolerance))
+        hits = near[match]
         if not len(hits):
             C[m], S[m], R[m] = c, size, rot
+            members.append([i])
             m += 1
             continue
         k = int(hits[-1])
-        inside = ((unit * size) @ rot.T + c - C[k]) @ R[k]
+        members[k].append(i)
+        inside = ((_UNIT * size) @ rot.T + c - C[k]) @ R[k]
         lo = np.minimum(inside.min(axis=0), -S[k] / 2)
         hi = np.maximum(inside.max(axis=0), S[k] / 2)
         C[k], S[k] = C[k] + R[k] @ ((lo + hi) / 2), hi - lo
-    return list(C[:m]), list(S[:m]), list(R[:m])
+    return list(C[:m]), list(S[:m]), list(R[:m]), members
+
+
+def _stacked_layers(group: Sequence[LayerBoxes], tolerance: float):
+    """`_stacked` on whole layers at once (vectorised): a box of a layer can only sit on a column topped by a
+    box of the layer before; each column takes at most one box of each layer (the first that fits).
+    Returns the columns' centres, sizes, rotations (arrays) and the indices (into the group's boxes in order)
+    each column holds."""
+    C, S, R = np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3, 3))
+    members: list[list[int]] = []
+    active = np.zeros(0, dtype=int)  # columns topped by the previous layer
+    offset = 0
+    for boxes in group:
+        c, size, rot = boxes.centers, boxes.sizes, boxes.rotations
+        n = len(c)
+        taker = np.full(n, -1)
+        if len(active) and n and tolerance > 0:
+            Ca, Sa, Ra = C[active], S[active], R[active]
+            relative = np.einsum("kji,njl->nkil", Ra, rot)  # (box, column, 3, 3): column frame to box frame
+            turn = np.minimum(*(np.abs(relative - same).max(axis=(2, 3)) for same in _SAME_BOX)) * size.max(axis=1)[:, None]
+            local = np.einsum("kji,nkj->nki", Ra, c[:, None, :] - Ca[None])  # box centre in each column's frame
+            match = ((turn <= tolerance) & (np.abs(local[..., :2]).max(axis=2) <= tolerance)
+                     & (np.abs(size[:, None, :2] - Sa[None, :, :2]).max(axis=2) <= tolerance)
+                     & (np.abs(local[..., 2] - size[:, None, 2] / 2 - Sa[None, :, 2] / 2) <= tolerance))
+            free = np.ones(len(active), dtype=bool)
+            for i in np.flatnonzero(match.any(axis=1)):
+                hits = np.flatnonzero(match[i] & free)
+                if len(hits):
+                    free[hits[-1]] = False
+                    taker[i] = active[hits[-1]]
+        stacked = np.flatnonzero(taker >= 0)
+        if len(stacked):  # each column grows to the bounding box of itself and its new box, in its own frame
+            k = taker[stacked]
+            inside = np.einsum("nij,nlj->nli", rot[stacked], _UNIT * size[stacked, None, :]) + (c[stacked] - C[k])[:, None, :]
+            inside = np.einsum("nli,nij->nlj", inside, R[k])
+            lo = np.minimum(inside.min(axis=1), -S[k] / 2)
+            hi = np.maximum(inside.max(axis=1), S[k] / 2)
+            C[k] = C[k] + np.einsum("nij,nj->ni", R[k], (lo + hi) / 2)
+            S[k] = hi - lo
+            for i, col in zip(stacked, k):
+                members[col].append(offset + int(i))
+        new = np.flatnonzero(taker < 0)
+        first_new = len(C)
+        C, S, R = np.concatenate([C, c[new]]), np.concatenate([S, size[new]]), np.concatenate([R, rot[new]])
+        members += [[offset + int(i)] for i in new]
+        active = np.concatenate([taker[stacked], first_new + np.arange(len(new))]).astype(int)
+        offset += n
+    return C, S, R, members
