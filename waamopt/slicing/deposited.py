@@ -6,6 +6,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Sequence
 
+import math
+
 import numpy as np
 from scipy.spatial import ConvexHull
 
@@ -97,54 +99,65 @@ def deposited_geometry(layers: Sequence[Layer], bead_width: float, frame: str = 
 class Banding:
     """How `banded_geometry` groups the part's boxes into few convex shapes.
 
-    The top `tight_layers` layers stay tight: each layer alone, one convex hull per `tight_cell` (m) square of
-    the frame's xy plane (a cell holding one box keeps the box). The layers below form bands from the top
-    down, `band_layers` layers the first, each next band twice as many as the one above (so a part of n
-    layers has O(log n) bands), one hull per band and `band_cell` (m) square."""
+    Layers are grouped from the top down: the top `tight_layers` layers each alone, then bands of
+    `band_layers` layers, each next band twice as tall as the one above (a part of n layers has O(log n)
+    groups). A group is cut into sectors about its centre (the mean of its box centres in the frame's xy
+    plane), as many as make a sector's arc at the farthest box at most `tight_length` (m; tight layers) or
+    `band_length` (bands) long; each sector's boxes become their convex hull (a single box stays a box).
+    A hull fills the concave side of a curved bead up to the arc's sagitta: 40 mm of a 35 mm radius, ~6 mm
+    inwards; it never grows on the convex side."""
 
-    tight_layers: int = 2
-    tight_cell: float = 0.02
+    tight_layers: int = 1
+    tight_length: float = 0.04
     band_layers: int = 4
-    band_cell: float = 0.04
+    band_length: float = 0.06
 
     def __post_init__(self):
-        if self.tight_layers < 1 or self.band_layers < 1 or not (self.tight_cell > 0 and self.band_cell > 0):
-            raise InvalidInput(f"banding: need tight_layers, band_layers >= 1 and positive cells, got {self}")
+        if self.tight_layers < 1 or self.band_layers < 1 or not (self.tight_length > 0 and self.band_length > 0):
+            raise InvalidInput(f"banding: need tight_layers, band_layers >= 1 and positive lengths, got {self}")
 
     def groups(self, n: int) -> list[tuple[int, int, float]]:
-        """(first layer, last layer + 1, cell) of each group of n layers (positions in deposition order),
-        from the top down."""
-        out = [(k, k + 1, self.tight_cell) for k in range(n - 1, max(n - self.tight_layers, 0) - 1, -1)]
+        """(first position, last position + 1, sector arc length) of each group of n layers (positions in
+        deposition order), from the top down."""
+        out = [(k, k + 1, self.tight_length) for k in range(n - 1, max(n - self.tight_layers, 0) - 1, -1)]
         top, size = n - self.tight_layers, self.band_layers
         while top > 0:
-            out.append((max(top - size, 0), top, self.band_cell))
+            out.append((max(top - size, 0), top, self.band_length))
             top, size = top - size, 2 * size
         return out
+
+
+def sectors(xy: np.ndarray, arc_length: float) -> tuple[np.ndarray, int]:
+    """Sector index of each point (n, 2) about their mean, and the number of sectors: as many as make the
+    arc of a sector at the farthest point at most arc_length (m) long (1 if the points are that close)."""
+    d = xy - xy.mean(axis=0)
+    radius = float(np.linalg.norm(d, axis=1).max(initial=0.0))
+    n = max(1, math.ceil(2 * math.pi * radius / arc_length))
+    angle = np.arctan2(d[:, 1], d[:, 0])  # [-pi, pi]
+    return np.minimum((angle + math.pi) / (2 * math.pi) * n, n - 1).astype(int), n
 
 
 def banded_geometry(boxes: Sequence[LayerBoxes], frame: str = "S1.tcp", banding: Banding = Banding(),
                     stack_tolerance: float = 0.2e-3) -> PartGeometry:
     """The part as deposited as few convex shapes for collision checking. In each layer group of `banding`,
     boxes stacked with the same orientation and footprint become their bounding box (as in
-    `deposited_geometry`), and the boxes in each square cell of the frame's xy plane become their convex
-    hull (a cell holding a single box keeps it); boxes of different groups that stack are merged again
-    (a planar wall stays one box). Every bead box lies inside one shape (never less volume); a hull fills
-    the concave side of a curved bead within its cell (by the arc's sagitta over the cell: ~3 mm for a
-    20 mm cell on a 35 mm radius), never its convex side. Labels name the layers and the cell:
-    `layer12.cell_1_-2` (a tight layer), `layers0-7.cell_0_1` (a band), `layers0-21.stack` (merged)."""
+    `deposited_geometry`), and the boxes of each sector (`Banding`) become their convex hull (a sector
+    holding a single box keeps it); boxes of different groups that stack are merged again (a planar wall
+    stays one box). Every bead box lies inside one shape: never less volume. Labels name the layers and the
+    sector: `layer12.sector3of7` (a tight layer), `layers0-7.sector0of4` (a band), `layers0-21.stack0`."""
     found_boxes, found_hulls = [], []  # (centre, size, rotation, first layer, last layer, cell label) / (vertices, label)
-    for first, stop, cell in reversed(banding.groups(len(boxes))):  # bottom up: the order stacking expects
+    for first, stop, arc in reversed(banding.groups(len(boxes))):  # bottom up: the order stacking expects
         group = [b for b in boxes[first:stop] if len(b.centers)]
         if not group:
             continue
         layer_of = np.concatenate([np.full(len(b.centers), b.layer) for b in group])
         c, s, r, members = _stacked_layers(group, stack_tolerance)
-        cells, which = np.unique(np.floor(c[:, :2] / cell).astype(int), axis=0, return_inverse=True)
-        for j, (kx, ky) in enumerate(cells):
-            in_cell = np.flatnonzero(which.ravel() == j)
+        which, n_sectors = sectors(c[:, :2], arc)
+        for j in np.unique(which):
+            in_cell = np.flatnonzero(which == j)
             layers = layer_of[np.concatenate([members[k] for k in in_cell])]
             a, z = int(layers.min()), int(layers.max())
-            label = f"{f'layer{a}' if a == z else f'layers{a}-{z}'}.cell_{kx}_{ky}"
+            label = f"{f'layer{a}' if a == z else f'layers{a}-{z}'}.sector{j}of{n_sectors}"
             if len(in_cell) == 1:
                 k = in_cell[0]
                 found_boxes.append((c[k], s[k], r[k], a, z, label))
