@@ -216,3 +216,69 @@ def test_sparser_clearance_still_checks_every_sample(cell, checker):
     assert sampled.closest.distance >= exact.closest.distance - 1e-12  # a subset of the same samples
     with pytest.raises(InvalidInput, match="distance_every"):
         checker.check_trajectory(free, distance_every=0)
+
+
+# ------------------------------------------------------------------ convex hulls (the part as deposited)
+
+
+def _as_hulls(part):
+    """The same boxes as convex hulls of their corners."""
+    unit = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)])
+    hulls = tuple(c + (unit * s) @ R.T for c, s, R in zip(part.centers, part.sizes, part.rotations))
+    return PartGeometry(part.frame, np.zeros((0, 3)), np.zeros((0, 3)), hulls=hulls)
+
+
+def test_a_hull_reports_like_the_box_it_equals(cell, checker):
+    """Collisions, penetration depth and clearance against a hull of a box's corners equal those against the
+    box (Drake Convex vs Box), and the pairs name the hulls."""
+    boxes = wall(cell)
+    hulls = _as_hulls(boxes)
+    assert hulls.names[0] == "part.hull_0" and hulls.n_shapes == boxes.n_shapes
+    X_WS = cell.pose(cell.home, "S1.tcp")
+    top = X_WS[:3, 3] + X_WS[:3, 2] * (boxes.centers[-1, 2] + boxes.sizes[-1, 2] / 2)
+    q_weld = solve_torch_pose(cell, into_positioner(cell), top + [0, 0, 0.002], np.array([0, 0, -1.0]))
+    q_plunge = solve_torch_pose(cell, q_weld, top - [0, 0, 0.040], np.array([0, 0, -1.0]))
+    for q in (q_weld, q_plunge, cell.home):
+        a, b = checker.check(q, part=boxes), checker.check(q, part=hulls)
+        assert a.collides == b.collides
+        assert b.min_distance == pytest.approx(a.min_distance, abs=1e-6)
+    plunge = checker.check(q_plunge, part=hulls)
+    assert plunge.min_distance < -0.005 and any(p.b.startswith("part.hull_") or p.a.startswith("part.hull_")
+                                                 for p in plunge.collisions)
+
+
+def test_banded_part_finds_the_plunge_and_frees_the_weld_on_its_top(cell, checker):
+    """A tube as deposited (few hulls per band): the torch 2 mm above the top layer's bead is free, 40 mm
+    down into the wall collides, named by the top layer's shape."""
+    from waamopt.part import Part, place
+    from waamopt.part_meshes import tube_mesh
+    from waamopt.slicing import slice_part
+    from waamopt.slicing.deposited import banded_geometry, layer_boxes
+
+    part = place(Part(name="tube", mesh=tube_mesh(height=0.024), layer_height=2.34e-3, bead_width=4e-3), yaw_deg=0.0)
+    layers = slice_part(part, (1.5e-3, 3e-3))
+    deposited = banded_geometry([layer_boxes(layer, 4e-3) for layer in layers])
+    assert len(layers) >= 9 and deposited.n_shapes < 20 and deposited.hulls
+    X_WS = cell.pose(cell.home, "S1.tcp")
+    k = int(np.argmax(layers[-1].points[:, 1]))  # the rim point farthest along +y of the table
+    rim = (X_WS @ np.r_[layers[-1].points[k], 1.0])[:3]
+    q_weld = solve_torch_pose(cell, into_positioner(cell), rim + [0, 0, 0.002], np.array([0, 0, -1.0]))
+    free = checker.check(q_weld, part=deposited)
+    assert not free.collides
+    q_plunge = solve_torch_pose(cell, q_weld, rim - [0, 0, 0.040], np.array([0, 0, -1.0]))  # the torch box: 26 mm up
+    hit = checker.check(q_plunge, part=deposited)
+    assert hit.collides and hit.min_distance < 0
+    top = f"part.layer{layers[-1].index}."
+    assert any(n.startswith(top) for p in hit.collisions for n in (p.a, p.b) if n.startswith("part."))
+
+
+def test_part_geometry_refuses_flat_hulls_and_wrong_labels():
+    cube = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], float) * 0.01
+    with pytest.raises(InvalidInput, match="flat"):
+        PartGeometry("S1.tcp", np.zeros((0, 3)), np.zeros((0, 3)), hulls=(cube * [1, 1, 0],))
+    with pytest.raises(InvalidInput, match="labels"):
+        PartGeometry("S1.tcp", [[0, 0, 0]], [[0.01, 0.01, 0.01]], hulls=(cube,), labels=("a",))
+    with pytest.raises(InvalidInput, match="labels"):
+        PartGeometry("S1.tcp", [[0, 0, 0]], [[0.01, 0.01, 0.01]], hulls=(cube,), labels=("a", "a"))
+    named = PartGeometry("S1.tcp", [[0, 0, 0]], [[0.01, 0.01, 0.01]], hulls=(cube,), labels=("layer0.box", "layers0-3.sector1of4"))
+    assert named.names == ["part.layer0.box", "part.layers0-3.sector1of4"]

@@ -210,7 +210,7 @@ def test_blade_fan_layers(twist, chord, short, tall, camber):
 
 
 def test_bundled_parts_slice():
-    for name, thickness_range in (("wall", RANGE), ("blade", RANGE), ("cylinder", (1.3 * MM, 2.2 * MM))):
+    for name, thickness_range in (("wall", RANGE), ("blade", RANGE), ("cylinder", (1.3 * MM, 2.2 * MM)), ("funnel", RANGE)):
         part = place_as_specified(load_part(data_path("parts", f"{name}.yaml")))
         layers = slice_part(part, thickness_range)
         check_layers(part, layers, thickness_range)
