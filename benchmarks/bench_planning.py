@@ -1,15 +1,18 @@
-"""Planning benchmark: time per stage for the bundled wall, blade and cylinder problems, and our CasADi
-redundancy resolution side by side with the baseline (Drake IK point by point, fixed torch orientation,
-closed-form positioner) on the same weld paths.
+"""Planning benchmark: time per stage for the bundled wall, blade, cylinder (continuous and step-wise) and
+funnel problems, and our CasADi redundancy resolution side by side with the baseline (Drake IK point by
+point, fixed torch orientation, closed-form positioner) on the same weld paths.
 
 Run by hand:  python benchmarks/bench_planning.py [--out benchmarks/results/planning.json] [--problems ...]
-Targets (issue 3): whole wall <= 10 s, blade <= 30 s on this 2-core machine; ours faster per waypoint and
-smoother than the baseline.
+              [--max-layers N]
+Targets on this 2-core machine: issue 3, whole wall <= 10 s, blade <= 30 s, ours faster per waypoint and
+smoother than the baseline; issue 12 (scale), every bundled problem <= 60 s (the step-wise cylinder
+included), the 30 mm funnel with a 30 deg overhang <= 60 s, the continuous cylinder <= 30 s.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import platform
 import time
@@ -81,21 +84,28 @@ def compare_resolvers(plan) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--problems", nargs="+", default=["wall_er4043", "blade_er4043", "cylinder_er4043"])
+    parser.add_argument("--problems", nargs="+", default=["wall_er4043", "blade_er4043", "cylinder_er4043",
+                                                          "cylinder_er4043_stepwise", "funnel_er4043"])
+    parser.add_argument("--max-layers", type=int, default=None, help="plan only the first N layers of each")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
     results = {}
     for name in args.problems:
+        problem = load_problem(name)
+        if args.max_layers:
+            planning = problem.spec.planning.model_copy(update={"max_layers": args.max_layers})
+            problem = dataclasses.replace(problem, spec=problem.spec.model_copy(update={"planning": planning}))
         t0 = time.perf_counter()
-        plan = plan_part(load_problem(name))
+        plan = plan_part(problem)
         wall_clock = time.perf_counter() - t0
         s = plan.summary()
-        entry = {"layers": s["layers"], "plan_wall_clock_s": round(wall_clock, 3), "timings_s": s["timings_s"],
+        entry = {"layers": s["layers"], "layers_planned": len({step.layer for step in plan.steps}),
+                 "plan_wall_clock_s": round(wall_clock, 3), "timings_s": s["timings_s"],
                  "cycle_time_s": s["cycle_time_s"], "solver": s["solver"],
                  "min_collision_distance_mm": s["min_collision_distance_mm"],
                  "min_joint_limit_margin_deg": s["min_joint_limit_margin_deg"]}
-        if plan.part.mode == "stepwise":
-            entry["resolvers"] = compare_resolvers(plan)
+        if plan.part.mode == "stepwise" and not any(layer.closed for layer in plan.layers):
+            entry["resolvers"] = compare_resolvers(plan)  # (closed loops turn the positioner: no baseline there)
         results[name] = entry
         print(name, json.dumps(entry, indent=1), flush=True)
     meta = {"python": platform.python_version(), "machine": platform.machine(), "cpus": __import__("os").cpu_count()}
