@@ -145,7 +145,7 @@ def banded_geometry(boxes: Sequence[LayerBoxes], frame: str = "S1.tcp", banding:
     holding a single box keeps it); boxes of different groups that stack are merged again (a planar wall
     stays one box). Every bead box lies inside one shape: never less volume. Labels name the layers and the
     sector: `layer12.sector3of7` (a tight layer), `layers0-7.sector0of4` (a band), `layers0-21.stack0`."""
-    found_boxes, found_hulls = [], []  # (centre, size, rotation, first layer, last layer, cell label) / (vertices, label)
+    found_boxes, found_hulls = [], []  # (centre, size, rotation, first layer, last layer, label) / (vertices, label)
     for first, stop, arc in reversed(banding.groups(len(boxes))):  # bottom up: the order stacking expects
         group = [b for b in boxes[first:stop] if len(b.centers)]
         if not group:
@@ -154,15 +154,15 @@ def banded_geometry(boxes: Sequence[LayerBoxes], frame: str = "S1.tcp", banding:
         c, s, r, members = _stacked_layers(group, stack_tolerance)
         which, n_sectors = sectors(c[:, :2], arc)
         for j in np.unique(which):
-            in_cell = np.flatnonzero(which == j)
-            layers = layer_of[np.concatenate([members[k] for k in in_cell])]
+            in_sector = np.flatnonzero(which == j)
+            layers = layer_of[np.concatenate([members[k] for k in in_sector])]
             a, z = int(layers.min()), int(layers.max())
             label = f"{f'layer{a}' if a == z else f'layers{a}-{z}'}.sector{j}of{n_sectors}"
-            if len(in_cell) == 1:
-                k = in_cell[0]
+            if len(in_sector) == 1:
+                k = in_sector[0]
                 found_boxes.append((c[k], s[k], r[k], a, z, label))
                 continue
-            points = LayerBoxes(0, c[in_cell], s[in_cell], r[in_cell]).corners().reshape(-1, 3)
+            points = LayerBoxes(0, c[in_sector], s[in_sector], r[in_sector]).corners().reshape(-1, 3)
             found_hulls.append((points[ConvexHull(points).vertices], label))
     centers, sizes, rotations, labels = [], [], [], []
     if found_boxes:  # boxes of neighbouring groups that stack (a wall's bands) become one
