@@ -319,11 +319,6 @@ def test_regions_are_welded_in_order_of_shortest_travel():
         assert centres == sorted(centres) or centres == sorted(centres, reverse=True)
 
 
-def test_thick_wall_is_refused():
-    with pytest.raises(InvalidInput, match=r"layer 0: the wall is 1\d\.\d mm thick"):
-        slice_part(placed(wall_mesh(thickness=0.010)), RANGE)
-
-
 def test_branched_wall_is_refused():
     stem = trimesh.creation.box(extents=(0.004, 0.03, 0.052))
     stem.apply_translation((0, 0.015, 0.026))
@@ -437,3 +432,45 @@ def test_a_leaning_wall_is_sliced_along_its_lean():
     np.testing.assert_allclose(lean, 30.0, atol=0.5)  # the build directions follow the wall
     thick = np.concatenate([layer.thickness for layer in layers[1:]])
     np.testing.assert_allclose(thick, part.layer_height / np.cos(np.radians(30.0)), rtol=0.02)
+
+
+def test_a_wide_section_is_filled_with_overlapping_beads_outside_in_then_inside_out():
+    part = placed(wall_mesh(length=0.05, thickness=0.010, height=0.007), stepover_ratio=0.7)
+    layers = slice_part(part, (1.2e-3, 3.5e-3))
+    levels = sorted({layer.level for layer in layers})
+    assert len(levels) == 3
+    for level in levels:
+        beads = [layer for layer in layers if layer.level == level]
+        assert [b.closed for b in beads] == ([True, False] if level % 2 == 0 else [False, True])  # loop, centre
+        assert all(b.stepover == 0.7 for b in beads)
+        loop = next(b for b in beads if b.closed)
+        centre = next(b for b in beads if not b.closed)
+        # the loop runs half a bead inside the 10 mm wide section, the centre bead on its centre line
+        assert np.abs(np.abs(loop.points[:, 1]).max() - 3e-3) < 0.05e-3
+        assert np.abs(centre.points[:, 1]).max() < 0.05e-3
+        # neighbouring beads overlap (their centres less than a bead width apart): no gap in the section
+        long_side = np.abs(loop.points[:, 0]) < 0.02
+        assert np.abs(loop.points[long_side, 1]).min() - np.abs(centre.points[:, 1]).max() < 4e-3
+    # each bead continues its own bead of the level below
+    for layer in layers:
+        if layer.level:
+            below = [b for b in layers if b.level == layer.level - 1 and b.region == layer.region]
+            assert len(below) == 1 and below[0].closed == layer.closed
+
+
+def test_overlapped_beads_are_held_to_the_depositable_range_of_one_bead():
+    # 2.34 mm layers of beads 0.7 apart need 1.64 mm beads: inside [1.2, 3.5]; beads 0.4 apart need 0.94 mm: no
+    with pytest.raises(InvalidInput, match=r"thickness x stepover_ratio 0.4 = 0.936 mm\) is outside"):
+        slice_part(placed(wall_mesh(length=0.05, thickness=0.010, height=0.007), stepover_ratio=0.4), (1.2e-3, 3.5e-3))
+
+
+def test_the_overlapped_model_lays_the_layer_height_of_beads_a_stepover_apart():
+    from waamopt.process import deposition_model
+
+    model = deposition_model("ER4043", 100)
+    beads = model.overlapped(0.7)
+    assert beads.height_mm(6.0) == pytest.approx(model.height_mm(6.0) / 0.7)
+    assert beads.speed_mm_s(2.34) == pytest.approx(model.speed_mm_s(2.34 * 0.7))
+    assert model.overlapped(1.0) is model
+    with pytest.raises(InvalidInput, match="stepover"):
+        model.overlapped(0.0)

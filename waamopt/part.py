@@ -76,7 +76,8 @@ class Part:
     `base_layers` layers; bead_width (m); point_spacing (m) of the weld curves; corner_deviation_ratio: how
     far (in bead widths) a weld curve may cut a sharp corner of the section (slicing/corners.py);
     max_bead_offset_ratio: how far (in bead widths, across the build direction) a bead may sit off the bead it
-    lands on (an overhang the positioner cannot turn into the build direction); mode: "stepwise" or
+    lands on (an overhang the positioner cannot turn into the build direction); stepover_ratio: distance
+    between neighbouring bead centres of a multi-bead section, in bead widths; mode: "stepwise" or
     "continuous"; yaw (rad, None = automatic by PCA) and offset (m, x y) are the placement the spec asks for;
     X_S_part (4x4): the part (file) frame in the positioner TCP frame once placed, else None;
     notes: human-readable mesh repairs done on loading.
@@ -92,6 +93,7 @@ class Part:
     point_spacing: float = 1e-3
     corner_deviation_ratio: float = 0.25
     max_bead_offset_ratio: float = 0.5
+    stepover_ratio: float = 0.7
     mode: str = "stepwise"
     material: str = "ER4043"
     feed_ipm: float = 100.0
@@ -114,6 +116,8 @@ class Part:
                 raise InvalidInput(f"{where}: {key} must be a positive number, got {value!r}")
         if not (math.isfinite(self.corner_deviation_ratio) and 0 <= self.corner_deviation_ratio <= 1):
             raise InvalidInput(f"{where}: corner_deviation_ratio must be in [0, 1] bead widths, got {self.corner_deviation_ratio!r}")
+        if not (math.isfinite(self.stepover_ratio) and 0.3 <= self.stepover_ratio <= 1):
+            raise InvalidInput(f"{where}: stepover_ratio must be in [0.3, 1] bead widths, got {self.stepover_ratio!r}")
         if not (math.isfinite(self.max_bead_offset_ratio) and 0 < self.max_bead_offset_ratio <= 1):
             raise InvalidInput(f"{where}: max_bead_offset_ratio must be in (0, 1] bead widths, got {self.max_bead_offset_ratio!r}")
         if not isinstance(self.base_layers, (int, np.integer)) or self.base_layers < 0:
@@ -186,6 +190,7 @@ class PartSpec(_Strict):
     point_spacing_mm: float = Field(default=1.0, gt=0)
     corner_deviation_ratio: float = Field(default=0.25, ge=0.0, le=1.0)  # bead widths a blended corner may cut
     max_bead_offset_ratio: float = Field(default=0.5, gt=0.0, le=1.0)  # bead widths a bead may sit off the one below
+    stepover_ratio: float = Field(default=0.7, ge=0.3, le=1.0)  # bead centre distance in a multi-bead section
     mode: Literal["stepwise", "continuous"]
     placement: _PlacementSpec = _PlacementSpec()
 
@@ -228,6 +233,7 @@ def load_part(path: Union[str, Path]) -> Part:
         point_spacing=spec.point_spacing_mm * MM,
         corner_deviation_ratio=spec.corner_deviation_ratio,
         max_bead_offset_ratio=spec.max_bead_offset_ratio,
+        stepover_ratio=spec.stepover_ratio,
         mode=spec.mode,
         material=spec.material,
         feed_ipm=spec.feed_ipm,

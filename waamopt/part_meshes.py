@@ -149,6 +149,7 @@ BUNDLED = {
     "hex_tube": functools.partial(polygon_tube_mesh, 6, width=0.050, wall=0.004, height=0.020),
     "star_tube": functools.partial(polygon_tube_mesh, 5, width=0.070, wall=0.004, height=0.020, star_depth=0.6),
     "two_walls": walls_mesh,
+    "thick_wall": functools.partial(wall_mesh, length=0.050, thickness=0.010, height=0.012),
     "leaning_wall": functools.partial(wall_mesh, length=0.050, height=0.030, lean_deg=30.0),
     "l_wall": functools.partial(polyline_wall_mesh, [[-0.03, -0.02], [0.03, -0.02], [0.03, 0.03]], thickness=0.004,
                                 height=0.030),

@@ -328,6 +328,26 @@ class _Planner:
                     self.bead_boxes[layer.index] = layer_boxes(layer, self.part.bead_width)
             return banded_geometry([self.bead_boxes[layer.index] for layer in layers], frame=self.part_frame)
 
+    def pass_speed(self, layer: Layer) -> float:
+        """The nominal torch speed (m/s) of one weld pass: the plan's, or for a bead of a multi-bead layer the
+        speed at which beads `stepover` bead widths apart lay the layer's thickness (the deposition model
+        overlapped); InvalidInput naming the setting if that is outside the speed caps."""
+        if layer.stepover == 1:
+            return self.nominal
+        from .process import deposition_model
+
+        model = deposition_model(self.part.material, self.part.feed_ipm).overlapped(layer.stepover)
+        height = float(np.mean(layer.thickness))
+        v = float(model.speed_mm_s(height / MM, extrapolate=True)) * MM
+        _, (lo, hi), _ = speed_settings(self.problem, self.part)
+        if not lo * (1 - 1e-9) <= v <= hi * (1 + 1e-9):
+            raise InvalidInput(
+                f"{layer.name}: a bead of this multi-bead layer ({layer.stepover:g} bead widths apart) lays "
+                f"{height / MM:.2f} mm at {v / MM:.2f} mm/s, outside the speed caps [{lo / MM:.2f}, {hi / MM:.2f}] "
+                "mm/s: change stepover_ratio or layer_height_mm (part file) or the caps (process.speed_min_mm_s, "
+                "speed_max_mm_s)")
+        return v
+
     def approach_and_retract(self, tool, q_first: np.ndarray, q_last: np.ndarray):
         """Approach and retract along the normals at a weld path's ends, pinned to its end configurations (no
         jump); the approach is solved upwards and travelled down. The last layer's retract is this layer's
@@ -362,7 +382,7 @@ class _Planner:
         resolver = self.turning if layer.closed else self.resolver
         below, with_layer = self.deposited(self.layers[:k]), self.deposited(self.layers[: k + 1])
         with self.clock.stage("resolve"):
-            tool = weld_path(layer, self.nominal, n_weld)
+            tool = weld_path(layer, self.pass_speed(layer), n_weld)
             if self.planning.resolver == "baseline":
                 weld = self.baseline_weld(resolver, tool, q)
             else:
@@ -392,10 +412,15 @@ class _Planner:
             rest = np.tile(q, (len(along), 1))
             table = ~(self.weld_arm | self.scan_arm)
             rest[:, table] = weld.path.at(along)[:, table]
-            # open layers: the positioner is free in the scan but stays near the weld's gravity-aligned motion;
-            # closed loops: it turns the part under the scanner as it did under the torch (the scanner's
-            # laser line then turns with the part at a corner, not about the scanner's own wrist)
-            given = rest[:, table] if layer.closed else None
+            # open layers: the positioner is free in the scan but stays near the weld's gravity-aligned motion.
+            # Closed loops: the part turns under the scanner, so its laser line keeps its direction (at a
+            # corner the part turns, not the scanner's wrist): as it turned under the torch if the weld
+            # turned it by half a turn or more, else by the gravity-aligned motion that keeps the travel
+            # direction put (free if the positioner cannot follow that)
+            given = None
+            if layer.closed:
+                swept = float(np.ptp(weld.path.q[:, resolver.positioner_joints[-1]]))
+                given = rest[:, table] if swept >= np.pi else resolver.aligned_positioner(scan_tool, q, turning=True)
             scan = resolver.resolve_scan(scan_tool, q, previous=self.previous.get("scan"), positioner=given, rest=rest)
         self.previous["scan"] = scan
         self.iterations["scan"].append(scan.iterations)

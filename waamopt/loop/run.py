@@ -182,17 +182,24 @@ class _Stepwise:
             raise InvalidInput(f"simulate {problem.name}: the plan has no weld")
         self.scenario, self.model, self.plant = loop_context(problem, plan, self.seed)
         self.strategies: dict[int, Strategy] = {}  # one control law per region (its own residual and learning)
+        self.strategy(self.layers[0])  # made now: a strategy that cannot run (replay without a run) says so first
         self.store = RunStore(out) if out is not None else None
         self.resume = resume
         self.scan_settings = ScanSettings(bin_width=settings.bin_width)
 
-    def strategy(self, region: int) -> Strategy:
-        """The control law of a region of the part (each region continues its own layer below)."""
-        if region not in self.strategies:
-            self.strategies[region] = Strategy(self.name, self.model, self.plan.nominal_speed,
-                                               speed_caps(self.plan, self.settings), self.settings.speed,
-                                               self.settings.learning_rate, self.settings.forgetting, self.replay_from)
-        return self.strategies[region]
+    def strategy(self, layer) -> Strategy:
+        """The control law of the layer's region (each region continues its own layer below; a bead of a
+        multi-bead layer has its nominal speed and the overlapped deposition model)."""
+        if layer.region not in self.strategies:
+            nominal = float(self.welds[layer.index].path.speeds.speeds[0])
+            caps = speed_caps(self.plan, self.settings)
+            if layer.stepover < 1:  # the plan's caps moved with this bead's own nominal speed, in the model's range
+                scale, (lo, hi) = nominal / self.plan.nominal_speed, self.model.speed_range_mm_s
+                caps = replace(caps, v_min=max(caps.v_min * scale, lo * MM), v_max=min(caps.v_max * scale, hi * MM))
+            self.strategies[layer.region] = Strategy(self.name, self.model.overlapped(layer.stepover), nominal, caps,
+                                                     self.settings.speed, self.settings.learning_rate,
+                                                     self.settings.forgetting, self.replay_from)
+        return self.strategies[layer.region]
 
     def run(self) -> LoopResult:
         metrics, commands, notes, elapsed = [], [], [], 0.0
@@ -217,7 +224,7 @@ class _Stepwise:
                 notes.extend(state["notes"])
                 elapsed += state["elapsed_s"]
                 region = self.plan.layers[index].region  # the last stored layer of each region carries it on
-                self.strategy(region).restore(state["strategy"])
+                self.strategy(self.plan.layers[index]).restore(state["strategy"])
                 tops[region] = None if state["top_points_m"] is None else np.array(state["top_points_m"])
                 references[region] = metrics[-1].mean
             self.plant.surface = PartSurface(tuple(deposited), self.plant.surface.plate_half_size)
@@ -252,7 +259,7 @@ class _Stepwise:
         weld = self.welds[layer.index]
         length = float(weld.path.s[-1] - weld.path.s[0])
         recorded = recorded_command(self.replay_from, layer.index) if self.name == "replay" else None
-        strategy = self.strategy(layer.region)
+        strategy = self.strategy(layer)
         command = strategy.command(layer, length, top, recorded)
         if np.all(command.profile.speeds == self.plan.nominal_speed):
             trajectory = weld.trajectory  # the plan's own timing at the nominal speed
@@ -306,13 +313,13 @@ class _Stepwise:
 
         last, settings = self._last, self.settings
         done, trajectory, profile = last["done"], last["trajectory"], last["profile"]
-        achieved = self.strategy(layer.region).achieved(command, trajectory.shortfall)
+        achieved = self.strategy(layer).achieved(command, trajectory.shortfall)
         state = {"layer": layer.index, "notes": notes, "elapsed_s": elapsed, "metrics": m.as_json(),
                  "command": {"breaks_m": command.profile.breaks.tolist(), "speeds_m_s": command.profile.speeds.tolist()},
                  "truth": {"s_m": done.s.tolist(), "deviation_m": done.deviation.tolist(),
                            "deposited_m": done.deposited.tolist(), "speed_m_s": done.speed.tolist(),
                            "width_m": done.width, "crown_m": done.crown},
-                 "strategy": self.strategy(layer.region).state(),
+                 "strategy": self.strategy(layer).state(),
                  "top_points_m": None if top is None else np.asarray(top).tolist()}
 
         def write(tmp: Path):

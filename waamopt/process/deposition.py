@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
 from typing import Iterable, Optional, Sequence, Union
@@ -137,6 +137,17 @@ class DepositionModel:
         if self.covariance_ab is None:
             return None
         return (float(np.sqrt(self.covariance_ab[0, 0])), float(np.sqrt(self.covariance_ab[1, 1])))
+
+    def overlapped(self, stepover: float) -> "DepositionModel":
+        """The layer height of beads laid side by side `stepover` bead widths apart (0, 1]: the cross-section
+        a single-bead wall gets spreads over the step instead of the bead width, so dh / stepover, i.e.
+        b - ln(stepover) (the same model for stepover 1)."""
+        if not 0 < stepover <= 1:
+            raise InvalidInput(f"deposition model {self.material}: stepover {stepover} must be in (0, 1]")
+        if stepover == 1:
+            return self
+        return replace(self, b=self.b - math.log(stepover), covariance_ab=self.covariance_ab,
+                       source=f"{self.source} (beads {stepover:g} bead widths apart)")
 
     # --- evaluation ---------------------------------------------------------------------------------------
 

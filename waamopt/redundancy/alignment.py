@@ -49,11 +49,14 @@ def _whole_turns(angles: np.ndarray, reference: float, lower: float, upper: floa
 
 
 def aligning_positioner(cell: Cell, table: str, normals: np.ndarray, s: np.ndarray, q_reference: np.ndarray,
-                        tolerance: float = np.radians(1.0)) -> np.ndarray:
+                        tolerance: float = np.radians(1.0), tangents: np.ndarray | None = None) -> np.ndarray:
     """Positioner joint values (k, 2) rad that point the build directions `normals` (k, 3, in the `table`
     frame) up within `tolerance` (rad) along a path at positions s (k,) m: branch by branch nearest the
     previous point (starting nearest q_reference (n_joints,)), the rotate angle the smoothest within its
-    tolerance band, on the whole turn nearest q_reference that fits the joint limits."""
+    tolerance band, on the whole turn nearest q_reference that fits the joint limits. Where every normal
+    lies along the rotate axis (a planar layer on a level table) the rotate angle is free: it stays at
+    q_reference's, or with `tangents` (k, 3, the path's travel directions in the `table` frame) it turns the
+    part so that the travel direction stays where it starts (a closed loop turned under a still tool)."""
     chain = [f for f in cell.chain(table) if f.joint is not None]
     if len(chain) != 2:
         raise InvalidInput(f"{table}: a closed-form alignment needs a 2-axis positioner, found {len(chain)} axes")
@@ -98,8 +101,11 @@ def aligning_positioner(cell: Cell, table: str, normals: np.ndarray, s: np.ndarr
         rotate = _smoothest_within(exact, band, np.asarray(s, dtype=float))
     elif np.any(np.isfinite(band)):
         rotate = exact
-    else:  # every normal along the rotate axis: any rotate angle aligns; keep the reference's
+    elif tangents is None:  # every normal along the rotate axis: any rotate angle aligns; keep the reference's
         rotate = np.full(k, float(q_reference[j2]))
+    else:  # ... or turn the part so the travel direction stays put
+        t = np.asarray(tangents, dtype=float) @ (R_W1.T @ R_WS).T  # in the first axis' frame, like v
+        rotate = float(q_reference[j2]) + np.unwrap(_angle_about(b, t, np.tile(t[0], (k, 1))))
     rotate = rotate + _whole_turns(rotate, q_reference[j2], cell.lower[j2], cell.upper[j2])
     # with the rotate angle set, the tilt that brings each normal nearest to up
     tilt = _angle_about(a, _rotated(b, rotate, v), np.tile(w, (k, 1)))

@@ -377,19 +377,21 @@ class Resolver:
                                        guess=guess)
         return replace(resolution, solve_time=time.perf_counter() - t0)  # everything: guess, attempts, solves
 
-    def aligned_positioner(self, path: ToolPath, q_reference: np.ndarray) -> Optional[np.ndarray]:
+    def aligned_positioner(self, path: ToolPath, q_reference: np.ndarray, turning: bool = False) -> Optional[np.ndarray]:
         """The closed-form positioner motion (n, 2) rad that turns the path's build directions up, on the
-        branch nearest q_reference; None if it would move faster than the derated speed limits at the path's
-        commanded speeds."""
+        branch nearest q_reference (`turning`: where the rotate angle is free, it turns the part so that the
+        travel direction stays put); None if it would move faster than the derated speed limits at the
+        path's commanded speeds."""
         st = self.settings
-        q = self._aligning(path, q_reference)
+        q = self._aligning(path, q_reference, turning)
         dt = np.diff(path.s) / path.speeds.at(path.s[:-1])
         speed = np.abs(np.diff(q, axis=0)) / dt[:, None]
         return q if np.all(speed <= st.velocity_derate * self.cell.max_velocity[self.positioner_joints]) else None
 
-    def _aligning(self, path: ToolPath, q_reference: np.ndarray) -> np.ndarray:
+    def _aligning(self, path: ToolPath, q_reference: np.ndarray, turning: bool = False) -> np.ndarray:
         return aligning_positioner(self.cell, self.table, path.normals, path.s, q_reference,
-                                   tolerance=np.radians(self.settings.gravity_tolerance_deg))
+                                   tolerance=np.radians(self.settings.gravity_tolerance_deg),
+                                   tangents=path.tangents if turning else None)
 
     def resolve_scan(self, path: ScanPath, q_start: np.ndarray, previous: Optional["Resolution"] = None,
                      positioner: Optional[np.ndarray] = None, seed: Optional[np.ndarray] = None,

@@ -240,7 +240,7 @@ class SimulatedPlant:
         speed = self._cell_speeds(layer, motion, s)
         e_prev = self._support(frame, layer.region)
         drift_layers = layer.level if spec.drift_layers is None else min(layer.level, spec.drift_layers)
-        dh = self.true_height_mm(speed / MM) * MM * (1.0 + spec.drift_per_layer * drift_layers)
+        dh = self.true_height_mm(speed / MM) * MM * (1.0 + spec.drift_per_layer * drift_layers) / layer.stepover
         pool = self.width / grid / 2  # the weld pool spreads the deposit over about a bead width
         dh = gaussian_filter1d(dh, pool, mode="wrap" if layer.closed else "nearest")
         length = frame.length

@@ -22,7 +22,10 @@ class Layer:
     over many turns (continuous mode); `base`: a base layer (welded before the part proper).
     A layer is one weld pass: `index` counts the passes in welding order; `level` (default: the index) is the
     height level it belongs to and `region` which region of the section at that level it welds (a part of
-    several walls or islands has several layers per level, each continuing its region of the level below).
+    several walls or islands has several layers per level, each continuing its region of the level below;
+    each bead of a section wider than a bead is a region of its own). `stepover` (0, 1]: the distance to the
+    neighbouring bead of the same level in bead widths (1: a single bead): the bead's deposit spreads over it,
+    so the layer grows by the single-bead height over stepover (`DepositionModel.overlapped`).
     """
 
     index: int
@@ -34,10 +37,13 @@ class Layer:
     base: bool = False
     level: Optional[int] = None
     region: int = 0
+    stepover: float = 1.0
 
     def __post_init__(self):
         if self.level is None:
             object.__setattr__(self, "level", self.index)
+        if not 0 < self.stepover <= 1:
+            raise InvalidInput(f"layer {self.index}: stepover {self.stepover} must be in (0, 1]")
         points = frozen_array(self.points)
         normals = frozen_array(self.normals)
         thickness = frozen_array(self.thickness)

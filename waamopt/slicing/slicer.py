@@ -46,13 +46,16 @@ def slice_part(part: Part, thickness_range: tuple[float, float]) -> tuple[Layer,
     else:
         raise InvalidInput(f"{where}: unknown slicing {part.slicing!r}")
     for layer in layers:
-        bad = np.flatnonzero((layer.thickness < lo - _TOL) | (layer.thickness > hi + _TOL))
+        bead = layer.thickness * layer.stepover  # what one bead must lay (a multi-bead layer's beads overlap)
+        bad = np.flatnonzero((bead < lo - _TOL) | (bead > hi + _TOL))
         if len(bad):
-            i = int(bad[np.argmax(np.abs(layer.thickness[bad] - (lo + hi) / 2))])
+            i = int(bad[np.argmax(np.abs(bead[bad] - (lo + hi) / 2))])
             p = layer.points[i] * 1e3
+            overlap = (f" (a bead of a multi-bead layer lays thickness x stepover_ratio {layer.stepover:g} = "
+                       f"{bead[i] * 1e3:.3f} mm)" if layer.stepover < 1 else "")
             raise InvalidInput(
                 f"{where}: {layer.name} point {i} at ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) mm: thickness "
-                f"{layer.thickness[i] * 1e3:.3f} mm is outside the depositable range [{lo * 1e3:.3f}, "
+                f"{layer.thickness[i] * 1e3:.3f} mm{overlap} is outside the depositable range [{lo * 1e3:.3f}, "
                 f"{hi * 1e3:.3f}] mm ({len(bad)} points of the layer are)"
             )
     check_support(part, layers)

@@ -15,6 +15,7 @@ from ..part import Part
 from .corners import blend_corners
 from .curves import closest_points, orient_loop, resample, start_at_angle, tangents
 from .layer import Layer
+from .fill import contour_beads, inscribed_radius
 from .medial import medial_curve
 from .section import HeightPlane, section_regions
 
@@ -33,47 +34,57 @@ class Curve:
 
 def stack_layers(part: Part, tops: Sequence[HeightPlane], cuts: Sequence[HeightPlane],
                  above: Optional[Curve] = None) -> list[Layer]:
-    """The layers on the level surfaces tops[0..]: at level k, one layer (a weld pass) per region of the
-    section by cuts[k], its curve the region's medial curve lifted onto tops[k] (the top of its bead) where
-    the two differ, its thickness measured back to tops[k-1] (the plate for k = 0). A region continues the
-    region of the level below that it lies on (its `region` number; a region that splits gets a new one);
-    the regions of a level are welded in the order of shortest travel from the end of the last one.
-    `above`: the curve after the last level (e.g. the helix), for a one-region part's last build direction."""
-    tracks: list[list[tuple[int, Curve]]] = []  # per region: its (level, curve), oldest first
-    starts: list[Optional[np.ndarray]] = []  # per region: the canonical start of its open curve, for the next
+    """The layers on the level surfaces tops[0..]: at level k, one layer (a weld pass) per bead of each region
+    of the section by cuts[k] (one bead on the medial curve of a thin region, several side by side in a wide
+    one, slicing/fill.py), its curve lifted onto tops[k] (the top of its bead) where the two differ, its
+    thickness measured back to tops[k-1] (the plate for k = 0). A bead continues the bead of the level below
+    that it lies on (its `region` number, the bead's track; one that splits off gets a new one). The regions
+    of a level are welded in the order of shortest travel from the end of the last one, the beads of a wide
+    region outside in on even levels and inside out on odd ones (so neither side of it always comes first).
+    `above`: the curve after the last level (e.g. the helix), for a one-bead part's last build direction."""
+    tracks: list[list[tuple[int, Curve]]] = []  # per track: its (level, curve), oldest first
+    starts: list[Optional[np.ndarray]] = []  # per track: the canonical start of its open curve, for the next
+    beads = {}  # (level, track) -> (group of the level, order in the group, stepover)
     spacing, deviation = part.point_spacing, part.corner_deviation_ratio * part.bead_width
     for k, (top, cut) in enumerate(zip(tops, cuts)):
         taken = set()
-        for points, closed in section_curves(part, cut, f"part {part.name!r}: layer {k}"):
-            r = _continued_region(points, tracks, k, part.bead_width)
-            if r is None or r in taken:  # a new region (or a split): its history is the one it stands on
-                history = [] if r is None else [c for level, c in tracks[r] if level < k]
-                tracks.append([(-1, c) for c in history])
-                starts.append(None if r is None else starts[r])
-                r = len(tracks) - 1
-            taken.add(r)
-            below = [c for _, c in tracks[r]]
-            points = lift(points, top, below)
-            points, starts[r] = travel_order(points, closed, k, part.slicing.seam_angle, starts[r])
-            tracks[r].append((k, Curve(blend_corners(points, closed, deviation, spacing), closed)))
-    passes = []  # (level, region, curve, normals)
+        for g, section in enumerate(section_beads(part, cut, f"part {part.name!r}: layer {k}")):
+            for j, (points, closed, stepover) in enumerate(section):
+                r = _continued_track(points, tracks, k, part.bead_width)
+                if r is None or r in taken:  # a new track (or a split): its history is the one it stands on
+                    history = [] if r is None else [c for level, c in tracks[r] if level < k]
+                    tracks.append([(-1, c) for c in history])
+                    starts.append(None if r is None else starts[r])
+                    r = len(tracks) - 1
+                taken.add(r)
+                points = lift(points, top, [c for _, c in tracks[r]])
+                points, starts[r] = travel_order(points, closed, k, part.slicing.seam_angle, starts[r])
+                tracks[r].append((k, Curve(blend_corners(points, closed, deviation, spacing), closed)))
+                beads[k, r] = (g, j, stepover)
+    passes = {}  # (level, track) -> (curve, normals)
     for r, track in enumerate(tracks):
-        curves = [c for _, c in track]
-        normals = growth_directions(curves, above if len(tracks) == 1 else None)
-        passes += [(level, r, c, n) for (level, c), n in zip(track, normals) if level >= 0]
+        normals = growth_directions([c for _, c in track], above if len(tracks) == 1 else None)
+        passes.update({(level, r): (c, n) for (level, c), n in zip(track, normals) if level >= 0})
     layers, end = [], None
     for k in range(len(tops)):
         below = tops[k - 1] if k else PLATE
-        for level, r, curve, normals in _shortest_travel([p for p in passes if p[0] == k], end):
-            thickness = below.distance_along(curve.points, normals)
-            layers.append(Layer(len(layers), curve.points, normals, thickness, closed=curve.closed,
-                                base=k < part.base_layers, level=k, region=r))
-            end = curve.points[0] if curve.closed else curve.points[-1]
+        groups = {}
+        for (level, r), (g, j, _) in sorted(beads.items()):
+            if level == k:
+                groups.setdefault(g, []).append((j, r))
+        ordered = [[r for _, r in sorted(members, reverse=k % 2 == 1)] for members in groups.values()]
+        for group in _shortest_travel(ordered, [passes[k, r][0] for r in sum(ordered, [])], end):
+            for r in group:
+                curve, normals = passes[k, r]
+                thickness = below.distance_along(curve.points, normals)
+                layers.append(Layer(len(layers), curve.points, normals, thickness, closed=curve.closed,
+                                    base=k < part.base_layers, level=k, region=r, stepover=beads[k, r][2]))
+                end = curve.points[0] if curve.closed else curve.points[-1]
     return layers
 
 
-def _continued_region(points: np.ndarray, tracks, level: int, bead_width: float) -> Optional[int]:
-    """The region whose curve one level below this curve lies on (mean distance within a bead width; the
+def _continued_track(points: np.ndarray, tracks, level: int, bead_width: float) -> Optional[int]:
+    """The track whose curve one level below this curve lies on (mean distance within a bead width; the
     nearest of several), or None."""
     best, best_distance = None, bead_width
     for r, track in enumerate(tracks):
@@ -86,47 +97,60 @@ def _continued_region(points: np.ndarray, tracks, level: int, bead_width: float)
     return best
 
 
-def _shortest_travel(passes, end: Optional[np.ndarray]):
-    """The passes of one level in travel order: each next the one whose start is nearest the last one's end
-    (the first: nearest `end`, the end of the level below; with none, the one starting at the smallest x, y)."""
-    left = list(passes)
+def _shortest_travel(groups: list[list[int]], curves: list[Curve], end: Optional[np.ndarray]):
+    """The groups (lists of tracks, each welded in its order) of one level in travel order: each next the one
+    whose first curve starts nearest the last one's end (the first: nearest `end`, the end of the level
+    below; with none, the one starting at the smallest x, y). `curves`: the curves of the tracks, in the
+    order of the groups' tracks."""
+    curve_of = dict(zip(sum(groups, []), curves))
+    start = lambda group: curve_of[group[0]].points[0]  # noqa: E731
+    left = list(groups)
     while left:
         if end is None:
-            i = min(range(len(left)), key=lambda j: tuple(left[j][2].points[0, :2]))
+            i = min(range(len(left)), key=lambda j: tuple(start(left[j])[:2]))
         else:
-            i = min(range(len(left)), key=lambda j: float(np.linalg.norm(left[j][2].points[0] - end)))
-        level, r, curve, normals = left.pop(i)
-        yield level, r, curve, normals
-        end = curve.points[0] if curve.closed else curve.points[-1]
+            i = min(range(len(left)), key=lambda j: float(np.linalg.norm(start(left[j]) - end)))
+        group = left.pop(i)
+        yield group
+        last = curve_of[group[-1]]
+        end = last.points[0] if last.closed else last.points[-1]
 
 
-def section_curves(part: Part, cut: HeightPlane, where: str) -> list[tuple[np.ndarray, bool]]:
-    """The medial curve (m, 3) of each region of the part's section by the plane `cut`, and whether it is
-    closed. Raises InvalidInput if the section is empty or a region is too wide for one bead."""
+def section_beads(part: Part, cut: HeightPlane, where: str) -> list[list[tuple[np.ndarray, bool, float]]]:
+    """Per region of the part's section by the plane `cut`: its beads (points (m, 3), closed, stepover): the
+    medial curve of a region at most MAX_WIDTH_BEADS bead widths thick (stepover 1), else a contour fill of
+    beads `part.stepover_ratio` bead widths apart, outside in. Raises InvalidInput if the section is empty."""
     bead = part.bead_width
     regions, to_3D = section_regions(part.mesh, cut, min_area=(0.1 * bead) ** 2)
     if not regions:
         raise InvalidInput(f"{where}: the section at {cut.describe()} is empty (a gap or an overhang in the part?)")
-    curves = []
+
+    def lifted(points2d):
+        flat = np.column_stack([points2d, np.zeros(len(points2d)), np.ones(len(points2d))])
+        return (flat @ to_3D.T)[:, :3]
+
+    sections = []
     for i, region in enumerate(regions):
         at = cut.describe() + (f" (region {i} of {len(regions)})" if len(regions) > 1 else "")
-        medial = medial_curve(region, bead / SAMPLES_PER_BEAD, where=f"{where} ({at})")
-        if medial.width > MAX_WIDTH_BEADS * bead:
-            raise InvalidInput(
-                f"{where}: the wall is {medial.width * 1e3:.1f} mm thick at {at}, more than {MAX_WIDTH_BEADS} bead "
-                f"widths ({MAX_WIDTH_BEADS * bead * 1e3:.1f} mm): not a one-bead wall (bead_width_mm in the part file)")
-        flat = np.column_stack([medial.points, np.zeros(len(medial.points)), np.ones(len(medial.points))])
-        curves.append(((flat @ to_3D.T)[:, :3], medial.closed))
-    return curves
+        if 2 * inscribed_radius(region) <= MAX_WIDTH_BEADS * bead:  # one bead on the centre line
+            medial = medial_curve(region, bead / SAMPLES_PER_BEAD, where=f"{where} ({at})")
+            if medial.width <= MAX_WIDTH_BEADS * bead:
+                sections.append([(lifted(medial.points), medial.closed, 1.0)])
+                continue
+        fill = contour_beads(region, bead, part.stepover_ratio, f"{where} ({at})")
+        sections.append([(lifted(points), closed, part.stepover_ratio) for points, closed in fill])
+    return sections
 
 
 def section_curve(part: Part, cut: HeightPlane, where: str) -> tuple[np.ndarray, bool]:
-    """The medial curve of a section that must be one region (helical slicing), and whether it is closed."""
-    curves = section_curves(part, cut, where)
-    if len(curves) > 1:
-        raise InvalidInput(f"{where}: the section at {cut.describe()} has {len(curves)} separate regions; "
-                           "a helix follows one connected tube")
-    return curves[0]
+    """The medial curve of a section that must be one region one bead wide (helical slicing), and whether it
+    is closed."""
+    sections = section_beads(part, cut, where)
+    if len(sections) > 1 or len(sections[0]) > 1:
+        what = f"{len(sections)} separate regions" if len(sections) > 1 else f"a region {len(sections[0])} beads wide"
+        raise InvalidInput(f"{where}: the section at {cut.describe()} has {what}; a helix follows one one-bead tube")
+    points, closed, _ = sections[0][0]
+    return points, closed
 
 
 def lift(points: np.ndarray, top: HeightPlane, below: Sequence[Curve]) -> np.ndarray:

@@ -1,0 +1,53 @@
+"""Multi-bead sections: a region wider than one bead filled with beads laid side by side.
+
+Contour-parallel fill: bead i follows the region's boundary offset inwards by w/2 + i * p (w the bead width,
+p = stepover * w the distance between neighbouring bead centres), as closed loops (one per ring of the offset:
+around the outside and around every hole), while the offset region is at least a step wide; what is left
+inside the last loops (a core thinner than a step) gets one last bead on its centre line. Neighbouring beads
+overlap by (1 - stepover) w. A bead laid p apart from its neighbour spreads the cross-section the deposition
+model gives for a single-bead wall over p instead of w: the layer grows dh(v) / stepover
+(`DepositionModel.overlapped`). Beads are returned outside in.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import shapely
+
+from ..errors import InvalidInput
+from .medial import medial_curve
+
+MIN_AREA = 0.01  # pieces of an offset smaller than this many bead widths squared are dropped
+SAMPLES_PER_BEAD = 8
+
+
+def contour_beads(region: shapely.Polygon, bead_width: float, stepover: float,
+                  where: str) -> list[tuple[np.ndarray, bool]]:
+    """The bead curves (k, 2) m of a wide region in its plane coordinates, outside in, each with whether it
+    is closed (see the module docstring)."""
+    if not 0 < stepover <= 1:
+        raise InvalidInput(f"{where}: stepover_ratio {stepover} must be in (0, 1]")
+    step = stepover * bead_width
+    beads: list[tuple[np.ndarray, bool]] = []
+    offset = bead_width / 2
+    for _ in range(10_000):  # (bounded: every pass moves the offset inwards by a step)
+        inner = region.buffer(-offset, join_style="mitre", mitre_limit=10.0)
+        pieces = [p for p in getattr(inner, "geoms", [inner]) if p.area >= MIN_AREA * bead_width**2]
+        if not pieces:
+            break
+        for piece in pieces:
+            if piece.buffer(-step / 2).is_empty:  # thinner than a step: the last bead, on its centre line
+                width = 2 * inscribed_radius(piece)
+                spacing = min(bead_width / SAMPLES_PER_BEAD, max(width / 4, bead_width / 200))
+                medial = medial_curve(piece, spacing, where=f"{where} (the core of a multi-bead fill)")
+                beads.append((medial.points, medial.closed))
+                continue
+            for ring in (piece.exterior, *piece.interiors):
+                beads.append((np.asarray(ring.coords)[:-1], True))
+        offset += step
+    return beads
+
+
+def inscribed_radius(polygon) -> float:
+    """Radius (m) of the largest circle inside the polygon (shapely's maximum inscribed circle, to 1 um)."""
+    return float(shapely.maximum_inscribed_circle(polygon, tolerance=1e-6).length)
