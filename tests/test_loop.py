@@ -257,3 +257,37 @@ def test_update_command_on_a_plan_folder(short, runs, tmp_path, capsys):
     assert json.loads((folder / "updates" / "state.json").read_text())["layer"] == 2
     last = run.out / "layers" / "L005" / "scan.npz"
     assert main(["update", str(last), "--plan", str(folder)]) == 2  # the last planned layer: nothing to update
+
+
+@pytest.mark.parametrize("name, passes", [("two_walls_er4043", 4), ("thick_wall_er4043", 4)])
+def test_the_loop_runs_per_region_and_bead(name, passes, tmp_path):
+    """Two walls on one plate, a block of two beads per layer: each pass lands on its own region's (bead's)
+    layer below, the speed update runs per region, the part grows one layer height per level."""
+    problem = load_problem(fast_problem(tmp_path, name, max_layers=passes))
+    plan = plan_part(problem)
+    assert len({layer.region for layer in plan.layers[:passes]}) == 2
+    result = simulate(problem, "qp", plan=plan, settings=FAST)
+    assert len(result.deposited) == passes
+    for done in result.deposited:
+        layer = done.layer
+        below = [d for d in result.deposited if d.layer.region == layer.region and d.layer.level == layer.level - 1]
+        middle = slice(len(done.s) // 4, 3 * len(done.s) // 4)
+        crest = float(np.mean(done.top_points()[middle, 2]))
+        if below:  # on its own track, about one layer height above it
+            gain = crest - float(np.mean(below[0].top_points()[len(below[0].s) // 4: 3 * len(below[0].s) // 4, 2]))
+            assert gain == pytest.approx(plan.part.layer_height, rel=0.15)
+        else:
+            assert crest == pytest.approx(plan.part.base_layer_height, rel=0.15)
+    # each region's speeds come from its own scans: the second level's commands differ between regions
+    second = [c for c, d in zip(result.commands, result.deposited) if d.layer.level == 1]
+    assert len(second) == 2 and not np.array_equal(second[0].speeds, second[1].speeds)
+    # stored per pass: killed after three passes (mid-level) and resumed, it equals the uninterrupted run
+    def kill(done, total):
+        if done == 3:
+            raise StopRun()
+
+    with pytest.raises(StopRun):
+        simulate(problem, "qp", plan=plan, settings=FAST, out=tmp_path / "cut", progress=kill)
+    resumed = simulate(problem, "qp", plan=plan, settings=FAST, out=tmp_path / "cut", resume=True)
+    for a, b in zip(result.commands, resumed.commands):
+        np.testing.assert_array_equal(a.speeds, b.speeds)
