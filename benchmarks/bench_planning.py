@@ -22,6 +22,7 @@ import numpy as np
 
 from waamopt.pipeline import plan_part
 from waamopt.problem import load_problem
+from waamopt.resources import data_path
 
 
 def smoothness(q: np.ndarray) -> dict:
@@ -84,8 +85,8 @@ def compare_resolvers(plan) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--problems", nargs="+", default=["wall_er4043", "blade_er4043", "cylinder_er4043",
-                                                          "cylinder_er4043_stepwise", "funnel_er4043"])
+    parser.add_argument("--problems", nargs="+", default=sorted(p.stem for p in data_path("problems").glob("*.yaml")),
+                        help="problem names or files (default: every bundled problem)")
     parser.add_argument("--max-layers", type=int, default=None, help="plan only the first N layers of each")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
@@ -99,7 +100,7 @@ def main() -> None:
         plan = plan_part(problem)
         wall_clock = time.perf_counter() - t0
         s = plan.summary()
-        entry = {"layers": s["layers"], "layers_planned": len({step.layer for step in plan.steps}),
+        entry = {"layers": s["layers"], "passes": s["passes"], "passes_planned": len({step.layer for step in plan.steps}),
                  "plan_wall_clock_s": round(wall_clock, 3), "timings_s": s["timings_s"],
                  "cycle_time_s": s["cycle_time_s"], "solver": s["solver"],
                  "min_collision_distance_mm": s["min_collision_distance_mm"],

@@ -254,7 +254,7 @@ def test_update_command_on_a_plan_folder(short, runs, tmp_path, capsys):
     np.testing.assert_allclose(np.array(update["speeds_mm_s"]) * 1e-3, run.commands[3].speeds, rtol=0.02)
     rows = (target / "weld_trajectory.csv").read_text().splitlines()
     assert rows[0].startswith("t_s,s_mm,speed_mm_s") and len(rows) > 100
-    assert json.loads((folder / "updates" / "state.json").read_text())["layer"] == 2
+    assert json.loads((folder / "updates" / "state.json").read_text())["regions"]["0"]["layer"] == 2
     last = run.out / "layers" / "L005" / "scan.npz"
     assert main(["update", str(last), "--plan", str(folder)]) == 2  # the last planned layer: nothing to update
 
@@ -291,3 +291,23 @@ def test_the_loop_runs_per_region_and_bead(name, passes, tmp_path):
     resumed = simulate(problem, "qp", plan=plan, settings=FAST, out=tmp_path / "cut", resume=True)
     for a, b in zip(result.commands, resumed.commands):
         np.testing.assert_array_equal(a.speeds, b.speeds)
+
+
+def test_update_goes_to_the_next_pass_of_the_scanned_region(tmp_path):
+    """On a plan of two walls, the scan of a pass updates the pass that welds the same wall one level up (not
+    the next pass, which welds the other wall), with what the loop commanded for it."""
+    from waamopt.output import write_plan
+
+    problem = load_problem(fast_problem(tmp_path, "two_walls_er4043", max_layers=4))
+    plan = plan_part(problem)
+    folder = write_plan(plan, tmp_path / "plan", jobs=False, plots=False, view=False)
+    run = simulate(problem, "qp", plan=plan, out=tmp_path / "run")
+    first = plan.layers[0]
+    above = next(layer.index for layer in plan.layers if layer.region == first.region and layer.level == 1)
+    assert above != 1  # the pass right after welds the other wall
+    assert main(["update", str(run.out / "layers" / "L000" / "scan.npz"), "--plan", str(folder)]) == 0
+    update = json.loads((folder / "updates" / f"L{above:03d}" / "update.json").read_text())
+    assert update["layer"] == above and update["scanned_layer"] == 0
+    np.testing.assert_allclose(np.array(update["speeds_mm_s"]) * 1e-3, run.commands[above].speeds, rtol=0.02)
+    state = json.loads((folder / "updates" / "state.json").read_text())
+    assert state["regions"][str(first.region)]["layer"] == 0

@@ -38,15 +38,16 @@ def write_trajectory_csv(path: Path, trajectory, cell, sample_period: float) -> 
 
 def write_layers_csv(path: Path, layers) -> None:
     """One row per layer point, part (positioner TCP) frame: layer (the weld pass), level, region, closed,
-    point, base, x/y/z_mm, normal nx/ny/nz, thickness_mm."""
+    stepover, point, base, x/y/z_mm, normal nx/ny/nz, thickness_mm."""
     with path.open("w", newline="") as handle:
         writer = csv.writer(handle)
-        writer.writerow(["layer", "level", "region", "closed", "point", "base", "x_mm", "y_mm", "z_mm", "nx", "ny",
-                         "nz", "thickness_mm"])
+        writer.writerow(["layer", "level", "region", "closed", "stepover", "point", "base", "x_mm", "y_mm", "z_mm",
+                         "nx", "ny", "nz", "thickness_mm"])
         for layer in layers:
+            what = [layer.index, layer.level, layer.region, int(layer.closed), f"{layer.stepover:g}"]
             for i, (p, n, h) in enumerate(zip(layer.points, layer.normals, layer.thickness)):
-                writer.writerow([layer.index, layer.level, layer.region, int(layer.closed), i, int(layer.base),
-                                 *(f"{v / MM:.4f}" for v in p), *(f"{v:.6f}" for v in n), f"{h / MM:.4f}"])
+                writer.writerow([*what, i, int(layer.base), *(f"{v / MM:.4f}" for v in p), *(f"{v:.6f}" for v in n),
+                                 f"{h / MM:.4f}"])
 
 
 def write_plan(plan, out: Path, force: bool = False, sample_period: float = 0.02, jobs: bool = True,

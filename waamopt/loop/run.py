@@ -40,7 +40,7 @@ from .store import (
     write_command_csv,
     write_profile_csv,
 )
-from .strategies import STEPWISE, Strategy, require_scanner
+from .strategies import STEPWISE, Strategy, for_pass, require_scanner
 
 MM = 1e-3
 STRATEGIES = STEPWISE
@@ -191,14 +191,10 @@ class _Stepwise:
         """The control law of the layer's region (each region continues its own layer below; a bead of a
         multi-bead layer has its nominal speed and the overlapped deposition model)."""
         if layer.region not in self.strategies:
-            nominal = float(self.welds[layer.index].path.speeds.speeds[0])
-            caps = speed_caps(self.plan, self.settings)
-            if layer.stepover < 1:  # the plan's caps moved with this bead's own nominal speed, in the model's range
-                scale, (lo, hi) = nominal / self.plan.nominal_speed, self.model.speed_range_mm_s
-                caps = replace(caps, v_min=max(caps.v_min * scale, lo * MM), v_max=min(caps.v_max * scale, hi * MM))
-            self.strategies[layer.region] = Strategy(self.name, self.model.overlapped(layer.stepover), nominal, caps,
-                                                     self.settings.speed, self.settings.learning_rate,
-                                                     self.settings.forgetting, self.replay_from)
+            model, nominal, caps = for_pass(self.model, layer, self.plan.nominal_speed, speed_caps(self.plan, self.settings))
+            self.strategies[layer.region] = Strategy(self.name, model, nominal, caps, self.settings.speed,
+                                                     self.settings.learning_rate, self.settings.forgetting,
+                                                     self.replay_from)
         return self.strategies[layer.region]
 
     def run(self) -> LoopResult:

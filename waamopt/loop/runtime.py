@@ -46,7 +46,7 @@ def read_plan_layers(path: Path) -> dict[int, Layer]:
         first = items[0]  # (plan folders written before levels and regions have neither column)
         layers[index] = Layer(index, points, normals, thickness, base=bool(int(first["base"])),
                               closed=bool(int(first.get("closed") or 0)), level=int(first.get("level") or index),
-                              region=int(first.get("region") or 0))
+                              region=int(first.get("region") or 0), stepover=float(first.get("stepover") or 1.0))
     return layers
 
 
@@ -78,7 +78,7 @@ def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: f
     from ..retiming import retime
     from ..scanning import ScanSettings, height_profile, read_scan
     from ..speed import SpeedCaps, SpeedUpdateInput, solve_speed_update
-    from .strategies import Command, layer_caps, layer_height_of, segment_heights, segments_of
+    from .strategies import Command, for_pass, layer_caps, layer_height_of, segment_heights, segments_of
 
     plan_dir = Path(plan_dir)
     summary_path = plan_dir / "summary.json"
@@ -95,10 +95,12 @@ def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: f
     scan = read_scan(scan_file)
     if scan.layer not in layers:
         raise InvalidInput(f"{scan_file}: scan of layer {scan.layer}, which the plan does not have")
-    nxt = scan.layer + 1
+    scanned = layers[scan.layer]
+    nxt = next_pass(layers, scanned)
     weld_rows = [r for r in summary["steps"] if r["kind"] == "weld" and r["layer"] == nxt]
-    if nxt not in layers or not weld_rows:
-        raise InvalidInput(f"{scan_file}: layer {scan.layer} is the plan's last welded layer; nothing to update")
+    if nxt is None or not weld_rows:
+        raise InvalidInput(f"{scan_file}: layer {scan.layer} is the plan's last welded {scanned.name}"
+                           f"{' of its region' if any(layer.region for layer in layers.values()) else ''}; nothing to update")
     if scan.cell and scan.cell != cell.name:
         raise InvalidInput(f"{scan_file}: recorded on cell {scan.cell!r}, not {cell.name!r} (pass the right cell)")
     profile = height_profile(scan, cell, layers[scan.layer], settings=ScanSettings(bin_width=0.5e-3))
@@ -106,12 +108,16 @@ def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: f
     layer = layers[nxt]
     segments = segments_of(float(path.s[-1]))
     heights = segment_heights(profile.top_points[profile.valid], layer, segments)
-    model = deposition_model(summary["material"], summary["feed_ipm"])
     v_min, v_max = (v * MM for v in summary["speed_caps_mm_s"])
+    model, nominal, plan_caps = for_pass(deposition_model(summary["material"], summary["feed_ipm"]), layer,
+                                         summary["nominal_speed_mm_s"] * MM, SpeedCaps(v_min, v_max, acceleration))
     state_path = plan_dir / "updates" / "state.json"
-    state = json.loads(state_path.read_text()) if state_path.is_file() else {}
-    carry = float(state.get("carry_m", 0.0)) if state.get("layer") == scan.layer - 1 or state.get("layer") is None else 0.0
-    caps = layer_caps(model, layer, segments, SpeedCaps(v_min, v_max, acceleration), summary["nominal_speed_mm_s"] * MM)
+    stored = json.loads(state_path.read_text()) if state_path.is_file() else {}
+    regions = stored.get("regions", {"0": stored} if "layer" in stored else {})  # (a plan of one region: flat)
+    state = regions.get(str(scanned.region), {})
+    previous = previous_pass(layers, scanned)
+    carry = float(state.get("carry_m", 0.0)) if state.get("layer") in (previous, None) else 0.0
+    caps = layer_caps(model, layer, segments, plan_caps, nominal)
     inp = SpeedUpdateInput(segments, heights, layer_height_of(layer, segments), caps, carry)
     update = solve_speed_update(inp, model)
     command = Command(update.to_speed_profile(), update, "closed_loop", segments, heights)
@@ -129,8 +135,21 @@ def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: f
     predicted = model.height_mm(np.clip(achieved / MM, *model.speed_range_mm_s)) * MM
     from ..speed.targets import interior_mean
 
-    write_atomically(state_path, json.dumps({"layer": scan.layer, "carry_m": interior_mean(segments, update.desired - predicted)}) + "\n")
+    regions[str(scanned.region)] = {"layer": scan.layer, "carry_m": interior_mean(segments, update.desired - predicted)}
+    write_atomically(state_path, json.dumps({"regions": regions}) + "\n")
     return target
+
+
+def next_pass(layers: dict, layer) -> Optional[int]:
+    """The index of the pass that welds the layer's region one level up (None: its last)."""
+    above = [k for k, other in layers.items() if other.region == layer.region and other.level == layer.level + 1]
+    return min(above) if above else None
+
+
+def previous_pass(layers: dict, layer) -> Optional[int]:
+    """The index of the pass that welded the layer's region one level below (None: its first)."""
+    below = [k for k, other in layers.items() if other.region == layer.region and other.level == layer.level - 1]
+    return max(below) if below else None
 
 
 def cell_of_plan(plan_dir: Path, cell_file: Optional[str]):

@@ -72,6 +72,19 @@ def require_scanner(cell, strategies, command: str) -> None:
                            f"{', '.join(map(repr, closed))} (a closed-loop speed update reads every layer's scan)")
 
 
+def for_pass(model: DepositionModel, layer: Layer, nominal: float, caps: SpeedCaps) -> tuple[DepositionModel, float, SpeedCaps]:
+    """The deposition model, nominal speed (m/s) and caps of one weld pass: the plan's for a single bead; for
+    a bead of a multi-bead layer the overlapped model (`DepositionModel.overlapped`), the speed at which it
+    lays the layer and the plan's caps moved with it (within the model's identified range)."""
+    if layer.stepover == 1:
+        return model, nominal, caps
+    overlapped = model.overlapped(layer.stepover)
+    speed = float(overlapped.speed_mm_s(float(np.mean(layer.thickness)) / MM, extrapolate=True)) * MM
+    scale, (lo, hi) = speed / nominal, model.speed_range_mm_s
+    return overlapped, speed, SpeedCaps(max(caps.v_min * scale, lo * MM), min(caps.v_max * scale, hi * MM),
+                                        caps.acceleration)
+
+
 def segments_of(length: float) -> SegmentedLayer:
     """The segments of a weld path of `length` (m): equal, about SEGMENT_LENGTH long, edges 7.5 mm."""
     return SegmentedLayer.uniform(length, max(4, int(round(length / SEGMENT_LENGTH))))
