@@ -11,8 +11,7 @@ import numpy as np
 
 from .errors import InvalidInput
 from .files import atomic_directory
-
-MM = 1e-3
+from .units import MM
 
 
 def joint_columns(cell) -> list[str]:

@@ -21,10 +21,9 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from shapely.geometry.polygon import orient
 
 from .specfile import read_mapping, validate
-from .cell.model import frozen_array
 from .errors import InvalidInput
+from .units import MM, frozen_array
 
-MM = 1e-3
 MESH_UNITS = {"mm": 1e-3, "m": 1.0, "in": 0.0254}
 _ISOTROPIC = 1e-3  # footprint second moments this close (relative): no principal axis, keep the file's yaw
 

@@ -11,8 +11,8 @@ from typing import Optional
 
 import numpy as np
 
-from .cell.model import frozen_array
 from .errors import InvalidInput
+from .units import frozen_array
 
 
 @dataclass(frozen=True, eq=False)

@@ -18,8 +18,8 @@ from .paths import JointPath, SpeedProfile
 from .problem import Problem
 from .slicing.deposited import LayerBoxes, banded_geometry, layer_boxes
 from .slicing.layer import Layer
+from .units import MM
 
-MM = 1e-3
 # Joint-space moves (between layers, away from the part) are checked for collision at every 0.5 deg sample;
 # their clearance is measured at every 4th (2 deg). Process motions measure it at every sample.
 MOVE_CLEARANCE_EVERY = 4

@@ -8,7 +8,8 @@ from typing import Optional
 
 import numpy as np
 
-MM = 1e-3
+from ..units import MM
+
 STAGES = ("load", "build", "place", "slice", "resolve", "geometry", "retime", "collision")
 
 # (column, meaning); one row per run in results.csv, in this order

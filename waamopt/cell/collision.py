@@ -13,8 +13,9 @@ from typing import Optional, Sequence
 import numpy as np
 
 from ..errors import CollisionFound, InvalidInput
+from ..units import frozen_array
 from .drake_plant import build_drake_cell
-from .model import Cell, frozen_array
+from .model import Cell
 
 PART = "part"
 

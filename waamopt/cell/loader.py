@@ -12,10 +12,10 @@ from scipy.spatial.transform import Rotation
 from ..errors import CellFileError
 from ..resources import data_path
 from ..specfile import read_mapping, validate
-from .model import WORLD, Cell, Frame, Group, Joint, Shape, frozen_array
+from ..units import MM, frozen_array
+from .model import WORLD, Cell, Frame, Group, Joint, Shape
 from .schema import CellSpec, GroupSpec, PoseSpec, ShapeSpec
 
-MM = 1e-3
 REFERENCE_CELL = "rpi_testbed.yaml"
 
 

@@ -15,15 +15,10 @@ from typing import Mapping, Optional
 import numpy as np
 
 from ..errors import InvalidInput, NoScanner
+from ..units import frozen_array
 from . import kinematics
 
 WORLD = "world"
-
-
-def frozen_array(values) -> np.ndarray:
-    array = np.array(values, dtype=float)
-    array.flags.writeable = False
-    return array
 
 
 @dataclass(frozen=True, eq=False)

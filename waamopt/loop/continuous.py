@@ -64,10 +64,10 @@ from ..scanning.stream import STREAM_SETTINGS
 from ..sim import DepositedLayer, JointSamples, PartSurface, SimulatedScanner, correlated_noise
 from ..slicing.layer import Layer
 from ..speed import ContinuousSettings, ContinuousSpeedController
+from ..units import MM
 from .metrics import LayerMetrics, deviation_metrics, truth_metrics
 from .store import RunStore, optional
 
-MM = 1e-3
 TICK = 0.8e-3  # m of path between speed commands (the published implementation)
 CHUNK_TICKS = 8  # ticks per scan chunk
 STRIP_MARGIN = 5e-3  # m of surface meshed beyond the stretch a chunk looks at

@@ -29,8 +29,7 @@ from ..paths import SpeedProfile
 from ..process import DepositionModel, IdentificationSchedule, fit_from_schedule, identification_schedule
 from ..scanning import ScanSettings, height_profile
 from ..slicing.layer import Layer
-
-MM = 1e-3
+from ..units import MM
 
 
 @dataclass(frozen=True, eq=False)

@@ -20,7 +20,8 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-MM = 1e-3
+from ..units import MM
+
 EDGE = 7.5e-3  # m
 BIN = 1e-3  # m
 

@@ -15,9 +15,9 @@ from typing import Mapping
 import numpy as np
 
 from ..files import write_atomically
+from ..units import MM
 from .metrics import binned
 
-MM = 1e-3
 DPI = 110
 
 

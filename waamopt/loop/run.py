@@ -28,6 +28,7 @@ from ..paths import SpeedProfile
 from ..problem import Problem, load_problem
 from ..scanning import ScanSettings, height_profile, write_scan
 from ..speed import SpeedCaps, SpeedSettings
+from ..units import MM
 from .metrics import LayerMetrics, RunFigures, truth_metrics
 from .store import (
     FORMAT,
@@ -42,7 +43,6 @@ from .store import (
 )
 from .strategies import STEPWISE, Strategy, require_scanner
 
-MM = 1e-3
 STRATEGIES = STEPWISE
 DEFAULT_STRATEGIES = ("open_loop", "inversion", "qp", "edge_learning")
 

@@ -22,9 +22,9 @@ from ..errors import InvalidInput, NoScanner
 from ..files import atomic_directory, write_atomically
 from ..paths import JointPath
 from ..slicing.layer import Layer
+from ..units import MM
 from .store import update_json, write_command_csv
 
-MM = 1e-3
 NEEDS = "`waamopt update` (the runtime step reads the last layer's scan)"
 
 

@@ -30,8 +30,8 @@ import numpy as np
 
 from ..errors import InvalidInput
 from ..files import atomic_directory
+from ..units import MM
 
-MM = 1e-3
 FORMAT = "waamopt-loop"
 VERSION = 1
 _NUMBERED = re.compile(r"^([LT])(\d{3,})$")  # L### layer folders, T### helix-turn folders

@@ -50,8 +50,8 @@ from ..scanning.profile import PathFrame
 from ..slicing.layer import Layer
 from ..speed import SegmentedLayer, SpeedCaps, SpeedSettings, SpeedUpdate, SpeedUpdateInput, solve_speed_update
 from ..speed.targets import interior_mean
+from ..units import MM
 
-MM = 1e-3
 OUTLIER = 3e-3  # m: samples this far from the layer's median are dropped (the paper)
 SEGMENT_LENGTH = 1.625e-3  # m: the paper's wall has 40 segments over 65 mm
 LEARN_GRID = 0.5e-3  # m: resolution of the learned edge error

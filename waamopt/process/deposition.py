@@ -45,6 +45,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from ..errors import InvalidInput, MaterialFileError
 from ..files import write_atomically
 from ..specfile import KeyedError, read_mapping, validate
+from ..units import frozen_array
 
 PathLike = Union[str, os.PathLike]
 Library = Union[PathLike, Iterable[PathLike], None]
@@ -54,12 +55,6 @@ FEED_TOL_IPM = 1e-6  # two feed rates closer than this are the same entry
 RANGE_RTOL = 1e-9  # relative slack at the ends of a range, so round trips at the boundary stay valid
 _SYMMETRY_TOL = 1e-12
 _SUFFIXES = (".yaml", ".yml")
-
-
-def _frozen(values) -> np.ndarray:
-    array = np.array(values, dtype=float)
-    array.flags.writeable = False
-    return array
 
 
 def _fmt(x: float) -> str:
@@ -110,7 +105,7 @@ class DepositionModel:
                 raise InvalidInput(f"{where}: rmse_mm = {rmse} must be finite and >= 0")
             object.__setattr__(self, "rmse_mm", rmse)
         if self.covariance_ab is not None:
-            cov = _frozen(self.covariance_ab)
+            cov = frozen_array(self.covariance_ab)
             problem = _covariance_problem(cov)
             if problem:
                 raise InvalidInput(f"{where}: covariance_ab {problem}")

@@ -15,10 +15,10 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InvalidInput
+from ..units import MM
 from .facts import layers_before, part_frame, step_starts, tool_frame
 from ..files import write_atomically
 
-MM = 1e-3
 KIND_COLOURS = {"move": "0.55", "approach": "tab:purple", "weld": "tab:orange", "retract": "tab:green",
                 "scan": "tab:blue"}
 DPI = 110

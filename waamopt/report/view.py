@@ -21,6 +21,7 @@ import numpy as np
 from ..errors import InvalidInput
 from .facts import joints_at, part_frame, step_starts, tool_frame
 from ..files import write_atomically
+from ..units import MM
 
 ROOT = "/waamopt"
 COLOURS = {  # role or kind -> (r, g, b, a)
@@ -118,7 +119,7 @@ class _Scene:
         if torch:
             m.SetObject(f"{ROOT}/cell/{torch}/spark", Sphere(0.006), Rgba(*COLOURS["spark"]))
         if scanner:
-            standoff = self.plan.problem.spec.process.scan_standoff_mm * 1e-3
+            standoff = self.plan.problem.spec.process.scan_standoff_mm * MM
             m.SetLine(f"{ROOT}/cell/{scanner}/laser", np.array([[0.0, 0.0], [0.0, 0.0], [0.0, standoff]]), 2.0,
                       Rgba(*COLOURS["laser"]))
         self.draw_ghost()

@@ -24,9 +24,10 @@ from typing import Optional
 
 import numpy as np
 
-from ..cell.model import Cell, frozen_array
+from ..cell.model import Cell
 from ..errors import InvalidInput, WaamError
 from ..paths import JointPath, SpeedProfile
+from ..units import frozen_array
 from .settings import RetimingSettings
 from .trajectory import PathGeometry, Trajectory, joint_state, parametrization_at, parametrization_times
 from .verify import SPEED_KINDS, joint_label, path_acceleration_capability, transition_distances, verify

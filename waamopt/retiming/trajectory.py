@@ -8,8 +8,8 @@ from typing import TYPE_CHECKING, Optional
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from ..cell.model import frozen_array
 from ..paths import JointPath, SpeedProfile
+from ..units import frozen_array
 
 if TYPE_CHECKING:  # pragma: no cover
     from .verify import RetimingReport

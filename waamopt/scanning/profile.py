@@ -23,15 +23,14 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 from scipy.spatial import cKDTree
 
-from ..cell.model import Cell, frozen_array
+from ..cell.model import Cell
 from ..errors import InvalidInput, ScanError
 from ..slicing.curves import arclength
 from ..slicing.layer import Layer
+from ..units import MM, frozen_array
 from .clean import CleaningSettings, Plane, fit_plate, inliers
 from .register import register
 from .scan import LaserSensor, Scan
-
-MM = 1e-3
 
 
 @dataclass(frozen=True)

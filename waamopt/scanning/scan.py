@@ -23,9 +23,9 @@ from typing import Mapping, Optional, Sequence, Union
 
 import numpy as np
 
-from ..cell.model import frozen_array
 from ..errors import ScanError
 from ..files import atomic_file
+from ..units import frozen_array
 
 PathLike = Union[str, os.PathLike]
 

@@ -20,9 +20,10 @@ from typing import Mapping, Optional
 
 import numpy as np
 
-from ..cell.model import Cell, frozen_array
+from ..cell.model import Cell
 from ..errors import InvalidInput, ScanError
 from ..slicing.layer import Layer
+from ..units import frozen_array
 from .profile import PathFrame, ScanSettings, profile_from_points
 from .register import register
 from .scan import LaserSensor, Scan

@@ -16,10 +16,9 @@ from scipy.optimize import least_squares
 
 from ..process.deposition import DepositionModel
 from ..slicing.layer import Layer
+from ..units import MM
 from .plant import SimulatedPlant, TorchMotion
 from .scenario import ScenarioSpec
-
-MM = 1e-3
 
 
 def wall_layers(n_layers: int, layer_height: float, length: float = 0.065, base_layers: int = 2,

@@ -25,14 +25,12 @@ from typing import Optional
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
-from ..cell.model import frozen_array
 from ..errors import InvalidInput
 from ..process.deposition import DepositionModel
 from ..scanning.profile import HeightProfile, PathFrame
 from ..slicing.layer import Layer
+from ..units import MM, frozen_array
 from .scenario import PlantSpec, ScenarioSpec
-
-MM = 1e-3
 
 
 @dataclass(frozen=True, eq=False)

@@ -20,10 +20,9 @@ from ..deps import open3d
 from ..errors import InvalidInput
 from ..scanning.register import needed_groups
 from ..scanning.scan import JointLog, LaserSensor, Scan
+from ..units import MM
 from .plant import PartSurface
 from .scenario import ScannerSpec
-
-MM = 1e-3
 
 
 @dataclass(frozen=True, eq=False)

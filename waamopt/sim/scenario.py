@@ -17,8 +17,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from ..errors import InvalidInput
 from ..resources import data_path
 from ..specfile import read_mapping, validate
+from ..units import MM
 
-MM = 1e-3
 BUNDLED = {"ER4043": "aluminium", "ER70S-6": "steel"}
 
 
@@ -75,8 +75,6 @@ class ScenarioSpec(_Strict):
     seed: int = 0
     plant: PlantSpec = PlantSpec()
     scanner: ScannerSpec = ScannerSpec()
-
-
 
 
 def _merge(base: dict, over: dict) -> dict:

@@ -12,8 +12,8 @@ import numpy as np
 from scipy.spatial import ConvexHull
 
 from ..cell.collision import PartGeometry
-from ..cell.model import frozen_array
 from ..errors import InvalidInput
+from ..units import frozen_array
 from .layer import Layer
 
 

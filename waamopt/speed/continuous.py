@@ -28,8 +28,9 @@ import numpy as np
 
 from ..errors import InvalidInput
 from ..process import DepositionModel
+from ..units import MM
 from .targets import cap_bounds
-from .values import MM, SegmentFlag, SpeedCaps
+from .values import SegmentFlag, SpeedCaps
 
 
 class LookAheadBuffer:

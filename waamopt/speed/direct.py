@@ -15,6 +15,7 @@ from scipy.ndimage import uniform_filter1d
 
 from ..errors import InfeasibleSpeed
 from ..process import DepositionModel
+from ..units import MM
 from .targets import (
     cap_bounds,
     cap_flags,
@@ -23,7 +24,7 @@ from .targets import (
     start_speed_bounds,
     transition_lengths,
 )
-from .values import MM, SegmentFlag, SpeedSettings, SpeedUpdate, SpeedUpdateInput
+from .values import SegmentFlag, SpeedSettings, SpeedUpdate, SpeedUpdateInput
 
 
 def direct_inversion(inp: SpeedUpdateInput, model: DepositionModel, settings: SpeedSettings = SpeedSettings()) -> SpeedUpdate:

@@ -16,8 +16,9 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..process import DepositionModel
+from ..units import MM
 from .targets import start_speed_bounds, transition_lengths
-from .values import MM, SegmentedLayer, SpeedUpdateInput
+from .values import SegmentedLayer, SpeedUpdateInput
 
 
 class HeightTracking:

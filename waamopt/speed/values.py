@@ -13,11 +13,10 @@ from typing import Optional, Union
 
 import numpy as np
 
-from ..cell.model import frozen_array
 from ..errors import InvalidInput
 from ..paths import SpeedProfile
+from ..units import MM, frozen_array
 
-MM = 1e-3  # m per mm
 EDGE_LENGTH = 7.5e-3  # m: the arc on/off zone at each end of a layer (the paper's edges)
 
 ArrayLike = Union[float, np.ndarray]

@@ -6,11 +6,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..cell.model import frozen_array
 from ..errors import InvalidInput
 from ..paths import SpeedProfile
 from ..slicing.curves import arclength, tangents
 from ..slicing.layer import Layer
+from ..units import frozen_array
 
 
 @dataclass(frozen=True, eq=False)
