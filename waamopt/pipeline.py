@@ -14,10 +14,19 @@ import numpy as np
 from .cell import Cell, load_cell
 from .cell.collision import CollisionChecker, CollisionReport, PartGeometry
 from .errors import CollisionFound, InvalidInput, Unreachable
+from .part import load_part, place, placement_candidates
 from .paths import JointPath, SpeedProfile
 from .problem import Problem
+from .process import deposition_model
+from .redundancy.baseline import resolve_weld_baseline
+from .redundancy.resolve import Resolution, Resolver, continued
+from .redundancy.settings import turning
+from .retiming import RetimingSettings, retime
+from .slicing import slice_part
 from .slicing.deposited import LayerBoxes, banded_geometry, layer_boxes
 from .slicing.layer import Layer
+from .toolpaths import (helix_perimeter, helix_window, look_ahead_path, path_samples, scan_path, straight_path,
+                        weld_path)
 from .units import MM
 
 # Joint-space moves (between layers, away from the part) are checked for collision at every 0.5 deg sample;
@@ -124,8 +133,6 @@ class _Clock:
 def speed_settings(problem: Problem, part) -> tuple[float, tuple[float, float], tuple[float, float]]:
     """Nominal torch speed, speed caps (m/s) and the layer thickness they allow (m), from the deposition
     model of the part's material and wire feed (the paper's caps [v_d / 1.5, min(2 v_d, 20)] by default)."""
-    from .process import deposition_model
-
     model = deposition_model(part.material, part.feed_ipm)
     spec = problem.spec.process
     v_d = spec.torch_speed_mm_s or float(model.speed_mm_s(part.layer_height / MM))
@@ -151,8 +158,6 @@ def plate_radius(cell: Cell, frame: str) -> float:
 def plan_part(problem: Problem, progress: Optional[Callable[[int, int], None]] = None) -> Plan:
     """Slice, place, resolve, check and retime every layer of a problem's part. Raises Unreachable or
     CollisionFound (naming the layer, the motion and the point or pair) when no placement works."""
-    from .part import load_part, place, placement_candidates
-
     clock = _Clock()
     with clock.stage("load"):
         cell = load_cell(problem.cell_path)
@@ -178,8 +183,6 @@ def plan_part(problem: Problem, progress: Optional[Callable[[int, int], None]] =
                 failures.append((candidate, exc))
                 continue
         with clock.stage("slice"):
-            from .slicing import slice_part
-
             layers = slice_part(placed, thickness)
         max_layers = problem.spec.planning.max_layers
         try:
@@ -221,8 +224,6 @@ class _Solvers:
     planning, shared by every placement it tries."""
 
     def __init__(self, problem: Problem, cell: Cell, clock: _Clock):
-        from .redundancy.resolve import Resolver, turning
-
         with clock.stage("build"):
             self.resolver = Resolver(cell, problem.resolution_settings)
             self.turning = Resolver(cell, turning(problem.resolution_settings))  # closed loops
@@ -250,21 +251,9 @@ class _Planner:
         self.part_frame = _positioner_tcp(cell)
 
     # ----- helpers -----
-    def straight(self, layer: int, start, end, normal):
-        """A 5-point straight tool path (approach / retract) at 4x the nominal speed."""
-        from .slicing.curves import arclength
-        from .toolpaths import WeldPath, tangents_of
-
-        points = np.linspace(start, end, 5)
-        s = arclength(points)
-        return WeldPath(layer, points, np.tile(normal, (len(points), 1)), tangents_of(points), s,
-                        SpeedProfile.constant(s[-1], 4 * self.nominal))
-
     def add(self, step_kind: str, path: Optional[JointPath], part_so_far: PartGeometry, retiming=None,
             solve_time: float = 0.0) -> None:
         """Retime, collision-check (dense, the part so far an obstacle) and append one motion."""
-        from .retiming import RetimingSettings, retime
-
         if path is None:
             return
         with self.clock.stage("retime"):
@@ -335,9 +324,10 @@ class _Planner:
         layer = tool.layer
         start, end = tool.points[0], tool.points[-1]
         n0, n1 = tool.normals[0], tool.normals[-1]
-        up_from_start = self.resolver.resolve_weld(self.straight(layer, start, start + self.approach * n0, n0), q_first,
-                                                   pin_start=True)
-        up = self.resolver.resolve_weld(self.straight(layer, end, end + self.approach * n1, n1), q_last,
+        speed = 4 * self.nominal  # away from the part: faster than the weld
+        up_from_start = self.resolver.resolve_weld(straight_path(layer, start, start + self.approach * n0, n0, speed),
+                                                   q_first, pin_start=True)
+        up = self.resolver.resolve_weld(straight_path(layer, end, end + self.approach * n1, n1, speed), q_last,
                                         pin_start=True)
         self.previous["retract"] = up
         return up_from_start.path.reversed("approach"), replace(up.path, kind="retract")
@@ -345,20 +335,15 @@ class _Planner:
     def baseline_weld(self, resolver, tool, q: np.ndarray):
         """The weld by the published point-by-point method (Drake IK with a fixed torch orientation on the
         closed-form positioner, redundancy/baseline.py), timed and checked like the NLP's resolution."""
-        from .redundancy.baseline import resolve_weld_baseline
-        from .redundancy.resolve import Resolution
-
         t0 = time.perf_counter()
         points = Layer(tool.layer, tool.points, tool.normals, np.ones(len(tool.points)))  # thickness unused
         path = replace(resolve_weld_baseline(points, self.cell, q), speeds=tool.speeds)
-        return Resolution(path, 0, time.perf_counter() - t0, "baseline", *resolver._errors("weld", tool, path.q))
+        return Resolution(path, 0, time.perf_counter() - t0, "baseline", *resolver.check(tool, path.q))
 
     # ----- step-wise -----
     def weld_layer(self, k: int, layer: Layer, q: np.ndarray, n_weld: int):
         """Weld one layer: move, approach, weld, retract, torch away. Returns the weld's Resolution and the
         configuration after it (the welder parked)."""
-        from .toolpaths import weld_path
-
         resolver = self.turning if layer.closed else self.resolver
         below, with_layer = self.deposited(self.layers[:k]), self.deposited(self.layers[: k + 1])
         with self.clock.stage("resolve"):
@@ -381,8 +366,6 @@ class _Planner:
     def scan_layer(self, k: int, layer: Layer, weld, q: np.ndarray, n_scan: int) -> np.ndarray:
         """Scan one welded layer from q (the welder parked): scanner in, scan, scanner away. Returns the
         configuration after it (both robots parked)."""
-        from .toolpaths import scan_path
-
         process, resolver = self.process, self.turning if layer.closed else self.resolver
         with_layer = self.deposited(self.layers[: k + 1])
         with self.clock.stage("resolve"):
@@ -410,8 +393,6 @@ class _Planner:
         weld-only cell's layers are move, approach, weld, retract, park."""
         if not layers:
             return q
-        from .toolpaths import path_samples
-
         n_weld = max(path_samples(layer, self.spacing) for layer in layers)
         n_scan = max(path_samples(layer, self.spacing, self.extension) for layer in layers)
         for layer in layers:
@@ -426,34 +407,21 @@ class _Planner:
         """One weld along the whole helix, the positioner turning the part under a torch that stays put, the
         scanner (when the cell has one) riding half a perimeter ahead on the positioner's motion. Solved window
         by window (one turn each), every window pinned to the last and warm-started from its motion repeated."""
-        from .redundancy.resolve import Resolver, continued, turning
-        from .toolpaths import WeldPath, tangents_of
-
         cell = self.cell
         with self.clock.stage("build"):  # two arms work side by side: keep their wrists apart (one arm: no term)
             resolver = Resolver(cell, replace(turning(self.problem.resolution_settings), separation_margin_mm=5.0))
         self.helix_resolver = resolver
         k = helix.index
         s_all = helix.arclength
-        turns = max(1.0, (helix.points[-1, 2] - helix.points[0, 2]) / float(np.mean(helix.thickness)))
-        perimeter = s_all[-1] / turns
+        perimeter = helix_perimeter(helix)
         n_windows = max(1, math.ceil(s_all[-1] / perimeter - 1e-6))
         n = max(3, math.ceil(perimeter / self.spacing) + 1)
         edges = np.linspace(0.0, s_all[-1], n_windows + 1)
-
-        def on_helix(s):
-            s = np.clip(s, 0.0, s_all[-1])
-            pts = np.column_stack([np.interp(s, s_all, helix.points[:, j]) for j in range(3)])
-            nrm = np.column_stack([np.interp(s, s_all, helix.normals[:, j]) for j in range(3)])
-            return pts, nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
-
+        window_s = [np.linspace(edges[w], edges[w + 1], n) for w in range(n_windows)]  # m, path positions
         base_layers = [layer for layer in self.layers if layer.index < k]
         windows_q, previous_weld, previous_scan, q_window = [], None, None, None
-        for w in range(n_windows):
-            s = np.linspace(edges[w], edges[w + 1], n)
-            points, normals = on_helix(s)
-            weld_tool = WeldPath(k, points, normals, tangents_of(points), s - s[0],
-                                 SpeedProfile.constant(s[-1] - s[0], self.nominal))
+        for w, s in enumerate(window_s):
+            weld_tool = helix_window(helix, s[0], s[-1], n, self.nominal)
             if previous_weld is not None:  # repeat the last window's motion (one more turn of the table)
                 previous_weld = continued(previous_weld)
             # the first window is free to start anywhere: where the seam faces the torch decides where the
@@ -462,9 +430,8 @@ class _Planner:
             for start in (self.helix_starts(q) if q_window is None else [q_window]):
                 try:
                     with self.clock.stage("resolve"):
-                        weld = resolver._resolve("weld", weld_tool, start, previous_weld, None,
-                                                 pin_start=q_window is not None)
-                    scan = (self.scan_ahead(resolver, helix, s, on_helix, perimeter, start, weld, previous_scan,
+                        weld = resolver.resolve_path(weld_tool, start, previous_weld, pin_start=q_window is not None)
+                    scan = (self.scan_ahead(resolver, helix, s, perimeter, start, weld, previous_scan,
                                             pinned=q_window is not None) if self.scanning else None)
                     break
                 except Unreachable as exc:
@@ -481,7 +448,7 @@ class _Planner:
             previous_weld = weld
             self.progress(len(base_layers) + (w + 1) / n_windows)
         q_helix = np.concatenate(windows_q)
-        s_helix = np.concatenate([np.linspace(edges[w], edges[w + 1], n)[(0 if w == 0 else 1):] for w in range(n_windows)])
+        s_helix = np.concatenate([s[(0 if w == 0 else 1):] for w, s in enumerate(window_s)])
         path = JointPath("weld", k, s_helix, q_helix, tuple(g.name for g in cell.groups),
                          SpeedProfile.constant(s_all[-1], self.nominal))
         return self.continuous_motions(helix, path, base_layers, q)
@@ -498,38 +465,22 @@ class _Planner:
                 starts.append(other)
         return starts
 
-    def scan_ahead(self, resolver, helix: Layer, s: np.ndarray, on_helix, perimeter: float, start: np.ndarray, weld,
+    def scan_ahead(self, resolver, helix: Layer, s: np.ndarray, perimeter: float, start: np.ndarray, weld,
                    previous, pinned: bool):
         """The scanner's motion over one helix window (path positions s), on the weld's positioner motion:
         it looks half a turn ahead of the torch, at the surface there: the turn deposited half a turn ago (on
         the first half turn, the base top one layer below the helix). Warm-started from the last window's."""
-        from .redundancy.resolve import continued
-        from .slicing.curves import arclength
-        from .toolpaths import ScanPath, tangents_of
-
-        dh = float(np.mean(helix.thickness))
-        behind, behind_n = on_helix(s - perimeter / 2)
-        first, first_n = on_helix(s + perimeter / 2)
-        early = (s < perimeter / 2)[:, None]
-        ahead = np.where(early, first - dh * first_n, behind)
-        ahead_n = np.where(early, first_n, behind_n)
-        scan_s = arclength(ahead)
-        scan_tool = ScanPath(helix.index, ahead, ahead_n, tangents_of(ahead), scan_s,
-                             SpeedProfile(np.array([0.0, scan_s[-1]]), np.array([self.nominal * scan_s[-1] / (s[-1] - s[0])])),
-                             standoff=self.process.scan_standoff_mm * MM)
+        scan_tool = look_ahead_path(helix, s, perimeter, self.nominal, self.process.scan_standoff_mm * MM)
         with self.clock.stage("resolve"):
             positioner = weld.path.q[:, resolver.positioner_joints]
-            scan = resolver._resolve("scan", scan_tool, np.where(self.scan_arm, start, weld.path.q[0]),
-                                     None if previous is None else continued(previous), positioner, pin_start=pinned)
+            scan = resolver.resolve_scan(scan_tool, np.where(self.scan_arm, start, weld.path.q[0]),
+                                         None if previous is None else continued(previous), positioner,
+                                         pin_start=pinned)
         self.iterations["scan"].append(scan.iterations)
         return scan
 
     def continuous_motions(self, helix: Layer, path: JointPath, base_layers, q: np.ndarray) -> np.ndarray:
-        from .retiming import RetimingSettings
-
         cell = self.cell
-        from .toolpaths import weld_path
-
         with self.clock.stage("resolve"):
             approach, retract = self.approach_and_retract(weld_path(helix, self.nominal), path.q[0], path.q[-1])
         below, done = self.deposited(base_layers), self.deposited(base_layers + [helix])

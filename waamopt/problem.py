@@ -9,7 +9,7 @@ from typing import Literal, Optional, Union
 from pydantic import BaseModel, ConfigDict, Field
 
 from .errors import InvalidInput
-from .redundancy.resolve import ResolutionSettings
+from .redundancy.settings import ResolutionSettings
 from .resources import data_path
 from .specfile import read_mapping, validate
 

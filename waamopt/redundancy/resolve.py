@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
-from typing import Literal, Optional
+from typing import ClassVar, NamedTuple, Optional
 
+import casadi as ca
 import numpy as np
 
 from ..cell.model import Cell
@@ -22,37 +23,11 @@ from ..errors import InvalidInput, Unreachable
 from ..paths import JointPath
 from ..toolpaths import ScanPath, ToolPath, WeldPath
 from .alignment import aligning_positioner
+from ..units import MM_PER_M
 from .problem import NLP, Term, build_nlp
+from .settings import ResolutionSettings, turning
 
-MM = 1e3  # residuals in mm for conditioning
-
-
-@dataclass(frozen=True)
-class ResolutionSettings:
-    """Tolerances (deg), margins and weights of the redundancy NLPs."""
-
-    gravity_tolerance_deg: float = 1.0  # build direction vs world up
-    torch_tolerance_deg: float = 1.0  # torch axis vs world down
-    scan_view_tolerance_deg: float = 3.0  # scanner z vs -normal
-    scan_line_tolerance_deg: float = 15.0  # laser line vs perpendicular to travel (a 40-60 mm line still crosses the bead)
-    limit_margin_deg: float = 2.0  # joints stay this far inside their limits
-    velocity_derate: float = 0.8  # fraction of each joint's speed limit usable on the path
-    weight_velocity: float = 1.0
-    weight_acceleration: float = 1.0e3  # second differences are tiny at welding speeds: weigh them up
-    weight_alignment: float = 10.0
-    weight_centering: float = 1e-3
-    positioner_motion_weight: float = 10.0  # relative cost of positioner joint speed
-    scan_positioner_rest_weight: float = 1.0  # scans keep the positioner near its q_start
-    arm_still_weight: float = 0.0  # > 0: the tool's arm stays put along a path (the positioner turns the part)
-    separation_margin_mm: Optional[float] = None  # keep the two arms' wrists and tools apart (sphere proxies)
-    weight_continuity: float = 0.01  # first point near the previous layer's last
-    max_iterations: int = 500
-    position_tolerance_mm: float = 0.01  # accepted residual after the solve
-    # Welds. "aligned": the positioner follows the closed-form posture that turns the build directions up
-    # (redundancy/alignment.py) and the NLP resolves R1 on it; the 8-axis NLP only where that fails.
-    # "optimised": the 8-axis NLP, started from the aligned solution. "turning" (closed loops, helices): the
-    # 8-axis NLP with the arms still and the positioner turning the part under them.
-    positioner_mode: Literal["aligned", "optimised", "turning"] = "aligned"
+RESIDUAL_MM_PER_M = 1e3  # the tool position rows are in mm (conditioning); their violations are reported in mm
 
 
 @dataclass(frozen=True, eq=False)
@@ -74,19 +49,144 @@ class Resolution:
     cost: float = float("nan")  # the NLP's objective at the solution
 
 
+class PathErrors(NamedTuple):
+    """The independent numpy check of a joint path against its tool path (worst point of each)."""
+
+    position: float  # m, tool point from its target
+    axis_deg: float  # torch axis from gravity (weld), scanner view axis from the normal (scan)
+    normal_deg: float  # build direction from world up (weld; 0 for a scan)
+
+
 @dataclass(frozen=True)
 class Arm:
-    """The robot that moves a tool along one kind of path ("weld": the torch, "scan": the scanner): its
-    group, joint indices and tool frame. Chosen once per kind when the Resolver is built."""
+    """The robot that moves a tool along a path: its group, joint indices and tool frame."""
 
-    kind: str
     group: str
     joints: tuple[int, ...]
     tool: str
 
     @classmethod
-    def of(cls, cell: Cell, kind: str, group, tool: str) -> "Arm":
-        return cls(kind, group.name, tuple(group.indices), _tool_frame(cell, group, tool))
+    def of(cls, cell: Cell, group, tool: str) -> "Arm":
+        return cls(group.name, tuple(group.indices), _tool_frame(cell, group, tool))
+
+
+@dataclass(frozen=True)
+class MotionRole:
+    """What one kind of path asks of the arm that follows it: where the tool point goes, how the tool is
+    oriented there (NLP rows, alignment costs, the independent numpy check) and which joints rest where.
+    One object per kind (`WeldRole`, `ScanRole`), chosen once in the Resolver; nothing else branches on
+    the kind."""
+
+    arm: Arm
+    kind: ClassVar[str]
+    path_type: ClassVar[type]
+    aligns_positioner: ClassVar[bool] = False  # warm starts take the positioner motion in closed form
+
+    def standoff(self, path: ToolPath) -> float:
+        """Tool point above the path point along its normal (m)."""
+        return 0.0
+
+    def target(self, path: ToolPath) -> np.ndarray:
+        """(n, 3) m: the tool point's targets in the part frame."""
+        return path.points
+
+    def target_row(self, point, normal, standoff):
+        """The tool point's target at one path point (CasADi; standoff a parameter)."""
+        return point
+
+    def orientation(self, X_WT, R_WS, normal, tangent) -> tuple[tuple, object]:
+        """At one path point: the rows of each orientation constraint (in `orientation_terms` order) and the
+        4 alignment cost rows, from the tool pose in world and the part's rotation."""
+        raise NotImplementedError
+
+    def orientation_terms(self, rows: list, settings: ResolutionSettings) -> list[Term]:
+        """The orientation constraints, from their rows stacked over the path points."""
+        raise NotImplementedError
+
+    def orientation_errors(self, X_WT: np.ndarray, n_W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(n,) deg each: the axis error and the build direction error, from the tool poses (n, 4, 4) and the
+        normals in world (n, 3)."""
+        raise NotImplementedError
+
+    def positioner_rest_weight(self, settings: ResolutionSettings) -> float:
+        """Weight of the positioner's rest posture (the parameter `rest` of a solve)."""
+        return 0.0
+
+    def check(self, cell: Cell, table: str, path: ToolPath, Q: np.ndarray) -> PathErrors:
+        """Independent numpy check of joint values Q (n, n_joints) along the path."""
+        X_WS = cell.pose(Q, table)
+        X_WT = cell.pose(Q, self.arm.tool)
+        n_W = np.einsum("nij,nj->ni", X_WS[:, :3, :3], path.normals)
+        axis_err, normal_err = self.orientation_errors(X_WT, n_W)
+        p_ST = np.einsum("nji,nj->ni", X_WS[:, :3, :3], X_WT[:, :3, 3] - X_WS[:, :3, 3])
+        return PathErrors(float(np.linalg.norm(p_ST - self.target(path), axis=1).max()), float(axis_err.max()),
+                          float(normal_err.max()))
+
+
+@dataclass(frozen=True)
+class WeldRole(MotionRole):
+    """The torch on the path point, its axis along gravity and the build direction against it."""
+
+    kind: ClassVar[str] = "weld"
+    path_type: ClassVar[type] = WeldPath
+    aligns_positioner: ClassVar[bool] = True
+
+    def orientation(self, X_WT, R_WS, normal, tangent) -> tuple[tuple, object]:
+        n_W = ca.mtimes(R_WS, normal)
+        # torch z axis, world z component (want -1); build direction, world z component (want 1)
+        return (X_WT[2, 2], n_W[2]), ca.vertcat(X_WT[0, 2], X_WT[1, 2], n_W[0], n_W[1])
+
+    def orientation_terms(self, rows: list, settings: ResolutionSettings) -> list[Term]:
+        axis, up = rows
+        cos_torch = np.cos(np.radians(settings.torch_tolerance_deg))
+        cos_grav = np.cos(np.radians(settings.gravity_tolerance_deg))
+        return [Term("torch axis along gravity", axis, -1.0, -cos_torch, 1, "(cos)"),
+                Term("build direction against gravity", up, cos_grav, 1.0, 1, "(cos)")]
+
+    def orientation_errors(self, X_WT: np.ndarray, n_W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        axis_err = np.degrees(np.arccos(np.clip(-X_WT[:, 2, 2], -1, 1)))
+        return axis_err, np.degrees(np.arccos(np.clip(n_W[:, 2], -1, 1)))
+
+
+@dataclass(frozen=True)
+class ScanRole(MotionRole):
+    """The scanner at its standoff on the normal, looking along it, its laser line across the bead; the
+    positioner near where the weld left it."""
+
+    kind: ClassVar[str] = "scan"
+    path_type: ClassVar[type] = ScanPath
+
+    def standoff(self, path: ScanPath) -> float:
+        return path.standoff
+
+    def target(self, path: ScanPath) -> np.ndarray:
+        return path.points + path.standoff * path.normals
+
+    def target_row(self, point, normal, standoff):
+        return point + standoff * normal
+
+    def orientation(self, X_WT, R_WS, normal, tangent) -> tuple[tuple, object]:
+        z_S = ca.mtimes(R_WS.T, X_WT[:3, 2])  # scanner view axis in the part frame
+        x_S = ca.mtimes(R_WS.T, X_WT[:3, 0])  # laser line direction in the part frame
+        # view axis along -normal (want -1), laser line across the travel direction (want 0)
+        return (ca.dot(z_S, normal), ca.dot(x_S, tangent)), ca.vertcat(z_S + normal, ca.dot(x_S, tangent))
+
+    def orientation_terms(self, rows: list, settings: ResolutionSettings) -> list[Term]:
+        view, line = rows
+        cos_view = np.cos(np.radians(settings.scan_view_tolerance_deg))
+        sin_line = np.sin(np.radians(settings.scan_line_tolerance_deg))
+        return [Term("scanner looking along the normal", view, -1.0, -cos_view, 1, "(cos)"),
+                Term("laser line across the bead", line, -sin_line, sin_line, 1, "(sin)")]
+
+    def orientation_errors(self, X_WT: np.ndarray, n_W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        axis_err = np.degrees(np.arccos(np.clip(-np.einsum("ni,ni->n", X_WT[:, :3, 2], n_W), -1, 1)))
+        return axis_err, np.zeros(len(X_WT))
+
+    def positioner_rest_weight(self, settings: ResolutionSettings) -> float:
+        return settings.scan_positioner_rest_weight
+
+
+ROLES = (WeldRole, ScanRole)
 
 
 def _required(cell: Cell, role: str):
@@ -129,8 +229,6 @@ class _Shape:
     starts and `warm_solver` (primal-dual warm start), each built on first use (a build costs ~0.5-1 s)."""
 
     def __init__(self, nlp: NLP, moving: list[int], fixed: list[int], n: int, settings: ResolutionSettings):
-        import casadi as ca
-
         self.nlp, self.moving, self.fixed, self.n = nlp, moving, fixed, n
         self.options = {
             "ipopt.print_level": 0,
@@ -154,8 +252,6 @@ class _Shape:
 
     def _solver(self, name: str, options: dict):
         if name not in self._solvers:
-            import casadi as ca
-
             t0 = time.perf_counter()
             problem = {"x": self.nlp.x, "p": self.nlp.p, "f": self.nlp.cost, "g": self.nlp.g}
             self._solvers[name] = ca.nlpsol(name, "ipopt", problem, options)
@@ -184,12 +280,6 @@ def continued(resolution: "Resolution", overlap: int = 1) -> "Resolution":
     return replace(resolution, x=x_next.ravel(), tangents=None)
 
 
-def turning(settings: ResolutionSettings) -> ResolutionSettings:
-    """Settings for closed loops and helices: the arms stay put, the positioner turns the part under them."""
-    return replace(settings, positioner_motion_weight=0.01, arm_still_weight=10.0, scan_positioner_rest_weight=0.0,
-                   positioner_mode="turning")
-
-
 class Resolver:
     """Resolves weld and scan paths on one cell. Keeps one solver per problem shape (reuse across layers).
 
@@ -198,21 +288,33 @@ class Resolver:
 
     def __init__(self, cell: Cell, settings: ResolutionSettings = ResolutionSettings()):
         self.cell, self.settings = cell, settings
-        self.arms: dict[str, Arm] = {"weld": Arm.of(cell, "weld", _required(cell, "weld"), "torch")}
+        self.roles: dict[str, MotionRole] = {"weld": WeldRole(Arm.of(cell, _required(cell, "weld"), "torch"))}
         scanner = cell.role_group("scan")
         if scanner is not None:  # optional: a weld-only cell has none
-            self.arms["scan"] = Arm.of(cell, "scan", scanner, "scanner")
+            self.roles["scan"] = ScanRole(Arm.of(cell, scanner, "scanner"))
         positioner = _required(cell, "positioner")
         self.positioner_joints = list(positioner.indices)
         self.table = _tool_frame(cell, positioner, "tcp")
         self._shapes: dict[tuple, _Shape] = {}
         self._nlp_build_time = 0.0
 
-    def arm(self, kind: str) -> Arm:
-        """The arm of a path kind; NoScanner for "scan" on a cell without a scanning robot."""
-        if kind not in self.arms:
+    @property
+    def arms(self) -> dict[str, Arm]:
+        """The arm of each path kind the cell can follow ("weld", and "scan" on a cell with a scanner)."""
+        return {kind: role.arm for kind, role in self.roles.items()}
+
+    def role(self, kind: str) -> MotionRole:
+        """The role of a path kind; NoScanner for "scan" on a cell without a scanning robot."""
+        if kind not in self.roles:
             self.cell.scanner_group(f"resolving a {kind} path")
-        return self.arms[kind]
+        return self.roles[kind]
+
+    def role_of(self, path: ToolPath) -> MotionRole:
+        """The role that follows this path, by its type (WeldPath: "weld", ScanPath: "scan")."""
+        kind = next((role.kind for role in ROLES if isinstance(path, role.path_type)), None)
+        if kind is None:
+            raise InvalidInput(f"no resolver role follows a {type(path).__name__} (a WeldPath or a ScanPath)")
+        return self.role(kind)
 
     @property
     def build_time(self) -> float:
@@ -231,11 +333,8 @@ class Resolver:
 
     def build(self, kind: str, n: int, positioner_free: bool = True) -> tuple[NLP, list[int], list[int]]:
         """The inspectable NLP of a weld or scan path of n points (the `build_` twin of `resolve_*`)."""
-        import casadi as ca
-
-        cell, st = self.cell, self.settings
-        arm = list(self.arm(kind).joints)
-        moving = arm + (self.positioner_joints if positioner_free else [])
+        cell, st, role = self.cell, self.settings, self.role(kind)
+        moving = list(role.arm.joints) + (self.positioner_joints if positioner_free else [])
         fixed = [j for j in range(cell.n_joints) if j not in moving]
         nm, nf = len(moving), len(fixed)
         X = ca.SX.sym("q", nm, n)
@@ -259,31 +358,22 @@ class Resolver:
         Sf[fixed, range(nf)] = 1.0
         Q = ca.mtimes(ca.DM(Sm), X) + ca.mtimes(ca.DM(Sf), P_fixed)  # (n_joints, n)
 
-        f_tool = cell.casadi_pose(self.arm(kind).tool).map(n)
+        f_tool = cell.casadi_pose(role.arm.tool).map(n)
         f_table = cell.casadi_pose(self.table).map(n)
         X_WT = f_tool(Q)  # 4 x 4n
         X_WS = f_table(Q)
 
-        pos, axis_z, normal_up, line, align = [], [], [], [], []
+        pos, orientation, align = [], [], []
         for i in range(n):
             T = X_WT[:, 4 * i : 4 * i + 4]
             S = X_WS[:, 4 * i : 4 * i + 4]
             R_WS, p_WS = S[:3, :3], S[:3, 3]
             p_ST = ca.mtimes(R_WS.T, T[:3, 3] - p_WS)  # tool point in the part frame
-            if kind == "weld":
-                pos.append(MM * (p_ST - P_points[:, i]))
-                axis_z.append(T[2, 2])  # torch z axis, world z component (want -1)
-                n_W = ca.mtimes(R_WS, P_normals[:, i])
-                normal_up.append(n_W[2])
-                align.append(ca.vertcat(T[0, 2], T[1, 2], n_W[0], n_W[1]))
-            else:
-                target = P_points[:, i] + P_standoff * P_normals[:, i]
-                pos.append(MM * (p_ST - target))
-                z_S = ca.mtimes(R_WS.T, T[:3, 2])  # scanner view axis in the part frame
-                x_S = ca.mtimes(R_WS.T, T[:3, 0])  # laser line direction in the part frame
-                axis_z.append(ca.dot(z_S, P_normals[:, i]))  # want -1
-                line.append(ca.dot(x_S, P_tangents[:, i]))  # want 0
-                align.append(ca.vertcat(z_S + P_normals[:, i], ca.dot(x_S, P_tangents[:, i])))
+            target = role.target_row(P_points[:, i], P_normals[:, i], P_standoff)
+            pos.append(RESIDUAL_MM_PER_M * (p_ST - target))
+            rows, alignment = role.orientation(T, R_WS, P_normals[:, i], P_tangents[:, i])
+            orientation.append(rows)
+            align.append(alignment)
 
         vmax = ca.DM(cell.max_velocity[moving])
         dq = X[:, 1:] - X[:, :-1]
@@ -295,26 +385,13 @@ class Resolver:
         centre, half = (lower + upper) / 2, (upper - lower) / 2
         centering = (X - ca.DM(centre)) / ca.DM(half)
 
-        cos_torch = np.cos(np.radians(st.torch_tolerance_deg))
-        cos_grav = np.cos(np.radians(st.gravity_tolerance_deg))
         constraints = [Term("tool position", ca.vertcat(*pos), 0.0, 0.0, 3, "mm", 1.0)]
-        if kind == "weld":
-            constraints += [
-                Term("torch axis along gravity", ca.vertcat(*axis_z), -1.0, -cos_torch, 1, "(cos)"),
-                Term("build direction against gravity", ca.vertcat(*normal_up), cos_grav, 1.0, 1, "(cos)"),
-            ]
-        else:
-            cos_view = np.cos(np.radians(st.scan_view_tolerance_deg))
-            sin_line = np.sin(np.radians(st.scan_line_tolerance_deg))
-            constraints += [
-                Term("scanner looking along the normal", ca.vertcat(*axis_z), -1.0, -cos_view, 1, "(cos)"),
-                Term("laser line across the bead", ca.vertcat(*line), -sin_line, sin_line, 1, "(sin)"),
-            ]
+        constraints += role.orientation_terms([ca.vertcat(*rows) for rows in zip(*orientation)], st)
         constraints.append(Term("joint velocity limit", ca.vec(speed_use), -1.0, 1.0, nm, "of limit",
                                 along="segments", odd=True))
-        others = [a for a in self.arms.values() if a.kind != kind]
+        others = [other.arm for other in self.roles.values() if other is not role]
         if st.separation_margin_mm is not None and others:  # two arms side by side (none to keep apart from: none)
-            constraints.append(self._separation(self.arm(kind), others[0], Q, n))
+            constraints.append(self._separation(role.arm, others[0], Q, n))
         # Positioner motion costs more: it swings the whole part (and its scan) around.
         w_joint = np.array([st.positioner_motion_weight if j in self.positioner_joints else 1.0 for j in moving])
         costs = [
@@ -335,13 +412,11 @@ class Resolver:
     def _separation(self, mine: Arm, other: Arm, Q, n: int) -> Term:
         """Rows (per point, per sphere pair): distance between the two arms' wrist/tool spheres minus their
         radii and the margin, >= 0 (m)."""
-        import casadi as ca
-
         cell = self.cell
         a, b = wrist_spheres(cell, mine.group), wrist_spheres(cell, other.group)
         frames = sorted({f for f, _, _ in a + b})
         poses = {f: cell.casadi_pose(f).map(n)(Q) for f in frames}
-        margin = self.settings.separation_margin_mm / MM
+        margin = self.settings.separation_margin_mm / MM_PER_M
         rows = []
         points = sorted(set(range(0, n, SEPARATION_STRIDE)) | {n - 1})
         radii_a, radii_b = [r for _, _, r in a], [r for _, _, r in b]
@@ -363,17 +438,17 @@ class Resolver:
         seed (n_joints,): a configuration near the path to start from (default: solved from q_start).
         pin_start: the first point is q_start exactly (to continue a motion without a jump)."""
         t0 = time.perf_counter()
-        resolution, mode = None, self.settings.positioner_mode
+        resolution, mode, weld = None, self.settings.positioner_mode, self.role("weld")
         if mode != "turning" and not pin_start and len(path.points) > 2:
             aligned = self.aligned_positioner(path, previous.path.q[-1] if previous is not None else q_start)
             if aligned is not None:
                 try:
-                    resolution = self._resolve("weld", path, q_start, previous, aligned, seed=seed)
+                    resolution = self._resolve(weld, path, q_start, previous, aligned, seed=seed)
                 except Unreachable:
                     pass  # the 8-axis NLP below may still find a way within the gravity tolerance
         if resolution is None or mode == "optimised":
             guess = None if resolution is None else resolution.path.q
-            resolution = self._resolve("weld", path, q_start, previous, None, pin_start=pin_start, seed=seed,
+            resolution = self._resolve(weld, path, q_start, previous, None, pin_start=pin_start, seed=seed,
                                        guess=guess)
         return replace(resolution, solve_time=time.perf_counter() - t0)  # everything: guess, attempts, solves
 
@@ -393,17 +468,29 @@ class Resolver:
 
     def resolve_scan(self, path: ScanPath, q_start: np.ndarray, previous: Optional["Resolution"] = None,
                      positioner: Optional[np.ndarray] = None, seed: Optional[np.ndarray] = None,
-                     rest: Optional[np.ndarray] = None) -> "Resolution":
+                     rest: Optional[np.ndarray] = None, pin_start: bool = False) -> "Resolution":
         """Joint path of R2 (+ S1 unless `positioner` (n, 2) rad gives the positioner's motion). rest
-        (n, n_joints): positioner postures to stay near along the path (default: q_start's). NoScanner on a
-        cell without a scanning robot."""
-        self.arm("scan")
-        return self._resolve("scan", path, q_start, previous, positioner, seed=seed, rest=rest)
+        (n, n_joints): positioner postures to stay near along the path (default: q_start's). pin_start: the
+        first point is q_start exactly. NoScanner on a cell without a scanning robot."""
+        return self._resolve(self.role("scan"), path, q_start, previous, positioner, pin_start, seed=seed,
+                             rest=rest)
 
-    def _resolve(self, kind: str, path: ToolPath, q_start, previous, positioner, pin_start: bool = False,
+    def resolve_path(self, path: ToolPath, q_start: np.ndarray, previous: Optional["Resolution"] = None,
+                     positioner: Optional[np.ndarray] = None, pin_start: bool = False) -> "Resolution":
+        """One NLP along a weld or scan path (the role by the path's type), with no closed-form positioner
+        motion tried first: for windows of one motion, each pinned to the last (`pin_start`) and warm-started
+        from its motion `continued` (previous). Arguments as in `resolve_weld` and `resolve_scan`."""
+        return self._resolve(self.role_of(path), path, q_start, previous, positioner, pin_start)
+
+    def check(self, path: ToolPath, Q: np.ndarray) -> PathErrors:
+        """Independent numpy check of joint values Q (n, n_joints) along a weld or scan path: the worst tool
+        position error (m), axis error and build direction error (deg)."""
+        return self.role_of(path).check(self.cell, self.table, path, Q)
+
+    def _resolve(self, role: MotionRole, path: ToolPath, q_start, previous, positioner, pin_start: bool = False,
                  seed: Optional[np.ndarray] = None, rest: Optional[np.ndarray] = None,
                  guess: Optional[np.ndarray] = None, cold: bool = False) -> "Resolution":
-        cell, st = self.cell, self.settings
+        cell, st, kind = self.cell, self.settings, role.kind
         q_start = np.asarray(q_start, dtype=float)
         if q_start.shape != (cell.n_joints,) or not np.all(np.isfinite(q_start)):
             raise InvalidInput(f"layer {path.layer}: q_start must be {cell.n_joints} finite joint values")
@@ -421,16 +508,16 @@ class Resolver:
         if rest.shape != (n, cell.n_joints):
             raise InvalidInput(f"layer {path.layer}: rest postures must be ({n}, {cell.n_joints}), got {rest.shape}")
         dt = np.diff(path.s) / path.speeds.at(path.s[:-1])
-        standoff = path.standoff if isinstance(path, ScanPath) else 0.0
+        standoff = role.standoff(path)
         # Layer to layer continuity: start near where the previous (alternating) layer ended.
         q_continue = previous.path.q[-1] if previous is not None else q_start
         continuity = st.weight_continuity if previous is not None else 0.0
-        # A scan keeps the positioner near where the weld left it (no swinging of the part between them).
-        # A scan keeps the positioner where the weld left it; with arm_still_weight > 0 the tool's arm stays
-        # put along the path and the positioner turns the part under it (closed loops, helices).
-        arm = self.arm(kind).joints
-        rest_weight = np.array([st.scan_positioner_rest_weight if kind == "scan" and j in self.positioner_joints
-                                else 0.0 for j in shape.moving])
+        # A scan keeps the positioner near where the weld left it (no swinging of the part between them);
+        # with arm_still_weight > 0 the tool's arm stays put along the path and the positioner turns the part
+        # under it (closed loops, helices).
+        arm = role.arm.joints
+        rest_weight = np.array([role.positioner_rest_weight(st) if j in self.positioner_joints else 0.0
+                                for j in shape.moving])
         still_weight = np.array([st.arm_still_weight if j in arm else 0.0 for j in shape.moving])
         p = np.concatenate([
             path.points.T.ravel(order="F"), path.normals.T.ravel(order="F"), path.tangents.T.ravel(order="F"),
@@ -446,7 +533,7 @@ class Resolver:
         warm = previous is not None and previous.shape_key == key
         if pin_start and not warm and guess is None:
             # continuing a motion: q_start (and the given positioner motion, both in Q_fixed) moved onto each point
-            guess = self._moved_onto(kind, path, Q_fixed)
+            guess = self._moved_onto(role, path, Q_fixed)
         if warm:
             # reversed if this path runs against the previous one (alternating layers), judged by the travel
             # directions point by point (end points alone are ambiguous for closed loops)
@@ -459,17 +546,17 @@ class Resolver:
                 lam_g = shape.nlp.reverse_rows(lam_g)
             Q0 = Q_fixed.copy()
             Q0[:, shape.moving] = x0.reshape(n, nm)
-            if kind == "weld" and positioner is None and st.positioner_mode != "turning":
+            if role.aligns_positioner and positioner is None and st.positioner_mode != "turning":
                 Q0[:, self.positioner_joints] = self._aligning(path, Q0[0])
-            x0 = self._moved_onto(kind, path, Q0)[:, shape.moving].ravel()
+            x0 = self._moved_onto(role, path, Q0)[:, shape.moving].ravel()
             args.update(x0=np.clip(x0, lbx, ubx), lam_x0=lam_x, lam_g0=lam_g)
         elif n <= CHUNK and guess is None:
             if seed is None:
-                seed = q_start if n == 2 else self._seed(kind, path, q_start, positioner, pin_start, rest)
+                seed = q_start if n == 2 else self._seed(role, path, q_start, positioner, pin_start, rest)
             args["x0"] = np.clip(np.tile(seed[shape.moving], n), lbx, ubx)
         else:  # a whole-path start: given (e.g. the aligned solution) or continued chunk by chunk along it
             if guess is None:
-                guess = self._continued_guess(kind, path, q_start, positioner, pin_start, seed, rest)
+                guess = self._continued_guess(role, path, q_start, positioner, pin_start, seed, rest)
             args["x0"] = np.clip(np.asarray(guess)[:, shape.moving].ravel(), lbx, ubx)
             if not cold:  # near-optimal already: the warm solver from it (no multipliers) takes a few steps
                 args.update(lam_x0=np.zeros(len(lbx)), lam_g0=np.zeros(len(shape.nlp.lbg)))
@@ -485,7 +572,7 @@ class Resolver:
         tol = {"mm": st.position_tolerance_mm}
         bad = [v for v in shape.nlp.violations(g) if v[0] > tol.get(v[1].unit, 1e-6)]
         if bad and warm:  # a warm start that went astray: solve again from scratch
-            return self._resolve(kind, path, q_start, None, positioner, pin_start, seed, rest, guess,
+            return self._resolve(role, path, q_start, None, positioner, pin_start, seed, rest, guess,
                                  cold=guess is not None)
         if bad:
             excess, term, point, value = bad[0]
@@ -498,17 +585,16 @@ class Resolver:
         moved = shape.moving + ([] if positioner is None else self.positioner_joints)
         joint_path = JointPath(kind, path.layer, path.s, Q, self._groups(moved), path.speeds)
         return Resolution(joint_path, int(stats["iter_count"]), solve_time, stats["return_status"],
-                          *self._errors(kind, path, Q), shape_key=key, tangents=path.tangents, x=x,
+                          *role.check(cell, self.table, path, Q), shape_key=key, tangents=path.tangents, x=x,
                           lam_x=np.array(sol["lam_x"]).ravel(), lam_g=np.array(sol["lam_g"]).ravel(),
                           cost=float(sol["f"]))
 
-    def _moved_onto(self, kind: str, path: ToolPath, Q: np.ndarray) -> np.ndarray:
+    def _moved_onto(self, role: MotionRole, path: ToolPath, Q: np.ndarray) -> np.ndarray:
         """One batched Newton step of the arm alone that moves its tool point onto the path, keeping the
         tool orientation: turns the previous layer's solution into a near-feasible start for this one."""
-        arm, tool = list(self.arm(kind).joints), self.arm(kind).tool
-        target = path.points + (path.standoff * path.normals if isinstance(path, ScanPath) else 0.0)
+        arm, tool = list(role.arm.joints), role.arm.tool
         X_WS = self.cell.pose(Q, self.table)
-        p_W = np.einsum("nij,nj->ni", X_WS[:, :3, :3], target) + X_WS[:, :3, 3]
+        p_W = np.einsum("nij,nj->ni", X_WS[:, :3, :3], role.target(path)) + X_WS[:, :3, 3]
         error = np.zeros((len(Q), 6))
         error[:, 3:] = p_W - self.cell.pose(Q, tool)[:, :3, 3]
         J = self.cell.jacobian(Q, tool)[:, :, arm]
@@ -516,7 +602,7 @@ class Resolver:
         Q[:, arm] += np.linalg.solve(J + 1e-9 * np.eye(6), error[..., None])[..., 0]
         return Q
 
-    def _continued_guess(self, kind: str, path: ToolPath, q_start, positioner, pin_start: bool, seed, rest) -> np.ndarray:
+    def _continued_guess(self, role: MotionRole, path: ToolPath, q_start, positioner, pin_start: bool, seed, rest) -> np.ndarray:
         """Joint values along the whole path from short overlapping chunks, each solved pinned to the end of
         the last and started from the last one's motion continued: follows a path that winds (a loop the
         positioner turns through 360 deg) where one solve from a constant guess would not."""
@@ -532,14 +618,14 @@ class Resolver:
             fixed = None if positioner is None else positioner[a:b]
             first = previous is None
             q = q if first else guess[a]
-            res = self._resolve(kind, chunk, q, None if first else continued(previous, len(guess) - a),
+            res = self._resolve(role, chunk, q, None if first else continued(previous, len(guess) - a),
                                 fixed, pin_start=pin_start or not first, seed=seed if first else None,
                                 rest=rest[a:b])
             guess = (guess[:a] if guess else []) + list(res.path.q)
             previous = res
         return np.array(guess[:n])
 
-    def _seed(self, kind: str, path: ToolPath, q_start: np.ndarray, positioner, pin_start: bool, rest=None) -> np.ndarray:
+    def _seed(self, role: MotionRole, path: ToolPath, q_start: np.ndarray, positioner, pin_start: bool, rest=None) -> np.ndarray:
         """A configuration at the path's start: the same NLP on its first two points, from q_start and then
         from generic arm postures aimed at the target, nearest first (multi-start)."""
         head = type(path)(**{**path.__dict__, "points": path.points[:2], "normals": path.normals[:2],
@@ -547,33 +633,33 @@ class Resolver:
         fixed = None if positioner is None else positioner[:2]
         rest = None if rest is None else rest[:2]
         if pin_start:
-            return self._resolve(kind, head, q_start, None, fixed, pin_start, seed=q_start, rest=rest).path.q[0]
+            return self._resolve(role, head, q_start, None, fixed, pin_start, seed=q_start, rest=rest).path.q[0]
         failure = None
-        for candidate in self._postures(kind, path, q_start):
+        for candidate in self._postures(role, path, q_start):
             try:
-                found = self._resolve(kind, head, candidate, None, fixed, seed=candidate, rest=rest)
+                found = self._resolve(role, head, candidate, None, fixed, seed=candidate, rest=rest)
             except Unreachable as exc:
                 failure = exc
                 continue
             # the same tool pose on the other wrist branch may be far better (e.g. away from a limit, and
             # not sweeping the tool through the forearm on the way there): keep the cheaper of the two
-            twin = self._wrist_twin(kind, found.path.q[0])
+            twin = self._wrist_twin(role.arm, found.path.q[0])
             if twin is not None:
                 try:
-                    other = self._resolve(kind, head, twin, None, fixed, seed=twin, rest=rest)
+                    other = self._resolve(role, head, twin, None, fixed, seed=twin, rest=rest)
                     if other.cost < found.cost:
                         found = other
                 except Unreachable:
                     pass
             return found.path.q[0]
-        raise Unreachable(f"layer {path.layer}: no {kind} configuration reaches the path's first point "
-                          f"(tried {len(self._postures(kind, path, q_start))} starts; last: {failure})")
+        raise Unreachable(f"layer {path.layer}: no {role.kind} configuration reaches the path's first point "
+                          f"(tried {len(self._postures(role, path, q_start))} starts; last: {failure})")
 
-    def _wrist_twin(self, kind: str, q: np.ndarray) -> Optional[np.ndarray]:
+    def _wrist_twin(self, arm: Arm, q: np.ndarray) -> Optional[np.ndarray]:
         """The configuration with the arm's wrist on its other branch (R + pi, -B, T + pi, each turned by
         the sign that stays within the limits) if it gives the same tool pose, else None."""
-        arm, tool = self.arm(kind).joints, self.arm(kind).tool
-        r, b, t = arm[-3:]
+        tool = arm.tool
+        r, b, t = arm.joints[-3:]
         twin = np.asarray(q, dtype=float).copy()
         twin[b] = -twin[b]
         for j in (r, t):
@@ -588,13 +674,12 @@ class Resolver:
             return None
         return twin
 
-    def _postures(self, kind: str, path: ToolPath, q_start: np.ndarray) -> list[np.ndarray]:
+    def _postures(self, role: MotionRole, path: ToolPath, q_start: np.ndarray) -> list[np.ndarray]:
         """q_start, then q_start with the arm in generic postures (first joint turned towards the target;
         shoulder, elbow and wrist bend on a coarse grid), sorted by how near their tool point is to it."""
-        arm, tool = list(self.arm(kind).joints), self.arm(kind).tool
+        arm, tool = list(role.arm.joints), role.arm.tool
         X_WS = self.cell.pose(q_start, self.table)
-        offset = path.standoff * path.normals[0] if isinstance(path, ScanPath) else 0.0
-        target = X_WS[:3, :3] @ (path.points[0] + offset) + X_WS[:3, 3]
+        target = X_WS[:3, :3] @ role.target(path)[0] + X_WS[:3, 3]
         base = self.cell.chain(f"{self.cell.joints[arm[0]].group}.flange")[0]
         p_B = np.linalg.solve(self.cell.pose(q_start, base.name), np.r_[target, 1.0])[:3]
         turn = np.arctan2(p_B[1], p_B[0])
@@ -609,20 +694,3 @@ class Resolver:
 
     def _groups(self, moving: list[int]) -> tuple[str, ...]:
         return tuple(g.name for g in self.cell.groups if set(g.indices) <= set(moving))
-
-    def _errors(self, kind: str, path: ToolPath, Q: np.ndarray) -> tuple[float, float, float]:
-        """Independent numpy check: max tool position error (m), axis error (deg), normal error (deg)."""
-        X_WS = self.cell.pose(Q, self.table)
-        X_WT = self.cell.pose(Q, self.arm(kind).tool)
-        if kind == "weld":
-            target = path.points
-            axis_err = np.degrees(np.arccos(np.clip(-X_WT[:, 2, 2], -1, 1)))
-            n_W = np.einsum("nij,nj->ni", X_WS[:, :3, :3], path.normals)
-            normal_err = np.degrees(np.arccos(np.clip(n_W[:, 2], -1, 1)))
-        else:
-            target = path.points + path.standoff * path.normals
-            n_W = np.einsum("nij,nj->ni", X_WS[:, :3, :3], path.normals)
-            axis_err = np.degrees(np.arccos(np.clip(-np.einsum("ni,ni->n", X_WT[:, :3, 2], n_W), -1, 1)))
-            normal_err = np.zeros(len(Q))
-        p_ST = np.einsum("nji,nj->ni", X_WS[:, :3, :3], X_WT[:, :3, 3] - X_WS[:, :3, 3])
-        return (float(np.linalg.norm(p_ST - target, axis=1).max()), float(axis_err.max()), float(normal_err.max()))

@@ -140,3 +140,56 @@ def scan_path(layer: Layer, speed: float, standoff: float = 0.095, extension: fl
     return ScanPath(layer.index, frozen_array(points), frozen_array(normals),
                     frozen_array(tangents_of(points)), frozen_array(s),
                     turn_limited_speeds(points, speed, turn_rate), standoff=standoff)
+
+
+def straight_path(layer: int, start: np.ndarray, end: np.ndarray, normal: np.ndarray, speed: float,
+                  n_points: int = 5) -> WeldPath:
+    """A straight torch path from `start` to `end` (m, part frame) with the build normal `normal` at every
+    point, at `speed` (m/s): the approach and retract at a weld path's ends."""
+    points = np.linspace(start, end, n_points)
+    s = arclength(points)
+    return WeldPath(layer, frozen_array(points), frozen_array(np.tile(normal, (n_points, 1))),
+                    frozen_array(tangents_of(points)), frozen_array(s), SpeedProfile.constant(s[-1], speed))
+
+
+def helix_perimeter(helix: Layer) -> float:
+    """Arclength (m) of one turn of a helical layer: its length over its turns (rise / mean thickness, at
+    least one)."""
+    turns = max(1.0, (helix.points[-1, 2] - helix.points[0, 2]) / float(np.mean(helix.thickness)))
+    return float(helix.arclength[-1] / turns)
+
+
+def on_helix(helix: Layer, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Points (k, 3) m and unit build normals (k, 3) of a helical layer at path positions s (k,) m, clipped to
+    its ends (linear between its points)."""
+    s_all = helix.arclength
+    s = np.clip(s, 0.0, s_all[-1])
+    points = np.column_stack([np.interp(s, s_all, helix.points[:, j]) for j in range(3)])
+    normals = np.column_stack([np.interp(s, s_all, helix.normals[:, j]) for j in range(3)])
+    return points, normals / np.linalg.norm(normals, axis=1, keepdims=True)
+
+
+def helix_window(helix: Layer, s_from: float, s_to: float, n_points: int, speed: float) -> WeldPath:
+    """The torch path over the helix from path position `s_from` to `s_to` (m) in `n_points` evenly spaced
+    samples at `speed` (m/s): one window of the continuous weld (its s from 0)."""
+    s = np.linspace(s_from, s_to, n_points)
+    points, normals = on_helix(helix, s)
+    return WeldPath(helix.index, frozen_array(points), frozen_array(normals), frozen_array(tangents_of(points)),
+                    frozen_array(s - s[0]), SpeedProfile.constant(s[-1] - s[0], speed))
+
+
+def look_ahead_path(helix: Layer, s: np.ndarray, perimeter: float, speed: float, standoff: float) -> ScanPath:
+    """The scanner's path while the torch welds the helix at path positions s (n,) m at `speed` (m/s): half a
+    turn (`perimeter`, m) round from the torch, on the turn deposited half a turn earlier (s - perimeter / 2)
+    or, on the first half turn, on the base top (half a turn on, one mean layer thickness lower); timed to
+    take as long as the torch. `standoff` (m) as in `scan_path`."""
+    dh = float(np.mean(helix.thickness))
+    behind, behind_normals = on_helix(helix, s - perimeter / 2)
+    first, first_normals = on_helix(helix, s + perimeter / 2)
+    early = (s < perimeter / 2)[:, None]
+    points = np.where(early, first - dh * first_normals, behind)
+    normals = np.where(early, first_normals, behind_normals)
+    scan_s = arclength(points)
+    speeds = SpeedProfile(np.array([0.0, scan_s[-1]]), np.array([speed * scan_s[-1] / (s[-1] - s[0])]))
+    return ScanPath(helix.index, frozen_array(points), frozen_array(normals), frozen_array(tangents_of(points)),
+                    frozen_array(scan_s), speeds, standoff=standoff)
