@@ -25,8 +25,7 @@ from waamopt.process import deposition_model
 from waamopt.resources import data_path
 from waamopt.scanning import ScanSettings, height_profile, profile_from_points, published_chain, register
 from waamopt.sim import SimulatedPlant, SimulatedScanner, load_scenario
-
-MM = 1e-3
+from waamopt.units import MM
 
 
 def errors(profile, truth) -> dict:

@@ -43,8 +43,8 @@ from waamopt.speed import (
     SpeedUpdater,
     solve_speed_update,
 )
+from waamopt.units import MM
 
-MM = 1e-3
 MODEL = deposition_model("ER4043", 100)
 DH = 2.34e-3  # m: 5 mm/s at 100 ipm, the paper's wall
 V_NOM = MODEL.speed_mm_s(DH / MM) * MM

@@ -20,8 +20,8 @@ from waamopt.process import deposition_model
 from waamopt.resources import data_path
 from waamopt.sim import load_scenario
 from waamopt.sim.calibrate import calibrate
+from waamopt.units import MM
 
-MM = 1e-3
 WALL_HEIGHT_MM = 52.0
 CASES = [  # scenario, material, feed (ipm), speed (mm/s), layer height (mm), targets with / without edges (mm)
     ("aluminium", "ER4043", 100, 5.0, 2.34, (1.38, 0.33)),

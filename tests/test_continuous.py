@@ -19,8 +19,7 @@ from waamopt.problem import load_problem
 from waamopt.scanning import chunk_heights, read_scan
 from waamopt.scanning.profile import PathFrame
 from waamopt.scanning.stream import STREAM_SETTINGS
-
-MM = 1e-3
+from waamopt.units import MM
 
 
 @pytest.fixture(scope="module")

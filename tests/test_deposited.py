@@ -12,8 +12,8 @@ from waamopt.part_meshes import funnel_mesh, tube_mesh, wall_mesh
 from waamopt.slicing import slice_part
 from waamopt.slicing.deposited import (Banding, _stacked, _stacked_layers, banded_geometry, deposited_geometry,
                                        layer_boxes)
+from waamopt.units import MM
 
-MM = 1e-3
 RANGE = (1.5 * MM, 3.0 * MM)
 
 

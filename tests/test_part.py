@@ -26,9 +26,9 @@ from waamopt.part import (
 )
 from waamopt.part_meshes import BUNDLED, blade_mesh, tube_mesh, wall_mesh, write_bundled_meshes
 from waamopt.resources import data_path
+from waamopt.units import MM
 
 PARTS = data_path("parts")
-MM = 1e-3
 
 
 def rot_z(deg):

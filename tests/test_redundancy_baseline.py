@@ -13,7 +13,9 @@ from waamopt.redundancy.baseline import (
     resolve_weld_baseline,
     torch_orientation,
 )
+from waamopt.redundancy.resolve import Resolver
 from waamopt.slicing.layer import Layer
+from waamopt.toolpaths import weld_path
 
 DEG = np.pi / 180
 MAX_STEP = 2 * DEG  # rad: largest joint change between points 1 mm apart (a branch flip is >= tens of deg)
@@ -207,3 +209,13 @@ def test_bad_seed_is_invalid_input(cell):
     q[0] = 4.0  # beyond R1 S's +-180 deg
     with pytest.raises(InvalidInput, match="limits"):
         resolve_weld_baseline(layer, cell, q)
+
+
+def test_resolver_check_agrees_with_the_baseline_path(cell, curved):
+    """The Resolver's public check (the weld role's numpy errors) of a baseline path: on the points, the torch
+    down and the build direction up within the tolerances the path was made to."""
+    layer, path = curved
+    errors = Resolver(cell).check(weld_path(layer, 0.01), path.q)
+    assert errors.position < 1e-4 and errors.axis_deg < 0.06 and errors.normal_deg < 0.2
+    with pytest.raises(InvalidInput, match="WeldPath or a ScanPath"):
+        Resolver(cell).check(layer, path.q)

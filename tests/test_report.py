@@ -15,8 +15,7 @@ from waamopt.report import plots, write_plots, write_view
 from waamopt.report.facts import joints_at, layers_before, step_starts
 from waamopt.files import write_atomically
 from waamopt.report.view import _keyframes, _pieces
-
-MM = 1e-3
+from waamopt.units import MM
 
 
 @pytest.fixture(scope="module")

@@ -13,8 +13,7 @@ from waamopt.scanning import (CleaningSettings, HeightProfile, JointLog, LaserSe
                               register, write_ply, write_scan)
 from waamopt.scanning.register import joints_at
 from waamopt.slicing import Layer
-
-MM = 1e-3
+from waamopt.units import MM
 
 
 def straight_layer(index=0, length=0.065, z=2.34e-3, base=False):

@@ -15,8 +15,8 @@ from waamopt.scanning import ScanSettings, height_profile, read_scan, write_scan
 from waamopt.sim import (JointSamples, SimulatedPlant, SimulatedScanner, TorchMotion, correlated_noise, load_scenario,
                          problem_scenario)
 from waamopt.sim.calibrate import open_loop, wall_layers
+from waamopt.units import MM
 
-MM = 1e-3
 ALUMINIUM = deposition_model("ER4043", 100)
 STEEL = deposition_model("ER70S-6", 200)
 

@@ -15,8 +15,8 @@ from waamopt.part import HelicalSlicing, NonplanarSlicing, Part, PlanarSlicing, 
 from waamopt.part_meshes import blade_mesh, prism_mesh, tube_mesh, wall_mesh
 from waamopt.resources import data_path
 from waamopt.slicing import medial_curve, slice_part
+from waamopt.units import MM
 
-MM = 1e-3
 RANGE = (1.5 * MM, 3.0 * MM)  # ER4043 100 ipm within speed caps of about 3.3..10 mm/s
 # Few examples, no shrinking: one slicing takes ~0.1-0.5 s and shrinking a failure would take minutes.
 FEW = settings(max_examples=8, deadline=None, phases=[Phase.explicit, Phase.reuse, Phase.generate])

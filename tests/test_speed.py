@@ -29,8 +29,8 @@ from waamopt.speed.continuous import (
     ContinuousSpeedController,
     LookAheadBuffer,
 )
+from waamopt.units import MM
 
-MM = 1e-3
 MODEL = deposition_model("ER4043", 100)
 DH = 2.34e-3  # m, the paper's wall: 5 mm/s at 100 ipm
 V_NOM = MODEL.speed_mm_s(DH / MM) * MM  # m/s
