@@ -10,7 +10,7 @@ from scipy.optimize import least_squares
 from waamopt.errors import InvalidInput
 from waamopt.paths import SpeedProfile
 from waamopt.redundancy.alignment import aligning_positioner
-from waamopt.redundancy.resolve import ResolutionSettings, Resolver
+from waamopt.redundancy.resolve import ResolutionSettings, Resolver, wrist_twin
 from waamopt.toolpaths import WeldPath, tangents_of
 
 S1 = slice(12, 14)
@@ -109,9 +109,9 @@ def test_the_wrist_twin_reaches_the_same_pose_on_the_other_branch(cell, kind, fr
     resolver = Resolver(cell)
     q = cell.home.copy()
     q[arm] = np.radians([20.0, 30.0, 10.0, -148.0, 73.7, -155.9])  # a flipped wrist, as a cold start found
-    twin = resolver._wrist_twin(kind, q)
+    twin = wrist_twin(cell, resolver.arms[kind], q)
     np.testing.assert_allclose(cell.pose(twin, frame), cell.pose(q, frame), atol=1e-9)
     np.testing.assert_allclose(np.degrees(twin[arm][3:]), [32.0, -73.7, 24.1], atol=1e-9)
     np.testing.assert_array_equal(twin[arm][:3], q[arm][:3])
     q[arm.start + 4] = np.radians(-120.0)  # B = -120: its twin (+120) is beyond the B limit (+90)
-    assert resolver._wrist_twin(kind, q) is None
+    assert wrist_twin(cell, resolver.arms[kind], q) is None

@@ -171,9 +171,9 @@ def test_a_timed_motion_that_leaves_a_joint_limit_is_refused(tmp_path, monkeypat
     samples): plan_part checks the retimed trajectory itself."""
     import dataclasses
 
-    import waamopt.retiming as retiming
+    import waamopt.pipeline as pipeline
 
-    real = retiming.retime
+    real = pipeline.retime
 
     def overshooting(path, cell, speeds=None, settings=None):
         trajectory = real(path, cell, speeds, settings) if settings is not None else real(path, cell, speeds)
@@ -183,7 +183,7 @@ def test_a_timed_motion_that_leaves_a_joint_limit_is_refused(tmp_path, monkeypat
         q[len(q) // 2, 13] = cell.upper[13] + np.radians(3.0)  # S1.rotate 3 deg past its limit mid-weld
         return dataclasses.replace(trajectory, q=q)
 
-    monkeypatch.setattr(retiming, "retime", overshooting)
+    monkeypatch.setattr(pipeline, "retime", overshooting)  # where the planner looks it up
     problem = load_problem(fast_problem(tmp_path, max_layers=1, placement__yaw_deg=0.0))
     with pytest.raises(Unreachable, match=r"layer 0, weld: S1.rotate leaves its limit by 3.00 deg"):
         plan_part(problem)

@@ -267,6 +267,24 @@ class _Shape:
         return self._solver("resolve_warm", self.warm_options)
 
 
+def wrist_twin(cell: Cell, arm: Arm, q: np.ndarray) -> Optional[np.ndarray]:
+    """The configuration with the arm's wrist on its other branch (R + pi, -B, T + pi, each turned by the sign
+    that stays within the limits) if it gives the same tool pose, else None."""
+    r, b, t = arm.joints[-3:]
+    twin = np.asarray(q, dtype=float).copy()
+    twin[b] = -twin[b]
+    for j in (r, t):
+        turned = [twin[j] + d for d in (np.pi, -np.pi) if cell.lower[j] <= twin[j] + d <= cell.upper[j]]
+        if not turned:
+            return None
+        twin[j] = min(turned, key=abs)
+    if not (cell.lower[b] <= twin[b] <= cell.upper[b]):
+        return None
+    if not np.allclose(cell.pose(twin, arm.tool), cell.pose(q, arm.tool), atol=1e-9):
+        return None
+    return twin
+
+
 CHUNK = 9  # points per chunk of a continued cold-start guess
 SEPARATION_STRIDE = 4  # arm separation is constrained at every 4th path point (the arms move slowly)
 
@@ -643,7 +661,7 @@ class Resolver:
                 continue
             # the same tool pose on the other wrist branch may be far better (e.g. away from a limit, and
             # not sweeping the tool through the forearm on the way there): keep the cheaper of the two
-            twin = self._wrist_twin(role.arm, found.path.q[0])
+            twin = wrist_twin(self.cell, role.arm, found.path.q[0])
             if twin is not None:
                 try:
                     other = self._resolve(role, head, twin, None, fixed, seed=twin, rest=rest)
@@ -654,25 +672,6 @@ class Resolver:
             return found.path.q[0]
         raise Unreachable(f"layer {path.layer}: no {role.kind} configuration reaches the path's first point "
                           f"(tried {len(self._postures(role, path, q_start))} starts; last: {failure})")
-
-    def _wrist_twin(self, arm: Arm, q: np.ndarray) -> Optional[np.ndarray]:
-        """The configuration with the arm's wrist on its other branch (R + pi, -B, T + pi, each turned by
-        the sign that stays within the limits) if it gives the same tool pose, else None."""
-        tool = arm.tool
-        r, b, t = arm.joints[-3:]
-        twin = np.asarray(q, dtype=float).copy()
-        twin[b] = -twin[b]
-        for j in (r, t):
-            turned = [twin[j] + d for d in (np.pi, -np.pi)
-                      if self.cell.lower[j] <= twin[j] + d <= self.cell.upper[j]]
-            if not turned:
-                return None
-            twin[j] = min(turned, key=abs)
-        if not (self.cell.lower[b] <= twin[b] <= self.cell.upper[b]):
-            return None
-        if not np.allclose(self.cell.pose(twin, tool), self.cell.pose(q, tool), atol=1e-9):
-            return None
-        return twin
 
     def _postures(self, role: MotionRole, path: ToolPath, q_start: np.ndarray) -> list[np.ndarray]:
         """q_start, then q_start with the arm in generic postures (first joint turned towards the target;
