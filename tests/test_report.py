@@ -15,7 +15,6 @@ from waamopt.report import plots, write_plots, write_view
 from waamopt.report.facts import joints_at, layers_before, step_starts
 from waamopt.files import write_atomically
 from waamopt.report.view import _keyframes, _pieces
-from waamopt.units import MM
 
 
 @pytest.fixture(scope="module")

@@ -8,8 +8,6 @@ from typing import Optional
 
 import numpy as np
 
-from ..units import MM
-
 STAGES = ("load", "build", "place", "slice", "resolve", "geometry", "retime", "collision")
 
 # (column, meaning); one row per run in results.csv, in this order

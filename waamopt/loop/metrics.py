@@ -20,8 +20,6 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from ..units import MM
-
 EDGE = 7.5e-3  # m
 BIN = 1e-3  # m
 

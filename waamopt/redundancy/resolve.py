@@ -22,10 +22,10 @@ from ..cell.model import Cell
 from ..errors import InvalidInput, Unreachable
 from ..paths import JointPath
 from ..toolpaths import ScanPath, ToolPath, WeldPath
-from .alignment import aligning_positioner
 from ..units import MM_PER_M
+from .alignment import aligning_positioner
 from .problem import NLP, Term, build_nlp
-from .settings import ResolutionSettings, turning
+from .settings import ResolutionSettings
 
 RESIDUAL_MM_PER_M = 1e3  # the tool position rows are in mm (conditioning); their violations are reported in mm
 
@@ -84,15 +84,15 @@ class MotionRole:
 
     def standoff(self, path: ToolPath) -> float:
         """Tool point above the path point along its normal (m)."""
-        return 0.0
+        raise NotImplementedError
 
     def target(self, path: ToolPath) -> np.ndarray:
         """(n, 3) m: the tool point's targets in the part frame."""
-        return path.points
+        raise NotImplementedError
 
     def target_row(self, point, normal, standoff):
         """The tool point's target at one path point (CasADi; standoff a parameter)."""
-        return point
+        raise NotImplementedError
 
     def orientation(self, X_WT, R_WS, normal, tangent) -> tuple[tuple, object]:
         """At one path point: the rows of each orientation constraint (in `orientation_terms` order) and the
@@ -130,6 +130,15 @@ class WeldRole(MotionRole):
     kind: ClassVar[str] = "weld"
     path_type: ClassVar[type] = WeldPath
     aligns_positioner: ClassVar[bool] = True
+
+    def standoff(self, path: WeldPath) -> float:
+        return 0.0
+
+    def target(self, path: WeldPath) -> np.ndarray:
+        return path.points
+
+    def target_row(self, point, normal, standoff):
+        return point
 
     def orientation(self, X_WT, R_WS, normal, tangent) -> tuple[tuple, object]:
         n_W = ca.mtimes(R_WS, normal)

@@ -17,7 +17,6 @@ from pydantic import BaseModel, ConfigDict, Field
 from ..errors import InvalidInput
 from ..resources import data_path
 from ..specfile import read_mapping, validate
-from ..units import MM
 
 BUNDLED = {"ER4043": "aluminium", "ER70S-6": "steel"}
 
