@@ -16,8 +16,6 @@ from waamopt.report.facts import joints_at, layers_before, step_starts
 from waamopt.files import write_atomically
 from waamopt.report.view import _keyframes, _pieces
 
-MM = 1e-3
-
 
 @pytest.fixture(scope="module")
 def plan(wall_plan):

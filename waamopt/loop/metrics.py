@@ -20,7 +20,6 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-MM = 1e-3
 EDGE = 7.5e-3  # m
 BIN = 1e-3  # m
 

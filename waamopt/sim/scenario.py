@@ -18,7 +18,6 @@ from ..errors import InvalidInput
 from ..resources import data_path
 from ..specfile import read_mapping, validate
 
-MM = 1e-3
 BUNDLED = {"ER4043": "aluminium", "ER70S-6": "steel"}
 
 
@@ -75,8 +74,6 @@ class ScenarioSpec(_Strict):
     seed: int = 0
     plant: PlantSpec = PlantSpec()
     scanner: ScannerSpec = ScannerSpec()
-
-
 
 
 def _merge(base: dict, over: dict) -> dict:
