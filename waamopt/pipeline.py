@@ -323,8 +323,6 @@ class _Planner:
         overlapped); InvalidInput naming the setting if that is outside the speed caps."""
         if layer.stepover == 1:
             return self.nominal
-        from .process import deposition_model
-
         model = deposition_model(self.part.material, self.part.feed_ipm).overlapped(layer.stepover)
         height = float(np.mean(layer.thickness))
         v = float(model.speed_mm_s(height / MM, extrapolate=True)) * MM
