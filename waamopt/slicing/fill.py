@@ -37,7 +37,7 @@ def contour_beads(region: shapely.Polygon, bead_width: float, stepover: float,
             break
         for piece in pieces:
             if piece.buffer(-step / 2).is_empty:  # thinner than a step: the last bead, on its centre line
-                width = 2 * inscribed_radius(piece)
+                width = 2 * piece.area / piece.length  # (a thin strip's mean width)
                 spacing = min(bead_width / SAMPLES_PER_BEAD, max(width / 4, bead_width / 200))
                 medial = medial_curve(piece, spacing, where=f"{where} (the core of a multi-bead fill)")
                 beads.append((medial.points, medial.closed))
@@ -46,8 +46,3 @@ def contour_beads(region: shapely.Polygon, bead_width: float, stepover: float,
                 beads.append((np.asarray(ring.coords)[:-1], True))
         offset += step
     return beads
-
-
-def inscribed_radius(polygon) -> float:
-    """Radius (m) of the largest circle inside the polygon (shapely's maximum inscribed circle, to 1 um)."""
-    return float(shapely.maximum_inscribed_circle(polygon, tolerance=1e-6).length)

@@ -15,7 +15,7 @@ from ..part import Part
 from .corners import blend_corners
 from .curves import closest_points, orient_loop, resample, start_at_angle, tangents
 from .layer import Layer
-from .fill import contour_beads, inscribed_radius
+from .fill import contour_beads
 from .medial import medial_curve
 from .section import HeightPlane, section_regions
 
@@ -91,7 +91,8 @@ def _continued_track(points: np.ndarray, tracks, level: int, bead_width: float) 
         if not track or track[-1][0] != level - 1:
             continue
         curve = track[-1][1]
-        distance = float(np.mean(np.linalg.norm(points - closest_points(points, curve.points, curve.closed), axis=1)))
+        sample = points[:: max(1, len(points) // 32)]  # (a mean distance: a few dozen points tell it)
+        distance = float(np.mean(np.linalg.norm(sample - closest_points(sample, curve.points, curve.closed), axis=1)))
         if distance < best_distance:
             best, best_distance = r, distance
     return best
@@ -132,7 +133,7 @@ def section_beads(part: Part, cut: HeightPlane, where: str) -> list[list[tuple[n
     sections = []
     for i, region in enumerate(regions):
         at = cut.describe() + (f" (region {i} of {len(regions)})" if len(regions) > 1 else "")
-        if 2 * inscribed_radius(region) <= MAX_WIDTH_BEADS * bead:  # one bead on the centre line
+        if region.buffer(-MAX_WIDTH_BEADS * bead / 2).is_empty:  # at most 1.5 beads wide: one on its centre line
             medial = medial_curve(region, bead / SAMPLES_PER_BEAD, where=f"{where} ({at})")
             if medial.width <= MAX_WIDTH_BEADS * bead:
                 sections.append([(lifted(medial.points), medial.closed, 1.0)])
