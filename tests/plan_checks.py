@@ -44,7 +44,9 @@ def assert_welds_follow_the_plan(plan, period=1e-3, edge=0.01):
         v = relative_speed(tr, cell)
         command = tr.speeds.at(tr.s - tr.path.s[0])
         steady = (tr.s > tr.path.s[0] + edge) & (tr.s < tr.path.s[-1] - edge)
-        assert np.abs(v[steady] / command[steady] - 1).max() < SPEED_TOL, f"layer {step.layer} torch speed"
+        if steady.any():  # (a pass shorter than two edges has no steady stretch)
+            error = np.abs(v[steady] / command[steady] - 1).max()
+            assert error < SPEED_TOL, f"layer {step.layer} torch speed {100 * error:.2f} % off"
         t = np.arange(0.0, tr.duration, period)
         s = tr.path_state(t)[0]
         q = tr.at(t)

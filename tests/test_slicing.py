@@ -474,3 +474,25 @@ def test_the_overlapped_model_lays_the_layer_height_of_beads_a_stepover_apart():
     assert model.overlapped(1.0) is model
     with pytest.raises(InvalidInput, match="stepover"):
         model.overlapped(0.0)
+
+
+@pytest.mark.parametrize("name, section, worst", [
+    ("a disc", shapely.Point(0, 0).buffer(0.012, 64), 2.0e-3),
+    ("a 9 mm ring", shapely.Point(0, 0).buffer(0.0345, 64).difference(shapely.Point(0, 0).buffer(0.0255, 64)), 2.0e-3),
+    ("a 9 mm L", shapely.LineString([[-0.03, 0], [0.02, 0], [0.02, 0.03]]).buffer(0.0045, cap_style="flat",
+                                                                                 join_style="mitre"), 2.0e-3 * 2**0.5),
+    ("a block with a hole", box(-0.02, -0.01, 0.02, 0.01).difference(box(-0.005, -0.003, 0.005, 0.003)), 2.0e-3 * 2**0.5),
+])
+def test_the_contour_fill_covers_the_section(name, section, worst):
+    """Every point of the section lies within half a bead of a bead's centre line (a sharp corner of the
+    section within half a bead diagonal: a round bead cannot fill it)."""
+    from waamopt.slicing.fill import contour_beads
+
+    beads = contour_beads(section, 4e-3, 0.7, name)
+    lines = [shapely.LinearRing(p) if closed else shapely.LineString(p) for p, closed in beads]
+    rng = np.random.default_rng(0)
+    x0, y0, x1, y1 = section.bounds
+    points = rng.uniform([x0, y0], [x1, y1], (3000, 2))
+    points = points[shapely.contains_xy(section, points[:, 0], points[:, 1])]
+    distance = np.min([shapely.distance(line, shapely.points(points)) for line in lines], axis=0)
+    assert distance.max() <= worst + 0.05e-3

@@ -49,14 +49,16 @@ def _whole_turns(angles: np.ndarray, reference: float, lower: float, upper: floa
 
 
 def aligning_positioner(cell: Cell, table: str, normals: np.ndarray, s: np.ndarray, q_reference: np.ndarray,
-                        tolerance: float = np.radians(1.0), tangents: np.ndarray | None = None) -> np.ndarray:
+                        tolerance: float = np.radians(1.0), tangents: np.ndarray | None = None,
+                        margin: float = 0.0) -> np.ndarray:
     """Positioner joint values (k, 2) rad that point the build directions `normals` (k, 3, in the `table`
     frame) up within `tolerance` (rad) along a path at positions s (k,) m: branch by branch nearest the
     previous point (starting nearest q_reference (n_joints,)), the rotate angle the smoothest within its
     tolerance band, on the whole turn nearest q_reference that fits the joint limits. Where every normal
     lies along the rotate axis (a planar layer on a level table) the rotate angle is free: it stays at
     q_reference's, or with `tangents` (k, 3, the path's travel directions in the `table` frame) it turns the
-    part so that the travel direction stays where it starts (a closed loop turned under a still tool)."""
+    part so that the travel direction stays where it starts (a closed loop turned under a still tool), from
+    the start angle nearest q_reference's that keeps the whole turn `margin` (rad) inside the limits."""
     chain = [f for f in cell.chain(table) if f.joint is not None]
     if len(chain) != 2:
         raise InvalidInput(f"{table}: a closed-form alignment needs a 2-axis positioner, found {len(chain)} axes")
@@ -103,13 +105,16 @@ def aligning_positioner(cell: Cell, table: str, normals: np.ndarray, s: np.ndarr
         rotate = exact
     elif tangents is None:  # every normal along the rotate axis: any rotate angle aligns; keep the reference's
         rotate = np.full(k, float(q_reference[j2]))
-    else:  # ... or turn the part so the travel direction stays put
+    else:  # ... or turn the part so the travel direction stays put (from any start: the nearest that fits)
         t = np.asarray(tangents, dtype=float) @ (R_W1.T @ R_WS).T  # in the first axis' frame, like v
         rotate = float(q_reference[j2]) + np.unwrap(_angle_about(b, t, np.tile(t[0], (k, 1))))
-    rotate = rotate + _whole_turns(rotate, q_reference[j2], cell.lower[j2], cell.upper[j2])
+        low, high = cell.lower[j2] + margin - rotate.min(), cell.upper[j2] - margin - rotate.max()
+        rotate = rotate + (float(np.clip(0.0, low, high)) if low <= high else 0.0)
+    if tangents is None or np.any(np.isfinite(band)):
+        rotate = rotate + _whole_turns(rotate, q_reference[j2], cell.lower[j2] + margin, cell.upper[j2] - margin)
     # with the rotate angle set, the tilt that brings each normal nearest to up
     tilt = _angle_about(a, _rotated(b, rotate, v), np.tile(w, (k, 1)))
-    return np.clip(np.column_stack([tilt, rotate]), cell.lower[[j1, j2]], cell.upper[[j1, j2]])
+    return np.clip(np.column_stack([tilt, rotate]), cell.lower[[j1, j2]] + margin, cell.upper[[j1, j2]] - margin)
 
 
 def _smoothest_within(exact: np.ndarray, band: np.ndarray, s: np.ndarray) -> np.ndarray:

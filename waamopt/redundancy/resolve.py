@@ -493,7 +493,8 @@ class Resolver:
     def _aligning(self, path: ToolPath, q_reference: np.ndarray, turning: bool = False) -> np.ndarray:
         return aligning_positioner(self.cell, self.table, path.normals, path.s, q_reference,
                                    tolerance=np.radians(self.settings.gravity_tolerance_deg),
-                                   tangents=path.tangents if turning else None)
+                                   tangents=path.tangents if turning else None,
+                                   margin=np.radians(self.settings.limit_margin_deg) if turning else 0.0)
 
     def resolve_scan(self, path: ScanPath, q_start: np.ndarray, previous: Optional["Resolution"] = None,
                      positioner: Optional[np.ndarray] = None, seed: Optional[np.ndarray] = None,

@@ -3,7 +3,8 @@
 Contour-parallel fill: bead i follows the region's boundary offset inwards by w/2 + i * p (w the bead width,
 p = stepover * w the distance between neighbouring bead centres), as closed loops (one per ring of the offset:
 around the outside and around every hole), while the offset region is at least a step wide; what is left
-inside the last loops (a core thinner than a step) gets one last bead on its centre line. Neighbouring beads
+inside the last loops (a core thinner than a step, or one too narrow for another loop but wider than a bead)
+gets one last bead on its centre line. Neighbouring beads
 overlap by (1 - stepover) w. A bead laid p apart from its neighbour spreads the cross-section the deposition
 model gives for a single-bead wall over p instead of w: the layer grows dh(v) / stepover
 (`DepositionModel.overlapped`). Beads are returned outside in.
@@ -29,20 +30,32 @@ def contour_beads(region: shapely.Polygon, bead_width: float, stepover: float,
         raise InvalidInput(f"{where}: stepover_ratio {stepover} must be in (0, 1]")
     step = stepover * bead_width
     beads: list[tuple[np.ndarray, bool]] = []
-    offset = bead_width / 2
+    inner = region.buffer(-bead_width / 2, join_style="mitre", mitre_limit=10.0)
     for _ in range(10_000):  # (bounded: every pass moves the offset inwards by a step)
-        inner = region.buffer(-offset, join_style="mitre", mitre_limit=10.0)
-        pieces = [p for p in getattr(inner, "geoms", [inner]) if p.area >= MIN_AREA * bead_width**2]
+        pieces = _pieces(inner, bead_width)
         if not pieces:
             break
         for piece in pieces:
             if piece.buffer(-step / 2).is_empty:  # thinner than a step: the last bead, on its centre line
-                width = 2 * piece.area / piece.length  # (a thin strip's mean width)
-                spacing = min(bead_width / SAMPLES_PER_BEAD, max(width / 4, bead_width / 200))
-                medial = medial_curve(piece, spacing, where=f"{where} (the core of a multi-bead fill)")
-                beads.append((medial.points, medial.closed))
+                beads.append(_centre_line(piece, bead_width, where))
                 continue
             for ring in (piece.exterior, *piece.interiors):
                 beads.append((np.asarray(ring.coords)[:-1], True))
-        offset += step
+            # no room for another loop inside, but more than a bead between its sides: a bead down the middle
+            if not _pieces(piece.buffer(-step), bead_width) and not piece.buffer(-bead_width / 2).is_empty:
+                beads.append(_centre_line(piece, bead_width, where))
+        inner = inner.buffer(-step, join_style="mitre", mitre_limit=10.0)
     return beads
+
+
+def _pieces(geometry, bead_width: float) -> list:
+    """The polygons of an offset region, slivers (below MIN_AREA bead widths squared) dropped."""
+    return [p for p in getattr(geometry, "geoms", [geometry]) if not p.is_empty and p.area >= MIN_AREA * bead_width**2]
+
+
+def _centre_line(piece, bead_width: float, where: str) -> tuple[np.ndarray, bool]:
+    """The medial curve of a thin piece of the fill (points (k, 2) m, closed)."""
+    width = 2 * piece.area / piece.length  # (a thin strip's mean width)
+    spacing = min(bead_width / SAMPLES_PER_BEAD, max(width / 4, bead_width / 200))
+    medial = medial_curve(piece, spacing, where=f"{where} (the core of a multi-bead fill)")
+    return medial.points, medial.closed

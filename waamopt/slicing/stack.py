@@ -13,7 +13,7 @@ import numpy as np
 from ..errors import InvalidInput
 from ..part import Part
 from .corners import blend_corners
-from .curves import closest_points, orient_loop, resample, start_at_angle, tangents
+from .curves import arclength, closest_points, orient_loop, resample, start_at_angle, tangents
 from .layer import Layer
 from .fill import contour_beads
 from .medial import medial_curve
@@ -22,6 +22,7 @@ from .section import HeightPlane, section_regions
 PLATE = HeightPlane(0.0)  # top of the build plate in the placed part frame
 MAX_WIDTH_BEADS = 1.5  # a section wider than this many bead widths cannot be one bead
 SAMPLES_PER_BEAD = 8  # boundary samples per bead width for the medial curve
+GROWTH_WINDOW = 4.0  # build directions: the median over this many bead widths along the curve
 
 
 @dataclass(frozen=True, eq=False)
@@ -57,13 +58,17 @@ def stack_layers(part: Part, tops: Sequence[HeightPlane], cuts: Sequence[HeightP
                     starts.append(None if r is None else starts[r])
                     r = len(tracks) - 1
                 taken.add(r)
-                points = lift(points, top, [c for _, c in tracks[r]])
+                # blended before the travel order: identical sections give identical curves, whichever
+                # way and from wherever a layer travels them (their build directions then stay straight)
+                points = lift(blend_corners(points, closed, deviation, spacing), top, [c for _, c in tracks[r]])
                 points, starts[r] = travel_order(points, closed, k, part.slicing.seam_angle, starts[r])
-                tracks[r].append((k, Curve(blend_corners(points, closed, deviation, spacing), closed)))
+                if closed:  # (the loop restarted at the seam: its first and last points may now crowd)
+                    points = _without_crowding(points, spacing)
+                tracks[r].append((k, Curve(points, closed)))
                 beads[k, r] = (g, j, stepover)
     passes = {}  # (level, track) -> (curve, normals)
     for r, track in enumerate(tracks):
-        normals = growth_directions([c for _, c in track], above if len(tracks) == 1 else None)
+        normals = growth_directions([c for _, c in track], above if len(tracks) == 1 else None, GROWTH_WINDOW * part.bead_width)
         passes.update({(level, r): (c, n) for (level, c), n in zip(track, normals) if level >= 0})
     layers, end = [], None
     for k in range(len(tops)):
@@ -81,6 +86,16 @@ def stack_layers(part: Part, tops: Sequence[HeightPlane], cuts: Sequence[HeightP
                                     base=k < part.base_layers, level=k, region=r, stepover=beads[k, r][2]))
                 end = curve.points[0] if curve.closed else curve.points[-1]
     return layers
+
+
+def _without_crowding(loop: np.ndarray, spacing: float) -> np.ndarray:
+    """The loop without points closer than a twentieth of `spacing` (m) to the point before them (the
+    point where a loop was restarted may land next to a sample)."""
+    step = np.linalg.norm(np.diff(np.vstack([loop, loop[:1]]), axis=0), axis=1)
+    keep = np.concatenate([[True], step[:-1] >= spacing / 20])
+    if step[-1] < spacing / 20 and len(loop) > 3:
+        keep[-1] = False
+    return loop[keep]
 
 
 def _continued_track(points: np.ndarray, tracks, level: int, bead_width: float) -> Optional[int]:
@@ -188,9 +203,11 @@ def travel_order(points: np.ndarray, closed: bool, index: int, seam_angle: float
     return (canonical[::-1] if index % 2 else canonical).copy(), canonical[0]
 
 
-def growth_directions(curves: Sequence[Curve], above: Optional[Curve] = None) -> list[np.ndarray]:
+def growth_directions(curves: Sequence[Curve], above: Optional[Curve] = None, window: float = 0.0) -> list[np.ndarray]:
     """Per-point unit build direction of each curve: towards the closest point of the next curve (the last
-    one: away from the previous curve), without its component along the curve tangent."""
+    one: away from the previous curve), the median over `window` (m) of the curve (where two blended corners
+    differ a little, the closest points jump: the wall does not lean there), without its component along the
+    curve tangent."""
     out = []
     for k, curve in enumerate(curves):
         after = curves[k + 1] if k + 1 < len(curves) else above
@@ -200,8 +217,26 @@ def growth_directions(curves: Sequence[Curve], above: Optional[Curve] = None) ->
             d = curve.points - closest_points(curve.points, curves[k - 1].points, curves[k - 1].closed)
         else:
             d = np.tile([0.0, 0.0, 1.0], (len(curve.points), 1))
-        out.append(perpendicular_unit(d, tangents(curve.points, curve.closed)))
+        out.append(perpendicular_unit(averaged_along(d, curve, window), tangents(curve.points, curve.closed)))
     return out
+
+
+def averaged_along(values: np.ndarray, curve: Curve, window: float) -> np.ndarray:
+    """values (n, k) at the curve's points: each the median of the points within window / 2 (m, by arclength)
+    on either side (a loop wraps round, an open curve's window shrinks to fit at its ends; a median, so a
+    short stretch where two blended corners differ does not tilt its neighbours); window 0: as given."""
+    if window <= 0 or len(values) < 3:
+        return values
+    s = arclength(curve.points, curve.closed)
+    total, s = s[-1], s[:len(curve.points)]
+    if curve.closed:
+        s_all, v_all = np.concatenate([s - total, s, s + total]), np.vstack([values] * 3)
+    else:
+        s_all, v_all = s, values
+    half = np.full(len(s), window / 2) if curve.closed else np.minimum(window / 2, np.minimum(s, s[-1] - s))
+    lo = np.searchsorted(s_all, s - half - 1e-12, side="left")
+    hi = np.searchsorted(s_all, s + half + 1e-12, side="right")
+    return np.array([np.median(v_all[a:b], axis=0) for a, b in zip(lo, hi)])
 
 
 def perpendicular_unit(d: np.ndarray, t: np.ndarray) -> np.ndarray:
