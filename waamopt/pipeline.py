@@ -464,20 +464,11 @@ class _Planner:
             weld_tool = helix_window(helix, s[0], s[-1], n, self.nominal)
             if previous_weld is not None:  # repeat the last window's motion (one more turn of the table)
                 previous_weld = continued(previous_weld)
-            # the first window is free to start anywhere: where the seam faces the torch decides where the
-            # scanner must reach half a turn ahead, so other turns of the table are tried if that fails
-            failure = None
-            for start in (self.helix_starts(q) if q_window is None else [q_window]):
-                try:
-                    with self.clock.stage("resolve"):
-                        weld = resolver.resolve_path(weld_tool, start, previous_weld, pin_start=q_window is not None)
-                    scan = (self.scan_ahead(resolver, helix, s, perimeter, start, weld, previous_scan,
-                                            pinned=q_window is not None) if self.scanning else None)
-                    break
-                except Unreachable as exc:
-                    failure = exc
-            else:
-                raise failure
+            start = q if q_window is None else q_window
+            with self.clock.stage("resolve"):
+                weld = resolver.resolve_path(weld_tool, start, previous_weld, pin_start=q_window is not None)
+            scan = (self.scan_ahead(resolver, helix, s, perimeter, start, weld, previous_scan,
+                                    pinned=q_window is not None) if self.scanning else None)
             self.iterations["weld"].append(weld.iterations)
             combined = weld.path.q.copy()
             if scan is not None:
@@ -492,18 +483,6 @@ class _Planner:
         path = JointPath("weld", k, s_helix, q_helix, tuple(g.name for g in cell.groups),
                          SpeedProfile.constant(s_all[-1], self.nominal))
         return self.continuous_motions(helix, path, base_layers, q)
-
-    def helix_starts(self, q: np.ndarray) -> list[np.ndarray]:
-        """q, then q with the positioner's last (rotate) axis a quarter, a half and three quarters of a turn on,
-        where its limits allow: starts for the helix's first window."""
-        j = self.helix_resolver.positioner_joints[-1]
-        starts = [q]
-        for turn in (np.pi / 2, -np.pi / 2, np.pi, -np.pi):
-            other = q.copy()
-            other[j] += turn
-            if self.cell.lower[j] <= other[j] <= self.cell.upper[j]:
-                starts.append(other)
-        return starts
 
     def scan_ahead(self, resolver, helix: Layer, s: np.ndarray, perimeter: float, start: np.ndarray, weld,
                    previous, pinned: bool):

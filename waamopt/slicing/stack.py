@@ -60,7 +60,7 @@ def stack_layers(part: Part, tops: Sequence[HeightPlane], cuts: Sequence[HeightP
                 taken.add(r)
                 # blended before the travel order: identical sections give identical curves, whichever
                 # way and from wherever a layer travels them (their build directions then stay straight)
-                points = lift(blend_corners(points, closed, deviation, spacing), top, [c for _, c in tracks[r]])
+                points = blend_corners(lift(points, top, [c for _, c in tracks[r]]), closed, deviation, spacing)
                 points, starts[r] = travel_order(points, closed, k, part.slicing.seam_angle, starts[r])
                 if closed:  # (the loop restarted at the seam: its first and last points may now crowd)
                     points = _without_crowding(points, spacing)
