@@ -340,12 +340,3 @@ def test_bad_settings():
         with pytest.raises(InvalidInput):
             RetimingSettings(**bad)
 
-
-def test_path_stretch_measures_how_the_interpolated_tool_speed_departs_from_the_path_speed(cell, weld):
-    from waamopt.retiming.verify import path_stretch
-
-    moving = moving_indices(cell, weld)
-    honest = path_stretch(weld, cell, moving, "R1.torch", "S1.tcp")
-    assert honest < 0.01  # s is the tool's own arclength in the part frame: the spline keeps it
-    stretched = replace(weld, s=weld.s * 1.5)  # the same motion claimed over 1.5 times the length
-    assert path_stretch(stretched, cell, moving, "R1.torch", "S1.tcp") == pytest.approx(1 - 1 / 1.5, abs=0.02)

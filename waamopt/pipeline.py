@@ -22,7 +22,6 @@ from .redundancy.baseline import resolve_weld_baseline
 from .redundancy.resolve import Resolution, Resolver, continued
 from .redundancy.settings import turning
 from .retiming import RetimingSettings, retime
-from .retiming.verify import path_stretch
 from .slicing import slice_part
 from .slicing.deposited import LayerBoxes, banded_geometry, layer_boxes
 from .slicing.layer import Layer
@@ -33,10 +32,6 @@ from .units import MM
 # Joint-space moves (between layers, away from the part) are checked for collision at every 0.5 deg sample;
 # their clearance is measured at every 4th (2 deg). Process motions measure it at every sample.
 MOVE_CLEARANCE_EVERY = 4
-# A closed loop is welded with the part turning under the torch unless the interpolated motion would move the
-# torch more than this fraction faster or slower than commanded (a corner the table cannot turn through in
-# time): then the torch traces the loop on a still table.
-TURNING_STRETCH = 0.02
 
 
 @dataclass(frozen=True, eq=False)
@@ -322,11 +317,6 @@ class _Planner:
                     self.bead_boxes[layer.index] = layer_boxes(layer, self.part.bead_width)
             return banded_geometry([self.bead_boxes[layer.index] for layer in layers], frame=self.part_frame)
 
-    def stretch(self, path: JointPath) -> float:
-        """How far the weld's interpolated motion departs from the commanded torch speed (`path_stretch`)."""
-        moving = [i for g in path.groups for i in self.cell.group(g).indices]
-        return path_stretch(path, self.cell, moving, self.resolver.role("weld").arm.tool, self.part_frame)
-
     def pass_speed(self, layer: Layer) -> float:
         """The nominal torch speed (m/s) of one weld pass: the plan's, or for a bead of a multi-bead layer the
         speed at which beads `stepover` bead widths apart lay the layer's thickness (the deposition model
@@ -381,8 +371,6 @@ class _Planner:
             elif layer.closed:  # the part turned under the torch; where that fails, the torch traces the loop
                 try:
                     weld = resolver.resolve_weld(tool, q, previous=self.previous.get("weld"))
-                    if self.stretch(weld.path) > TURNING_STRETCH:  # a turn too quick to interpolate (sharp corner)
-                        weld = self.resolver.resolve_weld(tool, q)
                 except Unreachable:
                     weld = self.resolver.resolve_weld(tool, q)
             else:

@@ -136,16 +136,3 @@ def relative_speed(trajectory: Trajectory, cell: Cell, tool_frame: str = "R1.tor
     v_rel = v_point - twist_P[:, 3:] - np.cross(twist_P[:, :3], p - X_WP[:, :3, 3])
     return np.linalg.norm(v_rel, axis=1)
 
-
-def path_stretch(path, cell: Cell, moving, tool_frame: str, part_frame: str, per_step: int = 8) -> float:
-    """How far the smoothed joint path (the retiming's spline through its samples) stretches the tool's path
-    relative to the part: max | |dp/ds| - 1 | over `per_step` points per sample step, p the tool point in
-    the part frame and s the path's own arclength (0: the tool moves at exactly the commanded speed
-    wherever the path speed is; 0.3: 30 % faster or slower between some samples)."""
-    geometry = PathGeometry.from_path(path, tuple(moving))
-    s = np.concatenate([np.linspace(a, b, per_step, endpoint=False) for a, b in zip(path.s[:-1], path.s[1:])]
-                       + [path.s[-1:]])
-    q = geometry(s)
-    X_WT, X_WP = cell.pose(q, tool_frame), cell.pose(q, part_frame)
-    p = np.einsum("kji,kj->ki", X_WP[:, :3, :3], X_WT[:, :3, 3] - X_WP[:, :3, 3])
-    return float(np.max(np.abs(np.linalg.norm(np.diff(p, axis=0), axis=1) / np.diff(s) - 1.0)))
