@@ -13,7 +13,7 @@ import numpy as np
 from ..errors import InvalidInput
 from ..part import Part
 from .corners import blend_corners
-from .curves import arclength, closest_points, orient_loop, resample, start_at_angle, tangents
+from .curves import arclength, closest_points, orient_loop, start_at_angle, tangents
 from .layer import Layer
 from .fill import contour_beads
 from .medial import medial_curve
