@@ -471,6 +471,7 @@ def test_the_overlapped_model_lays_the_layer_height_of_beads_a_stepover_apart():
     beads = model.overlapped(0.7)
     assert beads.height_mm(6.0) == pytest.approx(model.height_mm(6.0) / 0.7)
     assert beads.speed_mm_s(2.34) == pytest.approx(model.speed_mm_s(2.34 * 0.7))
+    assert model.bead_speed(2.34e-3, 0.7) == pytest.approx(model.speed_mm_s(2.34 * 0.7) * 1e-3)
     assert model.overlapped(1.0) is model
     with pytest.raises(InvalidInput, match="stepover"):
         model.overlapped(0.0)

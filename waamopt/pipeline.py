@@ -323,9 +323,8 @@ class _Planner:
         overlapped); InvalidInput naming the setting if that is outside the speed caps."""
         if layer.stepover == 1:
             return self.nominal
-        model = deposition_model(self.part.material, self.part.feed_ipm).overlapped(layer.stepover)
         height = float(np.mean(layer.thickness))
-        v = float(model.speed_mm_s(height / MM, extrapolate=True)) * MM
+        v = deposition_model(self.part.material, self.part.feed_ipm).bead_speed(height, layer.stepover)
         _, (lo, hi), _ = speed_settings(self.problem, self.part)
         if not lo * (1 - 1e-9) <= v <= hi * (1 + 1e-9):
             raise InvalidInput(

@@ -78,10 +78,9 @@ def for_pass(model: DepositionModel, layer: Layer, nominal: float, caps: SpeedCa
     lays the layer and the plan's caps moved with it (within the model's identified range)."""
     if layer.stepover == 1:
         return model, nominal, caps
-    overlapped = model.overlapped(layer.stepover)
-    speed = float(overlapped.speed_mm_s(float(np.mean(layer.thickness)) / MM, extrapolate=True)) * MM
+    speed = model.bead_speed(float(np.mean(layer.thickness)), layer.stepover)
     scale, (lo, hi) = speed / nominal, model.speed_range_mm_s
-    return overlapped, speed, SpeedCaps(max(caps.v_min * scale, lo * MM), min(caps.v_max * scale, hi * MM),
+    return model.overlapped(layer.stepover), speed, SpeedCaps(max(caps.v_min * scale, lo * MM), min(caps.v_max * scale, hi * MM),
                                         caps.acceleration)
 
 

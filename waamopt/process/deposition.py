@@ -45,7 +45,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from ..errors import InvalidInput, MaterialFileError
 from ..files import write_atomically
 from ..specfile import KeyedError, read_mapping, validate
-from ..units import frozen_array
+from ..units import MM, frozen_array
 
 PathLike = Union[str, os.PathLike]
 Library = Union[PathLike, Iterable[PathLike], None]
@@ -143,6 +143,11 @@ class DepositionModel:
             return self
         return replace(self, b=self.b - math.log(stepover), covariance_ab=self.covariance_ab,
                        source=f"{self.source} (beads {stepover:g} bead widths apart)")
+
+    def bead_speed(self, height: float, stepover: float = 1.0) -> float:
+        """Torch speed (m/s) at which beads `stepover` bead widths apart lay a layer `height` (m) thick (the
+        overlapped model; extrapolated past the identified range: the caller checks its caps)."""
+        return float(self.overlapped(stepover).speed_mm_s(height / MM, extrapolate=True)) * MM
 
     # --- evaluation ---------------------------------------------------------------------------------------
 

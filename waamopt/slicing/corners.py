@@ -66,7 +66,6 @@ def blend_corners(points: np.ndarray, closed: bool, deviation: float, spacing: f
     claim_after = np.minimum(claim[2:], lengths[1:] / 2)
     reach = np.minimum(wanted, np.minimum(lengths[:-1] - claim_before, lengths[1:] - claim_after))
     reach = np.minimum(reach, np.maximum(lengths[:-1] / 2, lengths[1:] / 2))
-    reach = np.minimum(reach, np.minimum(lengths[:-1], lengths[1:]))
     pieces = [] if closed else [ring[:1]]
     for i in range(1, len(ring) - 1):
         k = i - 1
