@@ -9,7 +9,7 @@ from scipy.optimize import least_squares
 
 from waamopt.errors import InvalidInput
 from waamopt.paths import SpeedProfile
-from waamopt.redundancy.alignment import aligning_positioner
+from waamopt.redundancy.alignment import aligning_positioner, rotate_facing
 from waamopt.redundancy.resolve import ResolutionSettings, Resolver, wrist_twin
 from waamopt.toolpaths import WeldPath, tangents_of
 
@@ -115,3 +115,21 @@ def test_the_wrist_twin_reaches_the_same_pose_on_the_other_branch(cell, kind, fr
     np.testing.assert_array_equal(twin[arm][:3], q[arm][:3])
     q[arm.start + 4] = np.radians(-120.0)  # B = -120: its twin (+120) is beyond the B limit (+90)
     assert wrist_twin(cell, resolver.arms[kind], q) is None
+
+
+@pytest.mark.parametrize("tilt_deg", [-15.0, 10.0])
+@pytest.mark.parametrize("heading_deg", [0.0, 100.0, -135.0])
+def test_rotate_facing_turns_a_part_point_towards_a_direction(cell, tilt_deg, heading_deg):
+    q = cell.home.copy()
+    q[S1] = np.radians([tilt_deg, 30.0])
+    point = np.array([0.03, -0.02, 0.01])
+    toward = np.array([np.cos(np.radians(heading_deg)), np.sin(np.radians(heading_deg)), 0.0])
+    q[13] = rotate_facing(cell, "S1.tcp", point, q, toward)
+    assert abs(q[13] - np.radians(30.0)) <= np.pi + 1e-9  # within half a turn of where it was
+    X_WS = cell.pose(q, "S1.tcp")
+    axis = X_WS[:3, 2]  # the rotate axis is the table normal
+    centre = X_WS[:3, 3] + axis * (point @ [0, 0, 1.0])
+    radial = X_WS[:3, :3] @ point + X_WS[:3, 3] - centre
+    across = toward - axis * (toward @ axis)
+    cos = radial @ across / np.linalg.norm(radial) / np.linalg.norm(across)
+    assert np.degrees(np.arccos(min(cos, 1.0))) < 0.5

@@ -55,6 +55,20 @@ def test_the_positioner_turns_the_part_under_a_still_torch(plan):
     assert np.degrees(np.ptp(q[:, :6], axis=0)).max() < 10.0  # R1 barely moves
 
 
+def test_the_torch_works_on_its_robots_side_and_the_scanner_on_its(plan):
+    """Seen from above the rotate axis: the torch lies towards the weld robot's base, the point the scanner
+    looks at (half a turn on) towards the scanning robot's, each within 60 deg of its own robot."""
+    cell = plan.cell
+    _, step = helix_step(plan)
+    q = step.path.q[::10]
+    centre = cell.pose(q, "S1.tcp")[:, :3, 3]
+    heading = lambda v: np.degrees(np.arctan2(v[..., 1], v[..., 0]))  # noqa: E731
+    for tool, robot in (("R1.torch", "R1"), ("R2.scanner", "R2")):
+        base = cell.pose(q[0], cell.chain(f"{robot}.flange")[0].name)[:3, 3]
+        off = heading(cell.pose(q, tool)[:, :3, 3] - centre) - heading(base - centre[0])
+        assert np.abs((off + 180.0) % 360.0 - 180.0).max() < 60.0, robot
+
+
 def test_the_scanner_looks_half_a_turn_ahead_at_standoff(plan):
     cell = plan.cell
     _, step = helix_step(plan)

@@ -358,3 +358,18 @@ def test_plate_fit_is_repeatable_on_the_same_points():
     assert len(planes) == 1
     (normal, offset, _), = planes
     assert abs(normal[2]) > 0.9999 and abs(offset + 0.0005) < 2e-5
+
+
+def test_the_stream_spike_test_removes_a_run_of_spatter_and_keeps_a_real_slope():
+    from waamopt.scanning.profile import spike_mask
+    from waamopt.scanning.stream import STREAM_SETTINGS as st
+
+    centres = np.arange(31) * st.bin_width
+    slope = 0.03 * centres / st.bin_width * 1e-3  # a real top rising 0.03 mm per bin: nothing to remove
+    valid = np.ones(len(centres), dtype=bool)
+    assert not spike_mask(centres, slope, valid, st.spike, st.spike_window).any()
+    for run in (1, 2, 3):  # blobs on neighbouring profiles: up to 1.5 mm of path 4 mm too high
+        tops = slope.copy()
+        tops[14:14 + run] += 4e-3
+        np.testing.assert_array_equal(spike_mask(centres, tops, valid, st.spike, st.spike_window),
+                                      np.isin(np.arange(len(centres)), np.arange(14, 14 + run)))

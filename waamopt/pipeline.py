@@ -19,7 +19,7 @@ from .paths import JointPath, SpeedProfile
 from .problem import Problem
 from .process import deposition_model
 from .redundancy.baseline import resolve_weld_baseline
-from .redundancy.resolve import Resolution, Resolver, continued
+from .redundancy.resolve import Resolution, Resolver, repeated
 from .redundancy.settings import turning
 from .retiming import RetimingSettings, retime
 from .slicing import slice_part
@@ -432,17 +432,23 @@ class _Planner:
     # ----- continuous -----
     def continuous(self, helix: Layer, q: np.ndarray) -> np.ndarray:
         """One weld along the whole helix, the positioner turning the part under a torch that stays put, the
-        scanner (when the cell has one) riding half a perimeter ahead on the positioner's motion. Solved window
-        by window (one turn each), every window pinned to the last and warm-started from its motion repeated."""
-        cell = self.cell
-        with self.clock.stage("build"):  # two arms work side by side: keep their wrists apart (one arm: no term)
-            resolver = Resolver(cell, replace(turning(self.problem.resolution_settings), separation_margin_mm=5.0))
-        self.helix_resolver = resolver
+        scanner (when the cell has one) riding half a perimeter ahead on the positioner's motion. The
+        positioner's motion is closed-form (`Resolver.facing_positioner`: the torch on the weld robot's side,
+        the look-ahead point on the scanning robot's); where it would turn too fast, the 8-axis NLP chooses
+        it. Solved window by window (one turn each), every window pinned to the last and warm-started from
+        its motion repeated."""
+        cell, resolver = self.cell, self.turning  # the weld: the torch on the given positioner motion
+        with self.clock.stage("build"):  # the scanner works beside the torch: keep their wrists apart
+            self.helix_resolver = Resolver(cell, replace(turning(self.problem.resolution_settings),
+                                                         separation_margin_mm=5.0))
         k = helix.index
         s_all = helix.arclength
         perimeter = helix_perimeter(helix)
         n_windows = max(1, math.ceil(s_all[-1] / perimeter - 1e-6))
         n = max(3, math.ceil(perimeter / self.spacing) + 1)
+        with self.clock.stage("resolve"):
+            table = resolver.facing_positioner(helix_window(helix, 0.0, s_all[-1], n_windows * (n - 1) + 1,
+                                                            self.nominal), q)
         edges = np.linspace(0.0, s_all[-1], n_windows + 1)
         window_s = [np.linspace(edges[w], edges[w + 1], n) for w in range(n_windows)]  # m, path positions
         base_layers = [layer for layer in self.layers if layer.index < k]
@@ -450,11 +456,13 @@ class _Planner:
         for w, s in enumerate(window_s):
             weld_tool = helix_window(helix, s[0], s[-1], n, self.nominal)
             if previous_weld is not None:  # repeat the last window's motion (one more turn of the table)
-                previous_weld = continued(previous_weld)
+                previous_weld = repeated(previous_weld)
             start = q if q_window is None else q_window
+            positioner = None if table is None else table[w * (n - 1): w * (n - 1) + n]
             with self.clock.stage("resolve"):
-                weld = resolver.resolve_path(weld_tool, start, previous_weld, pin_start=q_window is not None)
-            scan = (self.scan_ahead(resolver, helix, s, perimeter, start, weld, previous_scan,
+                weld = resolver.resolve_path(weld_tool, start, previous_weld, positioner=positioner,
+                                             pin_start=q_window is not None)
+            scan = (self.scan_ahead(self.helix_resolver, helix, s, perimeter, start, weld, previous_scan,
                                     pinned=q_window is not None) if self.scanning else None)
             self.iterations["weld"].append(weld.iterations)
             combined = weld.path.q.copy()
@@ -479,9 +487,15 @@ class _Planner:
         scan_tool = look_ahead_path(helix, s, perimeter, self.nominal, self.process.scan_standoff_mm * MM)
         with self.clock.stage("resolve"):
             positioner = weld.path.q[:, resolver.positioner_joints]
-            scan = resolver.resolve_scan(scan_tool, np.where(self.scan_arm, start, weld.path.q[0]),
-                                         None if previous is None else continued(previous), positioner,
-                                         pin_start=pinned)
+            q_start = np.where(self.scan_arm, start, weld.path.q[0])
+            guess = None  # the first window: from the same scan without the arms' separation if it keeps them apart
+            if previous is None:
+                guess = self.turning.resolve_scan(scan_tool, q_start, positioner=positioner, pin_start=pinned).path.q.copy()
+                guess[:, self.weld_arm] = weld.path.q[0, self.weld_arm]
+                if resolver.arm_separation(guess) < resolver.settings.separation_margin_mm * MM:
+                    guess = None
+            scan = resolver.resolve_scan(scan_tool, q_start, None if previous is None else repeated(previous),
+                                         positioner, pin_start=pinned, guess=guess)
         self.iterations["scan"].append(scan.iterations)
         return scan
 

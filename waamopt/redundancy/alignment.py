@@ -142,3 +142,24 @@ def _smoothest_within(exact: np.ndarray, band: np.ndarray, s: np.ndarray) -> np.
     if str(solution.status) not in ("Solved", "AlmostSolved") or not np.all(np.isfinite(r)):
         return exact
     return np.clip(r, exact - band, exact + band)
+
+
+def rotate_facing(cell: Cell, table: str, point: np.ndarray, q: np.ndarray, toward: np.ndarray) -> float:
+    """The positioner's rotate angle (rad), within half a turn of q's, at which the part point `point` (3,,
+    `table` frame) lies in the direction `toward` (3,, world) from the rotate axis (both seen across the
+    axis; q's other joints kept). To the nearest 0.5 deg."""
+    chain = [f for f in cell.chain(table) if f.joint is not None]
+    if len(chain) != 2:
+        raise InvalidInput(f"{table}: a closed-form alignment needs a 2-axis positioner, found {len(chain)} axes")
+    rotate = chain[1].joint
+    angles = q[rotate] + np.radians(np.arange(-180.0, 180.0, 0.5))
+    Q = np.tile(np.asarray(q, dtype=float), (len(angles), 1))
+    Q[:, rotate] = angles
+    X_WS = cell.pose(Q, table)
+    p = np.einsum("nij,j->ni", X_WS[:, :3, :3], np.asarray(point, dtype=float)) + X_WS[:, :3, 3]
+    radial = p - p.mean(axis=0)  # the point's circle about the rotate axis, from its centre
+    axis = np.cross(radial[0], radial[len(radial) // 4])
+    axis /= np.linalg.norm(axis)
+    across = lambda v: v - np.outer(v @ axis, axis)  # noqa: E731
+    direction = across(np.asarray(toward, dtype=float)[None])[0]
+    return float(angles[np.argmax(across(radial) @ direction / np.linalg.norm(across(radial), axis=1))])

@@ -23,7 +23,7 @@ from ..errors import InvalidInput, Unreachable
 from ..paths import JointPath
 from ..toolpaths import ScanPath, ToolPath, WeldPath
 from ..units import MM_PER_M
-from .alignment import aligning_positioner
+from .alignment import aligning_positioner, rotate_facing
 from .problem import NLP, Term, build_nlp
 from .settings import ResolutionSettings
 
@@ -81,6 +81,11 @@ class MotionRole:
     kind: ClassVar[str]
     path_type: ClassVar[type]
     aligns_positioner: ClassVar[bool] = False  # warm starts take the positioner motion in closed form
+
+    def tool_x(self, normal: np.ndarray, tangent: np.ndarray) -> Optional[np.ndarray]:
+        """The direction (3,) the tool's x axis should take at a path point of this normal and travel
+        direction (None: any turn about the tool axis will do): for seeding, not a constraint."""
+        return None
 
     def standoff(self, path: ToolPath) -> float:
         """Tool point above the path point along its normal (m)."""
@@ -194,6 +199,9 @@ class ScanRole(MotionRole):
     def positioner_rest_weight(self, settings: ResolutionSettings) -> float:
         return settings.scan_positioner_rest_weight
 
+    def tool_x(self, normal: np.ndarray, tangent: np.ndarray) -> np.ndarray:
+        return np.cross(normal, tangent)  # the laser line across the bead
+
 
 ROLES = (WeldRole, ScanRole)
 
@@ -305,6 +313,13 @@ def continued(resolution: "Resolution", overlap: int = 1) -> "Resolution":
     step = (x[-1] - x[0]) / (len(x) - 1)
     x_next = x[len(x) - overlap] + step * np.arange(len(x))[:, None]
     return replace(resolution, x=x_next.ravel(), tangents=None)
+
+
+def repeated(resolution: "Resolution") -> "Resolution":
+    """A resolution to warm-start the next window of a periodic motion from (the next turn of a helix): its
+    motion played again from its end, shifted by its net change. Its multipliers are reused as they are."""
+    x = resolution.x.reshape(len(resolution.path.q), -1)
+    return replace(resolution, x=(x + (x[-1] - x[0])).ravel(), tangents=None)
 
 
 class Resolver:
@@ -436,6 +451,23 @@ class Resolver:
         p = ca.vertcat(*[ca.vec(v) for v in params])
         return build_nlp(x, p, constraints, costs), moving, fixed
 
+    def arm_separation(self, Q: np.ndarray) -> float:
+        """The smallest distance (m) between the wrist spheres of the weld and the scanning robot over joint
+        values Q (n, n_joints), their radii taken off (the NLP's separation rows without the margin); inf on
+        a cell with one arm."""
+        if len(self.roles) < 2:
+            return np.inf
+        Q = np.atleast_2d(Q)
+        centres = []
+        for role in self.roles.values():
+            spheres = wrist_spheres(self.cell, role.arm.group)
+            X = {f: self.cell.pose(Q, f) for f in {f for f, _, _ in spheres}}
+            centres.append((np.stack([X[f][:, :3, :3] @ p + X[f][:, :3, 3] for f, p, _ in spheres], axis=1),
+                            np.array([r for _, _, r in spheres])))
+        (a, ra), (b, rb) = centres
+        gaps = np.linalg.norm(a[:, :, None] - b[:, None, :], axis=-1) - ra[:, None] - rb[None, :]
+        return float(gaps.min())
+
     def _separation(self, mine: Arm, other: Arm, Q, n: int) -> Term:
         """Rows (per point, per sphere pair): distance between the two arms' wrist/tool spheres minus their
         radii and the margin, >= 0 (m)."""
@@ -490,6 +522,24 @@ class Resolver:
         speed = np.abs(np.diff(q, axis=0)) / dt[:, None]
         return q if np.all(speed <= st.velocity_derate * self.cell.max_velocity[self.positioner_joints]) else None
 
+    def facing_positioner(self, path: ToolPath, q_reference: np.ndarray) -> Optional[np.ndarray]:
+        """The closed-form turning motion (n, 2) rad of `aligned_positioner(..., turning=True)`, started with
+        the path's first point on the weld robot's side of the rotate axis and, on a cell with a scanning
+        robot, the point half a turn on towards the scanning robot (the bisector of the two directions, one
+        taken negative): the torch and a scanner looking half a turn ahead each stay on their own robot's
+        side as the part turns under them. None if the positioner would move too fast."""
+        q = np.asarray(q_reference, dtype=float).copy()
+        centre = self.cell.pose(q, self.table)[:3, 3]
+        toward = np.zeros(3)
+        for kind, sign in (("weld", 1.0), ("scan", -1.0)):
+            if kind in self.roles:
+                base = self.cell.chain(f"{self.roles[kind].arm.group}.flange")[0]
+                d = self.cell.pose(q, base.name)[:3, 3] - centre
+                d[2] = 0.0
+                toward += sign * d / np.linalg.norm(d)
+        q[self.positioner_joints[-1]] = rotate_facing(self.cell, self.table, path.points[0], q, toward)
+        return self.aligned_positioner(path, q, turning=True)
+
     def _aligning(self, path: ToolPath, q_reference: np.ndarray, turning: bool = False) -> np.ndarray:
         return aligning_positioner(self.cell, self.table, path.normals, path.s, q_reference,
                                    tolerance=np.radians(self.settings.gravity_tolerance_deg),
@@ -498,12 +548,14 @@ class Resolver:
 
     def resolve_scan(self, path: ScanPath, q_start: np.ndarray, previous: Optional["Resolution"] = None,
                      positioner: Optional[np.ndarray] = None, seed: Optional[np.ndarray] = None,
-                     rest: Optional[np.ndarray] = None, pin_start: bool = False) -> "Resolution":
+                     rest: Optional[np.ndarray] = None, pin_start: bool = False,
+                     guess: Optional[np.ndarray] = None) -> "Resolution":
         """Joint path of R2 (+ S1 unless `positioner` (n, 2) rad gives the positioner's motion). rest
         (n, n_joints): positioner postures to stay near along the path (default: q_start's). pin_start: the
-        first point is q_start exactly. NoScanner on a cell without a scanning robot."""
+        first point is q_start exactly. guess (n, n_joints): joint values to start from (e.g. the solution
+        of a simpler problem on the same path). NoScanner on a cell without a scanning robot."""
         return self._resolve(self.role("scan"), path, q_start, previous, positioner, pin_start, seed=seed,
-                             rest=rest)
+                             rest=rest, guess=guess)
 
     def resolve_path(self, path: ToolPath, q_start: np.ndarray, previous: Optional["Resolution"] = None,
                      positioner: Optional[np.ndarray] = None, pin_start: bool = False) -> "Resolution":
@@ -700,7 +752,19 @@ class Resolver:
             q = q_start.copy()
             q[arm] = np.clip([turn, l, u, 0.0, b, 0.0], self.cell.lower[arm], self.cell.upper[arm])
             candidates.append(q)
-        distance = np.linalg.norm(self.cell.pose(np.array(candidates), tool)[:, :3, 3] - target, axis=1)
+        candidates = np.array(candidates)
+        x_wanted = role.tool_x(X_WS[:3, :3] @ path.normals[0], X_WS[:3, :3] @ path.tangents[0])
+        if x_wanted is not None:  # the last joint turned so that the tool's x axis points where the role wants
+            X = self.cell.pose(candidates, tool)
+            z, x = X[:, :3, 2], X[:, :3, 0]
+            wanted = x_wanted[None] - (z @ x_wanted)[:, None] * z  # seen across the tool axis
+            turn_x = np.arctan2(np.einsum("ni,ni->n", np.cross(x, wanted), z), np.einsum("ni,ni->n", x, wanted))
+            last = arm[-1]
+            for q, d in zip(candidates, turn_x):
+                options = [q[last] + d + k * np.pi for k in (-2, -1, 0, 1, 2)]  # the line either way round
+                inside = [v for v in options if self.cell.lower[last] <= v <= self.cell.upper[last]]
+                q[last] = min(inside or [q[last]], key=abs)
+        distance = np.linalg.norm(self.cell.pose(candidates, tool)[:, :3, 3] - target, axis=1)
         return [q_start] + [candidates[i] for i in np.argsort(distance)]
 
     def _groups(self, moving: list[int]) -> tuple[str, ...]:

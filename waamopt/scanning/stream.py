@@ -32,10 +32,11 @@ from .scan import LaserSensor, Scan
 # when a quarter of its bins is seen (a chunk is short: part of it lost is still news); the top is taken on
 # the bead's crest only (+-1.2 mm of a 4 mm bead: where the camera's view of a lower stretch is shadowed, e.g.
 # behind the helix's seam step, the plate beside a thin wall must not stand in for the missing bead); bins
-# 0.25 mm off the median of their +-1 mm are spatter (a chunk's cloud is small: a blob can outweigh the
-# cleaning's cluster-size test, never a median along the path)
+# 0.25 mm off the median of their +-2 mm are spatter (a chunk's cloud is small: a blob can outweigh the
+# cleaning's cluster-size test, never a median along the path as long as the spatter covers less than half
+# its window: blobs on neighbouring profiles merge into runs of 1.5 mm and more)
 STREAM_SETTINGS = ScanSettings(bin_width=0.5e-3, level_plate=False, min_coverage=0.25, cross_window=1.2e-3,
-                               spike=0.25e-3, spike_window=2e-3)
+                               spike=0.25e-3, spike_window=4e-3)
 
 
 @dataclass(frozen=True, eq=False)
