@@ -497,3 +497,62 @@ def test_the_contour_fill_covers_the_section(name, section, worst):
     points = points[shapely.contains_xy(section, points[:, 0], points[:, 1])]
     distance = np.min([shapely.distance(line, shapely.points(points)) for line in lines], axis=0)
     assert distance.max() <= worst + 0.05e-3
+
+
+def _axis(tilt_deg: float, towards: str = "y") -> tuple[float, float, float]:
+    t = math.radians(tilt_deg)
+    return (0.0, math.sin(t), math.cos(t)) if towards == "y" else (math.sin(t), 0.0, math.cos(t))
+
+
+@pytest.mark.parametrize("lean", [30.0, 50.0])
+def test_a_leaning_wall_sliced_along_its_axis_stacks_square_beads(lean):
+    """Layers normal to a tilted build axis: every bead one layer height thick along the axis, right on the
+    bead below; horizontal layers of the same wall are h / cos(lean) thick along the lean (out of range at
+    50 deg: refused)."""
+    mesh = wall_mesh(length=0.05, height=0.03, lean_deg=lean)
+    part = placed(mesh, yaw_deg=0.0, base_layers=0, slicing=PlanarSlicing(build_axis=_axis(lean)))
+    layers = slice_part(part, RANGE)
+    # (the last one, cut inside the wall's horizontal top, sits a little off the middle: the last two lean
+    # a few degrees off the axis)
+    np.testing.assert_allclose(np.concatenate([l.thickness for l in layers]), part.layer_height, rtol=0.01)
+    for layer in layers[:-2]:
+        np.testing.assert_allclose(layer.normals @ part.build_axis, 1.0, atol=1e-4)
+    for a, b in zip(layers[:-3], layers[1:-2]):  # each bead right on the one below (the last two: near it)
+        assert polyline_distance(b.points - b.thickness[:, None] * b.normals, a.points, a.closed).max() < 0.05 * MM
+    v = part.mesh.vertices
+    top_middle = v[v[:, 2] > v[:, 2].max() - 1e-9].mean(axis=0) @ part.build_axis  # of the top face, along the axis
+    assert abs(float((layers[-1].points @ part.build_axis).mean()) - top_middle) < part.layer_height
+    flat = placed(mesh, yaw_deg=0.0, base_layers=0)
+    if part.layer_height / math.cos(math.radians(lean)) > RANGE[1]:
+        with pytest.raises(InvalidInput, match="outside the depositable range"):
+            slice_part(flat, RANGE)
+    else:
+        assert len(slice_part(flat, RANGE)) < len(layers)  # thicker beads, fewer of them
+
+
+def test_a_wedge_under_the_first_tilted_layer_that_the_process_cannot_lay_is_refused_with_its_setting():
+    """The axis tilted along a wall 50 mm long: the first plane normal to it lies 17 mm higher at one end of
+    the horizontal base than at the other, one bead cannot fill that."""
+    mesh = wall_mesh(length=0.05, height=0.03)
+    shear = np.eye(4)
+    shear[0, 2] = math.tan(math.radians(20.0))
+    mesh.apply_transform(shear)
+    part = placed(mesh, yaw_deg=0.0, base_layers=1, slicing=PlanarSlicing(build_axis=_axis(20.0, "x")))
+    with pytest.raises(InvalidInput, match=r"layer 1 .* outside the depositable range .*planar.build_axis"):
+        slice_part(part, RANGE)
+    assert len(slice_part(placed(mesh, yaw_deg=0.0, base_layers=1), RANGE)) > 1  # horizontal layers: fine
+
+
+def test_the_build_axis_turns_with_the_placement_and_is_checked():
+    part = Part(name="w", mesh=wall_mesh(), layer_height=2.34 * MM, bead_width=4 * MM,
+                slicing=PlanarSlicing(build_axis=_axis(30.0)))
+    np.testing.assert_allclose(place(part, yaw_deg=90.0).build_axis, [-0.5, 0.0, math.cos(math.radians(30))], atol=1e-12)
+    from waamopt.part import PartSpec
+
+    base = dict(name="w", mesh="w.stl", material="ER4043", feed_ipm=100, layer_height_mm=2.34, base_layers=1,
+                bead_width_mm=4, slicing="planar", mode="stepwise")
+    assert PartSpec(**base, planar={"build_axis": [0, 1, 1]}).slicing_settings().build_axis == pytest.approx(
+        (0.0, math.sqrt(0.5), math.sqrt(0.5)))
+    for bad, what in (([0, 0, 0], "non-zero"), ([1, 0, 0.1], "leans 84.3 deg"), ([0, 0, float("nan")], "finite")):
+        with pytest.raises(ValueError, match=f"planar.build_axis .*{what}"):
+            PartSpec(**base, planar={"build_axis": bad})

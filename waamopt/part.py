@@ -17,7 +17,7 @@ from typing import ClassVar, Literal, Optional, Union
 import numpy as np
 import shapely
 import trimesh
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 from shapely.geometry.polygon import orient
 
 from .specfile import read_mapping, validate
@@ -37,9 +37,12 @@ class MeshRepairWarning(UserWarning):
 
 @dataclass(frozen=True)
 class PlanarSlicing:
-    """Horizontal layers. seam_angle (rad): where closed loops start, polar angle about the loop centre from +x."""
+    """Parallel planar layers. seam_angle (rad): where closed loops start, polar angle about the loop centre
+    from +x. build_axis (3,): the layers' common normal in the part file's frame (unit; default +z,
+    horizontal layers); a tilted axis slices a leaning part along its lean (slicing/planar.py)."""
 
     seam_angle: float = 0.0
+    build_axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
     method: ClassVar[str] = "planar"
 
 
@@ -139,6 +142,12 @@ class Part:
         return self.X_S_part is not None
 
     @property
+    def build_axis(self) -> np.ndarray:
+        """The planar layers' normal (3,, unit) in the frame the mesh is in now (turned with the placement)."""
+        axis = np.asarray(getattr(self.slicing, "build_axis", (0.0, 0.0, 1.0)), dtype=float)
+        return axis if self.X_S_part is None else self.X_S_part[:3, :3] @ axis
+
+    @property
     def height(self) -> float:
         """Height of the mesh (m), bottom to top."""
         return float(self.mesh.bounds[1, 2] - self.mesh.bounds[0, 2])
@@ -151,8 +160,25 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
+MAX_AXIS_TILT_DEG = 75.0  # a build axis leans at most this far from vertical (the layer planes get too steep)
+
+
 class _PlanarSpec(_Strict):
     seam_angle_deg: float = 0.0
+    build_axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
+
+    @field_validator("build_axis")
+    @classmethod
+    def _upwards(cls, axis):
+        v = np.asarray(axis, dtype=float)
+        length = float(np.linalg.norm(v)) if np.all(np.isfinite(v)) else 0.0
+        if length == 0.0:
+            raise ValueError(f"planar.build_axis {list(axis)} must be a finite, non-zero direction [x, y, z]")
+        tilt = math.degrees(math.acos(max(-1.0, min(1.0, v[2] / length))))
+        if tilt > MAX_AXIS_TILT_DEG:
+            raise ValueError(f"planar.build_axis {list(axis)} leans {tilt:.1f} deg from vertical: at most "
+                             f"{MAX_AXIS_TILT_DEG:g} deg (upwards, z > 0)")
+        return tuple(float(c) for c in v / length)
 
 
 class _NonplanarSpec(_Strict):
@@ -206,7 +232,7 @@ class PartSpec(_Strict):
     def slicing_settings(self) -> Slicing:
         if self.slicing == "planar":
             block = self.planar or _PlanarSpec()
-            return PlanarSlicing(seam_angle=math.radians(block.seam_angle_deg))
+            return PlanarSlicing(seam_angle=math.radians(block.seam_angle_deg), build_axis=block.build_axis)
         if self.slicing == "nonplanar":
             block = self.nonplanar or _NonplanarSpec()
             return NonplanarSlicing(seam_angle=math.radians(block.seam_angle_deg),

@@ -53,10 +53,14 @@ def slice_part(part: Part, thickness_range: tuple[float, float]) -> tuple[Layer,
             p = layer.points[i] * 1e3
             overlap = (f" (a bead of a multi-bead layer lays thickness x stepover_ratio {layer.stepover:g} = "
                        f"{bead[i] * 1e3:.3f} mm)" if layer.stepover < 1 else "")
+            hint = ""
+            if layer.level == part.base_layers and not np.allclose(part.build_axis, [0.0, 0.0, 1.0], atol=1e-9):
+                hint = ("; the first layer on planes normal to planar.build_axis fills the wedge between the "
+                        "horizontal base and them: a smaller tilt of planar.build_axis would change it")
             raise InvalidInput(
                 f"{where}: {layer.name} point {i} at ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) mm: thickness "
                 f"{layer.thickness[i] * 1e3:.3f} mm{overlap} is outside the depositable range [{lo * 1e3:.3f}, "
-                f"{hi * 1e3:.3f}] mm ({len(bad)} points of the layer are)"
+                f"{hi * 1e3:.3f}] mm ({len(bad)} points of the layer are){hint}"
             )
     check_support(part, layers)
     return tuple(layers)
