@@ -104,7 +104,8 @@ def main() -> None:
                  "plan_wall_clock_s": round(wall_clock, 3), "timings_s": s["timings_s"],
                  "cycle_time_s": s["cycle_time_s"], "solver": s["solver"],
                  "min_collision_distance_mm": s["min_collision_distance_mm"],
-                 "min_joint_limit_margin_deg": s["min_joint_limit_margin_deg"]}
+                 "min_joint_limit_margin_deg": s["min_joint_limit_margin_deg"],
+                 "torch_slowdowns": len(s["torch_slowdowns"])}
         if plan.part.mode == "stepwise" and not any(layer.closed for layer in plan.layers):
             entry["resolvers"] = compare_resolvers(plan)  # (closed loops turn the positioner: no baseline there)
         results[name] = entry

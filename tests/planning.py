@@ -37,3 +37,21 @@ def short_tube_problem(folder: Path, layers: int) -> Path:
     problem.update(part=str(folder / "tube.yaml"), cell=str(data_path("cell", "rpi_testbed_multiturn.yaml")))
     (folder / "problem.yaml").write_text(yaml.safe_dump(problem))
     return folder / "problem.yaml"
+
+
+def polygon_tube_problem(folder: Path, sides: int, height: float, **part_keys) -> Path:
+    """The bundled square tube problem on a `sides`-gon tube (40 mm across, 4 mm wall) `height` (m) tall,
+    the part spec changed by part_keys (e.g. stop_turn_deg=100)."""
+    from waamopt.part_meshes import polygon_tube_mesh
+
+    folder = Path(folder)
+    mesh = polygon_tube_mesh(sides, width=0.040, wall=0.004, height=height)
+    mesh.apply_scale(1e3)
+    mesh.export(folder / "tube.stl")
+    spec = yaml.safe_load(data_path("parts", "square_tube.yaml").read_text())
+    spec.update(name=f"tube_{sides}", mesh="tube.stl", **part_keys)
+    (folder / "tube.yaml").write_text(yaml.safe_dump(spec))
+    problem = yaml.safe_load(data_path("problems", "square_tube_er4043.yaml").read_text())
+    problem.update(name=f"tube_{sides}", part=str(folder / "tube.yaml"))
+    (folder / "problem.yaml").write_text(yaml.safe_dump(problem))
+    return folder / "problem.yaml"

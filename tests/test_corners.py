@@ -126,3 +126,39 @@ def test_corner_meshes_are_closed_solids():
     for mesh in (polygon_tube_mesh(4), polygon_tube_mesh(6), polygon_tube_mesh(5, star_depth=0.6),
                  polyline_wall_mesh([[0, 0], [0.05, 0], [0.05, 0.04]])):
         assert mesh.is_volume
+
+
+@pytest.fixture(scope="module")
+def triangle_plans(tmp_path_factory):
+    """A triangular tube (120 deg corners) two levels tall, planned blended and stop-turn-go."""
+    from planning import polygon_tube_problem
+    from waamopt.pipeline import plan_part
+    from waamopt.problem import load_problem
+
+    return {mode: plan_part(load_problem(polygon_tube_problem(tmp_path_factory.mktemp(mode), 3, 0.0047, **keys)))
+            for mode, keys in (("blended", {}), ("stop", {"stop_turn_deg": 100}))}
+
+
+def test_a_blend_the_cell_cannot_turn_through_at_speed_is_reported_where_it_slows(triangle_plans):
+    plan = triangle_plans["blended"]
+    slow = plan.summary()["torch_slowdowns"]
+    assert slow, "the 120 deg blends slow the torch: reported"
+    tip = 1e3 * max(np.linalg.norm(layer.points[:, :2], axis=1).max() for layer in plan.layers)  # mm
+    for entry in slow:
+        assert entry["speed_mm_s"] < 0.97 * entry["command_mm_s"]
+        assert np.linalg.norm(entry["at_mm"][:2]) > 0.8 * tip  # at a corner (the tips lie farthest out)
+
+
+def test_stop_turn_go_welds_each_side_as_its_own_pass_at_the_commanded_speed(triangle_plans):
+    import plan_checks
+
+    plan = triangle_plans["stop"]
+    for level in sorted({layer.level for layer in plan.layers}):
+        sides = [layer for layer in plan.layers if layer.level == level]
+        assert len(sides) == 3 and not any(side.closed for side in sides)
+        for a, b in zip(sides, sides[1:] + sides[:1]):  # each ends where the next starts, round the loop
+            assert np.linalg.norm(a.points[-1] - b.points[0]) < 1e-9
+    assert len({layer.region for layer in plan.layers}) == 3  # a side continues the side below it
+    assert plan.summary()["torch_slowdowns"] == []
+    plan_checks.assert_welds_follow_the_plan(plan)
+    plan_checks.assert_limits_hold_densely(plan)

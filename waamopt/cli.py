@@ -124,6 +124,12 @@ def cmd_plan(args) -> int:
     print(f"planned {s['layers']} layers{passes} of {s['part']} ({s['mode']}) in {s['timings_s']['total']:.1f} s: "
           f"cycle {s['cycle_time_s']:.0f} s, min clearance {s['min_collision_distance_mm']:.1f} mm, "
           f"min joint margin {s['min_joint_limit_margin_deg']:.1f} deg -> {args.out}")
+    for slow in s["torch_slowdowns"]:
+        x, y, z = slow["at_mm"]
+        print(f"warning: layer {slow['level']} region {slow['region']}: the torch slows to {slow['speed_mm_s']:.2f} of "
+              f"{slow['command_mm_s']:.2f} mm/s near ({x:.1f}, {y:.1f}, {z:.1f}) mm (a corner the cell cannot turn "
+              "through at the weld speed: the bead grows there); the part file's stop_turn_deg below that "
+              "corner's turn welds it stop-turn-go", file=sys.stderr)
     return EXIT_OK
 
 

@@ -77,7 +77,8 @@ class Part:
     layer_height (m): desired layer height dh; base_layer_height (m, default layer_height) for the first
     `base_layers` layers; bead_width (m); point_spacing (m) of the weld curves; corner_deviation_ratio: how
     far (in bead widths) a weld curve may cut a sharp corner of the section (slicing/corners.py);
-    max_bead_offset_ratio: how far (in bead widths, across the build direction) a bead may sit off the bead it
+    stop_turn_deg: corners turning the travel direction by more than this (deg) are welded stop-turn-go, the
+    pass ending at the corner and the next starting there (None: every corner blended); max_bead_offset_ratio: how far (in bead widths, across the build direction) a bead may sit off the bead it
     lands on (an overhang the positioner cannot turn into the build direction); stepover_ratio: distance
     between neighbouring bead centres of a multi-bead section, in bead widths; mode: "stepwise" or
     "continuous"; yaw (rad, None = automatic by PCA) and offset (m, x y) are the placement the spec asks for;
@@ -94,6 +95,7 @@ class Part:
     slicing: Slicing = PlanarSlicing()
     point_spacing: float = 1e-3
     corner_deviation_ratio: float = 0.25
+    stop_turn_deg: Optional[float] = None
     max_bead_offset_ratio: float = 0.5
     stepover_ratio: float = 0.7
     mode: str = "stepwise"
@@ -118,6 +120,8 @@ class Part:
                 raise InvalidInput(f"{where}: {key} must be a positive number, got {value!r}")
         if not (math.isfinite(self.corner_deviation_ratio) and 0 <= self.corner_deviation_ratio <= 1):
             raise InvalidInput(f"{where}: corner_deviation_ratio must be in [0, 1] bead widths, got {self.corner_deviation_ratio!r}")
+        if self.stop_turn_deg is not None and not (math.isfinite(self.stop_turn_deg) and 0 < self.stop_turn_deg <= 180):
+            raise InvalidInput(f"{where}: stop_turn_deg must be in (0, 180] deg or null, got {self.stop_turn_deg!r}")
         if not (math.isfinite(self.stepover_ratio) and 0.3 <= self.stepover_ratio <= 1):
             raise InvalidInput(f"{where}: stepover_ratio must be in [0.3, 1] bead widths, got {self.stepover_ratio!r}")
         if not (math.isfinite(self.max_bead_offset_ratio) and 0 < self.max_bead_offset_ratio <= 1):
@@ -140,6 +144,11 @@ class Part:
     @property
     def placed(self) -> bool:
         return self.X_S_part is not None
+
+    @property
+    def stop_turn(self) -> float:
+        """The turn (rad) beyond which a corner is welded stop-turn-go (pi: none is)."""
+        return math.pi if self.stop_turn_deg is None else math.radians(self.stop_turn_deg)
 
     @property
     def build_axis(self) -> np.ndarray:
@@ -214,6 +223,7 @@ class PartSpec(_Strict):
     helical: Optional[_HelicalSpec] = None
     point_spacing_mm: float = Field(default=1.0, gt=0)
     corner_deviation_ratio: float = Field(default=0.25, ge=0.0, le=1.0)  # bead widths a blended corner may cut
+    stop_turn_deg: Optional[float] = Field(default=None, gt=0.0, le=180.0)  # sharper corners: stop-turn-go
     max_bead_offset_ratio: float = Field(default=0.5, gt=0.0, le=1.0)  # bead widths a bead may sit off the one below
     stepover_ratio: float = Field(default=0.7, ge=0.3, le=1.0)  # bead centre distance in a multi-bead section
     mode: Literal["stepwise", "continuous"]
@@ -257,6 +267,7 @@ def load_part(path: Union[str, Path]) -> Part:
         slicing=spec.slicing_settings(),
         point_spacing=spec.point_spacing_mm * MM,
         corner_deviation_ratio=spec.corner_deviation_ratio,
+        stop_turn_deg=spec.stop_turn_deg,
         max_bead_offset_ratio=spec.max_bead_offset_ratio,
         stepover_ratio=spec.stepover_ratio,
         mode=spec.mode,

@@ -148,6 +148,7 @@ BUNDLED = {
     "square_tube": functools.partial(polygon_tube_mesh, 4, width=0.040, wall=0.004, height=0.020),
     "hex_tube": functools.partial(polygon_tube_mesh, 6, width=0.050, wall=0.004, height=0.020),
     "star_tube": functools.partial(polygon_tube_mesh, 5, width=0.070, wall=0.004, height=0.020, star_depth=0.6),
+    "triangle_tube": functools.partial(polygon_tube_mesh, 3, width=0.040, wall=0.004, height=0.012),
     "two_walls": walls_mesh,
     "thick_wall": functools.partial(wall_mesh, length=0.050, thickness=0.010, height=0.012),
     "leaning_wall": functools.partial(wall_mesh, length=0.050, height=0.030, lean_deg=30.0),

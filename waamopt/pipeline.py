@@ -46,6 +46,9 @@ class PlanStep:
     solve_time: float = 0.0  # s spent resolving this path's joints (weld and scan paths)
 
 
+SLOWDOWN_TOLERANCE = 0.03  # a weld whose torch runs more than this below its command is reported
+
+
 @dataclass(frozen=True, eq=False)
 class Plan:
     """The planned part: layers (part frame), every motion in execution order, and what it cost."""
@@ -78,6 +81,26 @@ class Plan:
             return {}
         return {"level": self.layers[index].level, "region": self.layers[index].region}
 
+    def torch_slowdowns(self, tolerance: float = SLOWDOWN_TOLERANCE, edge: float = 0.01) -> list[dict]:
+        """Per weld pass whose timed motion runs the torch more than `tolerance` (relative) below its command
+        somewhere away from its ends (`edge`, m): where (part frame, mm) and how slow, the worst point of each.
+        A blended corner the cell cannot turn through at the weld speed shows here (the bead grows taller
+        there): the part's `stop_turn_deg` below that corner's turn welds it stop-turn-go instead."""
+        out = []
+        for step in (s for s in self.steps if s.kind == "weld"):
+            tr, layer = step.trajectory, self.layers[step.layer]
+            command = tr.speeds.at(tr.s - tr.path.s[0])
+            inside = (tr.s > tr.path.s[0] + edge) & (tr.s < tr.path.s[-1] - edge)
+            slow = np.where(inside, 1.0 - tr.sd / command, 0.0)
+            i = int(np.argmax(slow))
+            if slow[i] > tolerance:
+                at = np.interp(tr.s[i] - tr.path.s[0], layer.arclength, np.arange(len(layer.points)))
+                point = layer.points[int(round(at)) % len(layer.points)]
+                out.append({"layer": step.layer, **self._where(step.layer),
+                            "at_mm": [round(float(v) / MM, 2) for v in point],
+                            "speed_mm_s": round(float(tr.sd[i]) / MM, 3), "command_mm_s": round(float(command[i]) / MM, 3)})
+        return out
+
     def summary(self) -> dict:
         """Plain data for the plan summary JSON."""
         cell = self.cell
@@ -108,6 +131,7 @@ class Plan:
             "min_collision_distance_mm": round(closest.min_distance / MM, 3),
             "closest_pair": str(closest.closest) if closest.closest else None,
             "max_speed_shortfall_mm_s": round(max((float(np.max(s.trajectory.shortfall, initial=0)) for s in weld), default=0.0) / MM, 4),
+            "torch_slowdowns": self.torch_slowdowns(),
             "solver": self.solver_stats,
             "steps": [
                 {"layer": s.layer, **self._where(s.layer), "kind": s.kind, "samples": len(s.path.s), "duration_s": round(s.trajectory.duration, 4),

@@ -303,7 +303,7 @@ def wrist_twin(cell: Cell, arm: Arm, q: np.ndarray) -> Optional[np.ndarray]:
 
 
 CHUNK = 9  # points per chunk of a continued cold-start guess
-SEPARATION_STRIDE = 4  # arm separation is constrained at every 4th path point (the arms move slowly)
+SEPARATION_STRIDE = 8  # arm separation is constrained at every 8th path point (the arms move slowly)
 
 
 def continued(resolution: "Resolution", overlap: int = 1) -> "Resolution":

@@ -39,24 +39,17 @@ def corner_radius(turn: np.ndarray, deviation: float) -> np.ndarray:
     return deviation / (1.0 / np.cos(np.asarray(turn) / 2) - 1.0)
 
 
-def blend_corners(points: np.ndarray, closed: bool, deviation: float, spacing: float) -> np.ndarray:
+def blend_corners(points: np.ndarray, closed: bool, deviation: float, spacing: float,
+                  stop_turn: float = np.pi) -> np.ndarray:
     """The curve (n, 3) m with every corner replaced by an arc within `deviation` (m) of it (see the module
-    docstring); straight stretches at about `spacing` (m). deviation <= 0: only resampled at `spacing`."""
+    docstring); straight stretches at about `spacing` (m). deviation <= 0: only resampled at `spacing`.
+    Corners that turn the travel direction by more than `stop_turn` (rad) stay sharp (`stop_corners`)."""
     points = np.asarray(points, dtype=float)
-    if deviation <= 0 or len(points) < 3:
+    vertices = _corner_vertices(points, closed, deviation) if deviation > 0 else None
+    if vertices is None:  # the curve as it is, evenly resampled
         return resample(points, spacing, closed)
-    simple = _simplified(points, closed, SIMPLIFY * deviation)
-    if not _has_corner(simple, closed, MERGE_CHORD * deviation):  # the curve as it is, evenly resampled
-        return resample(points, spacing, closed)
-    vertices = _merged(simple, closed, MERGE_CHORD * deviation)
-    if len(vertices) < 3:
-        return resample(points, spacing, closed)
-    ring = np.vstack([vertices[-1:], vertices, vertices[:1]]) if closed else vertices
-    chords = np.diff(ring, axis=0)
-    lengths = np.linalg.norm(chords, axis=1)
-    units = chords / lengths[:, None]
-    turn = np.arccos(np.clip(np.einsum("ij,ij->i", units[:-1], units[1:]), -1.0, 1.0))  # at ring[1:-1]
-    kinked = turn >= MIN_TURN
+    ring, units, lengths, turn = _turns(vertices, closed)
+    kinked = (turn >= MIN_TURN) & (turn <= stop_turn)
     with np.errstate(divide="ignore", invalid="ignore"):
         wanted = np.where(kinked, corner_radius(turn, (1 - SIMPLIFY) * deviation) * np.tan(turn / 2), 0.0)
     # each arc's tangent length: what its deviation allows, within what its neighbours leave of each chord
@@ -83,6 +76,39 @@ def blend_corners(points: np.ndarray, closed: bool, deviation: float, spacing: f
     return blended
 
 
+def stop_corners(points: np.ndarray, closed: bool, deviation: float, stop_turn: float) -> np.ndarray:
+    """The corners (k, 3) m of the curve that turn its travel direction by more than `stop_turn` (rad),
+    found as `blend_corners` finds corners (at a deviation of at least a millimetre's tenth): where a
+    stop-turn-go ends one weld pass and starts the next."""
+    vertices = _corner_vertices(np.asarray(points, dtype=float), closed, max(deviation, 1e-4))
+    if vertices is None or stop_turn >= np.pi:
+        return np.zeros((0, 3))
+    ring, _, _, turn = _turns(vertices, closed)
+    return ring[1:-1][turn > stop_turn]
+
+
+def _corner_vertices(points: np.ndarray, closed: bool, deviation: float):
+    """The curve simplified to its corners (module docstring), or None if it has none."""
+    if len(points) < 3:
+        return None
+    simple = _simplified(points, closed, SIMPLIFY * deviation)
+    if not _has_corner(simple, closed, MERGE_CHORD * deviation):
+        return None
+    vertices = _merged(simple, closed, MERGE_CHORD * deviation)
+    return vertices if len(vertices) >= 3 else None
+
+
+def _turns(vertices: np.ndarray, closed: bool):
+    """The ring of vertices (a loop: wrapped one vertex each way), its chords' unit vectors and lengths and
+    the turn of the travel direction (rad) at each of ring[1:-1]."""
+    ring = np.vstack([vertices[-1:], vertices, vertices[:1]]) if closed else vertices
+    chords = np.diff(ring, axis=0)
+    lengths = np.linalg.norm(chords, axis=1)
+    units = chords / np.maximum(lengths, 1e-300)[:, None]
+    turn = np.arccos(np.clip(np.einsum("ij,ij->i", units[:-1], units[1:]), -1.0, 1.0))
+    return ring, units, lengths, turn
+
+
 def _simplified(points: np.ndarray, closed: bool, tolerance: float) -> np.ndarray:
     """Douglas-Peucker simplification (shapely; distances in xy, z carried) of the curve's vertices; a closed
     curve is returned without repeating its start."""
@@ -96,11 +122,7 @@ def _simplified(points: np.ndarray, closed: bool, tolerance: float) -> np.ndarra
 def _has_corner(vertices: np.ndarray, closed: bool, window: float) -> bool:
     """True if the polyline turns its direction by CORNER_TURN or more within `window` (m) of arclength
     somewhere (summed over its vertices there): a corner, not a smooth bend."""
-    ring = np.vstack([vertices[-1:], vertices, vertices[:1]]) if closed else vertices
-    chords = np.diff(ring, axis=0)
-    lengths = np.linalg.norm(chords, axis=1)
-    units = chords / np.maximum(lengths, 1e-300)[:, None]
-    turn = np.arccos(np.clip(np.einsum("ij,ij->i", units[:-1], units[1:]), -1.0, 1.0))
+    _, _, lengths, turn = _turns(vertices, closed)
     if not len(turn):
         return False
     at = np.cumsum(lengths[:-1])  # arclength of each vertex of ring[1:-1]

@@ -12,7 +12,7 @@ import numpy as np
 
 from ..errors import InvalidInput
 from ..part import Part
-from .corners import blend_corners
+from .corners import blend_corners, stop_corners
 from .curves import arclength, closest_points, orient_loop, start_at_angle, tangents
 from .layer import Layer
 from .fill import contour_beads
@@ -46,6 +46,7 @@ def stack_layers(part: Part, tops: Sequence[HeightPlane], cuts: Sequence[HeightP
     tracks: list[list[tuple[int, Curve]]] = []  # per track: its (level, curve), oldest first
     starts: list[Optional[np.ndarray]] = []  # per track: the canonical start of its open curve, for the next
     beads = {}  # (level, track) -> (group of the level, order in the group, stepover)
+    corners = {}  # (level, track) -> indices of the curve's stop-turn-go corners
     spacing, deviation = part.point_spacing, part.corner_deviation_ratio * part.bead_width
     for k, (top, cut) in enumerate(zip(tops, cuts)):
         taken = set()
@@ -60,17 +61,23 @@ def stack_layers(part: Part, tops: Sequence[HeightPlane], cuts: Sequence[HeightP
                 taken.add(r)
                 # blended before the travel order: identical sections give identical curves, whichever
                 # way and from wherever a layer travels them (their build directions then stay straight)
-                points = blend_corners(lift(points, top, [c for _, c in tracks[r]]), closed, deviation, spacing)
+                lifted = lift(points, top, [c for _, c in tracks[r]])
+                points = blend_corners(lifted, closed, deviation, spacing, part.stop_turn)
                 points, starts[r] = travel_order(points, closed, k, part.slicing.seam_angle, starts[r])
                 if closed:  # (the loop restarted at the seam: its first and last points may now crowd)
                     points = _without_crowding(points, spacing)
+                stops = _nearest(points, stop_corners(lifted, closed, deviation, part.stop_turn))
+                if closed and len(stops):  # a loop welded stop-turn-go starts at the corner nearest its seam
+                    points = np.roll(points, -stops[0], axis=0)
+                    stops = np.sort((stops - stops[0]) % len(points))
+                corners[k, r] = stops
                 tracks[r].append((k, Curve(points, closed)))
                 beads[k, r] = (g, j, stepover)
     passes = {}  # (level, track) -> (curve, normals)
     for r, track in enumerate(tracks):
         normals = growth_directions([c for _, c in track], above if len(tracks) == 1 else None, GROWTH_WINDOW * part.bead_width)
         passes.update({(level, r): (c, n) for (level, c), n in zip(track, normals) if level >= 0})
-    layers, end = [], None
+    layers, end, sides = [], None, _Sides(len(tracks), part.bead_width)
     for k in range(len(tops)):
         below = tops[k - 1] if k else PLATE
         groups = {}
@@ -82,10 +89,49 @@ def stack_layers(part: Part, tops: Sequence[HeightPlane], cuts: Sequence[HeightP
             for r in group:
                 curve, normals = passes[k, r]
                 thickness = below.distance_along(curve.points, normals)
-                layers.append(Layer(len(layers), curve.points, normals, thickness, closed=curve.closed,
-                                    base=k < part.base_layers, level=k, region=r, stepover=beads[k, r][2]))
+                for region, piece, closed in sides.passes(r, curve, corners[k, r]):  # one, or one per side
+                    layers.append(Layer(len(layers), curve.points[piece], normals[piece], thickness[piece],
+                                        closed=closed, base=k < part.base_layers, level=k, region=region,
+                                        stepover=beads[k, r][2]))
                 end = curve.points[0] if curve.closed else curve.points[-1]
     return layers
+
+
+def _nearest(points: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """Sorted indices of the points nearest each target (k, 3)."""
+    if not len(targets):
+        return np.zeros(0, dtype=int)
+    return np.unique([int(np.argmin(np.linalg.norm(points - t, axis=1))) for t in targets])
+
+
+class _Sides:
+    """The weld passes of a track's curve at one level: the whole curve, or with stop-turn-go corners, one
+    open pass per side between them (in travel order, each ending where the next starts), each side a track
+    of its own that continues the side of the level below whose middle is nearest (within 2 bead widths)."""
+
+    def __init__(self, first_free: int, bead_width: float):
+        self.next_id, self.bead_width = first_free, bead_width
+        self.middles: dict[int, list[tuple[int, np.ndarray]]] = {}  # track -> its sides' (region, middle)
+
+    def passes(self, track: int, curve: Curve, stops: np.ndarray):
+        n = len(curve.points)
+        if not len(stops):
+            return [(track, slice(None), curve.closed)]
+        cuts = list(stops) + ([n] if curve.closed else [])
+        if not curve.closed:
+            cuts = [0] + [c for c in cuts if 0 < c < n - 1] + [n - 1]
+        out, previous, now = [], self.middles.get(track, []), []
+        for a, b in zip(cuts[:-1], cuts[1:]):
+            index = np.arange(a, b + 1) % n  # (a loop's last side ends at its start)
+            middle = curve.points[index[len(index) // 2]]
+            near = [(np.linalg.norm(m - middle), region) for region, m in previous if region not in {r for r, _ in now}]
+            region = min(near)[1] if near and min(near)[0] < 2 * self.bead_width else None
+            if region is None:
+                region, self.next_id = self.next_id, self.next_id + 1
+            now.append((region, middle))
+            out.append((region, index, False))
+        self.middles[track] = now
+        return out
 
 
 def _without_crowding(loop: np.ndarray, spacing: float) -> np.ndarray:
