@@ -173,6 +173,7 @@ def test_results_csv_has_every_documented_column_and_one_row_per_run():
 # ------------------------------------------------------------------------------------------ the runner
 
 
+@pytest.mark.slow
 def test_local_runner_records_every_run_survives_a_failure_and_skips_finished_runs(tmp_path, broken):
     out = tmp_path / "bench"
     seen = []
@@ -224,6 +225,7 @@ def test_an_interrupted_suite_keeps_its_finished_runs_and_resumes(tmp_path, brok
     assert (resumed.ran, resumed.skipped) == (1, 1) and len(load_records(out)) == 2
 
 
+@pytest.mark.slow
 def test_dask_cluster_on_loopback_runs_the_suite(tmp_path, broken, monkeypatch):
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
@@ -256,6 +258,7 @@ def test_cli_bench_runs_skips_and_reports(tmp_path, broken, capsys):
 # ------------------------------------------------------------------------------------------ the loop
 
 
+@pytest.mark.slow
 def test_strategy_combinations_run_the_closed_loop(tmp_path):
     out = tmp_path / "loop"
     run = run_bench(["wall_er4043"], out, planners=["nlp"], strategies=["plan", "qp"], max_layers=3, workers=2)

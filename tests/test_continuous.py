@@ -21,6 +21,8 @@ from waamopt.scanning.profile import PathFrame
 from waamopt.scanning.stream import STREAM_SETTINGS
 from waamopt.units import MM
 
+pytestmark = pytest.mark.slow  # whole problems planned or simulated
+
 
 @pytest.fixture(scope="module")
 def plan(tmp_path_factory):

@@ -139,6 +139,7 @@ def triangle_plans(tmp_path_factory):
             for mode, keys in (("blended", {}), ("stop", {"stop_turn_deg": 100}))}
 
 
+@pytest.mark.slow
 def test_a_blend_the_cell_cannot_turn_through_at_speed_is_reported_where_it_slows(triangle_plans):
     plan = triangle_plans["blended"]
     slow = plan.summary()["torch_slowdowns"]
@@ -149,6 +150,7 @@ def test_a_blend_the_cell_cannot_turn_through_at_speed_is_reported_where_it_slow
         assert np.linalg.norm(entry["at_mm"][:2]) > 0.8 * tip  # at a corner (the tips lie farthest out)
 
 
+@pytest.mark.slow
 def test_stop_turn_go_welds_each_side_as_its_own_pass_at_the_commanded_speed(triangle_plans):
     import plan_checks
 

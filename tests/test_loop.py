@@ -43,6 +43,7 @@ def runs(short, tmp_path_factory):
             for name in ("open_loop", "inversion", "qp", "edge_learning")}
 
 
+@pytest.mark.slow
 def test_closed_loop_strategies_flatten_the_wall(runs):
     base = runs["open_loop"].summary()
     assert base["layers"] == 6 and 0.4 < base["height_std_mm"] < 1.0  # the calibrated plant's edges
@@ -208,6 +209,7 @@ def test_identification_print_recovers_the_plants_true_coefficients(short):
     assert result.model.standard_errors[0] < 0.05 and result.model.rmse_mm < 0.2  # an informative fit
 
 
+@pytest.mark.slow
 def test_simulate_command_writes_summary_and_plots(short, tmp_path, monkeypatch, capsys):
     # the command's form, not the figures: its planning is the short plan cut to 2 base layers + 1
     problem, plan = short
@@ -259,6 +261,7 @@ def test_update_command_on_a_plan_folder(short, runs, tmp_path, capsys):
     assert main(["update", str(last), "--plan", str(folder)]) == 2  # the last planned layer: nothing to update
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name, passes", [("two_walls_er4043", 4), ("thick_wall_er4043", 4)])
 def test_the_loop_runs_per_region_and_bead(name, passes, tmp_path):
     """Two walls on one plate, a block of two beads per layer: each pass lands on its own region's (bead's)

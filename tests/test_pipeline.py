@@ -91,7 +91,9 @@ def test_unreachable_cell_names_the_layer_and_point(tmp_path):
     data["cell"] = str(tmp_path / "far.yaml")
     data["placement"] = {"yaw_deg": 0}
     problem.write_text(yaml.safe_dump(data))
-    with pytest.raises(Unreachable, match=r"layer 0: no weld configuration reaches"):
+    with pytest.raises(Unreachable, match=r"layer 0: no weld configuration reaches .* weld point \d+ of 2 at "
+                                          r"\(.*\) mm \(part frame\): constraint '.*' violated .*would change it|"
+                                          r"out of reach: the part's placement"):
         plan_part(load_problem(problem))
 
 
@@ -120,6 +122,7 @@ def test_bad_problem_files(tmp_path):
         load_problem(path)
 
 
+@pytest.mark.slow
 def test_cli_plan_writes_the_folder_and_refuses_to_overwrite(tmp_path, capsys):
     problem = fast_problem(tmp_path, max_layers=1)
     out = tmp_path / "out"

@@ -17,6 +17,8 @@ from waamopt.specfile import read_mapping
 
 from plan_checks import assert_limits_hold_densely, assert_welds_follow_the_plan
 
+pytestmark = pytest.mark.slow  # whole problems planned or simulated
+
 PROBLEMS = sorted(data_path("problems").glob("*.yaml"))
 HELIX_TURNS = 2
 

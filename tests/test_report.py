@@ -195,6 +195,7 @@ def test_pieces_cover_the_layer(plan):
 # --------------------------------------------------------------------------------------------- browser
 
 
+@pytest.mark.slow
 def test_browser_shows_the_cell_offline(view, tmp_path):
     """Headless Chromium, network blocked: no console error, no remote request, and a screenshot with the
     cell in it (the orange welding robot and the blue scanning robot, among many colours)."""

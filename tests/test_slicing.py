@@ -176,6 +176,7 @@ def test_leaning_wall_grows_along_its_lean():
     twist=st.floats(15, 25), chord=st.floats(70, 90), short=st.floats(35, 40), tall=st.floats(52, 58),
     camber=st.floats(0.0, 10.0),
 )
+@pytest.mark.slow
 def test_blade_fan_layers(twist, chord, short, tall, camber):
     """(Blades in this box can be fanned within RANGE; a 34 -> 60 mm blade with a strong twist cannot: its
     thin end needs 1.5 mm layers when its leaning tall end needs 3.1 mm, see the error test below.)"""
@@ -223,6 +224,7 @@ def test_bundled_parts_slice():
 @FEW
 @given(radius=st.floats(20, 60), height=st.floats(20, 50), dh=st.floats(1.4, 2.0), base=st.integers(0, 3),
        seam=st.floats(-180, 180))
+@pytest.mark.slow
 def test_helical_tube(radius, height, dh, base, seam):
     part = placed(tube_mesh(radius * MM, 4 * MM, height * MM), layer_height=dh * MM, base_layers=base,
                   slicing=HelicalSlicing(seam_angle=math.radians(seam)), mode="continuous")

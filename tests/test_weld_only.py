@@ -224,6 +224,7 @@ def tube_plan(tmp_path_factory):
     return plan_part(load_problem(problem))
 
 
+@pytest.mark.slow
 def test_the_helix_is_welded_without_a_scanner_and_exported_as_a_two_unit_job(tube_plan):
     plan, cell = tube_plan, tube_plan.cell
     helix = next(layer for layer in plan.layers if layer.helical)

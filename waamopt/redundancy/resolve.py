@@ -284,6 +284,24 @@ class _Shape:
         return self._solver("resolve_warm", self.warm_options)
 
 
+# what a user can change when a constraint cannot be met (by the constraint's name, first words)
+WHAT_CHANGES_IT = {
+    "tool position": "the point is out of reach: the part's placement (placement.offset_mm / yaw_deg) or the cell",
+    "torch axis along gravity": "a larger planning.torch_tolerance_deg would change it",
+    "build direction against gravity": "a larger planning.gravity_tolerance_deg (or a gentler lean) would change it",
+    "scanner looking along the normal": "another process.scan_standoff_mm (65-125) or the placement would change it",
+    "laser line across the bead": "another process.scan_standoff_mm or the placement would change it",
+    "joint velocity limit": ("a slower process.torch_speed_mm_s / scan_speed_mm_s, a larger corner_deviation_ratio "
+                             "or a stop_turn_deg (part file) would change it"),
+    "separation of the arms": "another process.scan_standoff_mm or the placement would change it",
+}
+
+
+def _what_changes_it(term_name: str) -> str:
+    return next((hint for name, hint in WHAT_CHANGES_IT.items() if term_name.startswith(name)),
+                "the placement (placement.offset_mm / yaw_deg) would change it")
+
+
 def wrist_twin(cell: Cell, arm: Arm, q: np.ndarray) -> Optional[np.ndarray]:
     """The configuration with the arm's wrist on its other branch (R + pi, -B, T + pi, each turned by the sign
     that stays within the limits) if it gives the same tool pose, else None."""
@@ -658,9 +676,11 @@ class Resolver:
                                  cold=guess is not None)
         if bad:
             excess, term, point, value = bad[0]
+            at = np.round(1e3 * np.asarray(path.points[min(point, n - 1)]), 2)
             raise Unreachable(
-                f"layer {path.layer}: {kind} point {point} of {n}: constraint '{term.name}' violated by "
-                f"{excess:.4g} {term.unit} (solver status: {stats['return_status']})"
+                f"layer {path.layer}: {kind} point {point} of {n} at ({at[0]}, {at[1]}, {at[2]}) mm (part frame): "
+                f"constraint '{term.name}' violated by {excess:.4g} {term.unit} (solver status: "
+                f"{stats['return_status']}); {_what_changes_it(term.name)}"
             )
         Q = Q_fixed.copy()
         Q[:, shape.moving] = x.reshape(n, nm)
