@@ -15,6 +15,7 @@ from waamopt.part import HelicalSlicing, NonplanarSlicing, Part, PlanarSlicing, 
 from waamopt.part_meshes import blade_mesh, prism_mesh, tube_mesh, wall_mesh
 from waamopt.resources import data_path
 from waamopt.slicing import medial_curve, slice_part
+from waamopt.slicing.medial import medial_curves
 from waamopt.units import MM
 
 RANGE = (1.5 * MM, 3.0 * MM)  # ER4043 100 ipm within speed caps of about 3.3..10 mm/s
@@ -321,12 +322,47 @@ def test_regions_are_welded_in_order_of_shortest_travel():
         assert centres == sorted(centres) or centres == sorted(centres, reverse=True)
 
 
-def test_branched_wall_is_refused():
-    stem = trimesh.creation.box(extents=(0.004, 0.03, 0.052))
-    stem.apply_translation((0, 0.015, 0.026))
-    tee = trimesh.boolean.union([wall_mesh(), stem])
-    with pytest.raises(InvalidInput, match=r"layer 0 .*branches"):
-        slice_part(placed(tee, yaw_deg=0.0), RANGE)
+BRANCHED = {  # one-bead sections that branch: (outline, number of beads)
+    "tee": (shapely.union(box(-0.03, -0.002, 0.03, 0.002), box(-0.002, 0.0, 0.002, 0.025)), 2),
+    "cross": (shapely.union(box(-0.03, -0.002, 0.03, 0.002), box(-0.002, -0.025, 0.002, 0.025)), 3),
+    "comb": (shapely.union_all([box(-0.03, -0.002, 0.03, 0.002)]
+                               + [box(x - 0.002, 0, x + 0.002, 0.02) for x in (-0.02, 0, 0.02)]), 4),
+    "y": (shapely.union_all([shapely.LineString(line).buffer(0.002, cap_style="flat") for line in
+                             ([(0, 0), (0, 0.02)], [(0, 0.02), (0.015, 0.035)], [(0, 0.02), (-0.015, 0.035)])]), 2),
+}
+
+
+@pytest.mark.parametrize("name", BRANCHED)
+def test_a_branched_section_is_one_bead_per_arm_covering_it_once(name):
+    outline, beads = BRANCHED[name]
+    curves = medial_curves(outline, 0.0005, name)
+    assert len(curves) == beads and not any(c.closed for c in curves)
+    cover = [shapely.LineString(c.points).buffer(0.002, cap_style="flat") for c in curves]  # 4 mm beads
+    union = shapely.union_all(cover)
+    assert union.intersection(outline).area > 0.97 * outline.area  # the whole section is welded ...
+    assert sum(c.area for c in cover) - union.area < 0.01 * outline.area  # ... and the junctions once
+    assert union.difference(outline).area < 0.01 * outline.area
+
+
+def test_an_arm_that_branches_again_is_refused_naming_the_point():
+    tree = shapely.union_all([box(-0.04, -0.002, 0.04, 0.002), box(-0.002, 0, 0.002, 0.03), box(0, 0.013, 0.012, 0.017)])
+    with pytest.raises(InvalidInput, match=r"an arm of the section branches again .* at \(0\.\d, 15\.\d\) mm"):
+        medial_curves(tree, 0.0005, "tree")
+
+
+def test_a_tee_wall_is_welded_as_a_pass_along_the_top_and_one_up_the_stem():
+    stem = trimesh.creation.box(extents=(0.004, 0.03, 0.012))
+    stem.apply_translation((0, 0.015, 0.006))
+    tee = trimesh.boolean.union([wall_mesh(height=0.012), stem])
+    layers = slice_part(placed(tee, yaw_deg=0.0, base_layers=1), RANGE)
+    for level in sorted({layer.level for layer in layers}):
+        passes = [layer for layer in layers if layer.level == level]
+        assert len(passes) == 2
+        top, arm = sorted(passes, key=lambda layer: np.ptp(layer.points[:, 0]), reverse=True)
+        assert np.ptp(top.points[:, 0]) > 0.06 and np.abs(arm.points[:, 0]).max() < 0.5 * MM
+        y0 = top.points[:, 1].mean()  # from the top bead's edge out to the stem's end
+        assert arm.points[:, 1].min() - y0 > 1.5 * MM and arm.points[:, 1].max() - y0 > 29.5 * MM
+    assert len({layer.region for layer in layers}) == 2  # each arm continues the one below
 
 
 @pytest.mark.parametrize("key, kw", [

@@ -56,15 +56,63 @@ def medial_curve(polygon: shapely.Polygon, sample_spacing: float, where: str = "
         points = vertices[nodes]
         width = 2 * float(_radius(samples, points).max())
         return MedialCurve(_smooth(points, sample_spacing, closed=True), True, width)
+    curves, arms = _open_curves(graph, vertices, samples, polygon, sample_spacing)
+    if arms:
+        length, at = arms[0]
+        raise InvalidInput(f"{where}: the section branches (an arm of {length * 1e3:.1f} mm at ({at[0] * 1e3:.1f}, "
+                           f"{at[1] * 1e3:.1f}) mm in the section plane); one bead cannot follow a T or Y shape")
+    return curves[0]
+
+
+def medial_curves(polygon: shapely.Polygon, sample_spacing: float, where: str = "section") -> list[MedialCurve]:
+    """The centre curves one bead each follows over a thin section: `medial_curve`'s, or for an open section
+    that branches (a T, a Y, a cross, a comb) its longest centre line first, then each arm off it, from the
+    edge of the first one's bead (an inscribed radius from its centre line: the junction is welded once) out
+    to the section's boundary. InvalidInput for an arm that branches again."""
+    if polygon.interiors:
+        return [medial_curve(polygon, sample_spacing, where)]
+    graph, vertices, samples = _voronoi_graph(polygon, sample_spacing)
+    if graph.number_of_edges() == 0:
+        raise InvalidInput(f"{where}: the section is too small to find its centre line")
+    curves, arms = _open_curves(graph, vertices, samples, polygon, sample_spacing, follow_arms=True)
+    if arms:
+        length, at = arms[0]
+        raise InvalidInput(f"{where}: an arm of the section branches again (a branch of {length * 1e3:.1f} mm at "
+                           f"({at[0] * 1e3:.1f}, {at[1] * 1e3:.1f}) mm in the section plane); one bead per arm "
+                           "follows a T, Y, cross or comb, not a tree")
+    return curves
+
+
+def _open_curves(graph, vertices, samples, polygon, spacing, follow_arms: bool = False):
+    """The open centre curve of a section's Voronoi graph and the arms off it: (curves, refused) where
+    refused lists (length m, point (2,)) of the arms not followed (all of them unless follow_arms; with it,
+    the branches of the arms)."""
     tree = graph if nx.is_tree(graph) else nx.minimum_spanning_tree(graph)
     nodes = _longest_path(tree)
     radius = _radius(samples, vertices[nodes])
     reference = float(np.median(radius))
     first, last = _trim_ends(tree, vertices, nodes, END_WINDOW * reference)
-    _refuse_branches(tree, nodes, first, last, vertices, BRANCH * reference, where)
-    kept = _smooth(vertices[nodes[first:last + 1]], sample_spacing, closed=False)
-    points = _extend_to_boundary(polygon, kept, reference)
-    return MedialCurve(points, False, 2 * float(radius[first:last + 1].max()))
+    arms = _arms(tree, nodes, first, last, vertices, BRANCH * reference)
+    kept = _smooth(vertices[nodes[first:last + 1]], spacing, closed=False)
+    curves = [MedialCurve(_extend_to_boundary(polygon, kept, reference), False, 2 * float(radius[first:last + 1].max()))]
+    if not follow_arms:
+        return curves, [(length, vertices[node]) for node, _, length in arms]
+    refused = []
+    main = shapely.LineString(curves[0].points)
+    for node, component, _ in arms:
+        sub = tree.subgraph(component | {node})
+        far, paths = nx.single_source_dijkstra(sub, node)
+        path = paths[max(far, key=far.get)]
+        _, end = _trim_ends(sub, vertices, path, END_WINDOW * reference)
+        refused += [(length, vertices[n]) for n, _, length in _arms(sub, path, 0, end, vertices, BRANCH * reference)]
+        points = vertices[path[:end + 1]]
+        outside = shapely.distance(shapely.points(points), main) >= reference  # off the first bead
+        points = points[np.argmax(outside):] if outside.any() else points[-1:]
+        if len(points) < 2:
+            continue
+        arm = _extend_to_boundary(polygon, _smooth(points, spacing, closed=False), reference, ends=(-1,))
+        curves.append(MedialCurve(arm, False, 2 * float(_radius(samples, points).max())))
+    return curves, refused
 
 
 def _voronoi_graph(polygon, spacing):
@@ -126,27 +174,29 @@ def _trim_ends(tree, vertices, nodes, window) -> tuple[int, int]:
     return first, last
 
 
-def _refuse_branches(tree, nodes, first, last, vertices, limit, where):
-    """A side arm longer than `limit` off the kept path means one bead cannot follow the section."""
+def _arms(tree, nodes, first, last, vertices, limit) -> list[tuple[int, set, float]]:
+    """The side arms longer than `limit` (m) off the kept path nodes[first..last]: (the node they leave it at,
+    their nodes, their reach (m))."""
     keep = set(nodes[first:last + 1])
     rest = tree.copy()
     rest.remove_edges_from(zip(nodes[:-1], nodes[1:]))
+    out = []
     for node in nodes[first + 1:last]:
         component = nx.node_connected_component(rest, node)
         if len(component) > 1 and not (component & (set(nodes) - keep)):
             reach = nx.single_source_dijkstra_path_length(rest.subgraph(component), node)
-            if max(reach.values()) > limit:
-                p = vertices[node] * 1e3
-                raise InvalidInput(
-                    f"{where}: the section branches (an arm of {max(reach.values()) * 1e3:.1f} mm at "
-                    f"({p[0]:.1f}, {p[1]:.1f}) mm in the section plane); one bead cannot follow a T or Y shape"
-                )
+            for arm in nx.connected_components(rest.subgraph(component - {node})):  # (a cross: two at one node)
+                length = max(reach[n] for n in arm)
+                if length > limit:
+                    out.append((node, arm, length))
+    return out
 
 
-def _extend_to_boundary(polygon, points, reach):
-    """Prolong both ends along their end tangents (estimated over `reach`) up to the section boundary."""
+def _extend_to_boundary(polygon, points, reach, ends=(0, -1)):
+    """Prolong the ends (0: the first, -1: the last) along their end tangents (estimated over `reach`) up to
+    the section boundary."""
     out = [points]
-    for end in (0, -1):
+    for end in ends:
         tip = points[end]
         ordered = points[::-1] if end == -1 else points
         s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(ordered, axis=0), axis=1))])

@@ -16,7 +16,7 @@ from .corners import blend_corners, stop_corners
 from .curves import arclength, closest_points, orient_loop, start_at_angle, tangents
 from .layer import Layer
 from .fill import contour_beads
-from .medial import medial_curve
+from .medial import medial_curves
 from .section import HeightPlane, section_regions
 
 PLATE = HeightPlane(0.0)  # top of the build plate in the placed part frame
@@ -180,7 +180,8 @@ def _shortest_travel(groups: list[list[int]], curves: list[Curve], end: Optional
 
 def section_beads(part: Part, cut: HeightPlane, where: str) -> list[list[tuple[np.ndarray, bool, float]]]:
     """Per region of the part's section by the plane `cut`: its beads (points (m, 3), closed, stepover): the
-    medial curve of a region at most MAX_WIDTH_BEADS bead widths thick (stepover 1), else a contour fill of
+    medial curve of a region at most MAX_WIDTH_BEADS bead widths thick (stepover 1; a branched one, a T or a
+    Y: its longest centre line, then one bead per arm from the first bead's edge), else a contour fill of
     beads `part.stepover_ratio` bead widths apart, outside in. Raises InvalidInput if the section is empty."""
     bead = part.bead_width
     regions, to_3D = section_regions(part.mesh, cut, min_area=(0.1 * bead) ** 2)
@@ -195,9 +196,9 @@ def section_beads(part: Part, cut: HeightPlane, where: str) -> list[list[tuple[n
     for i, region in enumerate(regions):
         at = cut.describe() + (f" (region {i} of {len(regions)})" if len(regions) > 1 else "")
         if region.buffer(-MAX_WIDTH_BEADS * bead / 2).is_empty:  # at most 1.5 beads wide: one on its centre line
-            medial = medial_curve(region, bead / SAMPLES_PER_BEAD, where=f"{where} ({at})")
-            if medial.width <= MAX_WIDTH_BEADS * bead:
-                sections.append([(lifted(medial.points), medial.closed, 1.0)])
+            medial = medial_curves(region, bead / SAMPLES_PER_BEAD, where=f"{where} ({at})")  # (a T: one per arm)
+            if medial[0].width <= MAX_WIDTH_BEADS * bead:
+                sections.append([(lifted(curve.points), curve.closed, 1.0) for curve in medial])
                 continue
         fill = contour_beads(region, bead, part.stepover_ratio, f"{where} ({at})")
         sections.append([(lifted(points), closed, part.stepover_ratio) for points, closed in fill])
