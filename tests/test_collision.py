@@ -33,6 +33,8 @@ def test_r1_driven_into_the_positioner_collides(cell, checker):
     with pytest.raises(CollisionFound, match="R1.torch vs S1.plate") as info:
         report.raise_if_colliding("layer 3")
     assert info.value.report is report
+    with pytest.raises(CollisionFound, match=r"^layer 3, move: .*R1.torch vs S1.plate.*; another placement"):
+        report.raise_if_colliding("layer 3, move", "another placement would change it")
 
 
 def test_r1_forearm_into_the_ground_names_the_link(cell, checker):

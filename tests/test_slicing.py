@@ -381,7 +381,7 @@ def test_a_taller_part_just_gets_more_layers():
 
 def test_blade_too_steep_for_the_range_names_layer_point_and_thickness():
     part = placed(blade_mesh(height_short=0.015, height_tall=0.060), slicing=NonplanarSlicing())
-    with pytest.raises(InvalidInput, match=r"layer \d+ point \d+ at \(.*\) mm: thickness \d\.\d+ mm is outside"):
+    with pytest.raises(InvalidInput, match=r"layer \d+ point \d+ at \(.*\) mm: thickness \d\.\d+ mm is outside .*; another layer_height_mm"):
         slice_part(part, RANGE)
 
 

@@ -46,6 +46,13 @@ class PlanStep:
     solve_time: float = 0.0  # s spent resolving this path's joints (weld and scan paths)
 
 
+COLLISION_HINTS = {  # what a user can change when a motion of this kind collides
+    "move": "another placement (placement.offset_mm / yaw_deg) would change it",
+    "approach": "a shorter planning.approach_mm or another placement would change it",
+    "retract": "a shorter planning.approach_mm or another placement would change it",
+    "weld": "another placement (placement.offset_mm / yaw_deg) would change it",
+    "scan": "another process.scan_standoff_mm (65-125) or placement would change it",
+}
 SLOWDOWN_TOLERANCE = 0.03  # a weld whose torch runs more than this below its command is reported
 
 
@@ -293,7 +300,7 @@ class _Planner:
         with self.clock.stage("collision"):
             report = self.checker.check_trajectory(trajectory.q, part=part_so_far, max_step=math.radians(0.5),
                                                    distance_every=MOVE_CLEARANCE_EVERY if step_kind == "move" else 1)
-        report.raise_if_colliding(f"layer {path.layer}, {step_kind}")
+        report.raise_if_colliding(f"layer {path.layer}, {step_kind}", COLLISION_HINTS.get(step_kind, COLLISION_HINTS["move"]))
         self.steps.append(PlanStep(path.layer, step_kind, path, trajectory, report, solve_time))
 
     def move(self, q_from: np.ndarray, q_to: np.ndarray, layer: int, part_so_far: PartGeometry) -> None:
@@ -317,7 +324,7 @@ class _Planner:
                 for a, b in zip(route, route[1:]):
                     self.add("move", _move(a, b, cell, layer), part_so_far)
                 return
-        straight.raise_if_colliding(f"layer {layer}, move (no free route found)")
+        straight.raise_if_colliding(f"layer {layer}, move (no free route found)", COLLISION_HINTS["move"])
 
     def _routes(self, q_from: np.ndarray, q_to: np.ndarray):
         """Candidate routes (lists of configurations) from q_from to q_to, simplest first."""

@@ -124,9 +124,10 @@ class CollisionReport:
             return f"collision-free in {self.n_samples} samples (nothing within {self.max_distance * 1e3:.0f} mm)"
         return f"collision-free in {self.n_samples} samples; closest {self.closest}"
 
-    def raise_if_colliding(self, where: str = "") -> "CollisionReport":
+    def raise_if_colliding(self, where: str = "", hint: str = "") -> "CollisionReport":
+        """CollisionFound naming `where`, the pairs and `hint` (what would change it) if this collides."""
         if self.collides:
-            raise CollisionFound(f"{where + ': ' if where else ''}{self}", self)
+            raise CollisionFound(f"{where + ': ' if where else ''}{self}{'; ' + hint if hint else ''}", self)
         return self
 
 

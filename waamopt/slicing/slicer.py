@@ -53,7 +53,8 @@ def slice_part(part: Part, thickness_range: tuple[float, float]) -> tuple[Layer,
             p = layer.points[i] * 1e3
             overlap = (f" (a bead of a multi-bead layer lays thickness x stepover_ratio {layer.stepover:g} = "
                        f"{bead[i] * 1e3:.3f} mm)" if layer.stepover < 1 else "")
-            hint = ""
+            hint = ("; another layer_height_mm (base_layer_height_mm for a base layer) in the part file or other "
+                    "speed caps (process.speed_min_mm_s / speed_max_mm_s) would change it")
             if layer.level == part.base_layers and not np.allclose(part.build_axis, [0.0, 0.0, 1.0], atol=1e-9):
                 hint = ("; the first layer on planes normal to planar.build_axis fills the wedge between the "
                         "horizontal base and them: a smaller tilt of planar.build_axis would change it")
