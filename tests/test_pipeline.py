@@ -203,3 +203,19 @@ def test_the_wall_plans_at_its_first_placement_candidate(plan):
     assert abs((yaw - first + 180) % 360 - 180) < 1e-6
     scan = next(s for s in plan.steps if s.kind == "scan")
     assert np.abs(np.degrees(scan.path.q[:, 9])).max() < 120  # R2's R axis far from its +-150 deg limits
+
+
+def test_a_pass_that_cannot_be_planned_is_named_by_its_level_and_region(tmp_path, monkeypatch):
+    import waamopt.pipeline as pipeline
+
+    real = pipeline._Planner.scan_layer
+
+    def failing(self, k, layer, *args):
+        if layer.region:  # the second wall's pass
+            raise Unreachable(f"layer {k}: scan point 3 of 40: constraint 'x' violated")
+        return real(self, k, layer, *args)
+
+    monkeypatch.setattr(pipeline._Planner, "scan_layer", failing)
+    problem = load_problem(fast_problem(tmp_path, "two_walls_er4043", max_layers=2, placement__yaw_deg=0))
+    with pytest.raises(Unreachable, match=r"^layer 0 region 1 \(pass 1\): scan point 3 of 40"):
+        plan_part(problem)

@@ -454,9 +454,15 @@ class _Planner:
         n_weld = max(path_samples(layer, self.spacing) for layer in layers)
         n_scan = max(path_samples(layer, self.spacing, self.extension) for layer in layers)
         for layer in layers:
-            weld, q = self.weld_layer(layer.index, layer, q, n_weld)
-            if self.scanning:
-                q = self.scan_layer(layer.index, layer, weld, q, n_scan)
+            try:
+                weld, q = self.weld_layer(layer.index, layer, q, n_weld)
+                if self.scanning:
+                    q = self.scan_layer(layer.index, layer, weld, q, n_scan)
+            except (Unreachable, CollisionFound) as exc:
+                counted = f"layer {layer.index}"  # the motions count passes: say which level and region
+                if layer.name != counted and str(exc.args[0]).startswith(counted):
+                    exc.args = (f"{layer.name} (pass {layer.index}){exc.args[0][len(counted):]}",) + exc.args[1:]
+                raise
             self.progress(layer.index + 1)
         return q
 
