@@ -259,6 +259,13 @@ def test_update_command_on_a_plan_folder(short, runs, tmp_path, capsys):
     assert json.loads((folder / "updates" / "state.json").read_text())["regions"]["0"]["layer"] == 2
     last = run.out / "layers" / "L005" / "scan.npz"
     assert main(["update", str(last), "--plan", str(folder)]) == 2  # the last planned layer: nothing to update
+    # absolute tracking: the target is the planned top (0 from it), nothing carried; the relative one differs
+    assert main(["update", str(scan), "--plan", str(folder), "--tracking", "absolute"]) == 0
+    absolute = json.loads((target / "update.json").read_text())
+    assert absolute["target_height_mm"] == 0.0 and update["target_height_mm"] != 0.0
+    assert absolute["speeds_mm_s"] != update["speeds_mm_s"]
+    state = json.loads((folder / "updates" / "state.json").read_text())["regions"]["0"]
+    assert state["tracking"] == "absolute" and state["carry_m"] == 0.0
 
 
 @pytest.mark.slow
@@ -314,3 +321,24 @@ def test_update_goes_to_the_next_pass_of_the_scanned_region(tmp_path):
     np.testing.assert_allclose(np.array(update["speeds_mm_s"]) * 1e-3, run.commands[above].speeds, rtol=0.02)
     state = json.loads((folder / "updates" / "state.json").read_text())
     assert state["regions"][str(first.region)]["layer"] == 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("plant", [{"a_scale": 0.9, "b_offset": 0.1}, {"a_scale": 1.1, "b_offset": -0.1}],
+                         ids=["deposits_more", "deposits_less"])
+def test_absolute_tracking_keeps_a_biased_part_on_its_plan(tmp_path, plant):
+    """A plant about 20 % off the model: the paper's relative target lets the part drift from its plan layer
+    by layer; the absolute target keeps it within a fraction of a layer, and the run says how far it is."""
+    problem = load_problem(fast_problem(tmp_path, max_layers=8, simulation__plant=plant,
+                                        simulation__scanner={"points_per_profile": 150}))
+    plan = plan_part(problem)
+    runs = {tracking: simulate(problem, "qp", plan=plan, settings=dataclasses.replace(FAST, tracking=tracking))
+            for tracking in ("relative", "absolute")}
+    relative, absolute = (runs[t].summary() for t in ("relative", "absolute"))
+    assert abs(relative["final_mean_deviation_mm"]) > 2.0  # ~0.5 mm a layer
+    assert abs(absolute["final_mean_deviation_mm"]) < 0.7 and absolute["plan_error_rmse_mm"] < 0.5 * relative["plan_error_rmse_mm"]
+    part = [m for m in runs["absolute"].metrics if not m.base]
+    assert absolute["plan_error_rmse_mm"] == pytest.approx(1e3 * math.sqrt(np.mean([m.plan_rmse ** 2 for m in part])), abs=1e-4)
+    assert absolute["plan_error_mean_mm"] == pytest.approx(1e3 * np.mean([m.mean for m in part]), abs=1e-4)
+    with pytest.raises(InvalidInput, match="tracking 'sideways'"):
+        simulate(problem, "qp", plan=plan, settings=dataclasses.replace(FAST, tracking="sideways"))

@@ -469,3 +469,23 @@ def test_a_restored_controller_continues_identically():
         assert a == b  # every field, bit for bit
     with pytest.raises(InvalidInput, match="increasing"):
         twin.buffer.restore({"s_m": [0.2, 0.1], "h_m": [0.0, 0.0]})
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_an_absolute_target_makes_up_a_layer_that_lags_its_plan_and_the_relative_one_does_not(method):
+    """Heights measured from the next layer's planned top: the layer below lags it by 0.5 mm. The paper's
+    relative target asks for one layer height again (the lag stays); the absolute target asks for the
+    0.5 mm too, within the caps (slower everywhere), and a later lag within the caps is all made up."""
+    behind = np.full(WALL.n, -DH - 0.5e-3)
+    relative = solve_speed_update(wall_input(behind), MODEL, method=method)
+    absolute = solve_speed_update(wall_input(behind, target=0.0), MODEL, method=method)
+    interior = ~WALL.edges
+    np.testing.assert_allclose(relative.desired, DH, rtol=1e-9)
+    np.testing.assert_allclose(absolute.desired, DH + 0.5e-3, rtol=1e-9)
+    assert absolute.target_height == 0.0 and np.all(absolute.speeds[interior] < relative.speeds[interior])
+    np.testing.assert_allclose(absolute.predicted[interior], DH + 0.5e-3, rtol=1e-3)  # within the caps: all of it
+    # a layer with no data at all: the absolute target still lays one layer height
+    empty = solve_speed_update(wall_input(np.full(WALL.n, np.nan), target=0.0), MODEL, method=method)
+    np.testing.assert_allclose(empty.speeds, V_NOM, rtol=1e-6)
+    with pytest.raises(InvalidInput, match="target = nan"):
+        wall_input(behind, target=math.nan)

@@ -98,6 +98,14 @@ def cmd_cell(args) -> int:
     return EXIT_CHECK_FAILED if report.collides else EXIT_OK
 
 
+def _signed(mm: Optional[float]) -> str:
+    return "n/a" if mm is None else f"{mm:+.3f}"
+
+
+def _value(mm: Optional[float]) -> str:
+    return "n/a" if mm is None else f"{mm:.3f}"
+
+
 def cmd_plan(args) -> int:
     from .output import write_plan
     from .pipeline import plan_part
@@ -182,7 +190,7 @@ def cmd_simulate(args) -> int:
     OUT/summary.json {"strategies": {name: {height_std_mm, height_std_no_edges_mm, rmse_mm, ...}}}."""
     from .cell import load_cell
     from .files import write_atomically
-    from .loop import DEFAULT_STRATEGIES, simulate
+    from .loop import DEFAULT_STRATEGIES, LoopSettings, simulate
     from .loop.metrics import improvement
     from .loop.plots import write_loop_plots
     from .loop.strategies import require_scanner
@@ -209,7 +217,8 @@ def cmd_simulate(args) -> int:
             replay_from = Path(source) if args.replay_from else out / source
         bar = _Progress(name, args.quiet)
         results[name] = simulate(problem, name, seed=args.seed + (1 if name == "replay" else 0), out=out / name,
-                                 plan=plan, progress=bar.update_to, resume=args.resume, replay_from=replay_from)
+                                 plan=plan, progress=bar.update_to, resume=args.resume, replay_from=replay_from,
+                                 settings=LoopSettings(tracking=args.tracking))
         bar.close()
     plots = write_loop_plots(results, out / "plots")
     base = results.get("open_loop")
@@ -225,7 +234,8 @@ def cmd_simulate(args) -> int:
     write_atomically(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     for name, entry in summary["strategies"].items():
         print(f"{name:>14}: height STD {entry['height_std_mm']:.3f} mm (without edges {entry['height_std_no_edges_mm']:.3f}), "
-              f"RMSE {entry['rmse_mm']:.3f} mm over {entry['layers']} layers in {entry['time_s']:.1f} s")
+              f"RMSE {entry['rmse_mm']:.3f} mm over {entry['layers']} layers in {entry['time_s']:.1f} s; against "
+              f"the plan: last layer {_signed(entry['final_mean_deviation_mm'])} mm, RMSE {_value(entry['plan_error_rmse_mm'])} mm")
     print(f"-> {out}")
     return EXIT_OK
 
@@ -234,7 +244,7 @@ def cmd_update(args) -> int:
     """The step-wise runtime step: the last layer's scan -> the next layer's speeds and re-timed weld."""
     from .loop.runtime import cell_of_plan, update_from_scan
 
-    target = update_from_scan(args.scan_file, args.plan, cell=cell_of_plan(args.plan, args.cell))
+    target = update_from_scan(args.scan_file, args.plan, cell=cell_of_plan(args.plan, args.cell), tracking=args.tracking)
     update = json.loads((target / "update.json").read_text())
     speeds = update["speeds_mm_s"]
     print(f"layer {update['layer']}: {len(speeds)} segments, {min(speeds):.2f}..{max(speeds):.2f} mm/s "
@@ -311,6 +321,9 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--seed", type=int, default=0, help="added to the scenario's seed (default 0)")
     simulate.add_argument("--resume", action="store_true", help="continue the runs stored in OUT after their last complete layer")
     simulate.add_argument("--replay-from", default=None, help="recorded run folder for --strategy replay (default: this run's closed loop)")
+    simulate.add_argument("--tracking", choices=("relative", "absolute"), default="relative",
+                          help="closed-loop target: relative (the paper's: the measured layer below + the layer "
+                               "height) or absolute (the planned top: a drift from the plan is made up)")
     simulate.add_argument("--quiet", action="store_true", help="no progress bars")
     simulate.set_defaults(run=cmd_simulate)
 
@@ -322,6 +335,8 @@ def build_parser() -> argparse.ArgumentParser:
     update.add_argument("scan_file", type=Path, help="the last layer's scan (.npz)")
     update.add_argument("--plan", required=True, type=Path, help="plan folder written by `waamopt plan`")
     update.add_argument("--cell", default=None, help="cell YAML file (default: the plan's problem's cell, else the bundled one)")
+    update.add_argument("--tracking", choices=("relative", "absolute"), default="relative",
+                        help="target: relative (the paper's) or absolute (the planned top)")
     update.set_defaults(run=cmd_update)
 
     bench = sub.add_parser("bench", help="benchmark planners and loop strategies on a suite of problems",

@@ -460,7 +460,7 @@ class _Continuous:
             core = sel & ~ends
             if ends.any():  # the first and last turns hold arc on / off
                 _, e_core = binned(hp.s[core] - k * hp.turn, hp.top[core], hp.turn)
-                m = LayerMetrics(m.index, False, m.std, float(e_core.std()), m.rmse, m.mean)
+                m = dataclasses.replace(m, std_core=float(e_core.std()))
             # turn k's top was scanned from the positions one turn above it (a helix with a constant rise)
             seen = (s_meas >= (k + 1) * hp.turn) & (s_meas < (k + 2) * hp.turn)
             if seen.sum() > 0.5 * hp.turn / self.scan_settings.bin_width:
@@ -468,7 +468,7 @@ class _Continuous:
                 centres, e = binned(below - k * hp.turn, e_meas[seen], hp.turn)
                 inner = (below >= 7.5e-3) & (below <= hp.length - 7.5e-3)
                 _, e_core = binned(below[inner] - k * hp.turn, e_meas[seen][inner], hp.turn) if inner.any() else (0, e)
-                m = LayerMetrics(m.index, m.base, m.std, m.std_core, m.rmse, m.mean, float(e.std()), float(e_core.std()))
+                m = dataclasses.replace(m, measured_std=float(e.std()), measured_std_core=float(e_core.std()))
             out.append(m)
             reference = m.mean
         return out

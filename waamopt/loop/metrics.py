@@ -7,9 +7,11 @@ from the layer's planned top along its build direction:
   for planar layers this is the STD of the layer height the paper reports;
 - rmse: the tracking error, RMSE of e - e_ref with e_ref the interior mean deviation of the layer below
   (the layer's desired top is the measured mean of the layer below plus the layer height: the paper's h_d);
-- mean: the interior mean of e (how far the part lags its plan).
+- mean: the interior mean of e (how far the part lags its plan);
+- plan_rmse: the RMSE of e itself (the error to the planned top, edges included).
 
-The run's figures are means over the layers above the base.
+The run's figures are means over the layers above the base; against the plan: plan_mean (the mean of the
+layers' means), plan_rmse (the RMS over the layers) and final_mean (the last layer's mean).
 """
 
 from __future__ import annotations
@@ -36,13 +38,14 @@ class LayerMetrics:
     mean: float
     measured_std: Optional[float] = None  # the same STD from the scan's height profile (None: not scanned)
     measured_std_core: Optional[float] = None
+    plan_rmse: float = math.nan  # RMSE of e against the planned top (stored runs of earlier versions: NaN)
 
     def as_json(self) -> dict:
         return {k: (v if not isinstance(v, float) or math.isfinite(v) else None) for k, v in asdict(self).items()}
 
     @classmethod
     def from_json(cls, data: dict) -> "LayerMetrics":
-        return cls(**{k: (math.nan if v is None and k in ("std", "std_core", "rmse", "mean") else v)
+        return cls(**{k: (math.nan if v is None and k in ("std", "std_core", "rmse", "mean", "plan_rmse") else v)
                       for k, v in data.items()})
 
 
@@ -67,7 +70,7 @@ def deviation_metrics(index: int, base: bool, s: np.ndarray, deviation: np.ndarr
     core = e[~edge] if (~edge).any() else e
     ref = 0.0 if not math.isfinite(reference) else reference
     return LayerMetrics(index, base, float(e.std()), float(core.std()), float(np.sqrt(np.mean((e - ref) ** 2))),
-                        float(core.mean()))
+                        float(core.mean()), plan_rmse=float(np.sqrt(np.mean(e ** 2))))
 
 
 def truth_metrics(done, reference: float) -> LayerMetrics:
@@ -84,6 +87,8 @@ class RunFigures:
     rmse: float
     final_mean: float
     layers: int
+    plan_mean: float = math.nan
+    plan_rmse: float = math.nan
 
     @classmethod
     def of(cls, metrics: Sequence[LayerMetrics]) -> "RunFigures":
@@ -91,7 +96,8 @@ class RunFigures:
         if not part:
             return cls(math.nan, math.nan, math.nan, math.nan, len(metrics))
         return cls(float(np.mean([m.std for m in part])), float(np.mean([m.std_core for m in part])),
-                   float(np.mean([m.rmse for m in part])), part[-1].mean, len(metrics))
+                   float(np.mean([m.rmse for m in part])), part[-1].mean, len(metrics),
+                   float(np.mean([m.mean for m in part])), float(np.sqrt(np.mean([m.plan_rmse ** 2 for m in part]))))
 
 
 def improvement(baseline: float, value: float) -> Optional[float]:

@@ -57,7 +57,8 @@ class LoopSettings:
     gain per layer (0..1]; forgetting: its forgetting factor per layer (0..1], step-wise (what does not
     repeat decays; 1: none); scan_attempts: scans of a layer before it is given up (the next layer then keeps
     nominal speeds); save_scans: store every scan (.npz, ~5 MB a layer); sample_period s: of the stored
-    trajectory CSVs; speed: SpeedSettings of the update; bin_width m: the height profile's bins."""
+    trajectory CSVs; speed: SpeedSettings of the update; bin_width m: the height profile's bins; tracking:
+    the closed-loop laws' target, "relative" (the paper's) or "absolute" (the planned top; strategies.py)."""
 
     acceleration: float = 0.05
     learning_rate: float = 0.4
@@ -67,9 +68,11 @@ class LoopSettings:
     sample_period: float = 0.02
     speed: SpeedSettings = SpeedSettings()
     bin_width: float = 0.5e-3
+    tracking: str = "relative"
 
     def as_json(self) -> dict:
-        d = {k: getattr(self, k) for k in ("acceleration", "learning_rate", "forgetting", "scan_attempts", "bin_width")}
+        d = {k: getattr(self, k) for k in ("acceleration", "learning_rate", "forgetting", "scan_attempts", "bin_width",
+                                           "tracking")}
         d["speed"] = dict(self.speed.__dict__)
         return d
 
@@ -106,6 +109,7 @@ class LoopResult:
         return {"problem": self.problem, "strategy": self.strategy, "seed": self.seed, "mode": self.mode,
                 "height_std_mm": mm(f.std), "height_std_no_edges_mm": mm(f.std_core), "rmse_mm": mm(f.rmse),
                 "final_mean_deviation_mm": mm(f.final_mean),
+                "plan_error_mean_mm": mm(f.plan_mean), "plan_error_rmse_mm": mm(f.plan_rmse),
                 "cad_mean_mm": mm(self.cad.mean) if self.cad is not None else None,
                 "cad_max_mm": mm(self.cad.max) if self.cad is not None else None,
                 "layers": f.layers, "time_s": round(self.time_s, 3), "plan_time_s": round(self.plan_time_s, 3),
@@ -135,6 +139,10 @@ def simulate(problem: Union[Problem, str, Path], strategy: str, seed: int = 0, o
         plan_time = time.perf_counter() - t0
     if any(layer.helical for layer in plan.layers):
         from .continuous import simulate_continuous
+
+        if settings.tracking != "relative":
+            raise InvalidInput(f"simulate {problem.name}: tracking {settings.tracking!r} is step-wise only; the "
+                               "continuous look-ahead keeps its own carry (use tracking 'relative')")
 
         result = simulate_continuous(problem, plan, strategy, seed, out, progress, resume=resume,
                                      replay_from=replay_from, settings=settings, faults=faults)
@@ -194,7 +202,7 @@ class _Stepwise:
             model, nominal, caps = for_pass(self.model, layer, self.plan.nominal_speed, speed_caps(self.plan, self.settings))
             self.strategies[layer.region] = Strategy(self.name, model, nominal, caps, self.settings.speed,
                                                      self.settings.learning_rate, self.settings.forgetting,
-                                                     self.replay_from)
+                                                     self.replay_from, self.settings.tracking)
         return self.strategies[layer.region]
 
     def run(self) -> LoopResult:

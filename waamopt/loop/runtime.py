@@ -71,14 +71,16 @@ def read_weld_path(path: Path, cell, layer: int) -> JointPath:
     return JointPath("weld", layer, s - s[0], q, moving)
 
 
-def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: float = 0.05) -> Path:
+def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: float = 0.05,
+                     tracking: str = "relative") -> Path:
     """Compute and write the next layer's speeds (speed QP) from the scan of the last layer; returns the
-    folder DIR/updates/L###/ of the next layer. NoScanner for the plan of a weld-only cell."""
+    folder DIR/updates/L###/ of the next layer. tracking: the target, "relative" (the paper's) or "absolute"
+    (the planned top; loop/strategies.py). NoScanner for the plan of a weld-only cell."""
     from ..process import deposition_model
     from ..retiming import retime
     from ..scanning import ScanSettings, height_profile, read_scan
     from ..speed import SpeedCaps, SpeedUpdateInput, solve_speed_update
-    from .strategies import Command, for_pass, layer_caps, layer_height_of, segment_heights, segments_of
+    from .strategies import TRACKING, Command, for_pass, layer_caps, layer_height_of, segment_heights, segments_of
 
     plan_dir = Path(plan_dir)
     summary_path = plan_dir / "summary.json"
@@ -118,7 +120,11 @@ def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: f
     previous = previous_pass(layers, scanned)
     carry = float(state.get("carry_m", 0.0)) if state.get("layer") in (previous, None) else 0.0
     caps = layer_caps(model, layer, segments, plan_caps, nominal)
-    inp = SpeedUpdateInput(segments, heights, layer_height_of(layer, segments), caps, carry)
+    if tracking not in TRACKING:
+        raise InvalidInput(f"update: tracking {tracking!r}: one of {', '.join(TRACKING)}")
+    absolute = tracking == "absolute"  # the target is the planned top (0 from it): nothing carried
+    inp = SpeedUpdateInput(segments, heights, layer_height_of(layer, segments), caps, 0.0 if absolute else carry,
+                           target=0.0 if absolute else None)
     update = solve_speed_update(inp, model)
     command = Command(update.to_speed_profile(), update, "closed_loop", segments, heights)
     trajectory = retime(path, cell, command.profile)
@@ -135,7 +141,8 @@ def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: f
     predicted = model.height_mm(np.clip(achieved / MM, *model.speed_range_mm_s)) * MM
     from ..speed.targets import interior_mean
 
-    regions[str(scanned.region)] = {"layer": scan.layer, "carry_m": interior_mean(segments, update.desired - predicted)}
+    owed = 0.0 if absolute else interior_mean(segments, update.desired - predicted)
+    regions[str(scanned.region)] = {"layer": scan.layer, "carry_m": owed, "tracking": tracking}
     write_atomically(state_path, json.dumps({"regions": regions}) + "\n")
     return target
 

@@ -28,6 +28,9 @@ plan's own caps on planar layers).
   (`forgetting`) every layer, so what does not repeat there decays; the bias is kept.
   The QP is asked for D_k - F_k; the interior mean of F (the bias) is corrected too, so the part also keeps
   to the planned height.
+- Each closed-loop law tracks heights "relative" (the paper's target, above) or "absolute" (`tracking`): the
+  target is the layer's planned top (e = 0), so what a layer fails to lay (a biased model, a capped
+  segment) is asked for again by the next one within the caps, until the part is on its plan; no carry.
 - `replay`: the speed profiles of a recorded closed-loop run, open loop (no scanning).
 
 State that a resumed run needs is plain data (`state()` / `restore()`); the QP is solved from a cold start
@@ -61,6 +64,9 @@ STEPWISE = ("open_loop", "inversion", "qp", "edge_learning", "replay")
 SCANNING = ("open_loop", "inversion", "qp", "edge_learning")  # replay welds blind
 # the laws that need the last layer's scan (a scanning robot): open_loop scans only to measure, replay not at all
 CLOSED_LOOP = ("inversion", "qp", "edge_learning")
+# the target of a closed-loop layer: "relative", the paper's (the measured mean of the layer below + the layer
+# height + the carried residual), or "absolute" (the planned top: a drift from the plan is made up)
+TRACKING = ("relative", "absolute")
 
 
 def require_scanner(cell, strategies, command: str) -> None:
@@ -151,7 +157,7 @@ class Strategy:
 
     def __init__(self, name: str, model: DepositionModel, nominal: float, caps: SpeedCaps,
                  settings: SpeedSettings = SpeedSettings(), learning_rate: float = 0.4, forgetting: float = 0.8,
-                 replay_from: Optional[Path] = None):
+                 replay_from: Optional[Path] = None, tracking: str = "relative"):
         if name not in STEPWISE:
             raise InvalidInput(f"strategy {name!r}: unknown; known: {', '.join(STEPWISE)}")
         if name == "replay" and replay_from is None:
@@ -160,6 +166,9 @@ class Strategy:
             raise InvalidInput(f"strategy {name!r}: learning_rate = {learning_rate} must lie in (0, 1]")
         if not 0 < forgetting <= 1:
             raise InvalidInput(f"strategy {name!r}: forgetting = {forgetting} must lie in (0, 1]")
+        if tracking not in TRACKING:
+            raise InvalidInput(f"strategy {name!r}: tracking {tracking!r}: one of {', '.join(TRACKING)}")
+        self.tracking = tracking
         self.name, self.model, self.nominal, self.caps, self.settings = name, model, nominal, caps, settings
         self.learning_rate, self.forgetting = learning_rate, forgetting
         self.replay_from = None if replay_from is None else Path(replay_from)
@@ -203,11 +212,14 @@ class Strategy:
         segments = segments_of(length)
         heights = segment_heights(top_points, layer, segments)
         caps = layer_caps(self.model, layer, segments, self.caps, self.nominal)
-        inp = SpeedUpdateInput(segments, heights, layer_height_of(layer, segments), caps, self.carry)
+        absolute = self.tracking == "absolute"  # heights are measured from this layer's planned top: it is 0
+        inp = SpeedUpdateInput(segments, heights, layer_height_of(layer, segments), caps,
+                               0.0 if absolute else self.carry, target=0.0 if absolute else None)
         if self.name == "edge_learning" and self.learned_layers:
             learned = self.learned(segments)
             inp = SpeedUpdateInput(segments, heights + learned, inp.layer_height, caps,
-                                   self.carry - interior_mean(segments, learned))
+                                   0.0 if absolute else self.carry - interior_mean(segments, learned),
+                                   target=inp.target)
         method = "direct" if self.name == "inversion" else "fast"
         update = solve_speed_update(inp, self.model, self.settings, method)
         return Command(update.to_speed_profile(), update, "closed_loop", segments, heights)
@@ -226,7 +238,9 @@ class Strategy:
         at the reached speeds."""
         speeds = self.achieved(command, shortfall)
         predicted = self.model.height_mm(np.clip(speeds / MM, *self.model.speed_range_mm_s)) * MM
-        if command.update is not None:
+        if self.tracking == "absolute":
+            self.carry = 0.0  # what is owed shows in the next scan, measured from the plan
+        elif command.update is not None:
             self.carry = interior_mean(command.segments, command.update.desired - predicted)
         elif command.kind == "nominal_no_scan":
             pass  # nothing measured, nothing new to owe: keep the carry

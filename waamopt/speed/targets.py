@@ -3,7 +3,9 @@ and the desired deposition per segment, and the result with its residual bookkee
 
 Target of the next layer: T = reference + layer_height + carry, where reference is the length-weighted mean
 measured height of the interior segments (edges excluded; all measured segments if the layer has no measured
-interior). Desired deposition per segment: D_k = T - h_k. The per-segment part of what a layer failed to
+interior): the paper's, relative to what was measured. With absolute tracking (`SpeedUpdateInput.target`)
+T is the planned top itself: a shortfall or excess stays in the next scan, and the next layer asks for it
+again within the caps, until the part is back on its plan. Desired deposition per segment: D_k = T - h_k. The per-segment part of what a layer failed to
 deposit shows up in the next scan by itself; only its interior mean is lost when the target is re-referenced
 to the measured mean, so only that mean (`SpeedUpdate.carry`) is carried into the next target.
 """
@@ -94,7 +96,8 @@ def layer_targets(inp: SpeedUpdateInput, max_fill_gap: int) -> Targets:
     if not basis.any():
         basis = measured
     reference = float(np.dot(layer.lengths[basis], h[basis]) / layer.lengths[basis].sum()) if basis.any() else math.nan
-    base = reference if basis.any() else 0.0
+    tracking = inp.target is not None  # absolute: a fixed target (a layer without data lays the layer height)
+    base = reference if basis.any() else (inp.target - inp.layer_height if tracking else 0.0)
     flags = np.zeros(layer.n, dtype=np.int64)
     filled = h.copy()
     if missing.any():
@@ -113,8 +116,8 @@ def layer_targets(inp: SpeedUpdateInput, max_fill_gap: int) -> Targets:
             else:
                 filled[run] = base
                 flags[run] |= SegmentFlag.NOMINAL
-    target = base + inp.layer_height + inp.carry
-    return Targets(filled, target - filled, flags, reference, target if basis.any() else math.nan)
+    target = inp.target if tracking else base + inp.layer_height + inp.carry
+    return Targets(filled, target - filled, flags, reference, target if basis.any() or tracking else math.nan)
 
 
 def interior_mean(layer: SegmentedLayer, values: np.ndarray) -> float:

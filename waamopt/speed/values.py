@@ -197,7 +197,9 @@ class SpeedUpdateInput:
     layer: the segments of the layer to weld, in travel order; heights (n,) m: measured top height per
     segment, in the same order (NaN: no data); layer_height m: the desired height increment dh_d; caps;
     carry m: the residual carried from the previous layer (its `SpeedUpdate.carry`; the target absorbs it);
-    start_speed m/s: a fixed speed entering segment 0 (None: free).
+    start_speed m/s: a fixed speed entering segment 0 (None: free); target m: the layer's top in the heights'
+    frame (absolute tracking: the planned top, 0 when heights are measured from it; None: the paper's, the
+    measured mean + layer_height + carry).
     """
 
     layer: SegmentedLayer
@@ -206,6 +208,7 @@ class SpeedUpdateInput:
     caps: SpeedCaps
     carry: float = 0.0
     start_speed: Optional[float] = None
+    target: Optional[float] = None
 
     def __post_init__(self):
         heights = frozen_array(self.heights)
@@ -223,6 +226,10 @@ class SpeedUpdateInput:
         if not math.isfinite(carry):
             raise InvalidInput(f"speed update: carry = {carry} m must be finite")
         object.__setattr__(self, "carry", carry)
+        if self.target is not None:
+            if not math.isfinite(float(self.target)):
+                raise InvalidInput(f"speed update: target = {self.target} m must be finite (or None)")
+            object.__setattr__(self, "target", float(self.target))
         if self.start_speed is not None:
             v0 = float(self.start_speed)
             if not (math.isfinite(v0) and v0 >= 0):
@@ -231,7 +238,8 @@ class SpeedUpdateInput:
 
     def reversed(self) -> "SpeedUpdateInput":
         """The same data for travel from the other end (start_speed dropped: it belongs to the old start)."""
-        return SpeedUpdateInput(self.layer.reversed(), self.heights[::-1], self.layer_height, self.caps, self.carry)
+        return SpeedUpdateInput(self.layer.reversed(), self.heights[::-1], self.layer_height, self.caps, self.carry,
+                                target=self.target)
 
 
 @dataclass(frozen=True, eq=False)
