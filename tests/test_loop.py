@@ -303,6 +303,7 @@ def test_the_loop_runs_per_region_and_bead(name, passes, tmp_path):
         np.testing.assert_array_equal(a.speeds, b.speeds)
 
 
+@pytest.mark.slow
 def test_update_goes_to_the_next_pass_of_the_scanned_region(tmp_path):
     """On a plan of two walls, the scan of a pass updates the pass that welds the same wall one level up (not
     the next pass, which welds the other wall), with what the loop commanded for it."""

@@ -81,6 +81,7 @@ def test_summary_is_plain_json(plan):
     assert set(summary["timings_s"]) >= {"slice", "resolve", "retime", "collision", "total"}
 
 
+@pytest.mark.slow
 def test_unreachable_cell_names_the_layer_and_point(tmp_path):
     cell = yaml.safe_load(data_path("cell", "rpi_testbed.yaml").read_text())
     s1 = next(g for g in cell["groups"] if g["name"] == "S1")
@@ -205,6 +206,7 @@ def test_the_wall_plans_at_its_first_placement_candidate(plan):
     assert np.abs(np.degrees(scan.path.q[:, 9])).max() < 120  # R2's R axis far from its +-150 deg limits
 
 
+@pytest.mark.slow
 def test_a_pass_that_cannot_be_planned_is_named_by_its_level_and_region(tmp_path, monkeypatch):
     import waamopt.pipeline as pipeline
 

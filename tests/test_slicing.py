@@ -211,6 +211,7 @@ def test_blade_fan_layers(twist, chord, short, tall, camber):
         np.testing.assert_allclose(query.signed_distance(inner), part.bead_width / 2, atol=0.15 * MM)
 
 
+@pytest.mark.slow
 def test_bundled_parts_slice():
     for name, thickness_range in (("wall", RANGE), ("blade", RANGE), ("cylinder", (1.3 * MM, 2.2 * MM)), ("funnel", RANGE)):
         part = place_as_specified(load_part(data_path("parts", f"{name}.yaml")))
