@@ -180,6 +180,10 @@ def test_bad_scans_are_rescanned_or_leave_nominal_speeds_never_nan(short):
     for m in result.metrics:
         assert all(math.isfinite(v) for v in (m.std, m.std_core, m.rmse, m.mean))
     assert all(np.all(np.isfinite(s)) for s in speeds)
+    summary = result.summary()  # said loudly: five refused attempts, two layers welded without feedback
+    assert summary["scans_refused"] == 5 and summary["layers_without_feedback"] == 2
+    assert any(w.startswith("5 scan(s) refused") for w in summary["warnings"])
+    assert any(w.startswith("2 layer(s) welded without feedback") for w in summary["warnings"])
 
 
 def test_replay_welds_the_recorded_speeds_blind(short, runs, tmp_path):
@@ -343,3 +347,19 @@ def test_absolute_tracking_keeps_a_biased_part_on_its_plan(tmp_path, plant):
     assert absolute["plan_error_mean_mm"] == pytest.approx(1e3 * np.mean([m.mean for m in part]), abs=1e-4)
     with pytest.raises(InvalidInput, match="tracking 'sideways'"):
         simulate(problem, "qp", plan=plan, settings=dataclasses.replace(FAST, tracking="sideways"))
+
+
+@pytest.mark.slow
+def test_simulate_reports_a_drift_from_the_plan_and_strict_fails_on_it(tmp_path, capsys):
+    problem = fast_problem(tmp_path, max_layers=7, simulation__plant={"a_scale": 0.9, "b_offset": 0.1},
+                           simulation__scanner={"points_per_profile": 150})
+    args = ["simulate", str(problem), "--strategy", "qp", "--quiet"]
+    assert main(args + ["--out", str(tmp_path / "relative"), "--strict"]) == 1
+    err = capsys.readouterr().err
+    assert "warning: qp:" in err and "mm from their planned top" in err
+    summary = json.loads((tmp_path / "relative" / "summary.json").read_text())["strategies"]["qp"]
+    assert summary["warnings"] and summary["final_mean_deviation_mm"] > 1.0
+    assert main(args + ["--out", str(tmp_path / "lenient")]) == 0  # the same warnings, no --strict: exit 0
+    assert main(args + ["--out", str(tmp_path / "absolute"), "--strict", "--tracking", "absolute"]) == 0
+    summary = json.loads((tmp_path / "absolute" / "summary.json").read_text())["strategies"]["qp"]
+    assert summary["warnings"] == [] and summary["scans_refused"] == 0 and abs(summary["final_mean_deviation_mm"]) < 1.0

@@ -236,8 +236,13 @@ def cmd_simulate(args) -> int:
         print(f"{name:>14}: height STD {entry['height_std_mm']:.3f} mm (without edges {entry['height_std_no_edges_mm']:.3f}), "
               f"RMSE {entry['rmse_mm']:.3f} mm over {entry['layers']} layers in {entry['time_s']:.1f} s; against "
               f"the plan: last layer {_signed(entry['final_mean_deviation_mm'])} mm, RMSE {_value(entry['plan_error_rmse_mm'])} mm")
+    warned = False
+    for name, entry in summary["strategies"].items():
+        for warning in entry["warnings"]:
+            warned = True
+            print(f"warning: {name}: {warning}", file=sys.stderr)
     print(f"-> {out}")
-    return EXIT_OK
+    return 1 if warned and args.strict else EXIT_OK
 
 
 def cmd_update(args) -> int:
@@ -324,6 +329,9 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--tracking", choices=("relative", "absolute"), default="relative",
                           help="closed-loop target: relative (the paper's: the measured layer below + the layer "
                                "height) or absolute (the planned top: a drift from the plan is made up)")
+    simulate.add_argument("--strict", action="store_true",
+                          help="exit 1 if a run refused a scan, welded a layer without feedback or drifted more "
+                               "than 1 mm from the plan (the warnings on stderr and in summary.json say which)")
     simulate.add_argument("--quiet", action="store_true", help="no progress bars")
     simulate.set_defaults(run=cmd_simulate)
 

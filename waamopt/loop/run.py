@@ -58,7 +58,8 @@ class LoopSettings:
     repeat decays; 1: none); scan_attempts: scans of a layer before it is given up (the next layer then keeps
     nominal speeds); save_scans: store every scan (.npz, ~5 MB a layer); sample_period s: of the stored
     trajectory CSVs; speed: SpeedSettings of the update; bin_width m: the height profile's bins; tracking:
-    the closed-loop laws' target, "relative" (the paper's) or "absolute" (the planned top; strategies.py)."""
+    the closed-loop laws' target, "relative" (the paper's) or "absolute" (the planned top; strategies.py);
+    drift_tolerance m: how far a layer may end from its planned top before the run reports it."""
 
     acceleration: float = 0.05
     learning_rate: float = 0.4
@@ -69,6 +70,7 @@ class LoopSettings:
     speed: SpeedSettings = SpeedSettings()
     bin_width: float = 0.5e-3
     tracking: str = "relative"
+    drift_tolerance: float = 1e-3  # m: a layer whose interior mean is farther from its planned top is reported
 
     def as_json(self) -> dict:
         d = {k: getattr(self, k) for k in ("acceleration", "learning_rate", "forgetting", "scan_attempts", "bin_width",
@@ -100,6 +102,23 @@ class LoopResult:
     def figures(self) -> RunFigures:
         return RunFigures.of(self.metrics)
 
+    def warnings(self, drift_tolerance: float = LoopSettings.drift_tolerance) -> list[str]:
+        """What a process engineer must hear about this run: scans refused (or chunks lost), layers welded
+        without feedback, layers farther than `drift_tolerance` (m) from their planned top."""
+        out = []
+        refused = [n for n in self.notes if "refused" in n or "a gap" in n]
+        blind = [n for n in self.notes if n.endswith("keeps nominal speeds")]
+        if refused:
+            out.append(f"{len(refused)} scan(s) refused or lost (first: {refused[0]})")
+        if blind:
+            out.append(f"{len(blind)} layer(s) welded without feedback (first: {blind[0]})")
+        off = [m for m in self.metrics if not m.base and math.isfinite(m.mean) and abs(m.mean) > drift_tolerance]
+        if off:
+            worst = max(off, key=lambda m: abs(m.mean))
+            out.append(f"{len(off)} layer(s) more than {drift_tolerance / MM:g} mm from their planned top (from layer "
+                       f"{off[0].index}; worst layer {worst.index}: {worst.mean / MM:+.2f} mm)")
+        return out
+
     def summary(self) -> dict:
         f = self.figures
 
@@ -113,7 +132,9 @@ class LoopResult:
                 "cad_mean_mm": mm(self.cad.mean) if self.cad is not None else None,
                 "cad_max_mm": mm(self.cad.max) if self.cad is not None else None,
                 "layers": f.layers, "time_s": round(self.time_s, 3), "plan_time_s": round(self.plan_time_s, 3),
-                "notes": list(self.notes), **self.extra}
+                "scans_refused": sum("refused" in n or "a gap" in n for n in self.notes),
+                "layers_without_feedback": sum(n.endswith("keeps nominal speeds") for n in self.notes),
+                "warnings": self.warnings(), "notes": list(self.notes), **self.extra}
 
 
 def simulate(problem: Union[Problem, str, Path], strategy: str, seed: int = 0, out: Optional[Path] = None, plan=None,
