@@ -133,3 +133,9 @@ def test_rotate_facing_turns_a_part_point_towards_a_direction(cell, tilt_deg, he
     across = toward - axis * (toward @ axis)
     cos = radial @ across / np.linalg.norm(radial) / np.linalg.norm(across)
     assert np.degrees(np.arccos(min(cos, 1.0))) < 0.5
+
+
+def test_rotate_facing_a_point_on_the_rotate_axis_keeps_the_angle(cell):
+    q = cell.home.copy()
+    q[13] = 0.7
+    assert rotate_facing(cell, "S1.tcp", np.array([0.0, 0.0, 0.02]), q, np.array([1.0, 0.0, 0.0])) == 0.7

@@ -12,7 +12,7 @@ from shapely.geometry import Point, box
 
 from waamopt.errors import InvalidInput
 from waamopt.part import HelicalSlicing, NonplanarSlicing, Part, PlanarSlicing, load_part, place, place_as_specified
-from waamopt.part_meshes import blade_mesh, prism_mesh, tube_mesh, wall_mesh
+from waamopt.part_meshes import blade_mesh, polyline_wall_mesh, prism_mesh, tube_mesh, wall_mesh
 from waamopt.resources import data_path
 from waamopt.slicing import medial_curve, slice_part
 from waamopt.slicing.medial import medial_curves
@@ -595,3 +595,15 @@ def test_the_build_axis_turns_with_the_placement_and_is_checked():
     for bad, what in (([0, 0, 0], "non-zero"), ([1, 0, 0.1], "leans 84.3 deg"), ([0, 0, float("nan")], "finite")):
         with pytest.raises(ValueError, match=f"planar.build_axis .*{what}"):
             PartSpec(**base, planar={"build_axis": bad})
+
+
+def test_a_sharp_bend_is_one_bead_not_an_arm_and_a_fold_no_bead_fits_is_refused():
+    """The outside of a 135 deg bend of a one-bead wall has a long spur of its centre line into the corner:
+    not an arm (it narrows to nothing), so the wall stays one bead a level. Folded back further (158 deg),
+    the wall widens past 1.5 beads only at the fold, where no bead fits: refused, not sliced into nothing."""
+    bent = polyline_wall_mesh([[-0.03, 0.0], [0.0, 0.0], [-0.02, 0.02], [0.02, 0.02]], thickness=0.004, height=0.006)
+    layers = slice_part(placed(bent, yaw_deg=0.0, base_layers=1), RANGE)
+    assert [len([l for l in layers if l.level == k]) for k in range(3)] == [1, 1, 1]
+    folded = polyline_wall_mesh([[-0.03, 0.0], [0.0, 0.0], [-0.025, 0.01]], thickness=0.004, height=0.006)
+    with pytest.raises(InvalidInput, match=r"layer 0 .*no bead fits the region .* bead_width_mm"):
+        slice_part(placed(folded, yaw_deg=0.0, base_layers=1), RANGE)

@@ -527,9 +527,12 @@ class _Planner:
             q_start = np.where(self.scan_arm, start, weld.path.q[0])
             guess = None  # the first window: from the same scan without the arms' separation if it keeps them apart
             if previous is None:
-                guess = self.turning.resolve_scan(scan_tool, q_start, positioner=positioner, pin_start=pinned).path.q.copy()
-                guess[:, self.weld_arm] = weld.path.q[0, self.weld_arm]
-                if resolver.arm_separation(guess) < resolver.settings.separation_margin_mm * MM:
+                try:
+                    guess = self.turning.resolve_scan(scan_tool, q_start, positioner=positioner, pin_start=pinned).path.q.copy()
+                    guess[:, self.weld_arm] = weld.path.q[0, self.weld_arm]
+                except Unreachable:
+                    pass  # the separated NLP below seeds itself
+                if guess is not None and resolver.arm_separation(guess) < resolver.settings.separation_margin_mm * MM:
                     guess = None
             scan = resolver.resolve_scan(scan_tool, q_start, None if previous is None else repeated(previous),
                                          positioner, pin_start=pinned, guess=guess)

@@ -45,6 +45,7 @@ from .strategies import STEPWISE, Strategy, for_pass, require_scanner
 
 STRATEGIES = STEPWISE
 DEFAULT_STRATEGIES = ("open_loop", "inversion", "qp", "edge_learning")
+DRIFT_TOLERANCE = 1e-3  # m: a layer whose interior mean is farther from its planned top is reported
 
 
 class StopRun(Exception):
@@ -58,8 +59,7 @@ class LoopSettings:
     repeat decays; 1: none); scan_attempts: scans of a layer before it is given up (the next layer then keeps
     nominal speeds); save_scans: store every scan (.npz, ~5 MB a layer); sample_period s: of the stored
     trajectory CSVs; speed: SpeedSettings of the update; bin_width m: the height profile's bins; tracking:
-    the closed-loop laws' target, "relative" (the paper's) or "absolute" (the planned top; strategies.py);
-    drift_tolerance m: how far a layer may end from its planned top before the run reports it."""
+    the closed-loop laws' target, "relative" (the paper's) or "absolute" (the planned top; strategies.py)."""
 
     acceleration: float = 0.05
     learning_rate: float = 0.4
@@ -70,7 +70,6 @@ class LoopSettings:
     speed: SpeedSettings = SpeedSettings()
     bin_width: float = 0.5e-3
     tracking: str = "relative"
-    drift_tolerance: float = 1e-3  # m: a layer whose interior mean is farther from its planned top is reported
 
     def as_json(self) -> dict:
         d = {k: getattr(self, k) for k in ("acceleration", "learning_rate", "forgetting", "scan_attempts", "bin_width",
@@ -102,12 +101,21 @@ class LoopResult:
     def figures(self) -> RunFigures:
         return RunFigures.of(self.metrics)
 
-    def warnings(self, drift_tolerance: float = LoopSettings.drift_tolerance) -> list[str]:
+    @property
+    def refused_scans(self) -> list[str]:
+        """The notes of refused scan attempts (step-wise) and lost chunks (continuous)."""
+        return [n for n in self.notes if "refused" in n or "a gap" in n]
+
+    @property
+    def blind_layers(self) -> list[str]:
+        """The notes of layers whose next layer is welded without feedback (nominal speeds)."""
+        return [n for n in self.notes if n.endswith("keeps nominal speeds")]
+
+    def warnings(self, drift_tolerance: float = DRIFT_TOLERANCE) -> list[str]:
         """What a process engineer must hear about this run: scans refused (or chunks lost), layers welded
         without feedback, layers farther than `drift_tolerance` (m) from their planned top."""
         out = []
-        refused = [n for n in self.notes if "refused" in n or "a gap" in n]
-        blind = [n for n in self.notes if n.endswith("keeps nominal speeds")]
+        refused, blind = self.refused_scans, self.blind_layers
         if refused:
             out.append(f"{len(refused)} scan(s) refused or lost (first: {refused[0]})")
         if blind:
@@ -132,8 +140,7 @@ class LoopResult:
                 "cad_mean_mm": mm(self.cad.mean) if self.cad is not None else None,
                 "cad_max_mm": mm(self.cad.max) if self.cad is not None else None,
                 "layers": f.layers, "time_s": round(self.time_s, 3), "plan_time_s": round(self.plan_time_s, 3),
-                "scans_refused": sum("refused" in n or "a gap" in n for n in self.notes),
-                "layers_without_feedback": sum(n.endswith("keeps nominal speeds") for n in self.notes),
+                "scans_refused": len(self.refused_scans), "layers_without_feedback": len(self.blind_layers),
                 "warnings": self.warnings(), "notes": list(self.notes), **self.extra}
 
 

@@ -79,8 +79,8 @@ def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: f
     from ..process import deposition_model
     from ..retiming import retime
     from ..scanning import ScanSettings, height_profile, read_scan
-    from ..speed import SpeedCaps, SpeedUpdateInput, solve_speed_update
-    from .strategies import TRACKING, Command, for_pass, layer_caps, layer_height_of, segment_heights, segments_of
+    from ..speed import SpeedCaps, solve_speed_update
+    from .strategies import Command, for_pass, layer_caps, segment_heights, segments_of, update_input
 
     plan_dir = Path(plan_dir)
     summary_path = plan_dir / "summary.json"
@@ -120,11 +120,7 @@ def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: f
     previous = previous_pass(layers, scanned)
     carry = float(state.get("carry_m", 0.0)) if state.get("layer") in (previous, None) else 0.0
     caps = layer_caps(model, layer, segments, plan_caps, nominal)
-    if tracking not in TRACKING:
-        raise InvalidInput(f"update: tracking {tracking!r}: one of {', '.join(TRACKING)}")
-    absolute = tracking == "absolute"  # the target is the planned top (0 from it): nothing carried
-    inp = SpeedUpdateInput(segments, heights, layer_height_of(layer, segments), caps, 0.0 if absolute else carry,
-                           target=0.0 if absolute else None)
+    inp = update_input(segments, heights, layer, caps, carry, tracking)
     update = solve_speed_update(inp, model)
     command = Command(update.to_speed_profile(), update, "closed_loop", segments, heights)
     trajectory = retime(path, cell, command.profile)
@@ -141,7 +137,7 @@ def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: f
     predicted = model.height_mm(np.clip(achieved / MM, *model.speed_range_mm_s)) * MM
     from ..speed.targets import interior_mean
 
-    owed = 0.0 if absolute else interior_mean(segments, update.desired - predicted)
+    owed = 0.0 if inp.target is not None else interior_mean(segments, update.desired - predicted)  # absolute: none
     regions[str(scanned.region)] = {"layer": scan.layer, "carry_m": owed, "tracking": tracking}
     write_atomically(state_path, json.dumps({"regions": regions}) + "\n")
     return target

@@ -131,6 +131,17 @@ def feedforward_speeds(model: DepositionModel, layer: Layer, segments: Segmented
     return np.clip(v, *model.speed_range_mm_s) * MM
 
 
+def update_input(segments: SegmentedLayer, heights: np.ndarray, layer: Layer, caps: SpeedCaps, carry: float,
+                 tracking: str) -> SpeedUpdateInput:
+    """The speed update's input for `layer` from the heights (m) measured from its planned top: the paper's
+    relative target with the `carry` (m), or with absolute `tracking` the planned top itself (0) and no carry."""
+    if tracking not in TRACKING:
+        raise InvalidInput(f"tracking {tracking!r}: one of {', '.join(TRACKING)}")
+    absolute = tracking == "absolute"
+    return SpeedUpdateInput(segments, heights, layer_height_of(layer, segments), caps, 0.0 if absolute else carry,
+                            target=0.0 if absolute else None)
+
+
 def layer_caps(model: DepositionModel, layer: Layer, segments: SegmentedLayer, caps: SpeedCaps,
                nominal: float) -> SpeedCaps:
     """The caps of each segment: `caps` (set around the `nominal` speed, m/s) moved to the segment's
@@ -212,14 +223,11 @@ class Strategy:
         segments = segments_of(length)
         heights = segment_heights(top_points, layer, segments)
         caps = layer_caps(self.model, layer, segments, self.caps, self.nominal)
-        absolute = self.tracking == "absolute"  # heights are measured from this layer's planned top: it is 0
-        inp = SpeedUpdateInput(segments, heights, layer_height_of(layer, segments), caps,
-                               0.0 if absolute else self.carry, target=0.0 if absolute else None)
+        inp = update_input(segments, heights, layer, caps, self.carry, self.tracking)
         if self.name == "edge_learning" and self.learned_layers:
             learned = self.learned(segments)
-            inp = SpeedUpdateInput(segments, heights + learned, inp.layer_height, caps,
-                                   0.0 if absolute else self.carry - interior_mean(segments, learned),
-                                   target=inp.target)
+            inp = update_input(segments, heights + learned, layer, caps,
+                               self.carry - interior_mean(segments, learned), self.tracking)
         method = "direct" if self.name == "inversion" else "fast"
         update = solve_speed_update(inp, self.model, self.settings, method)
         return Command(update.to_speed_profile(), update, "closed_loop", segments, heights)

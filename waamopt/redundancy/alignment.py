@@ -159,6 +159,8 @@ def rotate_facing(cell: Cell, table: str, point: np.ndarray, q: np.ndarray, towa
     p = np.einsum("nij,j->ni", X_WS[:, :3, :3], np.asarray(point, dtype=float)) + X_WS[:, :3, 3]
     radial = p - p.mean(axis=0)  # the point's circle about the rotate axis, from its centre
     axis = np.cross(radial[0], radial[len(radial) // 4])
+    if np.linalg.norm(axis) < 1e-12:  # the point lies on the rotate axis: every angle faces every way
+        return float(q[rotate])
     axis /= np.linalg.norm(axis)
     across = lambda v: v - np.outer(v @ axis, axis)  # noqa: E731
     direction = across(np.asarray(toward, dtype=float)[None])[0]

@@ -554,8 +554,9 @@ class Resolver:
                 base = self.cell.chain(f"{self.roles[kind].arm.group}.flange")[0]
                 d = self.cell.pose(q, base.name)[:3, 3] - centre
                 d[2] = 0.0
-                toward += sign * d / np.linalg.norm(d)
-        q[self.positioner_joints[-1]] = rotate_facing(self.cell, self.table, path.points[0], q, toward)
+                toward += sign * d / max(float(np.linalg.norm(d)), 1e-9)
+        if np.linalg.norm(toward) > 1e-6:  # (no side to prefer: the rotate angle stays where it is)
+            q[self.positioner_joints[-1]] = rotate_facing(self.cell, self.table, path.points[0], q, toward)
         return self.aligned_positioner(path, q, turning=True)
 
     def _aligning(self, path: ToolPath, q_reference: np.ndarray, turning: bool = False) -> np.ndarray:

@@ -80,8 +80,10 @@ def stop_corners(points: np.ndarray, closed: bool, deviation: float, stop_turn: 
     """The corners (k, 3) m of the curve that turn its travel direction by more than `stop_turn` (rad),
     found as `blend_corners` finds corners (at a deviation of at least a millimetre's tenth): where a
     stop-turn-go ends one weld pass and starts the next."""
+    if stop_turn >= np.pi:
+        return np.zeros((0, 3))
     vertices = _corner_vertices(np.asarray(points, dtype=float), closed, max(deviation, 1e-4))
-    if vertices is None or stop_turn >= np.pi:
+    if vertices is None:
         return np.zeros((0, 3))
     ring, _, _, turn = _turns(vertices, closed)
     return ring[1:-1][turn > stop_turn]

@@ -25,7 +25,8 @@ from .curves import resample
 END_WINDOW = 3.0  # spurs into a corner are shorter than END_WINDOW inscribed radii (corners down to ~40 deg)
 SMOOTHING_PASSES = 3
 GOLDEN = 0.6180339887  # sample phase step between rings
-BRANCH = 3.0  # a side branch longer than BRANCH inscribed radii is a real arm of the section (a T or Y)
+BRANCH = 3.0  # a side branch longer than BRANCH inscribed radii is a real arm of the section (a T or Y) ...
+ARM_START, ARM_WIDTH = 2.0, 0.75  # ... if beyond ARM_START radii it is still ARM_WIDTH of the radius wide
 
 
 @dataclass(frozen=True, eq=False)
@@ -92,7 +93,7 @@ def _open_curves(graph, vertices, samples, polygon, spacing, follow_arms: bool =
     radius = _radius(samples, vertices[nodes])
     reference = float(np.median(radius))
     first, last = _trim_ends(tree, vertices, nodes, END_WINDOW * reference)
-    arms = _arms(tree, nodes, first, last, vertices, BRANCH * reference)
+    arms = _arms(tree, nodes, first, last, vertices, samples, reference)
     kept = _smooth(vertices[nodes[first:last + 1]], spacing, closed=False)
     curves = [MedialCurve(_extend_to_boundary(polygon, kept, reference), False, 2 * float(radius[first:last + 1].max()))]
     if not follow_arms:
@@ -104,7 +105,7 @@ def _open_curves(graph, vertices, samples, polygon, spacing, follow_arms: bool =
         far, paths = nx.single_source_dijkstra(sub, node)
         path = paths[max(far, key=far.get)]
         _, end = _trim_ends(sub, vertices, path, END_WINDOW * reference)
-        refused += [(length, vertices[n]) for n, _, length in _arms(sub, path, 0, end, vertices, BRANCH * reference)]
+        refused += [(length, vertices[n]) for n, _, length in _arms(sub, path, 0, end, vertices, samples, reference)]
         points = vertices[path[:end + 1]]
         outside = shapely.distance(shapely.points(points), main) >= reference  # off the first bead
         points = points[np.argmax(outside):] if outside.any() else points[-1:]
@@ -174,9 +175,11 @@ def _trim_ends(tree, vertices, nodes, window) -> tuple[int, int]:
     return first, last
 
 
-def _arms(tree, nodes, first, last, vertices, limit) -> list[tuple[int, set, float]]:
-    """The side arms longer than `limit` (m) off the kept path nodes[first..last]: (the node they leave it at,
-    their nodes, their reach (m))."""
+def _arms(tree, nodes, first, last, vertices, samples, reference) -> list[tuple[int, set, float]]:
+    """The side arms off the kept path nodes[first..last]: (the node they leave it at, their nodes, their
+    reach (m)). An arm reaches more than BRANCH inscribed radii (`reference`, m) and keeps at least ARM_WIDTH of
+    that radius beyond ARM_START radii from the path; a spur into a convex corner of the section (the outside
+    of a sharp bend) narrows to nothing there and is not an arm."""
     keep = set(nodes[first:last + 1])
     rest = tree.copy()
     rest.remove_edges_from(zip(nodes[:-1], nodes[1:]))
@@ -187,7 +190,8 @@ def _arms(tree, nodes, first, last, vertices, limit) -> list[tuple[int, set, flo
             reach = nx.single_source_dijkstra_path_length(rest.subgraph(component), node)
             for arm in nx.connected_components(rest.subgraph(component - {node})):  # (a cross: two at one node)
                 length = max(reach[n] for n in arm)
-                if length > limit:
+                beyond = [n for n in arm if reach[n] > ARM_START * reference]
+                if length > BRANCH * reference and beyond and _radius(samples, vertices[beyond]).max() >= ARM_WIDTH * reference:
                     out.append((node, arm, length))
     return out
 

@@ -62,9 +62,8 @@ def axis_tops(part: Part, z_base: float) -> list[HeightPlane]:
     `layer_height` apart along it: the first one layer height along the axis above the highest bead on the
     base top, the last within half a layer of the part's top along the axis (the mean of its faces that
     face within 60 deg of the axis, area weighted: the middle of a top cut square to the part's lean or
-    not). The first layer
-    fills the wedge between the base and the tilted planes (the slicer's thickness check refuses one the
-    process cannot lay)."""
+    not). The first layer fills the wedge between the base and the tilted planes (the slicer's thickness
+    check refuses one the process cannot lay)."""
     axis, h = part.build_axis, part.layer_height
     footing = HeightPlane(z_base + 1e-6)  # just above the base top (on the plate: its bottom face)
     where = f"part {part.name!r} (planar.build_axis {list(np.round(axis, 4))})"

@@ -201,6 +201,11 @@ def section_beads(part: Part, cut: HeightPlane, where: str) -> list[list[tuple[n
                 sections.append([(lifted(curve.points), curve.closed, 1.0) for curve in medial])
                 continue
         fill = contour_beads(region, bead, part.stepover_ratio, f"{where} ({at})")
+        if not fill:  # (a wall about one bead wide that widens past 1.5 beads only locally: a fold, a bulge)
+            c = np.asarray(region.representative_point().coords[0]) * 1e3
+            raise InvalidInput(f"{where} ({at}): no bead fits the region around ({c[0]:.1f}, {c[1]:.1f}) mm in the "
+                               f"section plane: it is wider than {MAX_WIDTH_BEADS:g} bead widths only in places, too "
+                               "thin for a bead inside its outline; another bead_width_mm would change it")
         sections.append([(lifted(points), closed, part.stepover_ratio) for points, closed in fill])
     return sections
 

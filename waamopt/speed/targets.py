@@ -5,9 +5,10 @@ Target of the next layer: T = reference + layer_height + carry, where reference 
 measured height of the interior segments (edges excluded; all measured segments if the layer has no measured
 interior): the paper's, relative to what was measured. With absolute tracking (`SpeedUpdateInput.target`)
 T is the planned top itself: a shortfall or excess stays in the next scan, and the next layer asks for it
-again within the caps, until the part is back on its plan. Desired deposition per segment: D_k = T - h_k. The per-segment part of what a layer failed to
-deposit shows up in the next scan by itself; only its interior mean is lost when the target is re-referenced
-to the measured mean, so only that mean (`SpeedUpdate.carry`) is carried into the next target.
+again within the caps, until the part is back on its plan. Desired deposition per segment: D_k = T - h_k.
+The per-segment part of what a layer failed to deposit shows up in the next scan by itself; only its interior
+mean is lost when the target is re-referenced to the measured mean, so only that mean (`SpeedUpdate.carry`) is
+carried into the next target.
 """
 
 from __future__ import annotations
