@@ -83,29 +83,29 @@ def test_fan_layer_caps_follow_the_feed_forward_speed_along_the_layer():
 
 
 def test_learning_keeps_what_repeats_and_forgets_what_does_not():
-    from waamopt.loop.strategies import Strategy, segments_of
+    from waamopt.loop.strategies import make_strategy, segments_of
     from waamopt.process import deposition_model
     from waamopt.speed import SpeedCaps
 
     beta, gamma = 0.9, 0.4
-    strategy = Strategy("edge_learning", deposition_model("ER4043", 100), 5e-3, SpeedCaps(3.3e-3, 10e-3, 0.05),
-                        learning_rate=gamma, forgetting=beta)
+    strategy = make_strategy("edge_learning", deposition_model("ER4043", 100), 5e-3, SpeedCaps(3.3e-3, 10e-3, 0.05),
+                             LoopSettings(learning_rate=gamma, forgetting=beta))
     segments = segments_of(0.065)
     c = segments.centres
     dip = np.where(c > 0.065 - 7.5e-3, -1.5e-3, 0.0) + 0.1e-3  # an arc-off dip and a bias, every layer
     rng = np.random.default_rng(0)
     ok = np.ones(segments.n, dtype=bool)
     for _ in range(30):
-        strategy._learn(segments, dip + rng.normal(0, 0.1e-3, segments.n), ok)
+        strategy.learn(segments, dip + rng.normal(0, 0.1e-3, segments.n))
     steady = beta * gamma / (1 - beta * (1 - gamma))  # the ends: F = beta (F + gamma (E - F)) at rest
     learned = strategy.learned(segments)
     assert abs(learned[-1] - (0.1e-3 + steady * -1.5e-3)) < 0.15e-3  # the repeatable dip, point by point
     assert abs(np.mean(learned[(c > 0.015) & (c < 0.05)]) - 0.1e-3) < 0.03e-3  # the interior: its mean (bias)
     assert np.ptp(learned[(c > 0.015) & (c < 0.05)]) < 1e-12  # ... not the noise
     with pytest.raises(InvalidInput, match="forgetting"):
-        Strategy("edge_learning", strategy.model, 5e-3, strategy.caps, forgetting=0.0)
+        make_strategy("edge_learning", strategy.model, 5e-3, strategy.caps, LoopSettings(forgetting=0.0))
     for _ in range(20):  # the error stops: the learned one decays
-        strategy._learn(segments, np.zeros(segments.n), ok)
+        strategy.learn(segments, np.zeros(segments.n))
     assert np.abs(strategy.learned(segments)).max() < 0.02 * 1.5e-3
 
 
@@ -269,7 +269,7 @@ def test_update_command_on_a_plan_folder(short, runs, tmp_path, capsys):
     assert absolute["target_height_mm"] == 0.0 and update["target_height_mm"] != 0.0
     assert absolute["speeds_mm_s"] != update["speeds_mm_s"]
     state = json.loads((folder / "updates" / "state.json").read_text())["regions"]["0"]
-    assert state["tracking"] == "absolute" and state["carry_m"] == 0.0
+    assert state["tracking"] == "absolute" and state["law"]["carry_m"] == 0.0
 
 
 @pytest.mark.slow

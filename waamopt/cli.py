@@ -12,6 +12,11 @@ import numpy as np
 
 from .errors import InvalidInput, WaamError
 
+# the control laws' names (waamopt.loop.strategies builds them; kept here so that --help imports nothing heavy;
+# tests/test_loop.py checks the two agree)
+STRATEGY_NAMES = ("open_loop", "inversion", "qp", "edge_learning", "adaptive", "replay")
+CLOSED_LOOP_NAMES = ("inversion", "qp", "edge_learning", "adaptive")
+
 EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 
 
@@ -193,14 +198,14 @@ def cmd_simulate(args) -> int:
     from .loop import DEFAULT_STRATEGIES, LoopSettings, simulate
     from .loop.metrics import improvement
     from .loop.plots import write_loop_plots
-    from .loop.strategies import require_scanner
+    from .loop.strategies import CLOSED_LOOP, require_scanner
     from .pipeline import plan_part
     from .problem import load_problem
 
     problem = load_problem(args.problem)
     names = list(dict.fromkeys(args.strategy or DEFAULT_STRATEGIES))
     require_scanner(load_cell(problem.cell_path), names, "`waamopt simulate`")  # before any planning
-    if "replay" in names and not any(n in names for n in ("qp", "edge_learning", "inversion")) and args.replay_from is None:
+    if "replay" in names and not any(n in names for n in CLOSED_LOOP) and args.replay_from is None:
         raise InvalidInput("--strategy replay needs a closed-loop strategy in the same run or --replay-from FOLDER")
     out = Path(args.out)
     if out.exists() and any(out.iterdir()) and not args.resume:
@@ -213,12 +218,12 @@ def cmd_simulate(args) -> int:
     for name in order:
         replay_from = None
         if name == "replay":
-            source = args.replay_from or next(n for n in ("edge_learning", "qp", "inversion") if n in results)
+            source = args.replay_from or next(n for n in reversed(results) if n in CLOSED_LOOP)
             replay_from = Path(source) if args.replay_from else out / source
         bar = _Progress(name, args.quiet)
         results[name] = simulate(problem, name, seed=args.seed + (1 if name == "replay" else 0), out=out / name,
                                  plan=plan, progress=bar.update_to, resume=args.resume, replay_from=replay_from,
-                                 settings=LoopSettings(tracking=args.tracking))
+                                 settings=LoopSettings(tracking=args.tracking, adapt=args.adapt))
         bar.close()
     plots = write_loop_plots(results, out / "plots")
     base = results.get("open_loop")
@@ -249,11 +254,17 @@ def cmd_update(args) -> int:
     """The step-wise runtime step: the last layer's scan -> the next layer's speeds and re-timed weld."""
     from .loop.runtime import cell_of_plan, update_from_scan
 
-    target = update_from_scan(args.scan_file, args.plan, cell=cell_of_plan(args.plan, args.cell), tracking=args.tracking)
+    target = update_from_scan(args.scan_file, args.plan, cell=cell_of_plan(args.plan, args.cell), tracking=args.tracking,
+                              strategy=args.strategy, adapt=args.adapt)
     update = json.loads((target / "update.json").read_text())
     speeds = update["speeds_mm_s"]
+    measured = update["measured_offset_mm"]
+    estimate = update.get("model_estimate")
     print(f"layer {update['layer']}: {len(speeds)} segments, {min(speeds):.2f}..{max(speeds):.2f} mm/s "
-          f"(carry {update['carry_mm']:+.3f} mm) -> {target}")
+          f"({update['strategy']}, {update['tracking']}; carry {update['carry_mm']:+.3f} mm; layer {update['scanned_layer']} "
+          f"measured {_signed(measured)} mm from its planned top"
+          + ("" if estimate is None else f"; model a {estimate['a']:.4f} +- {estimate['std_a']:.4f}, "
+             f"b {estimate['b']:.4f} +- {estimate['std_b']:.4f} over {estimate['layers']} layers") + f") -> {target}")
     return EXIT_OK
 
 
@@ -321,14 +332,18 @@ def build_parser() -> argparse.ArgumentParser:
                                           "OUT/<strategy>/ (per layer, resumable), OUT/plots/*.png, OUT/summary.json.")
     simulate.add_argument("problem", help="problem YAML file, or the name of a bundled problem")
     simulate.add_argument("--out", required=True, type=Path, help="output folder")
-    simulate.add_argument("--strategy", action="append", choices=("open_loop", "inversion", "qp", "edge_learning", "replay"),
-                          help="a strategy to run (repeatable; default open_loop, inversion, qp, edge_learning)")
+    simulate.add_argument("--strategy", action="append", choices=STRATEGY_NAMES,
+                          help="a strategy to run (repeatable; default open_loop, inversion, qp, edge_learning; "
+                               "adaptive: the QP tracking the planned top on the online model estimate)")
     simulate.add_argument("--seed", type=int, default=0, help="added to the scenario's seed (default 0)")
     simulate.add_argument("--resume", action="store_true", help="continue the runs stored in OUT after their last complete layer")
     simulate.add_argument("--replay-from", default=None, help="recorded run folder for --strategy replay (default: this run's closed loop)")
     simulate.add_argument("--tracking", choices=("relative", "absolute"), default="relative",
                           help="closed-loop target: relative (the paper's: the measured layer below + the layer "
                                "height) or absolute (the planned top: a drift from the plan is made up)")
+    simulate.add_argument("--adapt", action="store_true",
+                          help="inversion, qp and edge_learning use the online estimate of the deposition model "
+                               "(re-fitted from every layer's measured deposition; adaptive always does)")
     simulate.add_argument("--strict", action="store_true",
                           help="exit 1 if a run refused a scan, welded a layer without feedback or drifted more "
                                "than 1 mm from the plan (the warnings on stderr and in summary.json say which)")
@@ -338,13 +353,17 @@ def build_parser() -> argparse.ArgumentParser:
     update = sub.add_parser("update", help="runtime step: last layer's scan -> next layer's speeds and re-timed weld",
                             description="Step-wise scan-n-print on a real cell: read the scan of the last layer "
                                         "(waamopt-scan .npz) and the plan folder DIR written by `waamopt plan`, "
-                                        "compute the next layer's torch speeds (speed QP) and write them with the "
+                                        "compute the next layer's torch speeds (a closed-loop law) and write them with the "
                                         "re-timed weld trajectory to DIR/updates/L###/.")
     update.add_argument("scan_file", type=Path, help="the last layer's scan (.npz)")
     update.add_argument("--plan", required=True, type=Path, help="plan folder written by `waamopt plan`")
     update.add_argument("--cell", default=None, help="cell YAML file (default: the plan's problem's cell, else the bundled one)")
     update.add_argument("--tracking", choices=("relative", "absolute"), default="relative",
                         help="target: relative (the paper's) or absolute (the planned top)")
+    update.add_argument("--strategy", choices=CLOSED_LOOP_NAMES, default="qp",
+                        help="the control law (default qp; adaptive: the QP tracking the planned top on the online "
+                             "model estimate, kept with the plan's updates)")
+    update.add_argument("--adapt", action="store_true", help="the law uses the online model estimate")
     update.set_defaults(run=cmd_update)
 
     bench = sub.add_parser("bench", help="benchmark planners and loop strategies on a suite of problems",

@@ -63,16 +63,15 @@ from ..scanning.profile import PathFrame
 from ..scanning.stream import STREAM_SETTINGS
 from ..sim import DepositedLayer, JointSamples, PartSurface, SimulatedScanner, correlated_noise
 from ..slicing.layer import Layer
-from ..speed import ContinuousSettings, ContinuousSpeedController
 from ..units import MM
 from .metrics import LayerMetrics, deviation_metrics, truth_metrics
 from .store import RunStore, optional
+from .strategies import CONTINUOUS, TICK_LAWS, make_tick_law
 
 TICK = 0.8e-3  # m of path between speed commands (the published implementation)
 CHUNK_TICKS = 8  # ticks per scan chunk
 STRIP_MARGIN = 5e-3  # m of surface meshed beyond the stretch a chunk looks at
 CREST = 0.3  # the chunks' top is taken within +-CREST bead widths of the path (the crest; see stream.py)
-STRATEGIES = ("open_loop", "inversion", "qp", "edge_learning", "replay")
 
 
 def _raised_cosine(u: np.ndarray) -> np.ndarray:
@@ -226,10 +225,8 @@ class _Continuous:
     def __init__(self, problem, plan, strategy, seed, out, progress, resume, replay_from, settings, faults):
         from .run import loop_context, speed_caps
 
-        if strategy not in STRATEGIES:
-            raise InvalidInput(f"continuous mode: unknown strategy {strategy!r}; known: {', '.join(STRATEGIES)}")
-        if strategy == "replay" and replay_from is None:
-            raise InvalidInput("strategy 'replay' needs the folder of a recorded run (replay_from)")
+        if strategy not in CONTINUOUS:
+            make_tick_law(strategy, None, 0.0, None, 0.0, 1.0, 0.0)  # says what is known
         self.problem, self.plan, self.name, self.seed = problem, plan, strategy, seed
         self.progress, self.resume, self.settings, self.faults = progress, resume, settings, faults
         self.replay_from = None if replay_from is None else Path(replay_from)
@@ -239,7 +236,7 @@ class _Continuous:
         if self.helix is None or self.helix.index not in self.welds:
             raise InvalidInput(f"simulate {problem.name}: the plan has no weld of a helix")
         self.path = getattr(self.welds[self.helix.index], "path", None)
-        self.scans = strategy != "replay" and plan.scanning  # a weld-only plan welds blind (open loop)
+        self.scans = TICK_LAWS[strategy].scans and plan.scanning  # a weld-only plan welds blind (open loop)
         if self.scans and (self.path is None or getattr(plan, "cell", None) is None):
             raise InvalidInput(f"simulate {problem.name}: continuous mode needs the plan's cell and helix JointPath "
                                "(the scanner rides on its R2 + S1 motion)")
@@ -287,14 +284,9 @@ class _Continuous:
         cad = cad_distance(self.plan, surface, helix)
         elapsed = self.elapsed + (time.perf_counter() - t_start)  # the stored turns' and this session's
         log = np.array(self.rows)
-        extra = {"controller": "ContinuousSpeedController" if self.controller is not None else self.name,
-                 "turn_length_mm": round(hp.turn / MM, 3), "turns": self.n_turns, "speed_updates": int(len(log)),
-                 "scan_chunks": self.processed, "scan_gaps": self.gaps}
-        notes = list(self.notes)
-        if self.name == "qp":
-            notes.append("continuous mode: 'qp' runs the continuous look-ahead controller (same as 'inversion')")
-        if self.name == "edge_learning":
-            extra["learned_bias_mm"] = round(self.learned_bias / MM, 4)
+        extra = dict(self.law.summary(), turn_length_mm=round(hp.turn / MM, 3), turns=self.n_turns,
+                     speed_updates=int(len(log)), scan_chunks=self.processed, scan_gaps=self.gaps)
+        notes = list(self.notes) + self.law.notes()
         if self.store is not None:
             self._write_summary(log, metrics)
         from ..paths import SpeedProfile
@@ -312,12 +304,8 @@ class _Continuous:
             raise InvalidInput(f"simulate {self.problem.name}: the helix is too short for its turns")
         self.ticks = int(math.ceil(hp.length / TICK))
         self.rise = self.dh / hp.turn
-        self.controller = None
-        if self.name in ("inversion", "qp", "edge_learning"):
-            self.controller = ContinuousSpeedController(self.model, self.caps, self.dh, hp.turn,
-                                                        settings=ContinuousSettings(window=TICK),
-                                                        start_speed=self.plan.nominal_speed)
-        self.recorded = _recorded(self.replay_from) if self.name == "replay" else None
+        self.law = make_tick_law(self.name, self.model, self.plan.nominal_speed, self.caps, self.dh, hp.turn, TICK,
+                                 self.settings, self.replay_from)
         if self.scans:
             self.scanner = SimulatedScanner(self.plan.cell, self.scenario.scanner, self.scenario.seed)
             base = self.plant.surface.top
@@ -330,27 +318,17 @@ class _Continuous:
         self.chunk_e: list[np.ndarray] = []
         self.chunk_n: list[np.ndarray] = []
         self.chunk_ids: list[int] = []
-        self.observed: list[tuple[np.ndarray, np.ndarray]] = []
-        self.learned_bias = 0.0
         self.notes: list[str] = []
         self.gaps = 0
         self.pending_scans: list[tuple[int, object]] = []
         self.elapsed = 0.0
 
     def _loop(self, turn: int, total: int) -> None:
-        hp, controller = self.hp, self.controller
+        hp, law = self.hp, self.law
         s, t = self.S[-1], self.T[-1]
         t_turn = time.perf_counter()
         for i in range(len(self.rows), self.ticks):
-            if controller is not None:
-                if self.name == "edge_learning":
-                    controller.layer_height = self.dh - self.learned_bias
-                c = controller.command(s)
-                v, desired, flags = c.speed, c.desired, c.flags
-            elif self.recorded is not None:
-                v, desired, flags = float(np.interp(s, self.recorded[0], self.recorded[1])), math.nan, 0
-            else:
-                v, desired, flags = self.plan.nominal_speed, math.nan, 0
+            v, desired, flags = law.command(s)
             s1 = min(hp.length, s + TICK)
             dt = (s1 - s) / v
             self.rows.append((t, s, v, desired, flags))
@@ -361,9 +339,7 @@ class _Continuous:
             hp.lay(s)
             if self.scans:
                 self._scan_chunks(final=False)
-            if self.name == "edge_learning" and self.observed and i % 50 == 0:
-                self.learned_bias = _bias(self.observed, hp, self.model, self.rise, self.learned_bias,
-                                          self.settings.learning_rate)
+            law.learn(i, hp)
             if turn < self.n_turns - 1 and s >= (turn + 1) * hp.turn - 1e-12:
                 now = time.perf_counter()
                 self._checkpoint(turn, now - t_turn)
@@ -428,11 +404,7 @@ class _Continuous:
         self.chunk_e.append(e)
         self.chunk_n.append(counts)
         ok = np.isfinite(e)
-        key, h = s[ok], e[ok] + self.rise * s[ok]
-        if self.controller is not None:
-            self.controller.buffer.insert(key, h)
-        if self.name == "edge_learning" and len(key):
-            self.observed.append((key, h))
+        self.law.observe(s[ok], e[ok] + self.rise * s[ok])
 
     def _surface(self, lo: float, hi: float) -> LocalSurface:
         """The surface around the stretch [lo, hi] m a chunk looks at: the helix one turn below it (laid
@@ -488,7 +460,7 @@ class _Continuous:
         rows = self.rows[marks["rows"]:]
         c0 = marks["chunks"]
         state = {"turn": turn, "final": final, "elapsed_s": elapsed, "tick": len(self.rows), "processed": self.processed,
-                 "gaps": self.gaps, "learned_bias_m": self.learned_bias, "notes": self.notes[marks["notes"]:],
+                 "gaps": self.gaps, "notes": self.notes[marks["notes"]:],
                  "end": {"t_s": self.T[-1], "s_m": self.S[-1]},
                  "commands": {"t_s": [r[0] for r in rows], "s_m": [r[1] for r in rows], "speed_m_s": [r[2] for r in rows],
                               "desired_m": [optional(r[3]) for r in rows], "flags": [int(r[4]) for r in rows]},
@@ -499,7 +471,7 @@ class _Continuous:
                  "samples": {"chunk": self.chunk_ids[c0:], "s_m": [a.tolist() for a in self.chunk_s[c0:]],
                              "deviation_m": [[optional(v) for v in a] for a in self.chunk_e[c0:]],
                              "counts": [a.tolist() for a in self.chunk_n[c0:]]},
-                 "controller": None if self.controller is None else self.controller.state()}
+                 **self.law.state()}
         scans, self.pending_scans = self.pending_scans, []
 
         def write(tmp: Path):
@@ -525,7 +497,7 @@ class _Continuous:
         if turns != list(range(len(turns))):
             raise InvalidInput(f"{self.store.out}: stored helix turns {turns} are not 0, 1, 2, ...")
         hp = self.hp
-        state = None
+        state, history = None, []
         for k in turns:
             state = self.store.turn_state(k)
             cmd = state["commands"]
@@ -546,8 +518,7 @@ class _Continuous:
                 self.chunk_e.append(e)
                 self.chunk_n.append(np.array(n, dtype=np.int64))
                 ok = np.isfinite(e)
-                if self.name == "edge_learning" and ok.any():
-                    self.observed.append((s[ok], e[ok] + self.rise * s[ok]))
+                history.append((s[ok], e[ok] + self.rise * s[ok]))
             self.notes.extend(state["notes"])
             self.elapsed += state["elapsed_s"]
         if state is None:
@@ -556,9 +527,8 @@ class _Continuous:
             raise InvalidInput(f"{self.store.out}: the stored helix turns hold {len(self.rows)} ticks, not {state['tick']}")
         self.T = [r[0] for r in self.rows] + [state["end"]["t_s"]]
         self.S = [r[1] for r in self.rows] + [state["end"]["s_m"]]
-        self.processed, self.gaps, self.learned_bias = state["processed"], state["gaps"], state["learned_bias_m"]
-        if self.controller is not None:
-            self.controller.restore(state["controller"])
+        self.processed, self.gaps = state["processed"], state["gaps"]
+        self.law.restore(state, history)
         self._mark()
         return self.n_turns if state["final"] else len(turns)
 
@@ -590,43 +560,3 @@ def _write_commands_csv(path: Path, rows) -> None:
         w.writerow(["t_s", "s_mm", "speed_mm_s", "desired_mm", "flags"])
         for t, s, v, d, f in rows:
             w.writerow([f"{t:.4f}", f"{s / MM:.4f}", f"{v / MM:.5f}", "" if not np.isfinite(d) else f"{d / MM:.5f}", int(f)])
-
-
-def _bias(observed, hp: HelixPlant, model, rise, current: float, gamma: float) -> float:
-    """The model's bias (m): measured deposition (the surface one turn after minus the one under the torch
-    there) minus the model at the speed travelled, over the last turn of cells measured on both, blended
-    into `current`."""
-    keys = np.concatenate([k for k, _ in observed])
-    heights = np.concatenate([h for _, h in observed])
-    if len(keys) < 100:
-        return current
-    order = np.argsort(keys, kind="stable")
-    keys, heights = keys[order], heights[order]
-    later = keys[keys >= keys[0] + hp.turn]
-    if len(later) < 50:
-        return current
-    later = later[later >= later[-1] - hp.turn]
-    after = np.interp(later, keys, heights) - rise * later
-    before = np.interp(later - hp.turn, keys, heights) - rise * (later - hp.turn)
-    cells = np.clip(np.rint((later - hp.turn) / hp.grid).astype(np.int64), 0, hp.n - 1)
-    v = hp.speed[cells]
-    ok = np.isfinite(v)
-    if ok.sum() < 50:
-        return current
-    predicted = model.height_mm(np.clip(v[ok] / MM, *model.speed_range_mm_s)) * MM
-    error = float(np.mean((after - before)[ok] + hp.turn * rise - predicted))
-    return current + gamma * (error - current)
-
-
-def _recorded(folder: Optional[Path]):
-    """(s, speed) of every tick (m, m/s) of a recorded continuous run, from its stored helix turns."""
-    store = RunStore(Path(folder))
-    turns = store.complete_turns()
-    if not turns or turns != list(range(len(turns))) or not store.turn_state(turns[-1])["final"]:
-        raise InvalidInput(f"replay: {store.turns_dir} does not hold a complete continuous run (turns {turns})")
-    s, v = [], []
-    for k in turns:
-        cmd = store.turn_state(k)["commands"]
-        s.extend(cmd["s_m"])
-        v.extend(cmd["speed_m_s"])
-    return np.array(s), np.array(v)

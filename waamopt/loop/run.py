@@ -27,7 +27,7 @@ from ..errors import InvalidInput, ScanError
 from ..paths import SpeedProfile
 from ..problem import Problem, load_problem
 from ..scanning import ScanSettings, height_profile, write_scan
-from ..speed import SpeedCaps, SpeedSettings
+from ..speed import SpeedCaps
 from ..units import MM
 from .metrics import LayerMetrics, RunFigures, truth_metrics
 from .store import (
@@ -35,13 +35,14 @@ from .store import (
     VERSION,
     RunStore,
     plan_fingerprint,
-    recorded_command,
     update_json,
     versions,
     write_command_csv,
     write_profile_csv,
 )
-from .strategies import STEPWISE, Strategy, for_pass, require_scanner
+from .heights import expected_offset, segment_heights, top_offset
+from .settings import LoopSettings
+from .strategies import STEPWISE, Strategy, achieved_speeds, for_pass, make_strategy, require_scanner
 
 STRATEGIES = STEPWISE
 DEFAULT_STRATEGIES = ("open_loop", "inversion", "qp", "edge_learning")
@@ -50,32 +51,6 @@ DRIFT_TOLERANCE = 1e-3  # m: a layer whose interior mean is farther from its pla
 
 class StopRun(Exception):
     """Raised by a progress callback to stop a run after a layer (the stored layers stay resumable)."""
-
-
-@dataclass(frozen=True)
-class LoopSettings:
-    """acceleration m/s^2: the torch acceleration cap of the speed update; learning_rate: edge_learning's
-    gain per layer (0..1]; forgetting: its forgetting factor per layer (0..1], step-wise (what does not
-    repeat decays; 1: none); scan_attempts: scans of a layer before it is given up (the next layer then keeps
-    nominal speeds); save_scans: store every scan (.npz, ~5 MB a layer); sample_period s: of the stored
-    trajectory CSVs; speed: SpeedSettings of the update; bin_width m: the height profile's bins; tracking:
-    the closed-loop laws' target, "relative" (the paper's) or "absolute" (the planned top; strategies.py)."""
-
-    acceleration: float = 0.05
-    learning_rate: float = 0.4
-    forgetting: float = 0.8
-    scan_attempts: int = 2
-    save_scans: bool = True
-    sample_period: float = 0.02
-    speed: SpeedSettings = SpeedSettings()
-    bin_width: float = 0.5e-3
-    tracking: str = "relative"
-
-    def as_json(self) -> dict:
-        d = {k: getattr(self, k) for k in ("acceleration", "learning_rate", "forgetting", "scan_attempts", "bin_width",
-                                           "tracking")}
-        d["speed"] = dict(self.speed.__dict__)
-        return d
 
 
 @dataclass(frozen=True, eq=False)
@@ -218,6 +193,7 @@ class _Stepwise:
             raise InvalidInput(f"simulate {problem.name}: the plan has no weld")
         self.scenario, self.model, self.plant = loop_context(problem, plan, self.seed)
         self.strategies: dict[int, Strategy] = {}  # one control law per region (its own residual and learning)
+        self.offsets: dict[int, float] = {}  # per region: m, its top's offset from the plan (measured or expected)
         self.strategy(self.layers[0])  # made now: a strategy that cannot run (replay without a run) says so first
         self.store = RunStore(out) if out is not None else None
         self.resume = resume
@@ -228,9 +204,8 @@ class _Stepwise:
         multi-bead layer has its nominal speed and the overlapped deposition model)."""
         if layer.region not in self.strategies:
             model, nominal, caps = for_pass(self.model, layer, self.plan.nominal_speed, speed_caps(self.plan, self.settings))
-            self.strategies[layer.region] = Strategy(self.name, model, nominal, caps, self.settings.speed,
-                                                     self.settings.learning_rate, self.settings.forgetting,
-                                                     self.replay_from, self.settings.tracking)
+            self.strategies[layer.region] = make_strategy(self.name, model, nominal, caps, self.settings,
+                                                          self.replay_from)
         return self.strategies[layer.region]
 
     def run(self) -> LoopResult:
@@ -258,6 +233,7 @@ class _Stepwise:
                 region = self.plan.layers[index].region  # the last stored layer of each region carries it on
                 self.strategy(self.plan.layers[index]).restore(state["strategy"])
                 tops[region] = None if state["top_points_m"] is None else np.array(state["top_points_m"])
+                self.offsets[region] = float(state.get("top_offset_m", 0.0))
                 references[region] = metrics[-1].mean
             self.plant.surface = PartSurface(tuple(deposited), self.plant.surface.plate_half_size)
             start = len(done_layers)
@@ -280,9 +256,11 @@ class _Stepwise:
         t0 = time.perf_counter()
         cad = self._cad()
         elapsed += time.perf_counter() - t0
+        laws = {r: law.summary() for r, law in sorted(self.strategies.items()) if law.summary()}
+        extra = {} if not laws else next(iter(laws.values())) if len(laws) == 1 else {"regions": laws}
         return LoopResult(self.problem.name, self.name, self.seed, "stepwise", tuple(metrics), tuple(commands),
                           self.plant.surface.layers, cad, elapsed, 0.0, None if self.store is None else self.store.out,
-                          tuple(notes))
+                          tuple(notes), extra)
 
     # ----- one layer -----------------------------------------------------------------------------------
     def _layer(self, layer, top, reference):
@@ -290,20 +268,24 @@ class _Stepwise:
 
         weld = self.welds[layer.index]
         length = float(weld.path.s[-1] - weld.path.s[0])
-        recorded = recorded_command(self.replay_from, layer.index) if self.name == "replay" else None
         strategy = self.strategy(layer)
-        command = strategy.command(layer, length, top, recorded)
+        command = strategy.command(layer, length, top)
         if np.all(command.profile.speeds == self.plan.nominal_speed):
             trajectory = weld.trajectory  # the plan's own timing at the nominal speed
         else:
             trajectory = retime(weld.path, self.cell, command.profile)
         done = self.plant.deposit(layer, trajectory)
-        self._last = {"trajectory": trajectory, "done": done, "scans": [], "profile": None}
+        achieved = achieved_speeds(command, trajectory.shortfall)
+        self._last = {"trajectory": trajectory, "done": done, "scans": [], "profile": None, "achieved": achieved}
         notes, profile = [], None
+        # where the scan should find the top: on what was measured below, plus what the speeds welded lay
+        expected = expected_offset(strategy.model, layer, command.segments, achieved, self.offsets.get(layer.region, 0.0))
         if strategy.scans and self.measures:
-            profile, notes = self._measure(layer)
+            profile, notes = self._measure(layer, expected)
         after = None if profile is None else profile.top_points[profile.valid]
-        strategy.observe(layer, command, trajectory.shortfall, top, after)
+        strategy.observe(layer, command, achieved, top, after)
+        measured = None if after is None else top_offset(segment_heights(after, layer, command.segments), command.segments)
+        self.offsets[layer.region] = expected if measured is None else measured
         m = truth_metrics(done, reference)
         if profile is not None:
             from .metrics import deviation_metrics
@@ -314,8 +296,9 @@ class _Stepwise:
         self._last.update(command=command, profile=profile)
         return m, command, after, notes
 
-    def _measure(self, layer):
-        """Scan the layer (rescanning a refused scan up to scan_attempts times): (HeightProfile or None, notes)."""
+    def _measure(self, layer, expected: float):
+        """Scan the layer (rescanning a refused scan up to scan_attempts times), looking for its top `expected`
+        (m) off its planned top: (HeightProfile or None, notes)."""
         from ..sim import SimulatedScanner
 
         step = self.scans.get(layer.index)
@@ -328,7 +311,7 @@ class _Stepwise:
             if self.faults is not None:
                 scan = self.faults(scan, layer.index, attempt)
             try:
-                profile = height_profile(scan, self.cell, layer, settings=self.scan_settings)
+                profile = height_profile(scan, self.cell, layer, settings=self.scan_settings, expected=expected)
             except ScanError as exc:
                 self._last["scans"].append((f"scan_failed_{attempt}.npz", scan))
                 notes.append(f"layer {layer.index}: scan attempt {attempt + 1} refused ({exc})"
@@ -345,13 +328,13 @@ class _Stepwise:
 
         last, settings = self._last, self.settings
         done, trajectory, profile = last["done"], last["trajectory"], last["profile"]
-        achieved = self.strategy(layer).achieved(command, trajectory.shortfall)
+        achieved = last["achieved"]
         state = {"layer": layer.index, "notes": notes, "elapsed_s": elapsed, "metrics": m.as_json(),
                  "command": {"breaks_m": command.profile.breaks.tolist(), "speeds_m_s": command.profile.speeds.tolist()},
                  "truth": {"s_m": done.s.tolist(), "deviation_m": done.deviation.tolist(),
                            "deposited_m": done.deposited.tolist(), "speed_m_s": done.speed.tolist(),
                            "width_m": done.width, "crown_m": done.crown},
-                 "strategy": self.strategy(layer).state(),
+                 "strategy": self.strategy(layer).state(), "top_offset_m": self.offsets[layer.region],
                  "top_points_m": None if top is None else np.asarray(top).tolist()}
 
         def write(tmp: Path):

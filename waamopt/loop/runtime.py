@@ -5,7 +5,7 @@ Reads the plan folder `waamopt plan` writes (summary.json: material, feed, nomin
 their trajectory files; layers.csv: every layer's points, build directions and thickness), the scan
 (waamopt-scan .npz). The scan's header names the layer; the next layer's weld trajectory CSV gives the planned
 joint motion along the path (its samples with increasing path position), which is re-timed with the new
-speeds. The carry of the speed update is kept in DIR/updates/state.json between layers. Everything for layer
+speeds. The control law's state is kept in DIR/updates/state.json between layers. Everything for layer
 N+1 appears at once in DIR/updates/L<N+1>/ (speeds.csv, update.json, weld_trajectory.csv).
 """
 
@@ -20,7 +20,7 @@ import numpy as np
 
 from ..errors import InvalidInput, NoScanner
 from ..files import atomic_directory, write_atomically
-from ..paths import JointPath
+from ..paths import JointPath, SpeedProfile
 from ..slicing.layer import Layer
 from ..units import MM
 from .store import update_json, write_command_csv
@@ -72,16 +72,23 @@ def read_weld_path(path: Path, cell, layer: int) -> JointPath:
 
 
 def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: float = 0.05,
-                     tracking: str = "relative") -> Path:
-    """Compute and write the next layer's speeds (speed QP) from the scan of the last layer; returns the
-    folder DIR/updates/L###/ of the next layer. tracking: the target, "relative" (the paper's) or "absolute"
-    (the planned top; loop/strategies.py). NoScanner for the plan of a weld-only cell."""
+                     tracking: str = "relative", strategy: str = "qp", adapt: bool = False) -> Path:
+    """Compute and write the next layer's speeds from the scan of the last layer with the closed-loop
+    `strategy` (inversion, qp, edge_learning, adaptive; loop/strategies.py); returns the folder
+    DIR/updates/L###/ of the next layer. tracking: the target, "relative" (the paper's) or "absolute" (the
+    planned top); adapt: the law uses the online model estimate (the adaptive strategy always does). The law's
+    state (carry, learned error, model estimate), the command and the measured top are kept per region in
+    DIR/updates/state.json, so each update continues the last. NoScanner for the plan of a weld-only cell."""
     from ..process import deposition_model
     from ..retiming import retime
     from ..scanning import ScanSettings, height_profile, read_scan
-    from ..speed import SpeedCaps, solve_speed_update
-    from .strategies import Command, for_pass, layer_caps, segment_heights, segments_of, update_input
+    from ..speed import SegmentedLayer, SpeedCaps
+    from .heights import expected_offset, segment_heights, top_offset
+    from .settings import LoopSettings
+    from .strategies import CLOSED_LOOP, Command, achieved_speeds, for_pass, make_strategy
 
+    if strategy not in CLOSED_LOOP:
+        raise InvalidInput(f"update: strategy {strategy!r} is not a closed-loop law; one of {', '.join(CLOSED_LOOP)}")
     plan_dir = Path(plan_dir)
     summary_path = plan_dir / "summary.json"
     if not summary_path.is_file():
@@ -99,46 +106,70 @@ def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: f
         raise InvalidInput(f"{scan_file}: scan of layer {scan.layer}, which the plan does not have")
     scanned = layers[scan.layer]
     nxt = next_pass(layers, scanned)
-    weld_rows = [r for r in summary["steps"] if r["kind"] == "weld" and r["layer"] == nxt]
-    if nxt is None or not weld_rows:
+    weld_files = {r["layer"]: r["file"] for r in summary["steps"] if r["kind"] == "weld"}
+    if nxt is None or nxt not in weld_files:
         raise InvalidInput(f"{scan_file}: layer {scan.layer} is the plan's last welded {scanned.name}"
                            f"{' of its region' if any(layer.region for layer in layers.values()) else ''}; nothing to update")
     if scan.cell and scan.cell != cell.name:
         raise InvalidInput(f"{scan_file}: recorded on cell {scan.cell!r}, not {cell.name!r} (pass the right cell)")
-    profile = height_profile(scan, cell, layers[scan.layer], settings=ScanSettings(bin_width=0.5e-3))
-    path = read_weld_path(plan_dir / weld_rows[0]["file"], cell, nxt)
     layer = layers[nxt]
-    segments = segments_of(float(path.s[-1]))
-    heights = segment_heights(profile.top_points[profile.valid], layer, segments)
+    settings = LoopSettings(acceleration=acceleration, tracking=tracking, adapt=adapt)
     v_min, v_max = (v * MM for v in summary["speed_caps_mm_s"])
     model, nominal, plan_caps = for_pass(deposition_model(summary["material"], summary["feed_ipm"]), layer,
                                          summary["nominal_speed_mm_s"] * MM, SpeedCaps(v_min, v_max, acceleration))
+    law = make_strategy(strategy, model, nominal, plan_caps, settings)
     state_path = plan_dir / "updates" / "state.json"
     stored = json.loads(state_path.read_text()) if state_path.is_file() else {}
     regions = stored.get("regions", {"0": stored} if "layer" in stored else {})  # (a plan of one region: flat)
     state = regions.get(str(scanned.region), {})
-    previous = previous_pass(layers, scanned)
-    carry = float(state.get("carry_m", 0.0)) if state.get("layer") in (previous, None) else 0.0
-    caps = layer_caps(model, layer, segments, plan_caps, nominal)
-    inp = update_input(segments, heights, layer, caps, carry, tracking)
-    update = solve_speed_update(inp, model)
-    command = Command(update.to_speed_profile(), update, "closed_loop", segments, heights)
-    trajectory = retime(path, cell, command.profile)
+    notes = []
+    if state.get("layer") != previous_pass(layers, scanned) or state.get("layer") is None:
+        state = {}  # the region's first update, or the last one was of another layer: nothing continues
+    elif state.get("strategy") == strategy and "law" in state:
+        law.restore(state["law"])
+    else:  # written by another law (or before laws were kept): only the carry continues
+        law.carry = float(state.get("law", state).get("carry_m", 0.0))
+        notes.append(f"the last update used {state.get('strategy', 'qp')!r}: only its carry continues")
+    # what layer `scan.layer` was welded with: the last update's command, else the plan's nominal speeds
+    welded = state.get("command")
+    if welded is not None and welded.get("layer") == scan.layer:
+        breaks = np.array(welded["breaks_m"])
+        desired = None if welded.get("desired_m") is None else np.array(welded["desired_m"])
+        command = Command(SpeedProfile(breaks, np.array(welded["speeds_m_s"])), None, welded["kind"],
+                          SegmentedLayer.from_breaks(breaks), desired=desired)
+        achieved = np.array(welded["achieved_m_s"])
+    else:
+        scanned_path = read_weld_path(plan_dir / weld_files[scan.layer], cell, scan.layer)
+        command = law.nominal_command(scanned, float(scanned_path.s[-1]))
+        achieved = command.profile.speeds
+    expected = expected_offset(law.model, scanned, command.segments, achieved, float(state.get("top_offset_m", 0.0)))
+    profile = height_profile(scan, cell, scanned, settings=ScanSettings(bin_width=0.5e-3), expected=expected)
+    before = None if state.get("top_points_m") is None else np.array(state["top_points_m"])
+    after = profile.top_points[profile.valid]
+    law.observe(scanned, command, achieved, before, after)
+    path = read_weld_path(plan_dir / weld_files[nxt], cell, nxt)
+    new = law.command(layer, float(path.s[-1]), after)
+    trajectory = retime(path, cell, new.profile)
+    new_achieved = achieved_speeds(new, trajectory.shortfall)
+    measured = top_offset(segment_heights(after, scanned, command.segments), command.segments)
     from ..output import write_trajectory_csv
 
     target = plan_dir / "updates" / f"L{nxt:03d}"
     with atomic_directory(target, force=True) as tmp:
-        achieved = np.maximum(command.profile.speeds - trajectory.shortfall, 1e-4)
-        write_command_csv(tmp / "speeds.csv", command, achieved)
-        data = dict(update_json(command), scan=str(Path(scan_file).resolve()), scanned_layer=scan.layer,
-                    layer=nxt, valid_bins=int(profile.valid.sum()), bins=len(profile.valid))
+        write_command_csv(tmp / "speeds.csv", new, new_achieved)
+        data = dict(update_json(new), scan=str(Path(scan_file).resolve()), scanned_layer=scan.layer, layer=nxt,
+                    strategy=strategy, tracking=law.tracking if not law.adapting else "absolute",
+                    valid_bins=int(profile.valid.sum()), bins=len(profile.valid),
+                    expected_offset_mm=round(expected / MM, 4),
+                    measured_offset_mm=None if measured is None else round(measured / MM, 4), notes=notes, **law.summary())
         (tmp / "update.json").write_text(json.dumps(data, indent=1) + "\n")
         write_trajectory_csv(tmp / "weld_trajectory.csv", trajectory, cell, summary.get("sample_period_s", 0.02))
-    predicted = model.height_mm(np.clip(achieved / MM, *model.speed_range_mm_s)) * MM
-    from ..speed.targets import interior_mean
-
-    owed = 0.0 if inp.target is not None else interior_mean(segments, update.desired - predicted)  # absolute: none
-    regions[str(scanned.region)] = {"layer": scan.layer, "carry_m": owed, "tracking": tracking}
+    regions[str(scanned.region)] = {
+        "layer": scan.layer, "strategy": strategy, "tracking": tracking, "adapt": adapt, "law": law.state(),
+        "top_points_m": after.tolist(), "top_offset_m": expected if measured is None else measured,
+        "command": {"layer": nxt, "kind": new.kind, "breaks_m": new.profile.breaks.tolist(),
+                    "speeds_m_s": new.profile.speeds.tolist(), "achieved_m_s": new_achieved.tolist(),
+                    "desired_m": None if new.desired is None else np.asarray(new.desired).tolist()}}
     write_atomically(state_path, json.dumps({"regions": regions}) + "\n")
     return target
 

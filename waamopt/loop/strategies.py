@@ -1,40 +1,43 @@
-"""Step-wise strategies: from the last layer's measured top to the next layer's torch speeds.
+"""Control laws as objects: from what was measured to the next layer's (or tick's) torch speeds.
 
-Every strategy sees only what a real cell sees: the HeightProfile of the scan (never the plant's truth), the
-speed command it gave and the speeds the retimed motion actually reached. Heights are expressed against the
-*next* layer's target: the measured top points are projected onto the next layer's weld curve and their
-elevation e along its build direction is averaged per segment (samples farther than 3 mm from the layer's
-median dropped, as the paper does). With `layer_height` = the next layer's interior mean thickness, the
-speed update's target T = mean(e) + layer_height + carry asks every segment for D_k = T - e_k, which is the
-layer's planned thickness pattern for a perfect part (exact for planar layers, and the fan's linearly varying
-thickness for non-planar ones).
+Every law sees only what a real cell sees: the measured top points of the scans (never the plant's truth),
+the speed command it gave and the speeds the retimed motion actually reached. One small interface, shared
+by the step-wise runner (run.py), the continuous runner (continuous.py) and `waamopt update` (runtime.py):
+`command(...)` for the next layer (or, continuous, the torch position), `observe(...)` a measured layer (or
+look-ahead samples), `state()` / `restore(state)` as plain data (a resumed run reproduces an uninterrupted one
+exactly; the QP is solved from a cold start every layer). The runners build a law with `make_strategy` and
+never look at its name.
 
-Caps: every segment's are the plan's caps moved to its feed-forward speed v_d,k = f^-1(planned thickness_k)
-(`layer_caps`: the paper's blade caps [v_d / 1.5, min(2 v_d, 20)] with v_d varying along a fan layer; the
-plan's own caps on planar layers).
+Step-wise. Heights are measured against the next layer's target (heights.py). With `layer_height` = the
+next layer's interior mean planned thickness, the paper's target T = mean(e) + layer_height + carry asks every
+segment for D_k = T - e_k, the layer's planned thickness pattern for a perfect part. Caps: the plan's, moved to
+each segment's feed-forward speed v_d,k = f^-1(planned thickness_k) (`layer_caps`: the paper's blade caps
+[v_d / 1.5, min(2 v_d, 20)] with v_d varying along a fan layer).
 
-- `open_loop`: the model's feed-forward for the planned thickness, v_k = f^-1(thickness_k):
-  the constant nominal speed on planar layers; on fan layers the speed that lays the fan's varying
-  thickness (the plan welds at one constant speed; that would leave the fan unmade). Base layers likewise.
+- `open_loop`: the model's feed-forward for the planned thickness, v_k = f^-1(thickness_k) (the constant
+  nominal speed on planar layers; on fan layers the speed that lays the fan's varying thickness). Base
+  layers likewise, under every law.
 - `inversion`: the paper's per-segment inversion (speed/direct.py).
 - `qp`: the speed QP (speed/qp.py, OSQP fast path).
 - `edge_learning`: the QP plus an iterative-learning feed-forward of the *repeatable* per-segment error, i.e.
   what the plant deposited minus what the model predicted at the speeds it reached, E_j, learned layer to
   layer as F_{j+1} = F_j + gamma (E_j - F_j) (gain gamma = learning_rate), as a function of the distance from
   arc on (first half of a layer) and from arc off (second half), in travel order (so alternating directions
-  share one estimate): point by point within LEARN_ZONE (15 mm, twice the edges: the arc start and stop
-  transients) of either end, as one mean in between (the interior error is noise that does not repeat,
-  except the model's bias). The ends' departure from that mean is multiplied by the forgetting factor beta
-  (`forgetting`) every layer, so what does not repeat there decays; the bias is kept.
-  The QP is asked for D_k - F_k; the interior mean of F (the bias) is corrected too, so the part also keeps
-  to the planned height.
-- Each closed-loop law tracks heights "relative" (the paper's target, above) or "absolute" (`tracking`): the
-  target is the layer's planned top (e = 0), so what a layer fails to lay (a biased model, a capped
-  segment) is asked for again by the next one within the caps, until the part is on its plan; no carry.
+  share one estimate): point by point within LEARN_ZONE (15 mm) of either end, as one mean in between. The
+  ends' departure from that mean is multiplied by the forgetting factor beta every layer, so what does not
+  repeat there decays; the bias is kept. The QP is asked for D_k - F_k.
+- `adaptive`: the QP with absolute tracking on the online model estimate (adaptation.py): the model's
+  a and b are re-estimated from every layer's measured deposition at the reached speeds, and inversion, caps
+  and feed-forward use the estimate. `LoopSettings.adapt` gives inversion, qp and edge_learning the same
+  estimate.
+- Tracking (`LoopSettings.tracking`) of inversion, qp, edge_learning: "relative" (the paper's target, above,
+  with the residual carried) or "absolute": the target is the layer's planned top (e = 0), so what a layer
+  fails to lay is asked for again by the next one within the caps, until the part is on its plan; no carry.
 - `replay`: the speed profiles of a recorded closed-loop run, open loop (no scanning).
 
-State that a resumed run needs is plain data (`state()` / `restore()`); the QP is solved from a cold start
-every layer so a resumed run reproduces an uninterrupted one exactly.
+Continuous (one helix, a command every tick of path): `open_loop` (nominal), `inversion` / `qp` (the
+ContinuousSpeedController's per-position inversion of the look-ahead heights), `edge_learning` (the
+controller plus a learned model bias fed into its target), `replay` (a recorded run's ticks).
 """
 
 from __future__ import annotations
@@ -49,21 +52,17 @@ import numpy as np
 from ..errors import InvalidInput
 from ..paths import SpeedProfile
 from ..process import DepositionModel
-from ..scanning.profile import PathFrame
 from ..slicing.layer import Layer
-from ..speed import SegmentedLayer, SpeedCaps, SpeedSettings, SpeedUpdate, SpeedUpdateInput, solve_speed_update
+from ..speed import SegmentedLayer, SpeedCaps, SpeedUpdate, SpeedUpdateInput, solve_speed_update
 from ..speed.targets import interior_mean
 from ..units import MM
+from .adaptation import ModelEstimate
+from .heights import deposited, layer_height_of, planned_thickness, segment_heights, segments_of
+from .settings import LoopSettings
 
-OUTLIER = 3e-3  # m: samples this far from the layer's median are dropped (the paper)
-SEGMENT_LENGTH = 1.625e-3  # m: the paper's wall has 40 segments over 65 mm
 LEARN_GRID = 0.5e-3  # m: resolution of the learned edge error
 LEARN_ZONE = 15e-3  # m: the error is learned point by point this close to arc on / off, as one mean elsewhere
 
-STEPWISE = ("open_loop", "inversion", "qp", "edge_learning", "replay")
-SCANNING = ("open_loop", "inversion", "qp", "edge_learning")  # replay welds blind
-# the laws that need the last layer's scan (a scanning robot): open_loop scans only to measure, replay not at all
-CLOSED_LOOP = ("inversion", "qp", "edge_learning")
 # the target of a closed-loop layer: "relative", the paper's (the measured mean of the layer below + the layer
 # height + the carried residual), or "absolute" (the planned top: a drift from the plan is made up)
 TRACKING = ("relative", "absolute")
@@ -88,41 +87,6 @@ def for_pass(model: DepositionModel, layer: Layer, nominal: float, caps: SpeedCa
     scale, (lo, hi) = speed / nominal, model.speed_range_mm_s
     return model.overlapped(layer.stepover), speed, SpeedCaps(max(caps.v_min * scale, lo * MM), min(caps.v_max * scale, hi * MM),
                                         caps.acceleration)
-
-
-def segments_of(length: float) -> SegmentedLayer:
-    """The segments of a weld path of `length` (m): equal, about SEGMENT_LENGTH long, edges 7.5 mm."""
-    return SegmentedLayer.uniform(length, max(4, int(round(length / SEGMENT_LENGTH))))
-
-
-def segment_heights(top_points: np.ndarray, layer: Layer, segments: SegmentedLayer) -> np.ndarray:
-    """(n,) m: mean elevation of measured top points (k, 3) (part frame) along `layer`'s build direction,
-    relative to its target curve, per segment of its weld path (NaN where no point falls)."""
-    n = segments.n
-    if len(top_points) == 0:
-        return np.full(n, np.nan)
-    s, _, e, _ = PathFrame(layer).coordinates(np.asarray(top_points, dtype=float))
-    k = np.searchsorted(segments.breaks, s, side="right") - 1
-    ok = (k >= 0) & (k < n) & np.isfinite(e)
-    if not ok.any():
-        return np.full(n, np.nan)
-    ok &= np.abs(e - np.median(e[ok])) <= OUTLIER
-    counts = np.bincount(k[ok], minlength=n)
-    sums = np.bincount(k[ok], e[ok], minlength=n)
-    with np.errstate(invalid="ignore"):
-        return np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
-
-
-def planned_thickness(layer: Layer, segments: SegmentedLayer) -> np.ndarray:
-    """(n,) m: the layer's planned thickness at the segment centres (the weld path's length mapped onto the
-    layer's)."""
-    scale = layer.length / float(segments.breaks[-1])
-    return np.interp(segments.centres * scale, layer.arclength, layer.thickness)
-
-
-def layer_height_of(layer: Layer, segments: SegmentedLayer) -> float:
-    """Length-weighted interior mean (m) of the layer's planned thickness at the segment centres."""
-    return interior_mean(segments, planned_thickness(layer, segments))
 
 
 def feedforward_speeds(model: DepositionModel, layer: Layer, segments: SegmentedLayer) -> np.ndarray:
@@ -151,50 +115,66 @@ def layer_caps(model: DepositionModel, layer: Layer, segments: SegmentedLayer, c
     return caps.around(feedforward_speeds(model, layer, segments), nominal, limits)
 
 
+def achieved_speeds(command: "Command", shortfall: np.ndarray) -> np.ndarray:
+    """(n,) m/s: the speed each segment really got (the command minus the retiming's shortfall)."""
+    v = command.profile.speeds
+    return np.maximum(v - (shortfall if len(shortfall) == len(v) else 0.0), 1e-4)
+
+
 @dataclass(frozen=True)
 class Command:
     """The speeds to weld a layer with: the profile (m, m/s), the speed update behind it (None: nominal or
-    replayed), and what it is ('nominal', 'closed_loop', 'replay', 'nominal_no_scan')."""
+    replayed), what it is ('nominal', 'closed_loop', 'replay', 'nominal_no_scan'), its segments, the measured
+    heights it answered (m, the layer's frame) and the deposition it asked for (m; None: nominal)."""
 
     profile: SpeedProfile
     update: Optional[SpeedUpdate]
     kind: str
     segments: SegmentedLayer
-    heights: Optional[np.ndarray] = None  # m, the measured heights of the segments (next layer's frame)
+    heights: Optional[np.ndarray] = None
+    desired: Optional[np.ndarray] = None
+
+    def __post_init__(self):
+        if self.desired is None and self.update is not None:
+            object.__setattr__(self, "desired", self.update.desired)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# step-wise laws
 
 
 class Strategy:
-    """One named strategy's control law with its state (see the module docstring)."""
+    """A step-wise control law (module docstring); this base is the open loop. `model`: the pass's deposition
+    model, `nominal` m/s its speed, `caps` the plan's caps, `settings` the run's, `replay_from` the recorded
+    run folder (replay)."""
 
-    def __init__(self, name: str, model: DepositionModel, nominal: float, caps: SpeedCaps,
-                 settings: SpeedSettings = SpeedSettings(), learning_rate: float = 0.4, forgetting: float = 0.8,
-                 replay_from: Optional[Path] = None, tracking: str = "relative"):
-        if name not in STEPWISE:
-            raise InvalidInput(f"strategy {name!r}: unknown; known: {', '.join(STEPWISE)}")
-        if name == "replay" and replay_from is None:
-            raise InvalidInput("strategy 'replay' needs the folder of a recorded closed-loop run (replay_from)")
-        if not 0 < learning_rate <= 1:
-            raise InvalidInput(f"strategy {name!r}: learning_rate = {learning_rate} must lie in (0, 1]")
-        if not 0 < forgetting <= 1:
-            raise InvalidInput(f"strategy {name!r}: forgetting = {forgetting} must lie in (0, 1]")
-        if tracking not in TRACKING:
-            raise InvalidInput(f"strategy {name!r}: tracking {tracking!r}: one of {', '.join(TRACKING)}")
-        self.tracking = tracking
-        self.name, self.model, self.nominal, self.caps, self.settings = name, model, nominal, caps, settings
-        self.learning_rate, self.forgetting = learning_rate, forgetting
+    name = "open_loop"
+    scans = True  # scans every layer (open_loop to measure; the closed laws to close the loop)
+    closed = False  # needs the last layer's scan for its command
+    adapting = False  # uses the online model estimate whatever the settings say
+
+    def __init__(self, model: DepositionModel, nominal: float, caps: SpeedCaps, settings: LoopSettings = LoopSettings(),
+                 replay_from: Optional[Path] = None):
+        if not 0 < settings.learning_rate <= 1:
+            raise InvalidInput(f"strategy {self.name!r}: learning_rate = {settings.learning_rate} must lie in (0, 1]")
+        if not 0 < settings.forgetting <= 1:
+            raise InvalidInput(f"strategy {self.name!r}: forgetting = {settings.forgetting} must lie in (0, 1]")
+        if settings.tracking not in TRACKING:
+            raise InvalidInput(f"strategy {self.name!r}: tracking {settings.tracking!r}: one of {', '.join(TRACKING)}")
+        self.prior, self.nominal, self.caps, self.settings = model, nominal, caps, settings
         self.replay_from = None if replay_from is None else Path(replay_from)
+        adapt = self.adapting or (settings.adapt and self.closed)
+        self.estimate = ModelEstimate(model, settings.adaptation) if adapt else None
         self.carry = 0.0
-        self.learned_start = np.zeros(0)  # m, E at distances 0, LEARN_GRID, ... from arc on (travel order)
-        self.learned_end = np.zeros(0)  # m, from arc off
-        self.learned_layers = 0
 
     @property
-    def scans(self) -> bool:
-        return self.name in SCANNING
+    def model(self) -> DepositionModel:
+        """The deposition model the law inverts: the online estimate when it adapts, else the prior."""
+        return self.estimate.model if self.estimate is not None else self.prior
 
     @property
-    def closed(self) -> bool:
-        return self.name in CLOSED_LOOP
+    def tracking(self) -> str:
+        return self.settings.tracking
 
     # ----- commands -------------------------------------------------------------------------------------
     def nominal_command(self, layer: Layer, length: float, kind: str = "nominal") -> Command:
@@ -205,17 +185,9 @@ class Strategy:
             speeds = np.full(segments.n, self.nominal)
         return Command(SpeedProfile(segments.breaks, speeds), None, kind, segments)
 
-    def command(self, layer: Layer, length: float, top_points: Optional[np.ndarray], recorded=None) -> Command:
-        """The speeds for `layer` (weld path `length` m) from the top points of the layer below (None: no
-        usable scan), or from the `recorded` SpeedProfile (replay)."""
-        if self.name == "replay":
-            if recorded is None:
-                raise InvalidInput(f"replay: the recorded run {self.replay_from} has no command for layer {layer.index}")
-            if abs(recorded.length - length) > 1e-6 * length:
-                raise InvalidInput(f"replay: layer {layer.index}: the recorded profile is {recorded.length / MM:.4f} mm "
-                                   f"long, the weld path {length / MM:.4f} mm (a run of another plan?)")
-            segments = SegmentedLayer.from_breaks(recorded.breaks)
-            return Command(recorded, None, "replay", segments)
+    def command(self, layer: Layer, length: float, top_points: Optional[np.ndarray]) -> Command:
+        """The speeds for `layer` (weld path `length` m) from the measured top points (k, 3) m of the layer
+        below (None: no usable scan)."""
         if not self.closed or layer.base:
             return self.nominal_command(layer, length)
         if top_points is None:
@@ -223,48 +195,106 @@ class Strategy:
         segments = segments_of(length)
         heights = segment_heights(top_points, layer, segments)
         caps = layer_caps(self.model, layer, segments, self.caps, self.nominal)
-        inp = update_input(segments, heights, layer, caps, self.carry, self.tracking)
-        if self.name == "edge_learning" and self.learned_layers:
-            learned = self.learned(segments)
-            inp = update_input(segments, heights + learned, layer, caps,
-                               self.carry - interior_mean(segments, learned), self.tracking)
-        method = "direct" if self.name == "inversion" else "fast"
-        update = solve_speed_update(inp, self.model, self.settings, method)
-        return Command(update.to_speed_profile(), update, "closed_loop", segments, heights)
+        return self.speed_update(layer, segments, heights, caps)
+
+    def speed_update(self, layer: Layer, segments: SegmentedLayer, heights: np.ndarray, caps: SpeedCaps) -> Command:
+        """The closed-loop command from measured segment heights (m, from the layer's planned top)."""
+        raise NotImplementedError  # pragma: no cover - the open loop never asks
 
     # ----- after the weld -------------------------------------------------------------------------------
-    def achieved(self, command: Command, shortfall: np.ndarray) -> np.ndarray:
-        """(n,) m/s: the speed each segment really got (command minus the retiming's shortfall)."""
-        v = command.profile.speeds
-        return np.maximum(v - (shortfall if len(shortfall) == len(v) else 0.0), 1e-4)
-
-    def observe(self, layer: Layer, command: Command, shortfall: np.ndarray, before: Optional[np.ndarray],
+    def observe(self, layer: Layer, command: Command, achieved: np.ndarray, before: Optional[np.ndarray],
                 after: Optional[np.ndarray]) -> None:
-        """Book the layer just welded: the carry (what the update's target still owes, with the deposition the
-        reached speeds predict rather than the commanded ones), and for edge_learning the error between the
-        measured deposition (top points `after` minus `before`, both on this layer's segments) and the model
-        at the reached speeds."""
-        speeds = self.achieved(command, shortfall)
-        predicted = self.model.height_mm(np.clip(speeds / MM, *self.model.speed_range_mm_s)) * MM
-        if self.tracking == "absolute":
+        """Book the layer just welded with `command` at the `achieved` segment speeds (m/s): the carry (what
+        the update's target still owes, with the deposition the reached speeds predict), and, from its
+        measured deposition (top points `after` minus `before`, both on this layer's segments; None: not
+        measured), the model estimate and what the law learns."""
+        predicted = deposited(self.model, achieved)
+        if self.tracking == "absolute" or self.adapting:
             self.carry = 0.0  # what is owed shows in the next scan, measured from the plan
-        elif command.update is not None:
-            self.carry = interior_mean(command.segments, command.update.desired - predicted)
-        elif command.kind == "nominal_no_scan":
-            pass  # nothing measured, nothing new to owe: keep the carry
-        else:
+        elif command.desired is not None:
+            self.carry = interior_mean(command.segments, command.desired - predicted)
+        elif command.kind != "nominal_no_scan":  # nothing measured, nothing new to owe: keep the carry
             self.carry = 0.0
-        if self.name != "edge_learning" or before is None or after is None:
+        if before is None or after is None:
             return
-        h_before = segment_heights(before, layer, command.segments)
-        h_after = segment_heights(after, layer, command.segments)
-        error = h_after - h_before - predicted
+        measured = segment_heights(after, layer, command.segments) - segment_heights(before, layer, command.segments)
+        self.learn(command.segments, measured - predicted)
+        if self.estimate is not None and not layer.base:
+            self.estimate.update(achieved, measured, command.segments.centres, float(command.segments.breaks[-1]))
+
+    def learn(self, segments: SegmentedLayer, error: np.ndarray) -> None:
+        """Learn from the error (m, NaN: not measured) between the measured and the predicted deposition."""
+
+    # ----- state ----------------------------------------------------------------------------------------
+    def state(self) -> dict:
+        out = {"carry_m": self.carry}
+        if self.estimate is not None:
+            out["model_estimate"] = self.estimate.state()
+        return out
+
+    def restore(self, state: dict) -> None:
+        self.carry = float(state["carry_m"])
+        if self.estimate is not None:
+            self.estimate.restore(state.get("model_estimate"))
+
+    def summary(self) -> dict:
+        """What the run's summary.json reports of the law (the model estimate when it adapts)."""
+        return {} if self.estimate is None else {"model_estimate": self.estimate.summary()}
+
+
+class OpenLoop(Strategy):
+    """The model's feed-forward speeds, scanned to measure only."""
+
+
+class Inversion(Strategy):
+    """The paper's per-segment inversion of the measured heights."""
+
+    name, closed, method = "inversion", True, "direct"
+
+    def speed_update(self, layer, segments, heights, caps):
+        inp = update_input(segments, heights, layer, caps, self.carry, "absolute" if self.adapting else self.tracking)
+        return self._solved(inp, heights)
+
+    def _solved(self, inp: SpeedUpdateInput, heights: np.ndarray) -> Command:
+        update = solve_speed_update(inp, self.model, self.settings.speed, self.method)
+        return Command(update.to_speed_profile(), update, "closed_loop", inp.layer, heights)
+
+
+class QP(Inversion):
+    """The constrained smoothing QP (OSQP)."""
+
+    name, method = "qp", "fast"
+
+
+class Adaptive(QP):
+    """The QP, tracking the planned top, on the online model estimate."""
+
+    name, adapting = "adaptive", True
+
+
+class EdgeLearning(QP):
+    """The QP plus the learned repeatable error of the edges (and the bias), fed forward."""
+
+    name = "edge_learning"
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.learned_start = np.zeros(0)  # m, E at distances 0, LEARN_GRID, ... from arc on (travel order)
+        self.learned_end = np.zeros(0)  # m, from arc off
+        self.learned_layers = 0
+
+    def speed_update(self, layer, segments, heights, caps):
+        if not self.learned_layers:
+            return super().speed_update(layer, segments, heights, caps)
+        learned = self.learned(segments)
+        inp = update_input(segments, heights + learned, layer, caps, self.carry - interior_mean(segments, learned),
+                           self.tracking)
+        return self._solved(inp, heights)
+
+    def learn(self, segments: SegmentedLayer, error: np.ndarray) -> None:
         ok = np.isfinite(error)
         if ok.sum() < 2:
             return
-        self._learn(command.segments, error, ok)
-
-    def _learn(self, segments: SegmentedLayer, error: np.ndarray, ok: np.ndarray) -> None:
         c, L = segments.centres, float(segments.breaks[-1])
         half = int(math.ceil(L / 2 / LEARN_GRID)) + 1
         u = np.arange(half) * LEARN_GRID
@@ -272,11 +302,12 @@ class Strategy:
         bias = float(np.mean(error[middle])) if middle.any() else float(np.mean(error[ok]))
         start = np.where(u < LEARN_ZONE, np.interp(u, c[ok], error[ok]), bias)
         end = np.where(u < LEARN_ZONE, np.interp(L - u, c[ok], error[ok]), bias)
-        gamma = self.learning_rate if self.learned_layers else 1.0
+        gamma = self.settings.learning_rate if self.learned_layers else 1.0
         start, end = _blend(self.learned_start, start, gamma), _blend(self.learned_end, end, gamma)
         bias = start[-1]  # beyond LEARN_ZONE: the interior mean (the model's bias persists: not forgotten)
-        self.learned_start = bias + self.forgetting * (start - bias)
-        self.learned_end = bias + self.forgetting * (end - bias)
+        beta = self.settings.forgetting
+        self.learned_start = bias + beta * (start - bias)
+        self.learned_end = bias + beta * (end - bias)
         self.learned_layers += 1
 
     def learned(self, segments: SegmentedLayer) -> np.ndarray:
@@ -287,17 +318,35 @@ class Strategy:
         from_end = np.interp(L - c, u, self.learned_end)
         return np.where(c < L / 2, from_start, from_end)
 
-    # ----- state ----------------------------------------------------------------------------------------
     def state(self) -> dict:
-        return {"carry_m": self.carry, "learned_layers": self.learned_layers,
-                "learned_start_m": self.learned_start.tolist(), "learned_end_m": self.learned_end.tolist(),
-                "learned_grid_m": LEARN_GRID}
+        return dict(super().state(), learned_layers=self.learned_layers, learned_start_m=self.learned_start.tolist(),
+                    learned_end_m=self.learned_end.tolist(), learned_grid_m=LEARN_GRID)
 
     def restore(self, state: dict) -> None:
-        self.carry = float(state["carry_m"])
+        super().restore(state)
         self.learned_layers = int(state["learned_layers"])
         self.learned_start = np.array(state["learned_start_m"], dtype=float)
         self.learned_end = np.array(state["learned_end_m"], dtype=float)
+
+
+class Replay(Strategy):
+    """The speed profiles a recorded closed-loop run welded, open loop, without scanning."""
+
+    name, scans = "replay", False
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        if self.replay_from is None:
+            raise InvalidInput("strategy 'replay' needs the folder of a recorded closed-loop run (replay_from)")
+
+    def command(self, layer, length, top_points):
+        from .store import recorded_command
+
+        recorded = recorded_command(self.replay_from, layer.index)
+        if abs(recorded.length - length) > 1e-6 * length:
+            raise InvalidInput(f"replay: layer {layer.index}: the recorded profile is {recorded.length / MM:.4f} mm "
+                               f"long, the weld path {length / MM:.4f} mm (a run of another plan?)")
+        return Command(recorded, None, "replay", SegmentedLayer.from_breaks(recorded.breaks))
 
 
 def _blend(old: np.ndarray, new: np.ndarray, gamma: float) -> np.ndarray:
@@ -307,3 +356,204 @@ def _blend(old: np.ndarray, new: np.ndarray, gamma: float) -> np.ndarray:
     out = old.copy()
     out[: len(new)] += gamma * (new - old[: len(new)])
     return out
+
+
+LAWS = {law.name: law for law in (OpenLoop, Inversion, QP, EdgeLearning, Adaptive, Replay)}
+STEPWISE = tuple(LAWS)
+SCANNING = tuple(name for name, law in LAWS.items() if law.scans)
+CLOSED_LOOP = tuple(name for name, law in LAWS.items() if law.closed)  # need the last layer's scan
+
+
+def make_strategy(name: str, model: DepositionModel, nominal: float, caps: SpeedCaps,
+                  settings: LoopSettings = LoopSettings(), replay_from: Optional[Path] = None) -> Strategy:
+    """The step-wise law `name` (STEPWISE) for one pass / region."""
+    if name not in LAWS:
+        raise InvalidInput(f"strategy {name!r}: unknown; known: {', '.join(STEPWISE)}")
+    return LAWS[name](model, nominal, caps, settings, replay_from)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# continuous laws: a command every tick of the helix
+
+
+class TickLaw:
+    """A continuous-mode control law; this base is the open loop (the nominal speed; the look-ahead is
+    scanned and stored, not used). `model`, `nominal` m/s, `caps`: the plan's; `layer_height` m: the
+    helix's rise per turn; `turn` m: the turn length; `tick` m: path between commands."""
+
+    name = "open_loop"
+    scans = True
+
+    def __init__(self, model: DepositionModel, nominal: float, caps: SpeedCaps, layer_height: float, turn: float,
+                 tick: float, settings: LoopSettings = LoopSettings(), replay_from: Optional[Path] = None):
+        self.model, self.nominal, self.caps, self.settings = model, nominal, caps, settings
+        self.layer_height, self.turn, self.tick = layer_height, turn, tick
+        self.rise = layer_height / turn
+        self.replay_from = None if replay_from is None else Path(replay_from)
+
+    def command(self, s: float) -> tuple[float, float, int]:
+        """(speed m/s, desired deposition m (NaN: none), flags) for the torch at path position `s` (m)."""
+        return self.nominal, math.nan, 0
+
+    def observe(self, key: np.ndarray, heights: np.ndarray) -> None:
+        """Measured look-ahead samples: heights (m, with the helix's rise) at path positions `key` (m)."""
+
+    def learn(self, tick: int, travelled) -> None:
+        """After tick `tick`; `travelled`: the helix plant's record of the speeds the torch travelled."""
+
+    def state(self) -> dict:
+        return {}
+
+    def restore(self, state: dict, history: list) -> None:
+        """From a checkpoint's state; `history`: the (key, heights) samples observed up to it."""
+
+    def summary(self) -> dict:
+        return {"controller": self.name}
+
+    def notes(self) -> list[str]:
+        return []
+
+
+class LookAhead(TickLaw):
+    """The ContinuousSpeedController: a per-position inversion of the look-ahead heights."""
+
+    name = "inversion"
+
+    def __init__(self, *args, **kwargs):
+        from ..speed import ContinuousSettings, ContinuousSpeedController
+
+        super().__init__(*args, **kwargs)
+        self.controller = ContinuousSpeedController(self.model, self.caps, self.layer_height, self.turn,
+                                                    settings=ContinuousSettings(window=self.tick),
+                                                    start_speed=self.nominal)
+
+    def command(self, s):
+        c = self.controller.command(s)
+        return c.speed, c.desired, c.flags
+
+    def observe(self, key, heights):
+        self.controller.buffer.insert(key, heights)
+
+    def state(self):
+        return {"controller": self.controller.state()}
+
+    def restore(self, state, history):
+        self.controller.restore(state["controller"])
+
+    def summary(self):
+        return {"controller": "ContinuousSpeedController"}
+
+
+class LookAheadQP(LookAhead):
+    name = "qp"
+
+    def notes(self):
+        return ["continuous mode: 'qp' runs the continuous look-ahead controller (same as 'inversion')"]
+
+
+class LookAheadLearning(LookAhead):
+    """The controller plus the learned model bias: the measured deposition one turn back minus the model's
+    prediction, blended in every LEARN_TICKS ticks and taken off the controller's target."""
+
+    name = "edge_learning"
+    LEARN_TICKS = 50
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.observed: list[tuple[np.ndarray, np.ndarray]] = []
+        self.learned_bias = 0.0
+
+    def command(self, s):
+        self.controller.layer_height = self.layer_height - self.learned_bias
+        return super().command(s)
+
+    def observe(self, key, heights):
+        super().observe(key, heights)
+        if len(key):
+            self.observed.append((key, heights))
+
+    def learn(self, tick, travelled):
+        if self.observed and tick % self.LEARN_TICKS == 0:
+            self.learned_bias = _bias(self.observed, travelled, self.model, self.rise, self.learned_bias,
+                                      self.settings.learning_rate)
+
+    def state(self):
+        return dict(super().state(), learned_bias_m=self.learned_bias)
+
+    def restore(self, state, history):
+        super().restore(state, history)
+        self.learned_bias = state["learned_bias_m"]
+        self.observed = [(k, h) for k, h in history if len(k)]
+
+    def summary(self):
+        return dict(super().summary(), learned_bias_mm=round(self.learned_bias / MM, 4))
+
+
+class TickReplay(TickLaw):
+    """The ticks of a recorded continuous run, open loop, without scanning."""
+
+    name, scans = "replay", False
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        if self.replay_from is None:
+            raise InvalidInput("strategy 'replay' needs the folder of a recorded run (replay_from)")
+        from .store import RunStore
+
+        store = RunStore(self.replay_from)
+        turns = store.complete_turns()
+        if not turns or turns != list(range(len(turns))) or not store.turn_state(turns[-1])["final"]:
+            raise InvalidInput(f"replay: {store.turns_dir} does not hold a complete continuous run (turns {turns})")
+        s, v = [], []
+        for k in turns:
+            cmd = store.turn_state(k)["commands"]
+            s.extend(cmd["s_m"])
+            v.extend(cmd["speed_m_s"])
+        self.recorded = (np.array(s), np.array(v))
+
+    def command(self, s):
+        return float(np.interp(s, *self.recorded)), math.nan, 0
+
+    def summary(self):
+        return {"controller": "replay"}
+
+
+def _bias(observed, travelled, model, rise, current: float, gamma: float) -> float:
+    """The model's bias (m): measured deposition (the surface one turn after minus the one under the torch
+    there) minus the model at the speed travelled (`travelled.speed` per cell of `travelled.grid` m, a turn
+    `travelled.turn` m), over the last turn of cells measured on both, blended into `current`."""
+    keys = np.concatenate([k for k, _ in observed])
+    heights = np.concatenate([h for _, h in observed])
+    if len(keys) < 100:
+        return current
+    order = np.argsort(keys, kind="stable")
+    keys, heights = keys[order], heights[order]
+    turn = travelled.turn
+    later = keys[keys >= keys[0] + turn]
+    if len(later) < 50:
+        return current
+    later = later[later >= later[-1] - turn]
+    after = np.interp(later, keys, heights) - rise * later
+    before = np.interp(later - turn, keys, heights) - rise * (later - turn)
+    cells = np.clip(np.rint((later - turn) / travelled.grid).astype(np.int64), 0, travelled.n - 1)
+    v = travelled.speed[cells]
+    ok = np.isfinite(v)
+    if ok.sum() < 50:
+        return current
+    predicted = deposited(model, v[ok])
+    error = float(np.mean((after - before)[ok] + turn * rise - predicted))
+    return current + gamma * (error - current)
+
+
+TICK_LAWS = {law.name: law for law in (TickLaw, LookAhead, LookAheadQP, LookAheadLearning, TickReplay)}
+CONTINUOUS = tuple(TICK_LAWS)
+
+
+def make_tick_law(name: str, model: DepositionModel, nominal: float, caps: SpeedCaps, layer_height: float,
+                  turn: float, tick: float, settings: LoopSettings = LoopSettings(),
+                  replay_from: Optional[Path] = None) -> TickLaw:
+    """The continuous law `name` (CONTINUOUS)."""
+    if name not in TICK_LAWS:
+        step_only = f" ({name!r} is step-wise only)" if name in LAWS else ""
+        raise InvalidInput(f"continuous mode: unknown strategy {name!r}{step_only}; known: {', '.join(CONTINUOUS)}")
+    return TICK_LAWS[name](model, nominal, caps, layer_height, turn, tick, settings, replay_from)

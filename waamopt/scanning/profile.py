@@ -14,6 +14,7 @@ their local build direction too.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -299,19 +300,21 @@ def spike_mask(centres: np.ndarray, tops: np.ndarray, valid: np.ndarray, thresho
 
 def height_profile(scan: Scan, cell: Cell, layer: Layer, weld_path_positions=None,
                    settings: ScanSettings = ScanSettings(), sensor: LaserSensor = LaserSensor(),
-                   part_frame: str = "S1.tcp") -> HeightProfile:
+                   part_frame: str = "S1.tcp", expected: float = 0.0) -> HeightProfile:
     """The measured top of `layer` along its weld path from a scan of it (module docstring).
 
     weld_path_positions (n,) m: where to sample (arc length from arc on; each bin reaches halfway to its
-    neighbours); default a bin every bin_width (1 mm). ScanError for a scan of another layer, an empty or
-    all-invalid scan, joint logs that do not cover it, or too little of the layer seen.
+    neighbours); default a bin every bin_width (1 mm). expected m: where the top should be relative to the
+    planned top, along the build direction (what was measured below plus what was welded): the search window
+    (search_depth) and the offset check (max_offset) are centred on it. ScanError for a scan of another layer,
+    an empty or all-invalid scan, joint logs that do not cover it, or too little of the layer seen.
     """
     if scan.layer != layer.index:
         raise ScanError(f"scan of layer {scan.layer} given for layer {layer.index}")
     t0 = time.perf_counter()
     cloud = register(scan, cell, settings.latency, sensor, part_frame=part_frame, max_gap=settings.max_joint_gap)
     t1 = time.perf_counter()
-    profile = profile_from_points(cloud.points, layer, weld_path_positions, settings)
+    profile = profile_from_points(cloud.points, layer, weld_path_positions, settings, expected=expected)
     info = dict(profile.info, samples=cloud.n_samples, invalid_samples=cloud.n_invalid,
                 dropped_profiles=int(cloud.dropped.sum()), registration_s=round(t1 - t0, 4))
     return HeightProfile(profile.layer, profile.s, profile.height, profile.target, profile.valid, profile.edge,
@@ -319,9 +322,13 @@ def height_profile(scan: Scan, cell: Cell, layer: Layer, weld_path_positions=Non
 
 
 def profile_from_points(points: np.ndarray, layer: Layer, weld_path_positions=None,
-                        settings: ScanSettings = ScanSettings(), outliers=None) -> HeightProfile:
+                        settings: ScanSettings = ScanSettings(), outliers=None, expected: float = 0.0) -> HeightProfile:
     """The HeightProfile of `layer` from registered points (N, 3) m in the part frame. `outliers`
-    overrides the cleaning: a function (points (M, 3)) -> kept mask (M,) applied to the cropped points."""
+    overrides the cleaning: a function (points (M, 3)) -> kept mask (M,) applied to the cropped points;
+    `expected` m: the top's expected offset from the planned top (height_profile)."""
+    expected = float(expected)
+    if not math.isfinite(expected):
+        raise InvalidInput(f"scan of layer {layer.index}: expected offset {expected} m is not finite")
     t0 = time.perf_counter()
     where = f"scan of layer {layer.index}"
     curve = PathFrame(layer, settings.path_spacing)
@@ -329,7 +336,7 @@ def profile_from_points(points: np.ndarray, layer: Layer, weld_path_positions=No
     plane = _plate(points, curve, settings) if settings.level_plate else None
     # crop to a box around the layer, then to the path window: first one point per seed voxel, then the
     # points of the voxels whose point is near the window
-    reach = np.hypot(settings.search_depth, settings.cross_window) + (0.0 if layer.closed else settings.edge_length)
+    reach = np.hypot(settings.search_depth + abs(expected), settings.cross_window) + (0.0 if layer.closed else settings.edge_length)
     lo, hi = curve.bounds(reach)
     box = (points[:, 0] >= lo[0]) & (points[:, 0] <= hi[0]) & (points[:, 1] >= lo[1]) & (points[:, 1] <= hi[1])
     box &= (points[:, 2] >= lo[2]) & (points[:, 2] <= hi[2])
@@ -342,16 +349,16 @@ def profile_from_points(points: np.ndarray, layer: Layer, weld_path_positions=No
         measure = curve.moved(np.linalg.inv(plane.levelling()))
     seeds, voxel_of = _seed_voxels(near, SEED_VOXEL)
     s, d, e, vertex = measure.coordinates(near[seeds])
-    close = _in_window(s, d, e, curve, settings, SEED_VOXEL * np.sqrt(3.0))
+    close = _in_window(s, d, e - expected, curve, settings, SEED_VOXEL * np.sqrt(3.0))
     candidates = close[voxel_of]
     near = near[candidates]
     s, d, e, _ = measure.coordinates(near, vertex[voxel_of[candidates]], steps=1)
-    window = _in_window(s, d, e, curve, settings, 0.0)
+    window = _in_window(s, d, e - expected, curve, settings, 0.0)
     s, e, near = s[window], e[window], near[window]
     info["points_near_layer"] = len(near)
     if len(near) == 0:
-        raise ScanError(f"{where}: no point within {settings.search_depth / MM:g} mm of the layer's target top "
-                        f"(the scan does not see this layer)")
+        raise ScanError(f"{where}: no point within {settings.search_depth / MM:g} mm of the layer's expected top "
+                        f"({expected / MM:+.2f} mm from its planned top; the scan does not see this layer)")
     t1 = time.perf_counter()
     if outliers is not None:
         keep = outliers(near)
@@ -380,8 +387,9 @@ def profile_from_points(points: np.ndarray, layer: Layer, weld_path_positions=No
         smoothed = gaussian_filter1d(np.where(valid, deviation, 0.0), sigma, mode=mode)
         deviation = np.where(weights > 1e-6, smoothed / np.maximum(weights, 1e-12), deviation)
     median = float(np.median(deviation[valid]))
-    if abs(median) > settings.max_offset:
-        raise ScanError(f"{where}: the measured top is {median / MM:+.2f} mm from the layer's target (limit "
+    if abs(median - expected) > settings.max_offset:
+        raise ScanError(f"{where}: the measured top is {median / MM:+.2f} mm from the layer's planned top, "
+                        f"{(median - expected) / MM:+.2f} mm from where it was expected (limit "
                         f"{settings.max_offset / MM:g} mm): is this a scan of another layer?")
     points_c, normals = curve.at(centres)
     info.update(bins=len(centres), valid_bins=int(valid.sum()), processing_s=round(time.perf_counter() - t0, 4),
