@@ -363,3 +363,79 @@ def test_simulate_reports_a_drift_from_the_plan_and_strict_fails_on_it(tmp_path,
     assert main(args + ["--out", str(tmp_path / "absolute"), "--strict", "--tracking", "absolute"]) == 0
     summary = json.loads((tmp_path / "absolute" / "summary.json").read_text())["strategies"]["qp"]
     assert summary["warnings"] == [] and summary["scans_refused"] == 0 and abs(summary["final_mean_deviation_mm"]) < 1.0
+
+
+@pytest.mark.slow
+def test_the_scan_follows_a_part_that_grows_off_its_plan(tmp_path):
+    """A plant laying ~40 % more than the model, welded open loop: the part ends ~8 mm above its plan, past
+    the 6 mm a fixed window around the planned top allows; the window follows what was measured, so no scan
+    is refused and the measured top is the true one."""
+    problem = load_problem(fast_problem(tmp_path, max_layers=10, simulation__plant={"b_offset": 0.35},
+                                        simulation__scanner={"points_per_profile": 150}))
+    result = simulate(problem, "open_loop", plan=plan_part(problem), out=tmp_path / "run", settings=FAST)
+    summary = result.summary()
+    assert summary["final_mean_deviation_mm"] > 6.5 and summary["scans_refused"] == 0
+    last = result.deposited[-1]  # the truth: its interior mean offset from the plan
+    inside = (last.s > 7.5e-3) & (last.s < last.s[-1] - 7.5e-3)
+    state = json.loads((tmp_path / "run" / "layers" / f"L{last.index:03d}" / "state.json").read_text())
+    assert state["top_offset_m"] == pytest.approx(float(np.mean(last.deviation[inside])), abs=0.3e-3)
+
+
+@pytest.mark.slow
+def test_the_adaptive_law_learns_a_biased_plant_and_keeps_the_part_on_its_plan(tmp_path):
+    """A plant laying ~20 % less than the model: the QP tracking the planned top on the library model runs
+    on its lower cap; the adaptive law re-fits the model from every layer's measured deposition, moves its
+    caps with it and ends on the plan, its estimate close to the plant's true deposition."""
+    plant = {"a_scale": 1.1, "b_offset": -0.1}
+    problem = load_problem(fast_problem(tmp_path, max_layers=10, simulation__plant=plant,
+                                        simulation__scanner={"points_per_profile": 150}))
+    plan = plan_part(problem)
+    adaptive = simulate(problem, "adaptive", plan=plan, out=tmp_path / "adaptive", settings=FAST)
+    fixed = simulate(problem, "qp", plan=plan, settings=dataclasses.replace(FAST, tracking="absolute")).summary()
+    s = adaptive.summary()
+    assert s["scans_refused"] == 0 and abs(s["final_mean_deviation_mm"]) < 0.5
+    assert s["height_std_mm"] < fixed["height_std_mm"]
+    estimate = s["model_estimate"]
+    from waamopt.loop.run import loop_context
+
+    _, model, truth = loop_context(problem, plan, 0)
+    true_height = float(truth.true_height_mm(estimate["speed_mm_s"]))
+    assert estimate["layers"] == 8 and estimate["height_mm"] == pytest.approx(true_height, rel=0.04)
+    assert abs(model.height_mm(estimate["speed_mm_s"]) / true_height - 1) > 0.15  # the library model is off
+    stored = json.loads((tmp_path / "adaptive" / "layers" / f"L{adaptive.metrics[-1].index:03d}" / "state.json").read_text())
+    assert stored["strategy"]["model_estimate"]["layers"] == 8  # the estimate is stored with the run
+    with pytest.raises(InvalidInput, match="step-wise only"):
+        from waamopt.loop.strategies import make_tick_law
+
+        make_tick_law("adaptive", model, 5e-3, None, 1e-3, 0.2, 1e-3)
+
+
+def test_update_runs_any_closed_loop_law_and_keeps_its_state(short, runs, tmp_path):
+    """`waamopt update --strategy adaptive`: the first update has no layer below to measure the deposition
+    on; the second books the layer between the two scans into the model estimate, kept in state.json."""
+    from waamopt.output import write_plan
+
+    _, plan = short
+    folder = write_plan(plan, tmp_path / "plan", jobs=False, plots=False, view=False)
+    scans = runs["qp"].out / "layers"
+    assert main(["update", str(scans / "L002" / "scan.npz"), "--plan", str(folder), "--strategy", "adaptive"]) == 0
+    first = json.loads((folder / "updates" / "L003" / "update.json").read_text())
+    assert first["strategy"] == "adaptive" and first["tracking"] == "absolute" and first["target_height_mm"] == 0.0
+    assert "model_estimate" not in first or first["model_estimate"]["layers"] == 0
+    assert main(["update", str(scans / "L003" / "scan.npz"), "--plan", str(folder), "--strategy", "adaptive"]) == 0
+    second = json.loads((folder / "updates" / "L004" / "update.json").read_text())
+    assert second["model_estimate"]["layers"] == 1 and second["expected_offset_mm"] is not None
+    state = json.loads((folder / "updates" / "state.json").read_text())["regions"]["0"]
+    assert state["strategy"] == "adaptive" and state["law"]["model_estimate"]["layers"] == 1
+    assert state["command"]["layer"] == 4 and len(state["top_points_m"]) > 50
+    from waamopt.loop.runtime import update_from_scan
+
+    with pytest.raises(InvalidInput, match="not a closed-loop law"):
+        update_from_scan(scans / "L002" / "scan.npz", folder, strategy="open_loop")
+
+
+def test_the_cli_knows_the_laws_by_their_names():
+    from waamopt import cli
+    from waamopt.loop.strategies import CLOSED_LOOP, STEPWISE
+
+    assert cli.STRATEGY_NAMES == STEPWISE and cli.CLOSED_LOOP_NAMES == CLOSED_LOOP

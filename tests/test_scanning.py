@@ -7,7 +7,7 @@ import trimesh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from waamopt.errors import ScanError
+from waamopt.errors import InvalidInput, ScanError
 from waamopt.scanning import (CleaningSettings, HeightProfile, JointLog, LaserSensor, PathFrame, Scan, ScanSettings,
                               distance_to_cad, height_profile, inliers, profile_from_points, read_ply, read_scan,
                               register, write_ply, write_scan)
@@ -373,3 +373,19 @@ def test_the_stream_spike_test_removes_a_run_of_spatter_and_keeps_a_real_slope()
         tops[14:14 + run] += 4e-3
         np.testing.assert_array_equal(spike_mask(centres, tops, valid, st.spike, st.spike_window),
                                       np.isin(np.arange(len(centres)), np.arange(14, 14 + run)))
+
+
+def test_the_scan_window_follows_where_the_top_is_expected():
+    """A top 7 mm above the plan is 'another layer' to a window around the planned top; expected there (what
+    was measured below plus what was welded), the same points give the true top."""
+    layer = straight_layer(index=4)
+    high = bead_cloud(layer, lambda s: np.full_like(s, 7e-3), np.random.default_rng(6))
+    settings = ScanSettings(level_plate=False)
+    with pytest.raises(ScanError, match="another layer"):
+        profile_from_points(high, layer, settings=settings)
+    profile = profile_from_points(high, layer, settings=settings, expected=7.5e-3)
+    assert np.median(profile.deviation[profile.valid]) == pytest.approx(7e-3, abs=0.1e-3)
+    with pytest.raises(ScanError, match="from where it was expected"):  # expected far below: refused again
+        profile_from_points(high, layer, settings=settings, expected=-2e-3)
+    with pytest.raises(InvalidInput, match="not finite"):
+        profile_from_points(high, layer, settings=settings, expected=float("nan"))

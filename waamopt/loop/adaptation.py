@@ -64,6 +64,7 @@ class ModelEstimate:
         self.theta = np.array([prior.a, prior.b])
         self.covariance = self.prior_covariance.copy()
         self.layers = 0  # layers that contributed
+        self.log_speed = math.nan  # ln(mm/s): the mean of the last layer's speeds (where the height is known best)
 
     @property
     def model(self) -> DepositionModel:
@@ -99,18 +100,28 @@ class ModelEstimate:
         covariance = np.linalg.inv(info)
         self.covariance = 0.5 * (covariance + covariance.T)
         self.layers += 1
+        self.log_speed = float(np.mean(X[:, 0]))
         return True
 
     def summary(self) -> dict:
-        """The estimate for summary.json: a, b, their STDs, the layers it used and the prior's a, b."""
+        """The estimate for summary.json: a, b, their STDs, the layers it used, the prior's a, b, and at the
+        last layer's speed the height it predicts with its relative STD (a and b are correlated: the height
+        at the speeds welded is known far better than either)."""
         se = np.sqrt(np.diag(self.covariance))
-        return {"a": round(float(self.theta[0]), 6), "b": round(float(self.theta[1]), 6),
-                "std_a": round(float(se[0]), 6), "std_b": round(float(se[1]), 6), "layers": self.layers,
-                "prior_a": self.prior.a, "prior_b": self.prior.b}
+        out = {"a": round(float(self.theta[0]), 6), "b": round(float(self.theta[1]), 6),
+               "std_a": round(float(se[0]), 6), "std_b": round(float(se[1]), 6), "layers": self.layers,
+               "prior_a": self.prior.a, "prior_b": self.prior.b}
+        if math.isfinite(self.log_speed):
+            x = np.array([self.log_speed, 1.0])
+            out.update(speed_mm_s=round(math.exp(self.log_speed), 4),
+                       height_mm=round(math.exp(float(x @ self.theta)), 4),
+                       height_std_pct=round(100 * math.sqrt(float(x @ self.covariance @ x)), 3))
+        return out
 
     # ----- state --------------------------------------------------------------------------------------
     def state(self) -> dict:
-        return {"theta": self.theta.tolist(), "covariance": self.covariance.tolist(), "layers": self.layers}
+        return {"theta": self.theta.tolist(), "covariance": self.covariance.tolist(), "layers": self.layers,
+                "log_speed": None if not math.isfinite(self.log_speed) else self.log_speed}
 
     def restore(self, state: Optional[dict]) -> None:
         if not state:
@@ -119,3 +130,4 @@ class ModelEstimate:
         if theta.shape != (2,) or cov.shape != (2, 2) or not (np.isfinite(theta).all() and np.isfinite(cov).all()):
             raise InvalidInput(f"model estimate: stored state {state!r} is not (a, b) with a 2 x 2 covariance")
         self.theta, self.covariance, self.layers = theta, cov, int(state["layers"])
+        self.log_speed = math.nan if state.get("log_speed") is None else float(state["log_speed"])
