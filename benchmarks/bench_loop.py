@@ -1,6 +1,14 @@
-"""Closed-loop results on the simulated process, beside the paper's table, and the 50-layer timing.
+"""Closed-loop results on the simulated process: strategies x scenarios on the wall, the paper's cases beside
+its table, and the 50-layer timing.
 
-    python benchmarks/bench_loop.py --out benchmarks/results/loop.json [--cases wall_er4043 ...] [--no-timing] [--update]
+    python benchmarks/bench_loop.py --out benchmarks/results/loop.json [--scenarios aluminium ...] [--cases wall_er4043 ...]
+                                    [--no-timing] [--update]
+
+Scenarios: the bundled wall (22 layers, ER4043) planned once and run with every strategy of --strategies on
+each scenario of problems/scenarios/ named by --scenarios (the calibrated plant, plants depositing about 20 %
+more / less than the library model with edges that vary from layer to layer, varying edges alone, a
+miscalibrated scanner); printed as one table (mean layer STD with / without edges, its improvement over open
+loop, the last layer's mean error to the planned top, scans refused). `--scenarios` with no name skips it.
 
 Per case: plan once (the planning time is reported separately; the loop never re-solves the NLP), then every
 strategy on the same plan and seed: open_loop, inversion (the paper's per-segment inversion), qp,
@@ -40,6 +48,9 @@ PAPER = {  # reference/process.md: open loop -> scan-n-print, improvement %
     "cylinder_er4043": {"note": "per-layer height STD 'significantly lower' than open loop (no numbers)"},
 }
 STRATEGIES = ("open_loop", "inversion", "qp", "edge_learning")
+SCENARIOS = ("aluminium", "aluminium_deposits_more", "aluminium_deposits_less", "aluminium_varying_edges",
+             "aluminium_miscalibrated")
+MATRIX_STRATEGIES = ("open_loop", "inversion", "qp", "edge_learning", "adaptive")
 METRICS = ("height_std_mm", "height_std_no_edges_mm", "rmse_mm", "cad_mean_mm", "cad_max_mm")
 
 
@@ -91,6 +102,41 @@ def run_case(name: str, folder: Path, seed: int) -> dict:
             "paper": PAPER.get(name)}
 
 
+def wall_with(scenario: str, folder: Path) -> Path:
+    """The bundled wall problem on the bundled `scenario` (problems/scenarios/<scenario>.yaml)."""
+    data = yaml.safe_load(data_path("problems", "wall_er4043.yaml").read_text())
+    data["part"] = str(data_path("parts", "wall.yaml"))
+    data["simulation"] = {"scenario": scenario}
+    path = folder / f"wall_{scenario}.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def scenario_matrix(scenarios, strategies, folder: Path, seed: int) -> dict:
+    """Every strategy on the wall on every scenario (one plan); prints the table as it goes."""
+    plan, out = None, {}
+    print("| scenario | strategy | STD (mm) | STD no edges (mm) | STD vs open loop | last layer to plan (mm) | scans refused |")
+    print("|---|---|---|---|---|---|---|")
+    for scenario in scenarios:
+        problem = load_problem(wall_with(scenario, folder))
+        plan = plan if plan is not None else plan_part(problem)  # only the simulated process differs
+        rows = {}
+        for strategy in strategies:
+            s = simulate(problem, strategy, seed=seed, plan=plan, settings=LoopSettings(save_scans=False)).summary()
+            base = rows.get("open_loop")
+            row = {k: s[k] for k in ("height_std_mm", "height_std_no_edges_mm", "final_mean_deviation_mm",
+                                     "plan_error_rmse_mm", "scans_refused", "layers_without_feedback", "time_s")}
+            row["improvement_pct"] = None if base is None else improvement(base["height_std_mm"], s["height_std_mm"])
+            if "model_estimate" in s:
+                row["model_estimate"] = s["model_estimate"]
+            rows[strategy] = row
+            gain = "" if row["improvement_pct"] is None else f"{row['improvement_pct']:.0f} %"
+            print(f"| {scenario} | {strategy} | {row['height_std_mm']:.3f} | {row['height_std_no_edges_mm']:.3f} | {gain} | "
+                  f"{row['final_mean_deviation_mm']:+.2f} | {row['scans_refused']} |", flush=True)
+        out[scenario] = rows
+    return out
+
+
 def timing(folder: Path, seed: int) -> dict:
     problem = load_problem(tall_wall(folder))
     t0 = time.perf_counter()
@@ -108,6 +154,8 @@ def timing(folder: Path, seed: int) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/loop.json"))
+    parser.add_argument("--scenarios", nargs="*", default=list(SCENARIOS), help="bundled scenarios of the matrix")
+    parser.add_argument("--strategies", nargs="*", default=list(MATRIX_STRATEGIES), help="strategies of the matrix")
     parser.add_argument("--cases", nargs="*", default=["wall_er4043", "wall_er70s6", "blade_er4043", "cylinder_er4043"])
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-timing", action="store_true")
@@ -118,6 +166,9 @@ def main() -> None:
         report = {"cases": {}}
         if args.update and args.out.is_file():
             report = json.loads(args.out.read_text())
+        if args.scenarios:
+            report["scenarios"] = scenario_matrix(args.scenarios, args.strategies, folder, args.seed)
+            report["scenarios_load_average"] = [round(v, 2) for v in os.getloadavg()]
         for name in args.cases:
             report["cases"][name] = run_case(name, folder, args.seed)
             report["cases"][name]["load_average"] = [round(v, 2) for v in os.getloadavg()]

@@ -336,8 +336,7 @@ class Replay(Strategy):
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
-        if self.replay_from is None:
-            raise InvalidInput("strategy 'replay' needs the folder of a recorded closed-loop run (replay_from)")
+        _require_recording(self.replay_from)
 
     def command(self, layer, length, top_points):
         from .store import recorded_command
@@ -347,6 +346,11 @@ class Replay(Strategy):
             raise InvalidInput(f"replay: layer {layer.index}: the recorded profile is {recorded.length / MM:.4f} mm "
                                f"long, the weld path {length / MM:.4f} mm (a run of another plan?)")
         return Command(recorded, None, "replay", SegmentedLayer.from_breaks(recorded.breaks))
+
+
+def _require_recording(folder: Optional[Path]) -> None:
+    if folder is None:
+        raise InvalidInput("strategy 'replay' needs the folder of a recorded closed-loop run (replay_from)")
 
 
 def _blend(old: np.ndarray, new: np.ndarray, gamma: float) -> np.ndarray:
@@ -496,8 +500,7 @@ class TickReplay(TickLaw):
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
-        if self.replay_from is None:
-            raise InvalidInput("strategy 'replay' needs the folder of a recorded run (replay_from)")
+        _require_recording(self.replay_from)
         from .store import RunStore
 
         store = RunStore(self.replay_from)
