@@ -12,9 +12,10 @@ from waamopt.errors import InvalidInput, SpecFileError
 from waamopt.process import deposition_model
 from waamopt.resources import data_path
 from waamopt.scanning import ScanSettings, height_profile, read_scan, write_scan
-from waamopt.sim import (JointSamples, SimulatedPlant, SimulatedScanner, TorchMotion, correlated_noise, load_scenario,
-                         problem_scenario)
+from waamopt.sim import (EdgeScales, JointSamples, SimulatedPlant, SimulatedScanner, TorchMotion, correlated_noise,
+                         edge_scales, edge_shape, load_scenario, problem_scenario, travel_direction)
 from waamopt.sim.calibrate import open_loop, wall_layers
+from waamopt.slicing.layer import Layer
 from waamopt.units import MM
 
 ALUMINIUM = deposition_model("ER4043", 100)
@@ -226,8 +227,6 @@ def test_occlusion_and_spatter_are_there(scanned, planned):
 
 
 def test_each_region_lands_on_its_own_previous_layer_and_the_scanner_sees_every_region():
-    from waamopt.slicing.layer import Layer
-
     plant = SimulatedPlant.from_scenario(quiet(), ALUMINIUM)
     a0, a1 = wall_layers(2, 2.34e-3)
     shift = np.array([0.0, 0.03, 0.0])  # a second wall 30 mm over
@@ -250,3 +249,103 @@ def test_each_region_lands_on_its_own_previous_layer_and_the_scanner_sees_every_
     crest = vertices[:, 2].max()
     assert np.any(np.abs(vertices[:, 1] - 0.03) < 3e-3) and np.any(np.abs(vertices[:, 1]) < 3e-3)  # both walls
     assert crest == pytest.approx(max(d.top_points()[:, 2].max() for d in done[2:]), abs=1e-9)
+
+
+# ----- edges that vary from layer to layer -------------------------------------------------------------
+
+
+def edges_of(plant_keys: dict, layers, seed: int = 0):
+    """Each layer's edge effect (m on its grid): what a plant with `plant_keys` deposits minus what the same
+    plant without edges deposits (a quiet plant: no levelling, so the deposit does not depend on the top below)."""
+    with_edges = SimulatedPlant(ALUMINIUM, quiet(**plant_keys).plant, seed=seed)
+    without = SimulatedPlant(ALUMINIUM, quiet(**dict(plant_keys, arc_start_mm=0.0, arc_stop_mm=0.0)).plant, seed=seed)
+    out = []
+    for layer in layers:
+        motion = TorchMotion.constant_speed(layer.length, 5e-3)
+        out.append(with_edges.deposit(layer, motion).deposited - without.deposit(layer, motion).deposited)
+    return out
+
+
+def test_edge_shapes_differ_from_the_raised_cosine_as_documented():
+    u = np.array([0.0, 0.25, 0.5, 1.0, 2.0])
+    np.testing.assert_allclose(edge_shape(u, "raised_cosine"), [1.0, 0.5 + 0.5 * np.cos(np.pi / 4), 0.5, 0.0, 0.0],
+                               atol=1e-12)
+    np.testing.assert_allclose(edge_shape(u, "linear"), [1.0, 0.75, 0.5, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(edge_shape(u, "exponential"), np.exp(-3.0 * u), atol=1e-12)  # length = 3 e-foldings
+    layer = wall_layers(1, 2.34e-3)[0]
+    keys = {"arc_start_mm": 1.0, "arc_start_length_mm": 8.0, "arc_stop_mm": -1.0, "arc_stop_length_mm": 8.0}
+    at = {}
+    for shape in ("raised_cosine", "linear", "exponential"):
+        (edge,) = edges_of(dict(keys, edge_shape=shape), [layer])
+        s = np.arange(len(edge)) * 0.5e-3  # the plant's grid
+        at[shape] = np.interp([2e-3, 4e-3], s, edge) / MM  # a quarter and half of the start's length
+    assert at["raised_cosine"] == pytest.approx([0.854, 0.5], abs=2e-3)
+    assert at["linear"] == pytest.approx([0.75, 0.5], abs=2e-3)
+    assert at["exponential"] == pytest.approx([np.exp(-0.75), np.exp(-1.5)], abs=2e-3)
+    with pytest.raises(SpecFileError, match="edge_shape"):
+        quiet(edge_shape="square")
+
+
+def test_edge_amplitudes_and_lengths_vary_from_layer_to_layer_seeded_by_layer():
+    layers = [layer for i, layer in enumerate(wall_layers(7, 2.34e-3)) if i % 2 == 0]  # all welded the same way
+    keys = {"arc_start_mm": 0.8, "arc_stop_mm": -1.5, "arc_stop_length_mm": 10.0}
+    fixed = edges_of(keys, layers)
+    for edge in fixed[1:]:
+        np.testing.assert_array_equal(edge, fixed[0])  # no variation: the same edges on every layer
+    varying = dict(keys, edge_amplitude_variation=0.25, edge_length_variation=0.15)
+    runs = edges_of(varying, layers)
+    starts = [edge[0] for edge in runs]
+    assert len(set(np.round(starts, 9))) == len(runs) and min(starts) > 0  # every layer its own hump, still a hump
+    assert max(e[-1] for e in runs) < 0  # and its own dip, still a dip
+    spec = quiet(**varying).plant
+    for layer, edge in zip(layers, runs):  # the layer's own factors: the hump's height and where it dies out
+        scales = edge_scales(spec, 0, layer.index, forward=True)
+        assert edge[0] == pytest.approx(0.8e-3 * scales.start, rel=1e-9)
+        end = np.flatnonzero(np.abs(edge[: len(edge) // 2]) > 1e-12).max() * 0.5e-3
+        assert end == pytest.approx(8e-3 * scales.start_length, abs=0.5e-3)
+    assert len({round(edge_scales(spec, 0, layer.index).start_length, 9) for layer in layers}) == len(layers)
+    np.testing.assert_array_equal(edges_of(varying, layers)[2], runs[2])  # reproducible
+    np.testing.assert_array_equal(edges_of(varying, layers[2:])[0], runs[2])  # the draw is the layer's, not the order's
+    assert not np.array_equal(edges_of(varying, layers, seed=1)[2], runs[2])
+    # the deposition noise draws are not touched: with noise, only the edges differ
+    plain, var = (SimulatedPlant(ALUMINIUM, quiet(noise_mm=0.2, **k).plant) for k in (keys, varying))
+    a, b = (p.deposit(layers[1], TorchMotion.constant_speed(layers[1].length, 5e-3)) for p in (plain, var))
+    middle = slice(len(a.s) // 2 - 20, len(a.s) // 2 + 20)
+    np.testing.assert_allclose(a.deposited[middle], b.deposited[middle], atol=1e-12)
+
+
+def test_edge_factors_are_lognormal_with_the_stated_relative_std():
+    spec = quiet(edge_amplitude_variation=0.25, edge_length_variation=0.15).plant
+    scales = [edge_scales(spec, 3, i) for i in range(3000)]
+    for name, std in (("start", 0.25), ("stop", 0.25), ("start_length", 0.15), ("stop_length", 0.15)):
+        values = np.array([getattr(sc, name) for sc in scales])
+        assert values.min() > 0
+        assert values.mean() == pytest.approx(1.0, abs=0.02)
+        assert values.std() == pytest.approx(std, rel=0.1)
+    assert np.corrcoef([sc.start for sc in scales], [sc.stop for sc in scales])[0, 1] == pytest.approx(0, abs=0.06)
+    assert edge_scales(quiet().plant, 3, 5) == EdgeScales()  # no variation: exactly 1
+
+
+def test_edge_direction_asymmetry_follows_the_weld_direction_not_the_layer_parity():
+    first, second = wall_layers(2, 2.34e-3)
+    lift = lambda layer, k: Layer(k, layer.points + [0.0, 0.0, k * 2.34e-3], layer.normals, layer.thickness)  # noqa: E731
+    # forward, forward, reverse, forward: an index parity would get the second and third wrong
+    layers = [lift(first, 0), lift(first, 1), lift(second, 2), lift(first, 3)]
+    keys = {"arc_start_mm": 0.5, "arc_stop_mm": -1.0}
+    symmetric = edges_of(keys, layers)
+    skewed = edges_of(dict(keys, edge_direction_asymmetry=0.2), layers)
+    for edge, base, factor in zip(skewed, symmetric, (1.2, 1.2, 0.8, 1.2)):
+        assert edge[0] == pytest.approx(factor * base[0], rel=1e-9)  # the hump at arc on
+        assert edge[-1] == pytest.approx(factor * base[-1], rel=1e-9)  # the dip at arc off
+    # a closed loop: its winding about the build direction against the region's first loop's
+    angle = np.linspace(0.0, 2 * np.pi, 200, endpoint=False)
+    ring = np.column_stack([0.02 * np.cos(angle), 0.02 * np.sin(angle), np.zeros_like(angle)])
+    loop = lambda k, way: Layer(k, ring[::way] + [0.0, 0.0, (k + 1) * 2.34e-3], np.tile([0.0, 0.0, 1.0], (200, 1)),  # noqa: E731
+                                np.full(200, 2.34e-3), closed=True)
+    assert travel_direction(loop(0, 1)) @ [0.0, 0.0, 1.0] > 0 > travel_direction(loop(1, -1)) @ [0.0, 0.0, 1.0]
+    plant = SimulatedPlant(ALUMINIUM, quiet(edge_direction_asymmetry=0.2, **keys).plant)
+    scales = []
+    for k, way in enumerate((1, -1, -1, 1)):
+        scales.append(plant.edge_scales(loop(k, way)).start)
+        plant.deposit(loop(k, way), TorchMotion.constant_speed(loop(k, way).length, 5e-3))
+    assert scales == pytest.approx([1.2, 0.8, 0.8, 1.2])

@@ -1,13 +1,15 @@
-"""The simulated process: a plant with its own true deposition (edge effects, drift, correlated noise, a
-bead cross-section, the surface carried layer to layer) and a laser scanner that produces real-format Scans;
-scenarios (problems/scenarios/*.yaml) hold every parameter."""
+"""The simulated process: a plant with its own true deposition (edge effects varying layer to layer, drift,
+correlated noise, a bead cross-section, the surface carried layer to layer) and a laser scanner that
+produces real-format Scans; scenarios (problems/scenarios/*.yaml) hold every parameter."""
 
-from .plant import DepositedLayer, PartSurface, SimulatedPlant, TorchMotion, correlated_noise
+from .plant import (DepositedLayer, EdgeScales, PartSurface, SimulatedPlant, TorchMotion, correlated_noise, edge_profile,
+                    edge_scales, edge_shape, travel_direction)
 from .scanner import JointSamples, SimulatedScanner
 from .scenario import PlantSpec, ScannerSpec, ScenarioSpec, load_scenario, problem_scenario
 
 __all__ = [
     "DepositedLayer",
+    "EdgeScales",
     "JointSamples",
     "PartSurface",
     "PlantSpec",
@@ -17,6 +19,10 @@ __all__ = [
     "SimulatedScanner",
     "TorchMotion",
     "correlated_noise",
+    "edge_profile",
+    "edge_scales",
+    "edge_shape",
     "load_scenario",
     "problem_scenario",
+    "travel_direction",
 ]

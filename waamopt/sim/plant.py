@@ -30,7 +30,7 @@ from ..process.deposition import DepositionModel
 from ..scanning.profile import HeightProfile, PathFrame
 from ..slicing.layer import Layer
 from ..units import MM, frozen_array
-from .scenario import PlantSpec, ScenarioSpec
+from .scenario import EDGE_SHAPES, PlantSpec, ScenarioSpec
 
 
 @dataclass(frozen=True, eq=False)
@@ -184,9 +184,75 @@ class PartSurface:
         return t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
 
 
-def _bump(u: np.ndarray) -> np.ndarray:
-    """Raised cosine: 1 at u = 0, 0 from u = 1 on."""
-    return np.where(u < 1.0, 0.5 * (1.0 + np.cos(np.pi * np.clip(u, 0.0, 1.0))), 0.0)
+EXPONENTIAL_FOLDS = 3.0  # the exponential edge's length is this many e-folding lengths (5 % left at its end)
+_EDGE_DRAWS = 11  # the edge factors' own random stream: seeded (seed, layer index, _EDGE_DRAWS)
+
+
+def edge_shape(u, shape: str = "raised_cosine") -> np.ndarray:
+    """An edge's profile at u = distance from its arc on / off point over its length (u >= 0): 1 at u = 0.
+    raised_cosine: (1 + cos(pi u)) / 2 up to u = 1, then 0 (0.854 at u = 1/4, 0.5 at 1/2); linear: the ramp
+    1 - u up to u = 1, then 0 (0.75 at 1/4, 0.5 at 1/2); exponential: exp(-3 u), the length three e-folding
+    lengths (0.472 at 1/4, 0.223 at 1/2, 0.05 at 1; not cut off)."""
+    u = np.asarray(u, dtype=float)
+    if shape == "raised_cosine":
+        return np.where(u < 1.0, 0.5 * (1.0 + np.cos(np.pi * np.clip(u, 0.0, 1.0))), 0.0)
+    if shape == "linear":
+        return np.clip(1.0 - u, 0.0, 1.0)
+    if shape == "exponential":
+        return np.exp(-EXPONENTIAL_FOLDS * np.maximum(u, 0.0))
+    raise InvalidInput(f"edge shape {shape!r}: known: {', '.join(EDGE_SHAPES)}")
+
+
+@dataclass(frozen=True)
+class EdgeScales:
+    """One layer's factors on the scenario's edges: arc on / off amplitude and length (1: as the scenario)."""
+
+    start: float = 1.0
+    stop: float = 1.0
+    start_length: float = 1.0
+    stop_length: float = 1.0
+
+
+def _lognormal_factors(rng: np.random.Generator, relative_std: float, n: int) -> np.ndarray:
+    """(n,) lognormal factors of mean 1 and STD relative_std (exactly 1 for 0): positive, so an edge keeps its
+    sign and a length stays > 0."""
+    sigma2 = np.log1p(relative_std**2)
+    return np.exp(np.sqrt(sigma2) * rng.standard_normal(n) - 0.5 * sigma2)
+
+
+def edge_scales(spec: PlantSpec, seed: int, layer_index: int, forward: Optional[bool] = None) -> EdgeScales:
+    """The edge factors of one layer: lognormal random factors (edge_amplitude_variation on the arc on and off
+    amplitudes, edge_length_variation on their lengths, four independent draws from a generator seeded by
+    (seed, layer index, its own stream): independent of call order and of the deposition noise), times
+    1 + edge_direction_asymmetry on both amplitudes if `forward`, 1 - it if not (None: no direction)."""
+    rng = np.random.default_rng([seed, layer_index, _EDGE_DRAWS])
+    start, stop = _lognormal_factors(rng, spec.edge_amplitude_variation, 2)
+    start_length, stop_length = _lognormal_factors(rng, spec.edge_length_variation, 2)
+    if forward is not None:
+        direction = 1.0 + spec.edge_direction_asymmetry if forward else 1.0 - spec.edge_direction_asymmetry
+        start, stop = start * direction, stop * direction
+    return EdgeScales(float(start), float(stop), float(start_length), float(stop_length))
+
+
+def edge_profile(spec: PlantSpec, s: np.ndarray, length: float, scales: EdgeScales = EdgeScales()) -> np.ndarray:
+    """The edge effect (m) at path positions s (m) of a weld `length` (m) long: arc_start_mm at arc on and
+    arc_stop_mm at arc off, decaying in edge_shape over arc_start_length_mm / arc_stop_length_mm, times the
+    layer's `scales`."""
+    start = spec.arc_start_mm * MM * scales.start * edge_shape(s / (spec.arc_start_length_mm * MM * scales.start_length),
+                                                               spec.edge_shape)
+    stop = spec.arc_stop_mm * MM * scales.stop * edge_shape((length - s) / (spec.arc_stop_length_mm * MM * scales.stop_length),
+                                                            spec.edge_shape)
+    return start + stop
+
+
+def travel_direction(layer: Layer) -> np.ndarray:
+    """(3,) the way a layer is welded: its start-to-end chord for an open layer; for a closed loop its vector
+    area (sum of (p_i - c) x (p_i+1 - p_i) / 2, along the build direction for a counter-clockwise loop)."""
+    points = np.asarray(layer.points)
+    if not layer.closed:
+        return points[-1] - points[0]
+    rel = points - points.mean(axis=0)
+    return 0.5 * np.cross(rel, np.roll(rel, -1, axis=0)).sum(axis=0)
 
 
 def correlated_noise(rng: np.random.Generator, n: int, spacing: float, std: float, correlation: float) -> np.ndarray:
@@ -241,9 +307,7 @@ class SimulatedPlant:
         dh = self.true_height_mm(speed / MM) * MM * (1.0 + spec.drift_per_layer * drift_layers) / layer.stepover
         pool = self.width / grid / 2  # the weld pool spreads the deposit over about a bead width
         dh = gaussian_filter1d(dh, pool, mode="wrap" if layer.closed else "nearest")
-        length = frame.length
-        edge = spec.arc_start_mm * MM * _bump(s / (spec.arc_start_length_mm * MM))
-        edge += spec.arc_stop_mm * MM * _bump((length - s) / (spec.arc_stop_length_mm * MM))
+        edge = edge_profile(spec, s, frame.length, self.edge_scales(layer))
         rng = np.random.default_rng([self.seed, layer.index])
         noise = correlated_noise(rng, n, grid, spec.noise_mm * MM, spec.noise_correlation_mm * MM)
         levelling = spec.levelling * (e_prev.mean() - e_prev)
@@ -252,6 +316,13 @@ class SimulatedPlant:
                               frozen_array(speed), self.width, spec.bead_crown_mm * MM, frame)
         self.surface = PartSurface(self.surface.layers + (done,), self.surface.plate_half_size)
         return done
+
+    def edge_scales(self, layer: Layer) -> EdgeScales:
+        """The edge factors of `layer` (see `edge_scales`): it is welded forward if its travel direction
+        (`travel_direction`) points the way of its region's first layer on this plant (itself if none yet)."""
+        first = next((done.layer for done in self.surface.layers if done.layer.region == layer.region), layer)
+        forward = float(np.dot(travel_direction(layer), travel_direction(first))) >= 0.0
+        return edge_scales(self.spec, self.seed, layer.index, forward)
 
     def _cell_speeds(self, layer: Layer, motion, s: np.ndarray) -> np.ndarray:
         """Torch speed (m/s) at each grid position: the length of the cell around it over the time spent."""

@@ -10,23 +10,37 @@ docs/simulation.md.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional, Union
+from typing import ClassVar, Literal, Optional, Union
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_serializer
 
 from ..errors import InvalidInput
 from ..resources import data_path
 from ..specfile import read_mapping, validate
 
 BUNDLED = {"ER4043": "aluminium", "ER70S-6": "steel"}
+EDGE_SHAPES = ("raised_cosine", "linear", "exponential")  # sim.plant.edge_shape defines them
 
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+    # keys added after runs were first stored: left out of a dump while at their default, so that the record
+    # of a run (run.json, compared key by key on resume) of a scenario without them stays as it was
+    LATER_KEYS: ClassVar[tuple[str, ...]] = ()
+
+    @model_serializer(mode="wrap")
+    def _without_later_keys_at_default(self, handler):
+        data = handler(self)
+        for key in self.LATER_KEYS:
+            if getattr(self, key) == type(self).model_fields[key].default:
+                data.pop(key, None)
+        return data
 
 
 class PlantSpec(_Strict):
     """The simulated deposition: true model, edge effects, drift, noise, levelling, bead shape."""
+
+    LATER_KEYS = ("edge_shape", "edge_amplitude_variation", "edge_length_variation", "edge_direction_asymmetry")
 
     a_scale: float = Field(default=1.0, gt=0)  # a_true = a * a_scale
     b_offset: float = 0.0  # b_true = b + b_offset (ln mm)
@@ -35,6 +49,10 @@ class PlantSpec(_Strict):
     arc_start_length_mm: float = Field(default=8.0, gt=0)
     arc_stop_mm: float = 0.0  # extra height at arc off (< 0: a dip), decaying over arc_stop_length_mm
     arc_stop_length_mm: float = Field(default=8.0, gt=0)
+    edge_shape: Literal[EDGE_SHAPES] = "raised_cosine"  # how an edge decays over its length (sim.plant.edge_shape)
+    edge_amplitude_variation: float = Field(default=0.0, ge=0, le=1)  # relative STD of each layer's edge heights
+    edge_length_variation: float = Field(default=0.0, ge=0, le=1)  # relative STD of each layer's edge lengths
+    edge_direction_asymmetry: float = Field(default=0.0, ge=-0.9, le=0.9)  # edges x (1 +- this) by weld direction
     drift_per_layer: float = 0.0  # relative change of the deposited height per layer (heat build-up)
     drift_layers: Optional[int] = Field(default=None, ge=1)  # the drift saturates after this many layers
     noise_mm: float = Field(default=0.0, ge=0)  # STD of the per-layer deposition noise
