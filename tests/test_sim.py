@@ -12,8 +12,9 @@ from waamopt.errors import InvalidInput, SpecFileError
 from waamopt.process import deposition_model
 from waamopt.resources import data_path
 from waamopt.scanning import ScanSettings, height_profile, read_scan, write_scan
-from waamopt.sim import (EdgeScales, JointSamples, SimulatedPlant, SimulatedScanner, TorchMotion, correlated_noise,
-                         edge_scales, edge_shape, load_scenario, problem_scenario, travel_direction)
+from waamopt.sim import (EdgeScales, HelixPlant, JointSamples, SimulatedPlant, SimulatedScanner, TorchMotion,
+                         correlated_noise, edge_profile, edge_scales, edge_shape, load_scenario, problem_scenario,
+                         travel_direction)
 from waamopt.sim.calibrate import open_loop, wall_layers
 from waamopt.slicing.layer import Layer
 from waamopt.units import MM
@@ -349,3 +350,19 @@ def test_edge_direction_asymmetry_follows_the_weld_direction_not_the_layer_parit
         scales.append(plant.edge_scales(loop(k, way)).start)
         plant.deposit(loop(k, way), TorchMotion.constant_speed(loop(k, way).length, 5e-3))
     assert scales == pytest.approx([1.2, 0.8, 0.8, 1.2])
+
+
+def test_the_helix_plant_takes_its_edges_from_the_plant_edge_profile():
+    turns, radius, rise = 3, 0.035, 1.8e-3
+    angle = np.linspace(0.0, 2 * np.pi * turns, 2000)
+    points = np.column_stack([radius * np.cos(angle), radius * np.sin(angle), rise * (1 + angle / (2 * np.pi))])
+    helix = Layer(2, points, np.tile([0.0, 0.0, 1.0], (len(angle), 1)), np.full(len(angle), rise), helical=True)
+    keys = {"arc_start_mm": 0.6, "arc_start_length_mm": 8.0, "arc_stop_mm": -1.2, "arc_stop_length_mm": 8.0}
+    hp = HelixPlant(SimulatedPlant(ALUMINIUM, quiet(edge_shape="exponential", **keys).plant), helix, 2 * np.pi * radius)
+    assert np.interp(4e-3, hp.s, hp.edge) == pytest.approx(0.6e-3 * np.exp(-1.5), rel=1e-3)  # half the length
+    assert np.interp(hp.length - 4e-3, hp.s, hp.edge) == pytest.approx(-1.2e-3 * np.exp(-1.5), rel=1e-3)
+    plant = SimulatedPlant(ALUMINIUM, quiet(edge_amplitude_variation=0.3, **keys).plant, seed=4)
+    hp = HelixPlant(plant, helix, 2 * np.pi * radius)
+    scales = edge_scales(plant.spec, 4, helix.index)  # its own draw, no weld direction (one weld)
+    assert scales.start != 1.0 and hp.edge[0] == pytest.approx(0.6e-3 * scales.start, rel=1e-9)
+    np.testing.assert_allclose(hp.edge, edge_profile(plant.spec, hp.s, hp.length, scales), atol=1e-15)

@@ -1,7 +1,9 @@
 """The simulated process: a plant with its own true deposition (edge effects varying layer to layer, drift,
-correlated noise, a bead cross-section, the surface carried layer to layer) and a laser scanner that
-produces real-format Scans; scenarios (problems/scenarios/*.yaml) hold every parameter."""
+correlated noise, a bead cross-section, the surface carried layer to layer), its helix counterpart for
+continuous mode, and a laser scanner that produces real-format Scans; scenarios (problems/scenarios/*.yaml)
+hold every parameter."""
 
+from .helix import HelixPlant, LocalSurface
 from .plant import (DepositedLayer, EdgeScales, PartSurface, SimulatedPlant, TorchMotion, correlated_noise, edge_profile,
                     edge_scales, edge_shape, travel_direction)
 from .scanner import JointSamples, SimulatedScanner
@@ -10,7 +12,9 @@ from .scenario import PlantSpec, ScannerSpec, ScenarioSpec, load_scenario, probl
 __all__ = [
     "DepositedLayer",
     "EdgeScales",
+    "HelixPlant",
     "JointSamples",
+    "LocalSurface",
     "PartSurface",
     "PlantSpec",
     "ScannerSpec",
