@@ -12,9 +12,9 @@ from waamopt.errors import InvalidInput, SpecFileError
 from waamopt.process import deposition_model
 from waamopt.resources import data_path
 from waamopt.scanning import ScanSettings, height_profile, read_scan, write_scan
-from waamopt.sim import (EdgeScales, HelixPlant, JointSamples, SimulatedPlant, SimulatedScanner, TorchMotion,
-                         correlated_noise, edge_profile, edge_scales, edge_shape, load_scenario, problem_scenario,
-                         travel_direction)
+from waamopt.sim import (EdgeScales, HelixPlant, JointSamples, PlantSpec, ScannerSpec, ScenarioSpec, SimulatedPlant,
+                         SimulatedScanner, TorchMotion, correlated_noise, edge_profile, edge_scales, edge_shape, load_scenario,
+                         problem_scenario, travel_direction)
 from waamopt.sim.calibrate import open_loop, wall_layers
 from waamopt.slicing.layer import Layer
 from waamopt.units import MM
@@ -366,3 +366,105 @@ def test_the_helix_plant_takes_its_edges_from_the_plant_edge_profile():
     scales = edge_scales(plant.spec, 4, helix.index)  # its own draw, no weld direction (one weld)
     assert scales.start != 1.0 and hp.edge[0] == pytest.approx(0.6e-3 * scales.start, rel=1e-9)
     np.testing.assert_allclose(hp.edge, edge_profile(plant.spec, hp.s, hp.length, scales), atol=1e-15)
+
+
+# ----- scanner errors ----------------------------------------------------------------------------------
+
+CLEAR = {"occlusion": False, "spatter_fraction": 0.0, "spatter_blobs_per_s": 0.0, "dropout_fraction": 0.0,
+         "profile_dropout": 0.0, "range_noise_mm": 0.0, "points_per_profile": 120}
+
+
+def test_a_latency_error_shifts_the_timestamps_but_not_the_declared_latency(scanned, planned):
+    plan, _, _, _, _, plant = scanned
+    trajectory = planned[2]
+    spec = load_scenario({"scenario": "aluminium", "scanner": {"points_per_profile": 60}}).scanner
+    exact = SimulatedScanner(plan.cell, spec, 3).scan(trajectory, plant.surface, 0)
+    late = SimulatedScanner(plan.cell, spec.model_copy(update={"latency_error_ms": 15.0}), 3).scan(
+        trajectory, plant.surface, 0)
+    assert late.latency == exact.latency == pytest.approx(5e-3)
+    np.testing.assert_allclose(late.t - exact.t, 15e-3, atol=1e-12)
+    np.testing.assert_array_equal(late.z, exact.z)  # the same profiles, stamped later
+    for a, b in zip(late.joint_logs, exact.joint_logs):
+        np.testing.assert_array_equal(a.t, b.t)  # the joint clock is not the scanner's
+
+
+def test_a_base_pose_error_moves_the_registered_points_and_leaves_the_nominal_cell(scanned, planned):
+    from waamopt.scanning.register import register
+
+    plan, _, truth, _, _, plant = scanned
+    cell, trajectory = plan.cell, planned[2]
+    q = trajectory.at(0.5 * trajectory.duration)
+    X_WC = cell.pose(q, "R2.scanner")
+    spec = load_scenario({"name": "clear", "scanner": CLEAR}).scanner
+    shifts = {}
+    for group, dz in (("R2", 0.5), ("S1", 0.5)):
+        error = {group: {"translation_mm": [0.0, 0.0, dz]}}
+        scanner = SimulatedScanner(cell, load_scenario({"name": "e", "scanner": dict(CLEAR, base_pose_error=error)}).scanner)
+        np.testing.assert_array_equal(cell.pose(q, "R2.scanner"), X_WC)  # the nominal cell is untouched
+        moved = scanner.true_cell.pose(q, "R2.scanner" if group == "R2" else "S1.tcp")[:3, 3]
+        assert moved - cell.pose(q, "R2.scanner" if group == "R2" else "S1.tcp")[:3, 3] == pytest.approx([0, 0, 0.5e-3])
+        scan = scanner.scan(trajectory, plant.surface, 0)
+        assert scan.cell == cell.name
+        nominal = SimulatedScanner(cell, spec).scan(trajectory, plant.surface, 0)
+        clouds = [register(s, cell).points for s in (scan, nominal)]
+        plate = [np.median(c[np.abs(c[:, 2]) < 1.5e-3, 2]) for c in clouds]
+        crest = [np.quantile(c[(np.abs(c[:, 1]) < 1e-3) & (np.abs(c[:, 0]) < 0.02), 2], 0.95) for c in clouds]
+        shifts[group] = (plate[0] - plate[1], crest[0] - crest[1])
+    R_WP = cell.pose(q, "S1.tcp")[:3, :3]
+    up = R_WP.T @ [0.0, 0.0, 0.5e-3]  # the error in the part frame
+    # the scanner really 0.5 mm higher: everything it sees reads 0.5 mm lower; the part 0.5 mm higher: higher
+    assert shifts["R2"] == pytest.approx((-up[2], -up[2]), abs=0.03e-3)
+    assert shifts["S1"] == pytest.approx((up[2], up[2]), abs=0.03e-3)
+
+
+def test_a_base_rotation_error_turns_the_base_about_its_own_origin(cell):
+    scanner = SimulatedScanner(cell, load_scenario({"name": "e", "scanner": {
+        "base_pose_error": {"R2": {"translation_mm": [0.2, -0.1, 0.3], "rotation_deg": [0.0, 0.0, 0.1]}}}}).scanner)
+    q = cell.home
+    p_B = cell.pose(q, cell.base_frame("R2"))[:3, 3]
+    p_C, p_C_true = cell.pose(q, "R2.scanner")[:3, 3], scanner.true_cell.pose(q, "R2.scanner")[:3, 3]
+    c, s = np.cos(np.radians(0.1)), np.sin(np.radians(0.1))
+    R_E = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    np.testing.assert_allclose(p_C_true, p_B + R_E @ (p_C - p_B) + [0.2e-3, -0.1e-3, 0.3e-3], atol=1e-12)
+    np.testing.assert_array_equal(scanner.true_cell.pose(q, "S1.tcp"), cell.pose(q, "S1.tcp"))
+    assert SimulatedScanner(cell, ScannerSpec()).true_cell is cell  # no error: the nominal cell itself
+
+
+def test_scanner_errors_are_validated_and_name_the_key(cell):
+    def spec(**scanner):
+        return load_scenario({"scenario": "aluminium", "scanner": scanner}).scanner
+
+    with pytest.raises(InvalidInput, match=r"scanner\.base_pose_error\.R3: .* no group 'R3'"):
+        SimulatedScanner(cell, spec(base_pose_error={"R3": {"translation_mm": [0.5, 0, 0]}}))
+    with pytest.raises(InvalidInput, match=r"scanner\.base_pose_error\.R1: R1 moves neither the scanner nor the part"):
+        SimulatedScanner(cell, spec(base_pose_error={"R1": {"translation_mm": [0.5, 0, 0]}}))
+    with pytest.raises(SpecFileError, match=r"scanner\.base_pose_error\.R2\.translation_mm\[1\]: .*finite"):
+        spec(base_pose_error={"R2": {"translation_mm": [0.0, float("inf"), 0.0]}})
+    with pytest.raises(SpecFileError, match=r"scanner\.base_pose_error\.R2\.rotation_deg: .*at most"):
+        spec(base_pose_error={"R2": {"rotation_deg": [0.0, 30.0, 0.0]}})
+    with pytest.raises(SpecFileError, match=r"scanner\.base_pose_error\.R2\.rotation_dg"):
+        spec(base_pose_error={"R2": {"rotation_dg": [0.0, 0.1, 0.0]}})
+    with pytest.raises(SpecFileError, match=r"scanner\.latency_error_ms: .*finite"):
+        spec(latency_error_ms=float("nan"))
+    with pytest.raises(SpecFileError, match=r"scanner\.latency_error_ms"):
+        spec(latency_error_ms=1000.0)
+    for key, bad in (("edge_amplitude_variation", float("nan")), ("edge_length_variation", -0.1),
+                     ("edge_direction_asymmetry", 1.0)):
+        with pytest.raises(SpecFileError, match=rf"plant\.{key}"):
+            load_scenario({"scenario": "aluminium", "plant": {key: bad}})
+
+
+def test_the_new_keys_at_their_defaults_leave_a_run_record_as_it_was():
+    """run.json holds the scenario's dump and resume compares it: without the keys added for the harder plant
+    the dump is what it was before them (stored runs stay resumable); with them, they are recorded."""
+    import json
+
+    plain = json.loads(load_scenario("aluminium").model_dump_json())
+    for section, spec in (("plant", PlantSpec), ("scanner", ScannerSpec)):
+        assert set(plain[section]) == set(spec.model_fields) - set(spec.LATER_KEYS)
+    harder = load_scenario({"scenario": "aluminium", "plant": {"edge_amplitude_variation": 0.25},
+                            "scanner": {"base_pose_error": {"R2": {"rotation_deg": [0.0, 0.0, 0.1]}}}})
+    dump = json.loads(harder.model_dump_json())
+    assert dump["plant"]["edge_amplitude_variation"] == 0.25 and "edge_shape" not in dump["plant"]
+    assert dump["scanner"]["base_pose_error"]["R2"]["rotation_deg"] == [0.0, 0.0, 0.1]
+    assert ScenarioSpec.model_validate(dump) == harder

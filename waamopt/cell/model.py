@@ -7,7 +7,7 @@ frame, z up).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from types import MappingProxyType
 from typing import Mapping, Optional
@@ -162,6 +162,29 @@ class Cell:
     @cached_property
     def home(self) -> np.ndarray:
         return frozen_array(np.concatenate([g.home for g in self.groups]))
+
+    def base_frame(self, group: str) -> str:
+        """The name of a group's base frame (the parent of its first joint's frame)."""
+        g = self.group(group)
+        return next(f.parent for f in self.frame_specs.values() if f.joint == g.start)
+
+    def with_base_errors(self, errors: Mapping[str, np.ndarray]) -> "Cell":
+        """A new cell whose group bases are off by `errors` (group -> 4x4 X_E, in the base's parent frame's
+        axes): the base is rotated by R_E about its own origin and translated by p_E (X_PB -> [R_E R_PB,
+        p_PB + p_E]). Names and everything else stay; this cell is not changed (e.g. the true cell of a
+        simulated calibration error)."""
+        frames = dict(self.frame_specs)
+        for group, X_E in errors.items():
+            X_E = np.asarray(X_E, dtype=float)
+            if X_E.shape != (4, 4) or not np.all(np.isfinite(X_E)):
+                raise InvalidInput(f"cell {self.name!r}: base error of {group!r} must be a finite 4x4 transform")
+            name = self.base_frame(group)
+            X_PB = frames[name].X_PF
+            moved = np.eye(4)
+            moved[:3, :3] = X_E[:3, :3] @ X_PB[:3, :3]
+            moved[:3, 3] = X_PB[:3, 3] + X_E[:3, 3]
+            frames[name] = replace(frames[name], X_PF=frozen_array(moved))
+        return replace(self, frame_specs=MappingProxyType(frames))
 
     # ----- kinematics -----
     def chain(self, frame: str) -> tuple[Frame, ...]:

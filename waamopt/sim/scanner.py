@@ -5,8 +5,10 @@ Per profile (at rate_hz): the scanner pose relative to the part from the cell's 
 laser fan (the sensor's opening angle from its apex) ray-cast against the surface mesh (open3d), occlusion
 as seen from the triangulation camera, range noise, spatter (isolated samples and small clusters read
 closer to the scanner), dropped samples and profiles, and the sensor's standoff window (no return outside
-it). Profile timestamps lag the capture by the latency; the joint log runs on its own rate with a clock
-offset, jitter, duplicated samples and encoder (pulse) resolution.
+it). Profile timestamps lag the capture by the true latency (latency_ms + latency_error_ms) while the Scan
+declares latency_ms; the joint log runs on its own rate with a clock offset, jitter, duplicated samples and
+encoder (pulse) resolution. The rays are cast from the true cell (the nominal cell with the scenario's
+base_pose_error); the joint log and the Scan name the nominal cell, which the processing chain registers with.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from ..cell.model import Cell
 from ..deps import open3d
@@ -51,6 +54,29 @@ class SimulatedScanner:
         self.cell, self.spec, self.seed, self.sensor = cell, spec, seed, sensor
         self.scanner_frame, self.part_frame = scanner_frame, part_frame
         self.groups = needed_groups(cell, (scanner_frame, part_frame))
+        self.true_cell = self._true_cell()  # built once per scanner; a wrong base_pose_error fails here
+
+    def _true_cell(self) -> Cell:
+        """The cell the rays are cast from: `cell` with spec.base_pose_error on its group bases (the cell
+        itself without errors; the nominal cell is not changed)."""
+        errors = self.spec.base_pose_error
+        if not errors:
+            return self.cell
+        moves = {}
+        for name, error in errors.items():
+            key = f"scanner.base_pose_error.{name}"
+            if name not in [g.name for g in self.cell.groups]:
+                raise InvalidInput(f"{key}: cell {self.cell.name!r} has no group {name!r} "
+                                   f"(groups: {', '.join(g.name for g in self.cell.groups)})")
+            if name not in self.groups:
+                raise InvalidInput(f"{key}: {name} moves neither the scanner nor the part (those are "
+                                   f"{', '.join(self.groups)}); the plant deposits on the planned path, so its base "
+                                   "error would show nowhere")
+            X = np.eye(4)
+            X[:3, :3] = Rotation.from_euler("xyz", error.rotation_deg, degrees=True).as_matrix()
+            X[:3, 3] = np.asarray(error.translation_mm) * MM
+            moves[name] = X
+        return self.cell.with_base_errors(moves)
 
     def scan(self, trajectory, surface: PartSurface, layer: int, metadata: dict | None = None, *,
              window: tuple[float, float] | None = None, chunk: int | None = None) -> Scan:
@@ -77,7 +103,7 @@ class SimulatedScanner:
         captured = captured[rng.random(len(captured)) >= spec.profile_dropout]
         k, n = len(captured), spec.points_per_profile
         q = trajectory.at(captured)
-        X_WC, X_WP = self.cell.pose(q, self.scanner_frame), self.cell.pose(q, self.part_frame)
+        X_WC, X_WP = self.true_cell.pose(q, self.scanner_frame), self.true_cell.pose(q, self.part_frame)
         R_PC = np.einsum("kji,kjl->kil", X_WP[:, :3, :3], X_WC[:, :3, :3])
         p_PC = np.einsum("kji,kj->ki", X_WP[:, :3, :3], X_WC[:, :3, 3] - X_WP[:, :3, 3])
         # the fan in the scanner frame: rays from the apex, in the x-z plane
@@ -117,11 +143,11 @@ class SimulatedScanner:
         outside = ~sensor.in_window(X, Z)
         X[outside], Z[outside] = np.nan, np.nan
         logs = self._joint_logs(trajectory, duration, rng, None if window is None else (t0, t1))
-        latency = spec.latency_ms * MM
+        declared, lag = spec.latency_ms * MM, (spec.latency_ms + spec.latency_error_ms) * MM
         meta = {"source": "waamopt.sim.SimulatedScanner", "seed": self.seed, "rate_hz": spec.rate_hz}
         meta.update(metadata or {})
-        return Scan(layer, captured + latency, np.arange(k + 1, dtype=np.int64) * n, X.ravel(), Z.ravel(), logs,
-                    cell=self.cell.name, latency=latency, metadata=meta)
+        return Scan(layer, captured + lag, np.arange(k + 1, dtype=np.int64) * n, X.ravel(), Z.ravel(), logs,
+                    cell=self.cell.name, latency=declared, metadata=meta)
 
     def _joint_logs(self, trajectory, duration: float, rng: np.random.Generator,
                     window: tuple[float, float] | None = None) -> tuple[JointLog, ...]:

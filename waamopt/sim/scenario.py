@@ -12,7 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import ClassVar, Literal, Optional, Union
 
-from pydantic import BaseModel, ConfigDict, Field, model_serializer
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_serializer
 
 from ..errors import InvalidInput
 from ..resources import data_path
@@ -20,6 +20,8 @@ from ..specfile import read_mapping, validate
 
 BUNDLED = {"ER4043": "aluminium", "ER70S-6": "steel"}
 EDGE_SHAPES = ("raised_cosine", "linear", "exponential")  # sim.plant.edge_shape defines them
+MAX_BASE_TRANSLATION_MM = 20.0  # a base pose error beyond these is a wrong cell file, not a calibration error
+MAX_BASE_ROTATION_DEG = 5.0
 
 
 class _Strict(BaseModel):
@@ -63,8 +65,26 @@ class PlantSpec(_Strict):
     grid_spacing_mm: float = Field(default=0.5, gt=0.01, le=5.0)  # resolution of the surface state
 
 
+class PoseErrorSpec(_Strict):
+    """A base pose's calibration error, in its parent frame's axes: the true base is translated by
+    translation_mm and rotated about its own origin by rotation_deg (x-y-z angles, as a cell file's rpy_deg)."""
+
+    translation_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rotation_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @field_validator("translation_mm", "rotation_deg")
+    @classmethod
+    def _small(cls, value, info):
+        limit, unit = (MAX_BASE_TRANSLATION_MM, "mm") if info.field_name == "translation_mm" else (MAX_BASE_ROTATION_DEG, "deg")
+        if max(abs(v) for v in value) > limit:
+            raise ValueError(f"{list(value)} {unit}: a calibration error is at most {limit:g} {unit} an axis")
+        return value
+
+
 class ScannerSpec(_Strict):
     """The simulated laser scanner and the joint feedback logged with it."""
+
+    LATER_KEYS = ("latency_error_ms", "base_pose_error")
 
     rate_hz: float = Field(default=100.0, gt=0)
     points_per_profile: int = Field(default=400, ge=2)
@@ -76,12 +96,14 @@ class ScannerSpec(_Strict):
     profile_dropout: float = Field(default=0.005, ge=0, le=1)  # whole profiles lost
     occlusion: bool = True
     camera_offset_mm: tuple[float, float, float] = (0.0, 40.0, 0.0)  # triangulation camera, scanner frame
-    latency_ms: float = 5.0  # profile timestamps lag the capture by this much
+    latency_ms: float = 5.0  # profile timestamps lag the capture by this much (as the Scan declares it)
+    latency_error_ms: float = Field(default=0.0, ge=-200, le=200)  # the true lag is latency_ms + this
     joint_rate_hz: float = Field(default=125.0, gt=0)
     joint_clock_offset_ms: float = 0.0  # joint log clock error (constant)
     joint_jitter_ms: float = Field(default=1.0, ge=0)  # joint timestamp jitter (STD)
     joint_duplicates: float = Field(default=0.01, ge=0, le=0.5)  # fraction of joint samples logged twice
     margin_s: float = Field(default=0.05, ge=0)  # the joint log starts this much before and ends after the scan
+    base_pose_error: dict[str, PoseErrorSpec] = {}  # group -> its true base pose's error (the scan sees it)
 
 
 class ScenarioSpec(_Strict):
