@@ -468,3 +468,28 @@ def test_the_new_keys_at_their_defaults_leave_a_run_record_as_it_was():
     assert dump["plant"]["edge_amplitude_variation"] == 0.25 and "edge_shape" not in dump["plant"]
     assert dump["scanner"]["base_pose_error"]["R2"]["rotation_deg"] == [0.0, 0.0, 0.1]
     assert ScenarioSpec.model_validate(dump) == harder
+
+
+# ----- the scenario files ------------------------------------------------------------------------------
+
+HARDER = {"aluminium_deposits_more": 1.22, "aluminium_deposits_less": 0.82, "aluminium_varying_edges": 0.98,
+          "aluminium_miscalibrated": 0.98}  # the plant's deposit over the library model's at 5 mm/s
+
+
+@pytest.mark.parametrize("name", sorted(HARDER))
+def test_the_harder_scenario_files_load_and_keep_the_calibrated_aluminium_keys(name):
+    path = data_path("problems", "scenarios", f"{name}.yaml")
+    assert path.read_text().startswith("#")  # a header says what it is
+    scenario, aluminium = load_scenario(name), load_scenario("aluminium")
+    assert scenario.name == name and scenario.material == "ER4043" and scenario.seed == aluminium.seed
+    plant = SimulatedPlant.from_scenario(scenario, ALUMINIUM)
+    assert plant.true_height_mm(5.0) / ALUMINIUM.height_mm(5.0) == pytest.approx(HARDER[name], abs=0.01)
+    calibrated = ("arc_start_mm", "arc_stop_mm", "arc_start_length_mm", "arc_stop_length_mm", "noise_mm",
+                  "noise_correlation_mm", "drift_per_layer", "drift_layers", "levelling", "bead_crown_mm")
+    assert {k: getattr(scenario.plant, k) for k in calibrated} == {k: getattr(aluminium.plant, k) for k in calibrated}
+    varying = scenario.plant.edge_amplitude_variation > 0
+    assert varying == (name != "aluminium_miscalibrated")
+    scanner_errors = scenario.scanner.latency_error_ms != 0 and "R2" in scenario.scanner.base_pose_error
+    assert scanner_errors == (name == "aluminium_miscalibrated")
+    stats = open_loop(scenario, ALUMINIUM, 5e-3, wall_layers(22, 2.34e-3))
+    assert np.isfinite(stats.mean_std) and stats.mean_std > stats.mean_std_core > 0
