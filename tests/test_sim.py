@@ -389,32 +389,29 @@ def test_a_latency_error_shifts_the_timestamps_but_not_the_declared_latency(scan
 
 
 def test_a_base_pose_error_moves_the_registered_points_and_leaves_the_nominal_cell(scanned, planned):
+    """0.5 mm up on R2's base (the scanner really higher) reads everything 0.5 mm lower through the nominal
+    cell; 0.5 mm up on S1's (the part really higher) reads it higher: the plate and the bead's crest alike."""
     from waamopt.scanning.register import register
 
-    plan, _, truth, _, _, plant = scanned
+    plan, _, _, _, _, plant = scanned
     cell, trajectory = plan.cell, planned[2]
     q = trajectory.at(0.5 * trajectory.duration)
     X_WC = cell.pose(q, "R2.scanner")
-    spec = load_scenario({"name": "clear", "scanner": CLEAR}).scanner
-    shifts = {}
-    for group, dz in (("R2", 0.5), ("S1", 0.5)):
-        error = {group: {"translation_mm": [0.0, 0.0, dz]}}
+    nominal = register(SimulatedScanner(cell, load_scenario({"name": "clear", "scanner": CLEAR}).scanner).scan(
+        trajectory, plant.surface, 0), cell).points
+    up = cell.pose(q, "S1.tcp")[:3, :3].T @ [0.0, 0.0, 0.5e-3]  # 0.5 mm up in the world, in the part frame
+    for group, frame, sign in (("R2", "R2.scanner", -1.0), ("S1", "S1.tcp", 1.0)):
+        error = {group: {"translation_mm": [0.0, 0.0, 0.5]}}
         scanner = SimulatedScanner(cell, load_scenario({"name": "e", "scanner": dict(CLEAR, base_pose_error=error)}).scanner)
         np.testing.assert_array_equal(cell.pose(q, "R2.scanner"), X_WC)  # the nominal cell is untouched
-        moved = scanner.true_cell.pose(q, "R2.scanner" if group == "R2" else "S1.tcp")[:3, 3]
-        assert moved - cell.pose(q, "R2.scanner" if group == "R2" else "S1.tcp")[:3, 3] == pytest.approx([0, 0, 0.5e-3])
+        assert scanner.true_cell.pose(q, frame)[:3, 3] - cell.pose(q, frame)[:3, 3] == pytest.approx([0, 0, 0.5e-3])
         scan = scanner.scan(trajectory, plant.surface, 0)
         assert scan.cell == cell.name
-        nominal = SimulatedScanner(cell, spec).scan(trajectory, plant.surface, 0)
-        clouds = [register(s, cell).points for s in (scan, nominal)]
-        plate = [np.median(c[np.abs(c[:, 2]) < 1.5e-3, 2]) for c in clouds]
-        crest = [np.quantile(c[(np.abs(c[:, 1]) < 1e-3) & (np.abs(c[:, 0]) < 0.02), 2], 0.95) for c in clouds]
-        shifts[group] = (plate[0] - plate[1], crest[0] - crest[1])
-    R_WP = cell.pose(q, "S1.tcp")[:3, :3]
-    up = R_WP.T @ [0.0, 0.0, 0.5e-3]  # the error in the part frame
-    # the scanner really 0.5 mm higher: everything it sees reads 0.5 mm lower; the part 0.5 mm higher: higher
-    assert shifts["R2"] == pytest.approx((-up[2], -up[2]), abs=0.03e-3)
-    assert shifts["S1"] == pytest.approx((up[2], up[2]), abs=0.03e-3)
+        shifted = register(scan, cell).points
+        plate = [np.median(c[np.abs(c[:, 2]) < 1.5e-3, 2]) for c in (shifted, nominal)]
+        crest = [np.quantile(c[(np.abs(c[:, 1]) < 1e-3) & (np.abs(c[:, 0]) < 0.02), 2], 0.95) for c in (shifted, nominal)]
+        assert plate[0] - plate[1] == pytest.approx(sign * up[2], abs=0.03e-3)
+        assert crest[0] - crest[1] == pytest.approx(sign * up[2], abs=0.03e-3)
 
 
 def test_a_base_rotation_error_turns_the_base_about_its_own_origin(cell):
