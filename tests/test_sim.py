@@ -12,9 +12,11 @@ from waamopt.errors import InvalidInput, SpecFileError
 from waamopt.process import deposition_model
 from waamopt.resources import data_path
 from waamopt.scanning import ScanSettings, height_profile, read_scan, write_scan
-from waamopt.sim import (JointSamples, SimulatedPlant, SimulatedScanner, TorchMotion, correlated_noise, load_scenario,
-                         problem_scenario)
+from waamopt.sim import (EdgeScales, HelixPlant, JointSamples, PlantSpec, ScannerSpec, ScenarioSpec, SimulatedPlant,
+                         SimulatedScanner, TorchMotion, correlated_noise, edge_profile, edge_scales, edge_shape, load_scenario,
+                         problem_scenario, travel_direction)
 from waamopt.sim.calibrate import open_loop, wall_layers
+from waamopt.slicing.layer import Layer
 from waamopt.units import MM
 
 ALUMINIUM = deposition_model("ER4043", 100)
@@ -226,8 +228,6 @@ def test_occlusion_and_spatter_are_there(scanned, planned):
 
 
 def test_each_region_lands_on_its_own_previous_layer_and_the_scanner_sees_every_region():
-    from waamopt.slicing.layer import Layer
-
     plant = SimulatedPlant.from_scenario(quiet(), ALUMINIUM)
     a0, a1 = wall_layers(2, 2.34e-3)
     shift = np.array([0.0, 0.03, 0.0])  # a second wall 30 mm over
@@ -250,3 +250,243 @@ def test_each_region_lands_on_its_own_previous_layer_and_the_scanner_sees_every_
     crest = vertices[:, 2].max()
     assert np.any(np.abs(vertices[:, 1] - 0.03) < 3e-3) and np.any(np.abs(vertices[:, 1]) < 3e-3)  # both walls
     assert crest == pytest.approx(max(d.top_points()[:, 2].max() for d in done[2:]), abs=1e-9)
+
+
+# ----- edges that vary from layer to layer -------------------------------------------------------------
+
+
+def edges_of(plant_keys: dict, layers, seed: int = 0):
+    """Each layer's edge effect (m on its grid): what a plant with `plant_keys` deposits minus what the same
+    plant without edges deposits (a quiet plant: no levelling, so the deposit does not depend on the top below)."""
+    with_edges = SimulatedPlant(ALUMINIUM, quiet(**plant_keys).plant, seed=seed)
+    without = SimulatedPlant(ALUMINIUM, quiet(**dict(plant_keys, arc_start_mm=0.0, arc_stop_mm=0.0)).plant, seed=seed)
+    out = []
+    for layer in layers:
+        motion = TorchMotion.constant_speed(layer.length, 5e-3)
+        out.append(with_edges.deposit(layer, motion).deposited - without.deposit(layer, motion).deposited)
+    return out
+
+
+def test_edge_shapes_differ_from_the_raised_cosine_as_documented():
+    u = np.array([0.0, 0.25, 0.5, 1.0, 2.0])
+    np.testing.assert_allclose(edge_shape(u, "raised_cosine"), [1.0, 0.5 + 0.5 * np.cos(np.pi / 4), 0.5, 0.0, 0.0],
+                               atol=1e-12)
+    np.testing.assert_allclose(edge_shape(u, "linear"), [1.0, 0.75, 0.5, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(edge_shape(u, "exponential"), np.exp(-3.0 * u), atol=1e-12)  # length = 3 e-foldings
+    layer = wall_layers(1, 2.34e-3)[0]
+    keys = {"arc_start_mm": 1.0, "arc_start_length_mm": 8.0, "arc_stop_mm": -1.0, "arc_stop_length_mm": 8.0}
+    at = {}
+    for shape in ("raised_cosine", "linear", "exponential"):
+        (edge,) = edges_of(dict(keys, edge_shape=shape), [layer])
+        s = np.arange(len(edge)) * 0.5e-3  # the plant's grid
+        at[shape] = np.interp([2e-3, 4e-3], s, edge) / MM  # a quarter and half of the start's length
+    assert at["raised_cosine"] == pytest.approx([0.854, 0.5], abs=2e-3)
+    assert at["linear"] == pytest.approx([0.75, 0.5], abs=2e-3)
+    assert at["exponential"] == pytest.approx([np.exp(-0.75), np.exp(-1.5)], abs=2e-3)
+    with pytest.raises(SpecFileError, match="edge_shape"):
+        quiet(edge_shape="square")
+
+
+def test_edge_amplitudes_and_lengths_vary_from_layer_to_layer_seeded_by_layer():
+    layers = [layer for i, layer in enumerate(wall_layers(7, 2.34e-3)) if i % 2 == 0]  # all welded the same way
+    keys = {"arc_start_mm": 0.8, "arc_stop_mm": -1.5, "arc_stop_length_mm": 10.0}
+    fixed = edges_of(keys, layers)
+    for edge in fixed[1:]:
+        np.testing.assert_array_equal(edge, fixed[0])  # no variation: the same edges on every layer
+    varying = dict(keys, edge_amplitude_variation=0.25, edge_length_variation=0.15)
+    runs = edges_of(varying, layers)
+    starts = [edge[0] for edge in runs]
+    assert len(set(np.round(starts, 9))) == len(runs) and min(starts) > 0  # every layer its own hump, still a hump
+    assert max(e[-1] for e in runs) < 0  # and its own dip, still a dip
+    spec = quiet(**varying).plant
+    for layer, edge in zip(layers, runs):  # the layer's own factors: the hump's height and where it dies out
+        scales = edge_scales(spec, 0, layer.index, forward=True)
+        assert edge[0] == pytest.approx(0.8e-3 * scales.start, rel=1e-9)
+        end = np.flatnonzero(np.abs(edge[: len(edge) // 2]) > 1e-12).max() * 0.5e-3
+        assert end == pytest.approx(8e-3 * scales.start_length, abs=0.5e-3)
+    assert len({round(edge_scales(spec, 0, layer.index).start_length, 9) for layer in layers}) == len(layers)
+    np.testing.assert_array_equal(edges_of(varying, layers)[2], runs[2])  # reproducible
+    np.testing.assert_array_equal(edges_of(varying, layers[2:])[0], runs[2])  # the draw is the layer's, not the order's
+    assert not np.array_equal(edges_of(varying, layers, seed=1)[2], runs[2])
+    # the deposition noise draws are not touched: with noise, only the edges differ
+    plain, var = (SimulatedPlant(ALUMINIUM, quiet(noise_mm=0.2, **k).plant) for k in (keys, varying))
+    a, b = (p.deposit(layers[1], TorchMotion.constant_speed(layers[1].length, 5e-3)) for p in (plain, var))
+    middle = slice(len(a.s) // 2 - 20, len(a.s) // 2 + 20)
+    np.testing.assert_allclose(a.deposited[middle], b.deposited[middle], atol=1e-12)
+
+
+def test_edge_factors_are_lognormal_with_the_stated_relative_std():
+    spec = quiet(edge_amplitude_variation=0.25, edge_length_variation=0.15).plant
+    scales = [edge_scales(spec, 3, i) for i in range(3000)]
+    for name, std in (("start", 0.25), ("stop", 0.25), ("start_length", 0.15), ("stop_length", 0.15)):
+        values = np.array([getattr(sc, name) for sc in scales])
+        assert values.min() > 0
+        assert values.mean() == pytest.approx(1.0, abs=0.02)
+        assert values.std() == pytest.approx(std, rel=0.1)
+    assert np.corrcoef([sc.start for sc in scales], [sc.stop for sc in scales])[0, 1] == pytest.approx(0, abs=0.06)
+    assert edge_scales(quiet().plant, 3, 5) == EdgeScales()  # no variation: exactly 1
+
+
+def test_edge_direction_asymmetry_follows_the_weld_direction_not_the_layer_parity():
+    first, second = wall_layers(2, 2.34e-3)
+    lift = lambda layer, k: Layer(k, layer.points + [0.0, 0.0, k * 2.34e-3], layer.normals, layer.thickness)  # noqa: E731
+    # forward, forward, reverse, forward: an index parity would get the second and third wrong
+    layers = [lift(first, 0), lift(first, 1), lift(second, 2), lift(first, 3)]
+    keys = {"arc_start_mm": 0.5, "arc_stop_mm": -1.0}
+    symmetric = edges_of(keys, layers)
+    skewed = edges_of(dict(keys, edge_direction_asymmetry=0.2), layers)
+    for edge, base, factor in zip(skewed, symmetric, (1.2, 1.2, 0.8, 1.2)):
+        assert edge[0] == pytest.approx(factor * base[0], rel=1e-9)  # the hump at arc on
+        assert edge[-1] == pytest.approx(factor * base[-1], rel=1e-9)  # the dip at arc off
+    # a closed loop: its winding about the build direction against the region's first loop's
+    angle = np.linspace(0.0, 2 * np.pi, 200, endpoint=False)
+    ring = np.column_stack([0.02 * np.cos(angle), 0.02 * np.sin(angle), np.zeros_like(angle)])
+    loop = lambda k, way: Layer(k, ring[::way] + [0.0, 0.0, (k + 1) * 2.34e-3], np.tile([0.0, 0.0, 1.0], (200, 1)),  # noqa: E731
+                                np.full(200, 2.34e-3), closed=True)
+    assert travel_direction(loop(0, 1)) @ [0.0, 0.0, 1.0] > 0 > travel_direction(loop(1, -1)) @ [0.0, 0.0, 1.0]
+    plant = SimulatedPlant(ALUMINIUM, quiet(edge_direction_asymmetry=0.2, **keys).plant)
+    scales = []
+    for k, way in enumerate((1, -1, -1, 1)):
+        scales.append(plant.edge_scales(loop(k, way)).start)
+        plant.deposit(loop(k, way), TorchMotion.constant_speed(loop(k, way).length, 5e-3))
+    assert scales == pytest.approx([1.2, 0.8, 0.8, 1.2])
+
+
+def test_the_helix_plant_takes_its_edges_from_the_plant_edge_profile():
+    turns, radius, rise = 3, 0.035, 1.8e-3
+    angle = np.linspace(0.0, 2 * np.pi * turns, 2000)
+    points = np.column_stack([radius * np.cos(angle), radius * np.sin(angle), rise * (1 + angle / (2 * np.pi))])
+    helix = Layer(2, points, np.tile([0.0, 0.0, 1.0], (len(angle), 1)), np.full(len(angle), rise), helical=True)
+    keys = {"arc_start_mm": 0.6, "arc_start_length_mm": 8.0, "arc_stop_mm": -1.2, "arc_stop_length_mm": 8.0}
+    hp = HelixPlant(SimulatedPlant(ALUMINIUM, quiet(edge_shape="exponential", **keys).plant), helix, 2 * np.pi * radius)
+    assert np.interp(4e-3, hp.s, hp.edge) == pytest.approx(0.6e-3 * np.exp(-1.5), rel=1e-3)  # half the length
+    assert np.interp(hp.length - 4e-3, hp.s, hp.edge) == pytest.approx(-1.2e-3 * np.exp(-1.5), rel=1e-3)
+    plant = SimulatedPlant(ALUMINIUM, quiet(edge_amplitude_variation=0.3, **keys).plant, seed=4)
+    hp = HelixPlant(plant, helix, 2 * np.pi * radius)
+    scales = edge_scales(plant.spec, 4, helix.index)  # its own draw, no weld direction (one weld)
+    assert scales.start != 1.0 and hp.edge[0] == pytest.approx(0.6e-3 * scales.start, rel=1e-9)
+    np.testing.assert_allclose(hp.edge, edge_profile(plant.spec, hp.s, hp.length, scales), atol=1e-15)
+
+
+# ----- scanner errors ----------------------------------------------------------------------------------
+
+CLEAR = {"occlusion": False, "spatter_fraction": 0.0, "spatter_blobs_per_s": 0.0, "dropout_fraction": 0.0,
+         "profile_dropout": 0.0, "range_noise_mm": 0.0, "points_per_profile": 120}
+
+
+def test_a_latency_error_shifts_the_timestamps_but_not_the_declared_latency(scanned, planned):
+    plan, _, _, _, _, plant = scanned
+    trajectory = planned[2]
+    spec = load_scenario({"scenario": "aluminium", "scanner": {"points_per_profile": 60}}).scanner
+    exact = SimulatedScanner(plan.cell, spec, 3).scan(trajectory, plant.surface, 0)
+    late = SimulatedScanner(plan.cell, spec.model_copy(update={"latency_error_ms": 15.0}), 3).scan(
+        trajectory, plant.surface, 0)
+    assert late.latency == exact.latency == pytest.approx(5e-3)
+    np.testing.assert_allclose(late.t - exact.t, 15e-3, atol=1e-12)
+    np.testing.assert_array_equal(late.z, exact.z)  # the same profiles, stamped later
+    for a, b in zip(late.joint_logs, exact.joint_logs):
+        np.testing.assert_array_equal(a.t, b.t)  # the joint clock is not the scanner's
+
+
+def test_a_base_pose_error_moves_the_registered_points_and_leaves_the_nominal_cell(scanned, planned):
+    """0.5 mm up on R2's base (the scanner really higher) reads everything 0.5 mm lower through the nominal
+    cell; 0.5 mm up on S1's (the part really higher) reads it higher: the plate and the bead's crest alike."""
+    from waamopt.scanning.register import register
+
+    plan, _, _, _, _, plant = scanned
+    cell, trajectory = plan.cell, planned[2]
+    q = trajectory.at(0.5 * trajectory.duration)
+    X_WC = cell.pose(q, "R2.scanner")
+    nominal = register(SimulatedScanner(cell, load_scenario({"name": "clear", "scanner": CLEAR}).scanner).scan(
+        trajectory, plant.surface, 0), cell).points
+    up = cell.pose(q, "S1.tcp")[:3, :3].T @ [0.0, 0.0, 0.5e-3]  # 0.5 mm up in the world, in the part frame
+    for group, frame, sign in (("R2", "R2.scanner", -1.0), ("S1", "S1.tcp", 1.0)):
+        error = {group: {"translation_mm": [0.0, 0.0, 0.5]}}
+        scanner = SimulatedScanner(cell, load_scenario({"name": "e", "scanner": dict(CLEAR, base_pose_error=error)}).scanner)
+        np.testing.assert_array_equal(cell.pose(q, "R2.scanner"), X_WC)  # the nominal cell is untouched
+        assert scanner.true_cell.pose(q, frame)[:3, 3] - cell.pose(q, frame)[:3, 3] == pytest.approx([0, 0, 0.5e-3])
+        scan = scanner.scan(trajectory, plant.surface, 0)
+        assert scan.cell == cell.name
+        shifted = register(scan, cell).points
+        plate = [np.median(c[np.abs(c[:, 2]) < 1.5e-3, 2]) for c in (shifted, nominal)]
+        crest = [np.quantile(c[(np.abs(c[:, 1]) < 1e-3) & (np.abs(c[:, 0]) < 0.02), 2], 0.95) for c in (shifted, nominal)]
+        assert plate[0] - plate[1] == pytest.approx(sign * up[2], abs=0.03e-3)
+        assert crest[0] - crest[1] == pytest.approx(sign * up[2], abs=0.03e-3)
+
+
+def test_a_base_rotation_error_turns_the_base_about_its_own_origin(cell):
+    scanner = SimulatedScanner(cell, load_scenario({"name": "e", "scanner": {
+        "base_pose_error": {"R2": {"translation_mm": [0.2, -0.1, 0.3], "rotation_deg": [0.0, 0.0, 0.1]}}}}).scanner)
+    q = cell.home
+    p_B = cell.pose(q, cell.base_frame("R2"))[:3, 3]
+    p_C, p_C_true = cell.pose(q, "R2.scanner")[:3, 3], scanner.true_cell.pose(q, "R2.scanner")[:3, 3]
+    c, s = np.cos(np.radians(0.1)), np.sin(np.radians(0.1))
+    R_E = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    np.testing.assert_allclose(p_C_true, p_B + R_E @ (p_C - p_B) + [0.2e-3, -0.1e-3, 0.3e-3], atol=1e-12)
+    np.testing.assert_array_equal(scanner.true_cell.pose(q, "S1.tcp"), cell.pose(q, "S1.tcp"))
+    assert SimulatedScanner(cell, ScannerSpec()).true_cell is cell  # no error: the nominal cell itself
+
+
+def test_scanner_errors_are_validated_and_name_the_key(cell):
+    def spec(**scanner):
+        return load_scenario({"scenario": "aluminium", "scanner": scanner}).scanner
+
+    with pytest.raises(InvalidInput, match=r"scanner\.base_pose_error\.R3: .* no group 'R3'"):
+        SimulatedScanner(cell, spec(base_pose_error={"R3": {"translation_mm": [0.5, 0, 0]}}))
+    with pytest.raises(InvalidInput, match=r"scanner\.base_pose_error\.R1: R1 moves neither the scanner nor the part"):
+        SimulatedScanner(cell, spec(base_pose_error={"R1": {"translation_mm": [0.5, 0, 0]}}))
+    with pytest.raises(SpecFileError, match=r"scanner\.base_pose_error\.R2\.translation_mm\[1\]: .*finite"):
+        spec(base_pose_error={"R2": {"translation_mm": [0.0, float("inf"), 0.0]}})
+    with pytest.raises(SpecFileError, match=r"scanner\.base_pose_error\.R2\.rotation_deg: .*at most"):
+        spec(base_pose_error={"R2": {"rotation_deg": [0.0, 30.0, 0.0]}})
+    with pytest.raises(SpecFileError, match=r"scanner\.base_pose_error\.R2\.rotation_dg"):
+        spec(base_pose_error={"R2": {"rotation_dg": [0.0, 0.1, 0.0]}})
+    with pytest.raises(SpecFileError, match=r"scanner\.latency_error_ms: .*finite"):
+        spec(latency_error_ms=float("nan"))
+    with pytest.raises(SpecFileError, match=r"scanner\.latency_error_ms"):
+        spec(latency_error_ms=1000.0)
+    for key, bad in (("edge_amplitude_variation", float("nan")), ("edge_length_variation", -0.1),
+                     ("edge_direction_asymmetry", 1.0)):
+        with pytest.raises(SpecFileError, match=rf"plant\.{key}"):
+            load_scenario({"scenario": "aluminium", "plant": {key: bad}})
+
+
+def test_the_new_keys_at_their_defaults_leave_a_run_record_as_it_was():
+    """run.json holds the scenario's dump and resume compares it: without the keys added for the harder plant
+    the dump is what it was before them (stored runs stay resumable); with them, they are recorded."""
+    import json
+
+    plain = json.loads(load_scenario("aluminium").model_dump_json())
+    for section, spec in (("plant", PlantSpec), ("scanner", ScannerSpec)):
+        assert set(plain[section]) == set(spec.model_fields) - set(spec.LATER_KEYS)
+    harder = load_scenario({"scenario": "aluminium", "plant": {"edge_amplitude_variation": 0.25},
+                            "scanner": {"base_pose_error": {"R2": {"rotation_deg": [0.0, 0.0, 0.1]}}}})
+    dump = json.loads(harder.model_dump_json())
+    assert dump["plant"]["edge_amplitude_variation"] == 0.25 and "edge_shape" not in dump["plant"]
+    assert dump["scanner"]["base_pose_error"]["R2"]["rotation_deg"] == [0.0, 0.0, 0.1]
+    assert ScenarioSpec.model_validate(dump) == harder
+
+
+# ----- the scenario files ------------------------------------------------------------------------------
+
+HARDER = {"aluminium_deposits_more": 1.22, "aluminium_deposits_less": 0.82, "aluminium_varying_edges": 0.98,
+          "aluminium_miscalibrated": 0.98}  # the plant's deposit over the library model's at 5 mm/s
+
+
+@pytest.mark.parametrize("name", sorted(HARDER))
+def test_the_harder_scenario_files_load_and_keep_the_calibrated_aluminium_keys(name):
+    path = data_path("problems", "scenarios", f"{name}.yaml")
+    assert path.read_text().startswith("#")  # a header says what it is
+    scenario, aluminium = load_scenario(name), load_scenario("aluminium")
+    assert scenario.name == name and scenario.material == "ER4043" and scenario.seed == aluminium.seed
+    plant = SimulatedPlant.from_scenario(scenario, ALUMINIUM)
+    assert plant.true_height_mm(5.0) / ALUMINIUM.height_mm(5.0) == pytest.approx(HARDER[name], abs=0.01)
+    calibrated = ("arc_start_mm", "arc_stop_mm", "arc_start_length_mm", "arc_stop_length_mm", "noise_mm",
+                  "noise_correlation_mm", "drift_per_layer", "drift_layers", "levelling", "bead_crown_mm")
+    assert {k: getattr(scenario.plant, k) for k in calibrated} == {k: getattr(aluminium.plant, k) for k in calibrated}
+    varying = scenario.plant.edge_amplitude_variation > 0
+    assert varying == (name != "aluminium_miscalibrated")
+    scanner_errors = scenario.scanner.latency_error_ms != 0 and "R2" in scenario.scanner.base_pose_error
+    assert scanner_errors == (name == "aluminium_miscalibrated")
+    stats = open_loop(scenario, ALUMINIUM, 5e-3, wall_layers(22, 2.34e-3))
+    assert np.isfinite(stats.mean_std) and stats.mean_std > stats.mean_std_core > 0
