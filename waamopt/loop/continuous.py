@@ -18,15 +18,14 @@ kinematics and cleans and bins it along the helix at the path positions the torc
 bins enter the LookAheadBuffer (a refused chunk - empty, all NaN, outside the window - is a noted gap: the
 controller fills from neighbours or keeps the nominal speed; never a NaN speed).
 
-`HelixPlant` deposits the helix incrementally with the plant's physics (true model, drift per turn, arc on /
+`sim.HelixPlant` deposits the helix incrementally with the plant's physics (true model, drift per turn, arc on /
 off at the helix ends, correlated noise, pool smoothing, levelling against the turn below): a cell is laid
 once the torch is past its pool, on the top of the cell one turn back (the base top on the first turn).
 
-Strategies: open_loop (nominal speed; scanned and stored, not used), inversion and qp (both the
-ContinuousSpeedController: in continuous mode the update is a per-position inversion; there is no per-layer
-QP), edge_learning (the controller plus a learned model bias: the measured deposition one turn back minus the
-model's prediction, fed forward into the controller's target), replay (a recorded run's commands, open loop,
-no scanning). Per-turn metrics ("layers") from the plant's truth, with the scanned STD beside them.
+Strategies are the continuous laws of strategies.py (`make_tick_law`: a command per tick, the look-ahead
+samples observed, state / restore): open_loop (nominal speed; scanned and stored, not used), inversion and qp
+(both the ContinuousSpeedController: a per-position inversion; there is no per-layer QP), edge_learning (the
+controller plus a learned model bias), replay (a recorded run's ticks, open loop, no scanning). Per-turn metrics ("layers") from the plant's truth, with the scanned STD beside them.
 
 Storage (`out`): the base layers as layers/L###/state.json (their truth), then one folder per helix turn,
 turns/T###/, renamed into place whole when the torch passes the turn's end (the last at the helix end):
