@@ -252,9 +252,10 @@ def cmd_simulate(args) -> int:
 
 def cmd_update(args) -> int:
     """The step-wise runtime step: the last layer's scan -> the next layer's speeds and re-timed weld."""
-    from .loop.runtime import cell_of_plan, update_from_scan
+    from .loop.runtime import update_from_scan
+    from .output import PlanFolder
 
-    target = update_from_scan(args.scan_file, args.plan, cell=cell_of_plan(args.plan, args.cell), tracking=args.tracking,
+    target = update_from_scan(args.scan_file, args.plan, cell=PlanFolder.open(args.plan).cell(args.cell), tracking=args.tracking,
                               strategy=args.strategy, adapt=args.adapt)
     update = json.loads((target / "update.json").read_text())
     speeds = update["speeds_mm_s"]

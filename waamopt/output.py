@@ -1,16 +1,21 @@
-"""Writing a plan to disk: an output folder that appears whole or not at all."""
+"""The plan folder: written by `write_plan` (a folder that appears whole or not at all), read back by
+`PlanFolder` (`waamopt update` on a real cell; the one place that knows the folder's files)."""
 
 from __future__ import annotations
 
 import csv
 import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
 from .errors import InvalidInput
 from .files import atomic_directory
+from .paths import JointPath
+from .slicing.layer import Layer
 from .units import MM
 
 
@@ -86,3 +91,101 @@ def write_plan(plan, out: Path, force: bool = False, sample_period: float = 0.02
             summary["view"] = "view.html"
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return Path(out)
+
+
+@dataclass(frozen=True)
+class PlanFolder:
+    """A plan folder written by `write_plan`: its summary.json (`summary`) and its files, read on demand."""
+
+    path: Path
+    summary: dict
+
+    @classmethod
+    def open(cls, path) -> "PlanFolder":
+        """InvalidInput, naming the folder, if it is not a complete plan folder."""
+        path = Path(path)
+        summary_path = path / "summary.json"
+        if not summary_path.is_file():
+            raise InvalidInput(f"{path}: not a plan folder (no summary.json)")
+        try:
+            summary = json.loads(summary_path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise InvalidInput(f"{summary_path}: not a readable plan summary ({exc})") from None
+        if not isinstance(summary, dict) or not isinstance(summary.get("steps"), list):
+            raise InvalidInput(f"{summary_path}: not a plan summary (no list of steps)")
+        return cls(path, summary)
+
+    def layers(self) -> dict[int, Layer]:
+        """layers.csv -> {index: Layer} (part frame, m)."""
+        return read_layers_csv(self.path / "layers.csv")
+
+    def weld_file(self, layer: int) -> Optional[Path]:
+        """The trajectory CSV of the weld of `layer` (None: the plan does not weld it)."""
+        row = next((r for r in self.summary["steps"] if r.get("kind") == "weld" and r.get("layer") == layer), None)
+        return None if row is None else self.path / row["file"]
+
+    def weld_path(self, layer: int, cell) -> JointPath:
+        """The planned weld JointPath of `layer` from its trajectory CSV."""
+        path = self.weld_file(layer)
+        if path is None:
+            raise InvalidInput(f"{self.path}: the plan has no weld of layer {layer}")
+        return read_weld_path(path, cell, layer)
+
+    def cell(self, cell_file: Optional[str] = None):
+        """The cell the plan was made for: `cell_file`, else the plan's (summary.json `cell_file`, else its
+        problem's cell), else the bundled one."""
+        from .cell import load_cell
+
+        if cell_file:
+            return load_cell(cell_file)
+        if self.summary.get("cell_file") and Path(self.summary["cell_file"]).is_file():
+            return load_cell(self.summary["cell_file"])
+        try:
+            from .problem import load_problem
+
+            return load_cell(load_problem(self.summary["problem"]).cell_path)
+        except (InvalidInput, KeyError):
+            return load_cell()
+
+
+def read_layers_csv(path: Path) -> dict[int, Layer]:
+    """layers.csv of a plan folder -> {index: Layer} (part frame, m)."""
+    rows: dict[int, list] = {}
+    try:
+        with Path(path).open(newline="") as handle:
+            for row in csv.DictReader(handle):
+                rows.setdefault(int(row["layer"]), []).append(row)
+    except (OSError, KeyError, ValueError) as exc:
+        raise InvalidInput(f"{path}: not a readable plan layers.csv ({exc})") from None
+    layers = {}
+    for index, items in rows.items():
+        points = np.array([[float(r[k]) for k in ("x_mm", "y_mm", "z_mm")] for r in items]) * MM
+        normals = np.array([[float(r[k]) for k in ("nx", "ny", "nz")] for r in items])
+        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+        thickness = np.array([float(r["thickness_mm"]) for r in items]) * MM
+        first = items[0]  # (plan folders written before levels and regions have neither column)
+        layers[index] = Layer(index, points, normals, thickness, base=bool(int(first["base"])),
+                              closed=bool(int(first.get("closed") or 0)), level=int(first.get("level") or index),
+                              region=int(first.get("region") or 0), stepover=float(first.get("stepover") or 1.0))
+    return layers
+
+
+def read_weld_path(path: Path, cell, layer: int) -> JointPath:
+    """The planned weld JointPath from its trajectory CSV: samples at increasing path position."""
+    try:
+        with Path(path).open(newline="") as handle:
+            reader = csv.reader(handle)
+            header = next(reader)
+            data = np.array([[float(v) for v in row] for row in reader])
+    except (OSError, StopIteration, ValueError) as exc:
+        raise InvalidInput(f"{path}: not a readable trajectory CSV ({exc})") from None
+    joints = [f"{j.group}.{j.name}_deg" for j in cell.joints]
+    if header[:3] != ["t_s", "s_mm", "speed_mm_s"] or header[3:] != joints:
+        raise InvalidInput(f"{path}: columns do not match cell {cell.name!r} (expected t_s, s_mm, speed_mm_s, {joints[0]}...)")
+    s, q = data[:, 1] * MM, np.radians(data[:, 3:])
+    keep = np.concatenate([[True], np.diff(s) > 1e-7])
+    s, q = s[keep], q[keep]
+    moving = tuple(g.name for g in cell.groups if np.ptp(q[:, g.start:g.stop], axis=0).max() > 1e-9)
+    q[:, [i for g in cell.groups if g.name not in moving for i in g.indices]] = q[0, [i for g in cell.groups
+                                                                                       if g.name not in moving for i in g.indices]]
+    return JointPath("weld", layer, s - s[0], q, moving)

@@ -1,8 +1,8 @@
 """The step-wise runtime step on a real cell (`waamopt update SCAN_FILE --plan DIR`): ingest the last layer's
 scan, write the next layer's speed profile and its re-timed weld trajectory.
 
-Reads the plan folder `waamopt plan` writes (summary.json: material, feed, nominal speed, caps, the steps and
-their trajectory files; layers.csv: every layer's points, build directions and thickness), the scan
+Reads the plan folder `waamopt plan` writes (`output.PlanFolder`: summary.json with material, feed, nominal
+speed, caps, the steps and their trajectory files; layers.csv with every layer's points), the scan
 (waamopt-scan .npz). The scan's header names the layer; the next layer's weld trajectory CSV gives the planned
 joint motion along the path (its samples with increasing path position), which is re-timed with the new
 speeds. The control law's state is kept in DIR/updates/state.json between layers. Everything for layer
@@ -11,7 +11,6 @@ N+1 appears at once in DIR/updates/L<N+1>/ (speeds.csv, update.json, weld_trajec
 
 from __future__ import annotations
 
-import csv
 import json
 from pathlib import Path
 from typing import Optional
@@ -20,55 +19,12 @@ import numpy as np
 
 from ..errors import InvalidInput, NoScanner
 from ..files import atomic_directory, write_atomically
-from ..paths import JointPath, SpeedProfile
-from ..slicing.layer import Layer
+from ..output import PlanFolder, write_trajectory_csv
+from ..paths import SpeedProfile
 from ..units import MM
 from .store import update_json, write_command_csv
 
 NEEDS = "`waamopt update` (the runtime step reads the last layer's scan)"
-
-
-def read_plan_layers(path: Path) -> dict[int, Layer]:
-    """layers.csv of a plan folder -> {index: Layer} (part frame, m)."""
-    rows: dict[int, list] = {}
-    try:
-        with Path(path).open(newline="") as handle:
-            for row in csv.DictReader(handle):
-                rows.setdefault(int(row["layer"]), []).append(row)
-    except (OSError, KeyError, ValueError) as exc:
-        raise InvalidInput(f"{path}: not a readable plan layers.csv ({exc})") from None
-    layers = {}
-    for index, items in rows.items():
-        points = np.array([[float(r[k]) for k in ("x_mm", "y_mm", "z_mm")] for r in items]) * MM
-        normals = np.array([[float(r[k]) for k in ("nx", "ny", "nz")] for r in items])
-        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-        thickness = np.array([float(r["thickness_mm"]) for r in items]) * MM
-        first = items[0]  # (plan folders written before levels and regions have neither column)
-        layers[index] = Layer(index, points, normals, thickness, base=bool(int(first["base"])),
-                              closed=bool(int(first.get("closed") or 0)), level=int(first.get("level") or index),
-                              region=int(first.get("region") or 0), stepover=float(first.get("stepover") or 1.0))
-    return layers
-
-
-def read_weld_path(path: Path, cell, layer: int) -> JointPath:
-    """The planned weld JointPath from its trajectory CSV: samples at increasing path position."""
-    try:
-        with Path(path).open(newline="") as handle:
-            reader = csv.reader(handle)
-            header = next(reader)
-            data = np.array([[float(v) for v in row] for row in reader])
-    except (OSError, StopIteration, ValueError) as exc:
-        raise InvalidInput(f"{path}: not a readable trajectory CSV ({exc})") from None
-    joints = [f"{j.group}.{j.name}_deg" for j in cell.joints]
-    if header[:3] != ["t_s", "s_mm", "speed_mm_s"] or header[3:] != joints:
-        raise InvalidInput(f"{path}: columns do not match cell {cell.name!r} (expected t_s, s_mm, speed_mm_s, {joints[0]}...)")
-    s, q = data[:, 1] * MM, np.radians(data[:, 3:])
-    keep = np.concatenate([[True], np.diff(s) > 1e-7])
-    s, q = s[keep], q[keep]
-    moving = tuple(g.name for g in cell.groups if np.ptp(q[:, g.start:g.stop], axis=0).max() > 1e-9)
-    q[:, [i for g in cell.groups if g.name not in moving for i in g.indices]] = q[0, [i for g in cell.groups
-                                                                                       if g.name not in moving for i in g.indices]]
-    return JointPath("weld", layer, s - s[0], q, moving)
 
 
 def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: float = 0.05,
@@ -89,25 +45,21 @@ def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: f
 
     if strategy not in CLOSED_LOOP:
         raise InvalidInput(f"update: strategy {strategy!r} is not a closed-loop law; one of {', '.join(CLOSED_LOOP)}")
-    plan_dir = Path(plan_dir)
-    summary_path = plan_dir / "summary.json"
-    if not summary_path.is_file():
-        raise InvalidInput(f"{plan_dir}: not a plan folder (no summary.json)")
-    summary = json.loads(summary_path.read_text())
+    folder = PlanFolder.open(plan_dir)
+    plan_dir, summary = folder.path, folder.summary
     if summary.get("scanning") is False:  # a weld-only cell's plan: open loop
         raise NoScanner(summary.get("cell_file", summary.get("cell")), NEEDS)
-    cell = cell or cell_of_plan(plan_dir, None)
+    cell = cell or folder.cell()
     cell.scanner_group(NEEDS)
     if summary.get("mode") != "stepwise":
         raise InvalidInput(f"{plan_dir}: update is the step-wise runtime step; this plan is {summary.get('mode')!r}")
-    layers = read_plan_layers(plan_dir / "layers.csv")
+    layers = folder.layers()
     scan = read_scan(scan_file)
     if scan.layer not in layers:
         raise InvalidInput(f"{scan_file}: scan of layer {scan.layer}, which the plan does not have")
     scanned = layers[scan.layer]
     nxt = next_pass(layers, scanned)
-    weld_files = {r["layer"]: r["file"] for r in summary["steps"] if r["kind"] == "weld"}
-    if nxt is None or nxt not in weld_files:
+    if nxt is None or folder.weld_file(nxt) is None:
         raise InvalidInput(f"{scan_file}: layer {scan.layer} is the plan's last welded {scanned.name}"
                            f"{' of its region' if any(layer.region for layer in layers.values()) else ''}; nothing to update")
     if scan.cell and scan.cell != cell.name:
@@ -139,7 +91,7 @@ def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: f
                           SegmentedLayer.from_breaks(breaks), desired=desired)
         achieved = np.array(welded["achieved_m_s"])
     else:
-        scanned_path = read_weld_path(plan_dir / weld_files[scan.layer], cell, scan.layer)
+        scanned_path = folder.weld_path(scan.layer, cell)
         command = law.nominal_command(scanned, float(scanned_path.s[-1]))
         achieved = command.profile.speeds
     expected = expected_offset(law.model, scanned, command.segments, achieved, float(state.get("top_offset_m", 0.0)))
@@ -147,13 +99,11 @@ def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: f
     before = None if state.get("top_points_m") is None else np.array(state["top_points_m"])
     after = profile.top_points[profile.valid]
     law.observe(scanned, command, achieved, before, after)
-    path = read_weld_path(plan_dir / weld_files[nxt], cell, nxt)
+    path = folder.weld_path(nxt, cell)
     new = law.command(layer, float(path.s[-1]), after)
     trajectory = retime(path, cell, new.profile)
     new_achieved = achieved_speeds(new, trajectory.shortfall)
     measured = top_offset(segment_heights(after, scanned, command.segments), command.segments)
-    from ..output import write_trajectory_csv
-
     target = plan_dir / "updates" / f"L{nxt:03d}"
     with atomic_directory(target, force=True) as tmp:
         write_command_csv(tmp / "speeds.csv", new, new_achieved)
@@ -184,22 +134,3 @@ def previous_pass(layers: dict, layer) -> Optional[int]:
     """The index of the pass that welded the layer's region one level below (None: its first)."""
     below = [k for k, other in layers.items() if other.region == layer.region and other.level == layer.level - 1]
     return max(below) if below else None
-
-
-def cell_of_plan(plan_dir: Path, cell_file: Optional[str]):
-    """The cell to register scans with: `cell_file`, else the plan's (summary.json `cell_file`, else its
-    problem's cell), else the bundled one."""
-    from ..cell import load_cell
-
-    if cell_file:
-        return load_cell(cell_file)
-    summary = json.loads((Path(plan_dir) / "summary.json").read_text())
-    if summary.get("cell_file") and Path(summary["cell_file"]).is_file():
-        return load_cell(summary["cell_file"])
-    try:
-        from ..problem import load_problem
-
-        problem = load_problem(summary["problem"])
-        return load_cell(problem.cell_path)
-    except (InvalidInput, KeyError):
-        return load_cell()
