@@ -8,8 +8,9 @@ Scenarios: the bundled wall (22 layers, ER4043) planned once and run with every 
 each scenario of problems/scenarios/ named by --scenarios (the calibrated plant, plants depositing about 20 %
 more / less than the library model with edges that vary from layer to layer, varying edges alone, a
 miscalibrated scanner); printed as one table (mean layer STD with / without edges, its improvement over open
-loop, the last layer's mean error to the planned top, scans refused); a strategy `NAME+adapt` runs NAME on the
-online model estimate (`LoopSettings.adapt`). `--scenarios` with no name skips it.
+loop, the last layer's mean error to the planned top, scans refused). `NAME+absolute` runs NAME tracking the
+planned top (`LoopSettings.tracking`), `NAME+adapt` on the online model estimate (`LoopSettings.adapt`).
+`--scenarios` with no name skips it.
 
 Per case: plan once (the planning time is reported separately; the loop never re-solves the NLP), then every
 strategy on the same plan and seed: open_loop, inversion (the paper's per-segment inversion), qp,
@@ -51,7 +52,9 @@ PAPER = {  # reference/process.md: open loop -> scan-n-print, improvement %
 STRATEGIES = ("open_loop", "inversion", "qp", "edge_learning")
 SCENARIOS = ("aluminium", "aluminium_deposits_more", "aluminium_deposits_less", "aluminium_varying_edges",
              "aluminium_miscalibrated")
-MATRIX_STRATEGIES = ("open_loop", "inversion", "qp", "edge_learning", "adaptive", "edge_learning+adapt")
+MATRIX_STRATEGIES = ("open_loop", "inversion", "qp", "qp+absolute", "edge_learning", "edge_learning+absolute", "adaptive",
+                     "edge_learning+adapt")
+OPTIONS = {"adapt": {"adapt": True}, "absolute": {"tracking": "absolute"}}  # "NAME+option+...": LoopSettings
 METRICS = ("height_std_mm", "height_std_no_edges_mm", "rmse_mm", "cad_mean_mm", "cad_max_mm")
 
 
@@ -122,9 +125,11 @@ def scenario_matrix(scenarios, strategies, folder: Path, seed: int) -> dict:
         problem = load_problem(wall_with(scenario, folder))
         plan = plan if plan is not None else plan_part(problem)  # only the simulated process differs
         rows = {}
-        for strategy in strategies:  # "name+adapt": the law on the online model estimate (LoopSettings.adapt)
-            name, _, option = strategy.partition("+")
-            settings = LoopSettings(save_scans=False, adapt=option == "adapt")
+        for strategy in strategies:
+            name, *options = strategy.split("+")
+            if any(o not in OPTIONS for o in options):
+                raise SystemExit(f"{strategy}: options are {', '.join(OPTIONS)}")
+            settings = LoopSettings(save_scans=False, **{k: v for o in options for k, v in OPTIONS[o].items()})
             s = simulate(problem, name, seed=seed, plan=plan, settings=settings).summary()
             base = rows.get("open_loop")
             row = {k: s[k] for k in ("height_std_mm", "height_std_no_edges_mm", "final_mean_deviation_mm",

@@ -251,3 +251,14 @@ def test_replay_welds_the_recorded_continuous_speeds_blind(plan, problem, stored
     assert not list((tmp_path / "rep").rglob("*.npz")) and replay.extra["scan_chunks"] == 0
     with pytest.raises(InvalidInput, match="complete continuous run"):
         simulate(problem, "replay", plan=plan, replay_from=tmp_path / "rep" / "turns")
+
+
+def test_the_step_wise_only_options_are_refused_in_continuous_mode(plan, problem):
+    from waamopt.loop import LoopSettings
+
+    with pytest.raises(InvalidInput, match="adaptive.*step-wise only"):
+        simulate(problem, "adaptive", plan=plan)
+    with pytest.raises(InvalidInput, match="adapt .*step-wise only"):
+        simulate(problem, "qp", plan=plan, settings=LoopSettings(adapt=True))
+    with pytest.raises(InvalidInput, match="tracking 'absolute' is step-wise only"):
+        simulate(problem, "qp", plan=plan, settings=LoopSettings(tracking="absolute"))

@@ -146,6 +146,9 @@ def simulate(problem: Union[Problem, str, Path], strategy: str, seed: int = 0, o
         if settings.tracking != "relative":
             raise InvalidInput(f"simulate {problem.name}: tracking {settings.tracking!r} is step-wise only; the "
                                "continuous look-ahead keeps its own carry (use tracking 'relative')")
+        if settings.adapt:
+            raise InvalidInput(f"simulate {problem.name}: adapt (the online model estimate) is step-wise only; in "
+                               "continuous mode edge_learning learns the model's bias")
 
         result = simulate_continuous(problem, plan, strategy, seed, out, progress, resume=resume,
                                      replay_from=replay_from, settings=settings, faults=faults)
