@@ -122,6 +122,29 @@ def parametrization_at(grid, grid_sd, grid_t, t) -> tuple[np.ndarray, np.ndarray
     return s, sd, u[i]
 
 
+def times_at(trajectory, s) -> np.ndarray:
+    """Times (s) at which a trajectory passes path positions s: the exact inverse of its constant-acceleration
+    parametrization between gridpoints."""
+    grid, sd, grid_t = trajectory.grid, trajectory.grid_sd, trajectory.grid_t
+    s = np.clip(np.asarray(s, dtype=float), grid[0], grid[-1])
+    i = np.clip(np.searchsorted(grid, s, side="right") - 1, 0, len(grid) - 2)
+    ds = s - grid[i]
+    u = (sd[i + 1] ** 2 - sd[i] ** 2) / (2.0 * (grid[i + 1] - grid[i]))
+    denominator = sd[i] + np.sqrt(np.maximum(sd[i] ** 2 + 2.0 * u * ds, 0.0))
+    tau = np.divide(2.0 * ds, denominator, out=np.zeros_like(ds), where=denominator > 0)
+    return grid_t[i] + tau
+
+
+def speeds_at(trajectory, s) -> np.ndarray:
+    """Path speed ds/dt (m/s, or the parameter's rate for moves) of a trajectory at path positions s: sd^2
+    linear in s between gridpoints."""
+    grid, sd = trajectory.grid, trajectory.grid_sd
+    s = np.clip(np.asarray(s, dtype=float), grid[0], grid[-1])
+    i = np.clip(np.searchsorted(grid, s, side="right") - 1, 0, len(grid) - 2)
+    f = (s - grid[i]) / (grid[i + 1] - grid[i])
+    return np.sqrt(np.maximum(sd[i] ** 2 + f * (sd[i + 1] ** 2 - sd[i] ** 2), 0.0))
+
+
 def joint_state(geometry: PathGeometry, s, sd, sdd) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """q, qd = q'(s) sd, qdd = q''(s) sd^2 + q'(s) sdd, each (k, n_joints)."""
     q = geometry(s)
