@@ -26,7 +26,7 @@ from waamopt.retiming.trajectory import PathGeometry, Trajectory, joint_state, p
 
 GOLDEN = Path(__file__).parent / "golden"
 DATE = datetime(2024, 1, 2, 3, 4)
-SETTINGS = ExportSettings(date=DATE)
+SETTINGS = ExportSettings(date=DATE, fitting=None)  # every path sample written (the fitting: test_replay.py)
 MOTION = re.compile(r"(S?MOV[JLC]) ")
 R2_SCAN_POSE_DEG = (35.521, 65.7516, 21.1823, -78.2675, 33.4785, 100.7489)
 

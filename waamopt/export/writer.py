@@ -23,6 +23,9 @@ from typing import Optional, Sequence
 import numpy as np
 
 from ..errors import ExportError, InvalidInput
+from ..retiming.trajectory import times_at
+from .fitting import FitSettings, fit_points
+from .interpolation import Controller, UnitMove, tool_points
 from .job import (ARC_CONTINUED, ARC_CONTINUES, NAME_RULE, InformJob, Motion, Move, Position, controller_unit,
                   position_kind, position_name)
 from .pulses import pulse_ratios, to_pulses
@@ -48,6 +51,8 @@ class ExportSettings:
 
     max_points: most motion instructions per job; a longer layer job is split into sub-jobs (NAME_01,
       NAME_02, ...) at segment boundaries, whole motions kept together where they fit.
+    fitting: how few points a linear motion is written with (`fitting.FitSettings`: the controller's
+      interpolation within a path and a speed tolerance of the plan); None: every path sample.
     pl: PL of the points inside a motion (its last point, where a motion or the arc starts or ends: PL=0).
     weld_form: "two_groups" (MOVL V= robot speed in its base frame +MOVJ station VJ=) or "coordinated"
       (SMOVL V= speed relative to the part +MOVJ station without speed; needs the coordination option).
@@ -63,6 +68,7 @@ class ExportSettings:
     """
 
     max_points: int = 900
+    fitting: Optional[FitSettings] = FitSettings()
     pl: int = 1
     weld_form: str = "two_groups"
     arc_condition: Optional[int] = None
@@ -76,6 +82,8 @@ class ExportSettings:
     def __post_init__(self):
         if not (isinstance(self.max_points, int) and self.max_points >= 2):
             raise InvalidInput(f"export settings: max_points must be an integer >= 2, got {self.max_points!r}")
+        if self.fitting is not None and not isinstance(self.fitting, FitSettings):
+            raise InvalidInput(f"export settings: fitting must be a FitSettings or None, got {self.fitting!r}")
         if not (isinstance(self.pl, int) and 0 <= self.pl <= 8):
             raise InvalidInput(f"export settings: pl must be 0-8, got {self.pl!r}")
         if self.weld_form not in WELD_FORMS:
@@ -150,8 +158,11 @@ class _Units:
     def tool_points(self, q: np.ndarray, group: str, relative: bool) -> np.ndarray:
         """Tool point (m) of a robot at joint rows q, in its base frame or (relative) in the part frame."""
         frame = self.part_frame if relative and self.part_frame else f"{group}.base"
-        X_WT, X_WF = self.cell.pose(q, self.tool_frame(group)), self.cell.pose(q, frame)
-        return np.einsum("kji,kj->ki", X_WF[:, :3, :3], X_WT[:, :3, 3] - X_WF[:, :3, 3])
+        return tool_points(self.cell, q, self.tool_frame(group), frame)
+
+    def controller(self) -> Controller:
+        """The controller's interpolation model on this cell (`interpolation.Controller`)."""
+        return Controller(self.cell, self.part_frame, self.speed_scale)
 
 
 # ----- trajectories -> segments -----
@@ -169,19 +180,6 @@ class _Segment:
     where: str
 
 
-def times_at(trajectory, s) -> np.ndarray:
-    """Times (s) at which the trajectory passes path positions s: the exact inverse of its constant-
-    acceleration parametrization between gridpoints."""
-    grid, sd, grid_t = trajectory.grid, trajectory.grid_sd, trajectory.grid_t
-    s = np.clip(np.asarray(s, dtype=float), grid[0], grid[-1])
-    i = np.clip(np.searchsorted(grid, s, side="right") - 1, 0, len(grid) - 2)
-    ds = s - grid[i]
-    u = (sd[i + 1] ** 2 - sd[i] ** 2) / (2.0 * (grid[i + 1] - grid[i]))
-    denominator = sd[i] + np.sqrt(np.maximum(sd[i] ** 2 + 2.0 * u * ds, 0.0))
-    tau = np.divide(2.0 * ds, denominator, out=np.zeros_like(ds), where=denominator > 0)
-    return grid_t[i] + tau
-
-
 def _is_straight(cell, path) -> bool:
     q = path.q
     f = ((path.s - path.s[0]) / (path.s[-1] - path.s[0]))[:, None]
@@ -190,24 +188,50 @@ def _is_straight(cell, path) -> bool:
     return bool(np.all(np.abs(np.degrees(q - chord)) * ratios <= STRAIGHT_TOL_PULSES))
 
 
-def _segments(trajectory, units: _Units, pl: int) -> list[_Segment]:
-    """The motion lines of one timed motion: every path sample of a linear motion; a move's end only when
-    it is straight in joint space, else every sample."""
+def _segments(trajectory, units: _Units, settings: ExportSettings, groups) -> list[_Segment]:
+    """The motion lines of one timed motion in a job of unit lists `groups`: a linear motion at its fitted
+    path positions (`_fitted`: the points the controller's interpolation needs; every sample with
+    settings.fitting None); a move's end only when it is straight in joint space, else every sample."""
     path = trajectory.path
     linear = path.kind in LINEAR_KINDS
     robot = units.linear_robot(path) if linear else None
     for g in path.groups:
         controller_unit(units.group(g).name)  # unknown groups are errors here, before anything is written
-    if linear or not _is_straight(units.cell, path):
-        index = np.arange(len(path.s))
+    if linear:
+        s = _fitted(trajectory, units, settings, groups, robot)
+    elif not _is_straight(units.cell, path):
+        s = path.s
     else:
-        index = np.array([0, len(path.s) - 1])
-    t = times_at(trajectory, path.s[index])
-    dt = np.diff(t)
-    last = len(index) - 1
-    return [_Segment(path.q[index[k]], float(dt[k - 1]), robot, path.kind == "weld", pl if k < last else 0,
-                     f"layer {path.layer} {path.kind}, sample {index[k]}")
-            for k in range(1, len(index))]
+        s = path.s[[0, -1]]
+    sample = np.searchsorted(path.s, s)
+    exact = path.s[np.minimum(sample, len(path.s) - 1)] == s
+    q = np.where(exact[:, None], path.q[np.minimum(sample, len(path.s) - 1)], trajectory.geometry(s))
+    index = np.interp(s, path.s, np.arange(len(path.s)))
+    dt = np.diff(times_at(trajectory, s))
+    last = len(s) - 1
+    return [_Segment(q[k], float(dt[k - 1]), robot, path.kind == "weld", settings.pl if k < last else 0,
+                     f"layer {path.layer} {path.kind}, sample {index[k]:.4g}")
+            for k in range(1, len(s))]
+
+
+def _fitted(trajectory, units: _Units, settings: ExportSettings, groups, robot: str) -> np.ndarray:
+    """The path positions a linear motion is written at (`fitting.fit_points`), checked under every command
+    its robot's unit list may be written with: MOVL (SMOVL in the coordinated form), and also MOVJ when the
+    robot shares its list with the station (the builder times such a line by VJ where V is too coarse)."""
+    path = trajectory.path
+    if settings.fitting is None:
+        return path.s
+    tool = units.tool_frame(robot)
+    part = next((p for p in groups if robot in p), (robot,))
+    others = tuple(g for p in groups for g in p if g != robot) or tuple(g for g in path.groups if g != robot)
+    rest = (UnitMove(others, "MOVJ"),) if others else ()
+    if settings.weld_form == "coordinated":
+        commands = ("SMOVL",)
+    else:
+        commands = ("MOVL", "MOVJ") if len(part) > 1 else ("MOVL",)
+    variants = [(UnitMove((robot,), c, robot=robot, tool=tool if c != "MOVJ" else None),) + rest for c in commands]
+    riders = [(g, units.tool_frame(g)) for g in path.groups if g != robot and units.is_robot(g)]
+    return fit_points(trajectory, units.controller(), variants, [(robot, tool)] + riders, settings.fitting)
 
 
 # ----- jobs -----
@@ -259,6 +283,10 @@ def _drafts(units: _Units, trajectories: Sequence, by_layer: bool = True) -> lis
         label = "WELD" if "weld" in kinds else "SCAN" if "scan" in kinds else "MOVE"
         out.append(_Draft(d["layer"], label, _layout(units, d["members"], d["primary"]), tuple(d["steps"])))
     return out
+
+
+class ArcRestartWarning(UserWarning):
+    """A weld longer than a job is cut into sub-jobs with the arc stopped and started again at each cut."""
 
 
 def _chunks(steps: list[list[_Segment]], capacity: int) -> list[list[_Segment]]:
@@ -448,11 +476,17 @@ class _Exporter:
 
     def jobs(self, name: str, draft: _Draft, comment: str) -> list[InformJob]:
         """One draft -> its job, or sub-jobs NAME_01, NAME_02 ... when longer than max_points."""
-        steps = [_segments(t, self.units, self.settings.pl) for t in draft.trajectories]
+        steps = [_segments(t, self.units, self.settings, draft.groups) for t in draft.trajectories]
         if any(s.arc for segs in steps for s in segs) and self.builder.arc_condition is None:
             raise ExportError(f"job {name}: a weld needs an arc condition (ExportSettings.arc_condition or the "
                               "plan's wire feed with the cell setting arc_condition_offset)")
         chunks = _chunks(steps, self.settings.max_points - 1)
+        cuts = sum(1 for a, b in zip(chunks, chunks[1:]) if a and b and a[-1].arc and b[0].arc)
+        if cuts and not self.settings.arc_across_split:
+            warnings.warn(f"job {name}: a weld of {sum(s.arc for segs in steps for s in segs)} lines is longer than "
+                          f"max_points ({self.settings.max_points}) allows: cut into sub-jobs with {cuts} arc "
+                          "restart(s) (ARCOF / ARCON); arc_across_split keeps it burning if the controller does",
+                          ArcRestartWarning, stacklevel=4)
         q = draft.trajectories[0].path.q[0]
         jobs = []
         for j, chunk in enumerate(chunks):
