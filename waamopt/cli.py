@@ -123,7 +123,7 @@ def cmd_plan(args) -> int:
     parts = [name for name, wanted in (("jobs", not args.no_jobs), ("plots", not args.no_plots),
                                        ("view", not args.no_view)) if wanted]
     writing = _Progress("writing", args.quiet)
-    stages = ["trajectories"] + parts
+    stages = ["trajectories"] + [p for part in parts for p in ([part, "replay"] if part == "jobs" else [part])]
 
     def on_stage(name: str) -> None:
         writing.update_to(stages.index(name), len(stages), unit="part", postfix=name)
@@ -137,6 +137,13 @@ def cmd_plan(args) -> int:
     print(f"planned {s['layers']} layers{passes} of {s['part']} ({s['mode']}) in {s['timings_s']['total']:.1f} s: "
           f"cycle {s['cycle_time_s']:.0f} s, min clearance {s['min_collision_distance_mm']:.1f} mm, "
           f"min joint margin {s['min_joint_limit_margin_deg']:.1f} deg -> {args.out}")
+    if "jobs" in parts:
+        replayed = json.loads((Path(args.out) / "summary.json").read_text())["replay"]
+        print(f"replayed the jobs: {_replay_line(replayed)}")
+        for problem in replayed["problems"][:10]:
+            print(f"warning: replay: {problem}", file=sys.stderr)
+        if len(replayed["problems"]) > 10:
+            print(f"warning: replay: and {len(replayed['problems']) - 10} more (summary.json \"replay\")", file=sys.stderr)
     for slow in s["torch_slowdowns"]:
         x, y, z = slow["at_mm"]
         print(f"warning: layer {slow['level']} region {slow['region']}: the torch slows to {slow['speed_mm_s']:.2f} of "
@@ -188,6 +195,65 @@ def cmd_validate(args) -> int:
         elif not issues:
             print(f"{name}: ok" + (f" (limits of cell {cell.name})" if cell is not None else ""))
     return status
+
+
+def _replay_line(s: dict) -> str:
+    """One line of replay figures: the cycle and, per weld and scan, path deviation and speed error."""
+    planned = "" if s["planned_cycle_time_s"] is None else f" (planned {s['planned_cycle_time_s']:.1f} s)"
+    parts = [f"{s['jobs']} jobs, {s['lines']} lines, cycle {s['cycle_time_s']:.1f} s{planned}"]
+    for kind in ("weld", "scan"):
+        k = s["by_kind"].get(kind)
+        if k and k["max_path_deviation_mm"] is not None:
+            speed = "n/a" if k["max_speed_error"] is None else f"{100 * k['max_speed_error']:.2f} %"
+            parts.append(f"{kind} within {k['max_path_deviation_mm']:.3f} mm and {speed} of the plan")
+    parts.append(f"{len(s['problems'])} problem(s)")
+    return ", ".join(parts)
+
+
+def format_replay(s: dict) -> str:
+    """The replay report as text: totals, one line per kind of motion and per job, the problems."""
+    lines = [f"replay of {s['folder']}: {_replay_line(s)}"]
+    tol = s["tolerances"]
+    if s["compared_with_plan"]:
+        lines.append(f"  tolerances: path {tol['path_mm']:g} mm, speed {100 * tol['speed']:g} % over "
+                     f"{tol['speed_window_mm']:g} mm, weld/scan line time {100 * tol['line_time']:g} %")
+    for kind, k in s["by_kind"].items():
+        figures = [f"{k['lines']:5d} lines"]
+        for key, label, scale, unit in (("max_path_deviation_mm", "path", 1, " mm"), ("max_speed_error", "speed", 100, " %"),
+                                        ("max_line_speed_error", "per line", 100, " %"),
+                                        ("max_line_time_error", "line time", 100, " %")):
+            if k.get(key) is not None:
+                figures.append(f"{label} {scale * k[key]:.3f}{unit} ({k[key.replace('max_', 'worst_')]})")
+        lines.append(f"  {kind:>8}: " + ", ".join(figures))
+    clearance = "not checked" if s["min_clearance_mm"] is None else f"{s['min_clearance_mm']:.1f} mm ({s['closest_pair']})"
+    lines.append(f"  joints {s['min_joint_limit_margin_deg']:.1f} deg inside their limits; clearance {clearance}")
+    if s["dwell_s"] or s["waits_for_input"]:
+        lines.append(f"  waits: {s['dwell_s']:.1f} s of TIMER, {s['waits_for_input']} WAIT for an input (not timed)")
+    for job in s["per_job"]:
+        planned = "" if job["planned_time_s"] is None else f" (planned {job['planned_time_s']:.2f} s)"
+        lines.append(f"  {job['job']:<32} {job['lines']:5d} lines {job['time_s']:9.2f} s{planned}")
+    lines += s["problems"]
+    return "\n".join(lines)
+
+
+def cmd_replay(args) -> int:
+    """Replay INFORM jobs as the controller interpolates them; 0 within tolerances, 1 problems, 2 bad input."""
+    from .cell import load_cell
+    from .export.replay import ReplaySettings, replay_jobs, write_replay_view
+
+    cell = load_cell(args.cell)
+    plan = None
+    if args.plan is not None:
+        from .output import PlanFolder
+
+        plan = PlanFolder.open(args.plan)
+    settings = ReplaySettings(samples_per_line=args.samples, collisions=not args.no_collisions, timing=args.timing)
+    report = replay_jobs(args.jobs_dir, cell, plan, settings)
+    if args.view is not None:
+        write_replay_view(report, cell, args.view, plan)
+    summary = report.summary()
+    print(json.dumps(summary, indent=2) if args.json else format_replay(summary))
+    return EXIT_OK if report.ok else EXIT_CHECK_FAILED
 
 
 def cmd_simulate(args) -> int:
@@ -394,6 +460,24 @@ def build_parser() -> argparse.ArgumentParser:
     check.add_argument("files", nargs="+", metavar="FILE.JBI", help="job files")
     check.add_argument("--cell", default=None, help="cell YAML file whose limits and tools the jobs must respect")
     check.set_defaults(run=cmd_validate)
+
+    replay = sub.add_parser("replay", help="replay INFORM jobs as the controller interpolates them, against the plan",
+                            description="Read the jobs of JOBS_DIR back (in the order the parent job calls them), "
+                                        "reconstruct the motion the controller interpolates between their points "
+                                        "(MOVJ joint-linear, MOVL straight in the robot's base frame, timing from the "
+                                        "written pulses and speeds; PL ignored) and report joint limits, collisions and "
+                                        "cycle time; with --plan also the tool's distance from the planned path and its "
+                                        "speed relative to the part. Exit 0 within tolerances, 1 problems, 2 bad input.")
+    replay.add_argument("jobs_dir", type=Path, metavar="JOBS_DIR", help="folder of .JBI files (a plan's jobs/)")
+    replay.add_argument("--cell", required=True, help="cell YAML file the jobs are for")
+    replay.add_argument("--plan", type=Path, default=None, metavar="PLAN_DIR", help="plan folder written by `waamopt plan` to compare with")
+    replay.add_argument("--view", type=Path, default=None, metavar="FILE", help="write the replayed motion as the 3D web view (HTML)")
+    replay.add_argument("--samples", type=int, default=4, help="instants reconstructed per motion line (default 4)")
+    replay.add_argument("--timing", choices=("written", "planned"), default="written",
+                        help="line times from the written speeds (default) or from the plan (the interpolation alone)")
+    replay.add_argument("--no-collisions", action="store_true", help="do not check collisions (faster)")
+    replay.add_argument("--json", action="store_true", help="print the report as JSON")
+    replay.set_defaults(run=cmd_replay)
     return parser
 
 

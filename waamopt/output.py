@@ -54,11 +54,22 @@ def write_layers_csv(path: Path, layers) -> None:
                                  f"{h / MM:.4f}"])
 
 
+def replay_summary(plan, jobs_dir: Path) -> dict:
+    """The exported jobs replayed against the plan (`export.replay`, a few instants per line, collisions
+    included) as summary.json's "replay" figures."""
+    from .export.replay import ReplaySettings, replay_jobs
+
+    summary = replay_jobs(jobs_dir, plan.cell, plan, ReplaySettings()).summary()
+    summary["folder"] = jobs_dir.name
+    return summary
+
+
 def write_plan(plan, out: Path, force: bool = False, sample_period: float = 0.02, jobs: bool = True,
                plots: bool = True, view: bool = True, export_settings=None, on_stage=None) -> Path:
     """Write a plan, the whole folder or nothing: summary.json, layers.csv, trajectories/NNN_LLL_kind.csv (see
-    write_trajectory_csv), and unless switched off jobs/*.JBI (INFORM, `waamopt.export`), plots/*.png and
-    view.html (`waamopt.report`). on_stage(name): called before each part is written (progress)."""
+    write_trajectory_csv), and unless switched off jobs/*.JBI (INFORM, `waamopt.export`; replayed against the
+    plan, summary.json "replay": `replay_summary`), plots/*.png and view.html (`waamopt.report`).
+    on_stage(name): called before each part is written (progress)."""
     if not (isinstance(sample_period, (int, float)) and math.isfinite(sample_period) and sample_period > 0):
         raise InvalidInput(f"sample period must be a positive number of seconds, got {sample_period!r}")
     stage = on_stage or (lambda name: None)
@@ -78,6 +89,8 @@ def write_plan(plan, out: Path, force: bool = False, sample_period: float = 0.02
 
             written = write_jobs(plan, tmp / "jobs", export_settings or ExportSettings())
             summary["jobs"] = [f"jobs/{path.name}" for path in written]
+            stage("replay")
+            summary["replay"] = replay_summary(plan, tmp / "jobs")
         if plots:
             stage("plots")
             from .report import write_plots
@@ -123,6 +136,13 @@ class PlanFolder:
         """The trajectory CSV of the weld of `layer` (None: the plan does not weld it)."""
         row = next((r for r in self.summary["steps"] if r.get("kind") == "weld" and r.get("layer") == layer), None)
         return None if row is None else self.path / row["file"]
+
+    def trajectory(self, index: int, cell) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Rows (t, s, ds/dt, q) of the plan's step `index` from its trajectory CSV (`read_trajectory_csv`)."""
+        steps = self.summary["steps"]
+        if not 0 <= index < len(steps) or "file" not in steps[index]:
+            raise InvalidInput(f"{self.path}: summary.json has no trajectory file for step {index}")
+        return read_trajectory_csv(self.path / steps[index]["file"], cell)
 
     def weld_path(self, layer: int, cell) -> JointPath:
         """The planned weld JointPath of `layer` from its trajectory CSV."""
@@ -170,8 +190,9 @@ def read_layers_csv(path: Path) -> dict[int, Layer]:
     return layers
 
 
-def read_weld_path(path: Path, cell, layer: int) -> JointPath:
-    """The planned weld JointPath from its trajectory CSV: samples at increasing path position."""
+def read_trajectory_csv(path: Path, cell) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A trajectory CSV (`write_trajectory_csv`) -> its rows: t (k,) s, s (k,) m, ds/dt (k,) m/s, q (k, n_joints)
+    rad (for moves s and ds/dt are the 0..1 parameter and its rate)."""
     try:
         with Path(path).open(newline="") as handle:
             reader = csv.reader(handle)
@@ -179,10 +200,15 @@ def read_weld_path(path: Path, cell, layer: int) -> JointPath:
             data = np.array([[float(v) for v in row] for row in reader])
     except (OSError, StopIteration, ValueError) as exc:
         raise InvalidInput(f"{path}: not a readable trajectory CSV ({exc})") from None
-    joints = [f"{j.group}.{j.name}_deg" for j in cell.joints]
-    if header[:3] != ["t_s", "s_mm", "speed_mm_s"] or header[3:] != joints:
+    joints = joint_columns(cell)
+    if header[:3] != ["t_s", "s_mm", "speed_mm_s"] or header[3:] != joints or data.ndim != 2 or len(data) < 2:
         raise InvalidInput(f"{path}: columns do not match cell {cell.name!r} (expected t_s, s_mm, speed_mm_s, {joints[0]}...)")
-    s, q = data[:, 1] * MM, np.radians(data[:, 3:])
+    return data[:, 0], data[:, 1] * MM, data[:, 2] * MM, np.radians(data[:, 3:])
+
+
+def read_weld_path(path: Path, cell, layer: int) -> JointPath:
+    """The planned weld JointPath from its trajectory CSV: samples at increasing path position."""
+    _, s, _, q = read_trajectory_csv(path, cell)
     keep = np.concatenate([[True], np.diff(s) > 1e-7])
     s, q = s[keep], q[keep]
     moving = tuple(g.name for g in cell.groups if np.ptp(q[:, g.start:g.stop], axis=0).max() > 1e-9)

@@ -23,7 +23,7 @@ from .redundancy.resolve import Resolution, Resolver, repeated
 from .redundancy.settings import turning
 from .retiming import RetimingSettings, retime
 from .slicing import slice_part
-from .slicing.deposited import LayerBoxes, banded_geometry, layer_boxes
+from .slicing.deposited import Deposits
 from .slicing.layer import Layer
 from .toolpaths import (helix_perimeter, helix_window, look_ahead_path, path_samples, scan_path, straight_path,
                         weld_path)
@@ -127,6 +127,8 @@ class Plan:
             "layers": len({layer.level for layer in self.layers}),  # levels (several regions: several passes each)
             "passes": len(self.layers),
             "placement_yaw_deg": round(math.degrees(math.atan2(self.part.X_S_part[1, 0], self.part.X_S_part[0, 0])), 3),
+            "bead_width_mm": round(self.part.bead_width / MM, 4),
+            "scan_standoff_mm": self.problem.spec.process.scan_standoff_mm,
             "nominal_speed_mm_s": round(self.nominal_speed / MM, 4),
             "speed_caps_mm_s": [round(v / MM, 4) for v in self.speed_range],
             "thickness_range_mm": [round(v / MM, 4) for v in self.thickness_range],
@@ -278,8 +280,8 @@ class _Planner:
         self.steps: list[PlanStep] = []
         self.iterations = {"weld": [], "scan": []}
         self.previous = {}  # warm starts: "weld", "scan", "retract"
-        self.bead_boxes: dict[int, LayerBoxes] = {}  # layer index -> its bead as boxes (the part as deposited)
         self.part_frame = _positioner_tcp(cell)
+        self.deposits = Deposits(part.bead_width, self.part_frame)  # the part as deposited, per layer made once
 
     # ----- helpers -----
     def add(self, step_kind: str, path: Optional[JointPath], part_so_far: PartGeometry, retiming=None,
@@ -341,12 +343,9 @@ class _Planner:
 
     def deposited(self, layers) -> PartGeometry:
         """The part as deposited after `layers`, as the collision checker sees it: few convex shapes per layer
-        band and region (`banded_geometry`), the top layers tight. Each layer's bead boxes are made once."""
+        band and region (`Deposits`: `banded_geometry`), the top layers tight."""
         with self.clock.stage("geometry"):
-            for layer in layers:
-                if layer.index not in self.bead_boxes:
-                    self.bead_boxes[layer.index] = layer_boxes(layer, self.part.bead_width)
-            return banded_geometry([self.bead_boxes[layer.index] for layer in layers], frame=self.part_frame)
+            return self.deposits.after(layers)
 
     def pass_speed(self, layer: Layer) -> float:
         """The nominal torch speed (m/s) of one weld pass: the plan's, or for a bead of a multi-bead layer the

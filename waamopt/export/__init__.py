@@ -1,14 +1,20 @@
 """INFORM (.JBI) export for the Motoman DX200: pulses, the job as a typed value, the writer (plan ->
-jobs, split and written atomically) and the reader / validator. INFORM units live only here."""
+jobs, fitted to the controller's interpolation, split and written atomically), the reader / validator and
+the replay (`export.replay`: jobs read back and interpolated as the controller would, against the plan).
+INFORM units live only here."""
 
 from .job import InformJob, Motion, Move, Position
 from .pulses import from_pulses, pulse_ratios, soft_limits, to_pulses
 from .reader import Issue, job_angles, parse_job, read_job, validate, validate_file
-from .writer import (ExportSettings, SpeedRoundingWarning, arc_condition, plan_jobs, times_at, trajectory_jobs,
-                     write_jobs)
+from .replay import ReplayReport, ReplaySettings, read_jobs, replay_jobs, write_replay_view
+from .fitting import FitSettings
+from .writer import (ArcRestartWarning, ExportSettings, SpeedRoundingWarning, arc_condition, plan_jobs, times_at,
+                     trajectory_jobs, write_jobs)
 
 __all__ = [
+    "ArcRestartWarning",
     "ExportSettings",
+    "FitSettings",
     "InformJob",
     "Issue",
     "Motion",
@@ -22,6 +28,10 @@ __all__ = [
     "plan_jobs",
     "pulse_ratios",
     "read_job",
+    "read_jobs",
+    "replay_jobs",
+    "ReplayReport",
+    "ReplaySettings",
     "soft_limits",
     "times_at",
     "to_pulses",
@@ -29,4 +39,5 @@ __all__ = [
     "validate",
     "validate_file",
     "write_jobs",
+    "write_replay_view",
 ]

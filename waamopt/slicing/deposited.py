@@ -187,6 +187,23 @@ def banded_geometry(boxes: Sequence[LayerBoxes], frame: str = "S1.tcp", banding:
                         tuple(labels + [label for _, label in found_hulls]))
 
 
+class Deposits:
+    """The part as deposited after some layers, as the planner's collision checks see it: the
+    `banded_geometry` of every layer's bead boxes (`layer_boxes`, made once per layer), in `frame`. Shared
+    by the planner and the job replay (`export/replay.py`), so both check against the same obstacle."""
+
+    def __init__(self, bead_width: float, frame: str = "S1.tcp"):
+        self.bead_width, self.frame = float(bead_width), frame
+        self._boxes: dict[int, LayerBoxes] = {}
+
+    def after(self, layers: Sequence[Layer]) -> PartGeometry:
+        """The part once `layers` (in deposition order) are deposited."""
+        for layer in layers:
+            if layer.index not in self._boxes:
+                self._boxes[layer.index] = layer_boxes(layer, self.bead_width)
+        return banded_geometry([self._boxes[layer.index] for layer in layers], frame=self.frame)
+
+
 _UNIT = np.array(np.meshgrid(*[[-0.5, 0.5]] * 3)).reshape(3, -1).T  # corners of the unit box
 
 
