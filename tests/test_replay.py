@@ -368,7 +368,7 @@ def test_the_helix_of_a_short_tube_is_written_as_one_arc(tmp_path):
     fits one job with one ARCON, and its replay is within the tolerances."""
     plan = plan_part(load_problem(short_tube_problem(tmp_path, 5)))
     helix = next(layer for layer in plan.layers if layer.helical)
-    prefix = f"SHORT_TUBE_L{helix.index:03d}_WELD"
+    prefix = f"{plan.problem.name.upper()}_L{helix.index:03d}_WELD"
     settings = dataclasses.replace(FITTED, max_points=100)
     with pytest.warns(ArcRestartWarning, match="arc restart"):
         every = [j for j in plan_jobs(plan, dataclasses.replace(settings, fitting=None)) if j.name.startswith(prefix)]

@@ -14,7 +14,7 @@ from waamopt.bench.combinations import combinations
 from waamopt.cell import load_cell
 from waamopt.cli import main
 from waamopt.errors import CellFileError, NoScanner
-from waamopt.export import job_angles, plan_jobs, read_job, validate_file
+from waamopt.export import ExportSettings, job_angles, plan_jobs, read_job, validate_file
 from waamopt.export.reader import validate
 from waamopt.export.pulses import pulse_ratios
 from waamopt.export.writer import times_at
@@ -234,7 +234,7 @@ def test_the_helix_is_welded_without_a_scanner_and_exported_as_a_two_unit_job(tu
     assert not any(s.collision.collides for s in plan.steps)
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # no segment time changed by rounding V / VJ
-        jobs = plan_jobs(plan)
+        jobs = plan_jobs(plan, ExportSettings(fitting=None))  # every sample: the segment times below
     (job,) = [j for j in jobs if j.name.endswith(f"L{helix.index:03d}_WELD")]
     assert job.groups == (("RB1",), ("ST1",))
     for j in jobs:

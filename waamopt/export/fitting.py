@@ -28,7 +28,7 @@ import numpy as np
 from ..errors import InvalidInput
 from ..retiming.trajectory import speeds_at, times_at
 from ..units import MM
-from .interpolation import Controller, PlannedPath, UnitMove, follow, tool_points
+from .interpolation import Controller, PlannedPath, UnitMove, follow, project, tool_points
 
 
 @dataclass(frozen=True)
@@ -125,7 +125,7 @@ class _Fit:
                 X_WT = controller.tool_world(moves, q[0], q[-1], u, robot, tool, q_linear=q_lin)
                 p = np.einsum("kji,kj->ki", X_WP[:, :3, :3], X_WT[:, :3, 3] - X_WP[:, :3, 3])
                 if k > 0:
-                    score = max(score, follow(t, p, planned).max_deviation / self.tolerance[k])
+                    score = max(score, project(p, planned.p)[0].max() / self.tolerance[k])
                     continue
                 record = record or (t, p, planned)
                 if before is not None:
@@ -185,15 +185,19 @@ def fit_points(trajectory, controller: Controller, variants: Sequence[Sequence[U
         return fit.check(*rows.window(a * k, b * k), before, end=a == 0 or b == n - 1)
 
     def reach(a: int, limit: int, before, backwards: bool = False) -> tuple[int, float, object]:
-        """The farthest end b <= limit of a passing line from a (backwards: the earliest start a >= limit
-        ... of a passing line ending at `limit`), its score and record: every doubling of the length is
-        tried (a start from rest makes short lines fail where longer ones pass), then bisection past the
-        longest that passed. If none passes: the single interval, or at an end of the motion the least bad
-        length."""
+        """The farthest end b <= limit of a passing line from a (backwards: the earliest start of a passing
+        line ending at `limit`), its score and record: the length doubled until a line fails (at an end of
+        the motion every doubling is tried: a start from or stop to rest makes short lines fail where
+        longer ones pass), then bisection past the longest that passed. If none passes: the single
+        interval, or at an end of the motion the least bad length."""
         span = limit - a
         lengths = sorted({min(2 ** j, span) for j in range(0, int(np.ceil(np.log2(span))) + 1)} | {span})
         evaluate = (lambda d: line(limit - d, limit)) if backwards else (lambda d: line(a, a + d, before))
-        tried = {d: evaluate(d) for d in lengths}
+        tried = {}
+        for d in lengths:
+            tried[d] = evaluate(d)
+            if d > 1 and tried[d][0] > 1.0 and not (backwards or a == 0):
+                break
         passed = [d for d, (score, _) in tried.items() if score <= 1.0]
         if passed:
             good = max(passed)

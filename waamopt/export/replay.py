@@ -55,7 +55,8 @@ REFINE = 4  # planned rows per path sample interval (a Plan's reference)
 class ReplaySettings:
     """How jobs are replayed and judged.
 
-    samples_per_line: instants per motion line at which the motion is reconstructed (intervals).
+    samples_per_line: instants per motion line at which the motion is reconstructed (intervals), more where
+      a robot's tool travels more than max_step_mm between them relative to the part.
     path_mm, speed: tolerances of a linear motion's tool relative to the part: distance from the planned
       path (mm) and relative error of its mean speed over every speed_window_mm of path where the plan's
       speed is steady (5 mm: shorter than the weld pool whose length the bead height responds over; the
@@ -74,6 +75,7 @@ class ReplaySettings:
     """
 
     samples_per_line: int = 4
+    max_step_mm: float = 2.0
     path_mm: float = 0.1
     speed: float = 0.01
     speed_window_mm: float = 5.0
@@ -89,7 +91,7 @@ class ReplaySettings:
     def __post_init__(self):
         if not (isinstance(self.samples_per_line, int) and self.samples_per_line >= 1):
             raise InvalidInput(f"replay settings: samples_per_line must be an integer >= 1, got {self.samples_per_line!r}")
-        for name in ("path_mm", "speed", "line_time", "collision_step_deg", "clearance_mm"):
+        for name in ("max_step_mm", "path_mm", "speed", "line_time", "collision_step_deg", "clearance_mm"):
             if not getattr(self, name) > 0:
                 raise InvalidInput(f"replay settings: {name} must be > 0, got {getattr(self, name)!r}")
         if not self.speed_window_mm >= 0:
@@ -139,8 +141,9 @@ def read_jobs(folder, cell) -> list[JobFile]:
             shown = "; ".join(f"{path.name}:{i.line}: {i.message}" for i in issues[:5])
             more = f" (and {len(issues) - 5} more)" if len(issues) > 5 else ""
             raise InvalidInput(f"{path}: not a valid job for cell {cell.name!r}: {shown}{more}")
-        if read.job.name != path.stem.upper():
-            raise InvalidInput(f"{path}:2: the job is named {read.job.name!r}, the file {path.name!r}")
+        if read.job.name in jobs:
+            raise InvalidInput(f"{path}:2: job {read.job.name} is also in {jobs[read.job.name].path.name} (which "
+                               "would the controller call?)")
         jobs[read.job.name] = JobFile(path, read)
     called = {}
     for job in jobs.values():
@@ -328,14 +331,14 @@ def _lines(jobs: Sequence[JobFile], cell, controller: Controller, q_start: np.nd
     return lines, dwell, waits
 
 
-def _reconstruct(lines: list[Line], controller: Controller, samples: int, together: bool) -> list[Line]:
-    """Every line at samples + 1 instants: joints by the interpolation model, the Cartesian robots by IK
+def _reconstruct(lines: list[Line], controller: Controller, settings: ReplaySettings) -> list[Line]:
+    """Every line at `samples_per_line` + 1 instants or more (a robot's tool moving at most `max_step_mm`
+    relative to the part between them): joints by the interpolation model, the Cartesian robots by IK
     (batched over all lines)."""
-    cell = controller.cell
-    u_grid = np.linspace(0.0, 1.0, samples + 1)
+    cell, together = controller.cell, settings.together
     rows, pending = [], {}  # per line its joint-linear rows; (robot, tool) -> [(line, targets, seeds)]
     for k, line in enumerate(lines):
-        tau = u_grid * line.time
+        tau = np.linspace(0.0, 1.0, _instants(line, controller, settings) + 1) * line.time
         u = controller.fractions(line.moves, line.q0, line.q1, tau, together, line.time) if line.time > 0 else \
             np.ones((len(tau), len(line.moves)))
         q_lin = controller.joints_linear(line.moves, line.q0, line.q1, u)
@@ -358,6 +361,18 @@ def _reconstruct(lines: list[Line], controller: Controller, samples: int, togeth
             ok[k] &= bool(good[at:at + len(x)].all())
             at += len(x)
     return [replace(line, tau=line.start + rows[k][0], q=solved[k], ik_ok=bool(ok[k])) for k, line in enumerate(lines)]
+
+
+def _instants(line: Line, controller: Controller, settings: ReplaySettings) -> int:
+    """Intervals a line is reconstructed at: samples_per_line, more where a robot's tool travels farther
+    than samples_per_line * max_step_mm relative to the part (its path length from a joint-linear sketch)."""
+    if not line.tools or controller.part_frame is None or line.time <= 0:
+        return settings.samples_per_line
+    u = np.repeat(np.linspace(0.0, 1.0, 9)[:, None], len(line.moves), axis=1)
+    q = controller.joints_linear(line.moves, line.q0, line.q1, u)
+    longest = max(np.linalg.norm(np.diff(tool_points(controller.cell, q, tool, controller.part_frame), axis=0), axis=1).sum()
+                  for tool in line.tools.values())
+    return max(settings.samples_per_line, int(np.ceil(longest / (settings.max_step_mm * MM))))
 
 
 # ----- the report -----
@@ -417,6 +432,7 @@ class ReplayReport:
     seconds: float
     lines: tuple[Line, ...] = field(repr=False, default=())
     compared: bool = False
+    part_checked: bool = False
 
     @property
     def ok(self) -> bool:
@@ -456,6 +472,7 @@ class ReplayReport:
             "min_joint_limit_margin_deg": round(self.joint_margin_deg, 3),
             "min_clearance_mm": None if self.min_clearance is None else round(self.min_clearance / MM, 3),
             "closest_pair": self.closest_pair,
+            "collisions_with_the_part_checked": self.part_checked,
             "problems": list(self.problems),
             "per_job": [{"job": j.name, "lines": j.lines, "time_s": round(j.time, 3),
                          "planned_time_s": None if math.isnan(j.planned_time) else round(j.planned_time, 3)}
@@ -491,7 +508,7 @@ def replay_jobs(jobs_dir, cell, plan=None, settings: ReplaySettings = ReplaySett
         if matched is None:
             raise InvalidInput("replay settings: timing 'planned' needs a plan to take the times from")
         lines = _planned_timing(lines, matched[2])
-    lines = _reconstruct(lines, controller, settings.samples_per_line, settings.together)
+    lines = _reconstruct(lines, controller, settings)
     problems += [f"{line.where}: the controller's interpolation leaves the reach of "
                  f"{', '.join(m.robot for m in line.moves if m.command in CARTESIAN)} (IK fails)"
                  for line in lines if not line.ik_ok]
@@ -502,16 +519,18 @@ def replay_jobs(jobs_dir, cell, plan=None, settings: ReplaySettings = ReplaySett
     if settings.collisions:
         clearance, pair = _collisions(lines, steps, reference, cell, units, settings, problems, checker)
     job_times = []
-    for job in (j for j in jobs if any(line.job is j for line in lines)):
-        mine = [k for k, line in enumerate(lines) if line.job is job]
-        planned = math.nan
-        if reference is not None:
-            planned = sum(c.planned_time for c in (checks[k] for k in mine))
-        job_times.append(JobTimes(job.name, job.path.name, len(mine), sum(lines[k].time for k in mine), planned))
+    for k, line in enumerate(lines):  # one entry per call of a job, in execution order
+        if k == 0 or line.job is not lines[k - 1].job or line.first:
+            job_times.append([line.job, []])
+        job_times[-1][1].append(k)
+    job_times = [JobTimes(job.name, job.path.name, len(mine), sum(lines[k].time for k in mine),
+                          sum(checks[k].planned_time for k in mine) if checks else math.nan)
+                 for job, mine in job_times]
     cycle = float(sum(line.time for line in lines) + dwell)
     return ReplayReport(Path(jobs_dir), settings, tuple(job_times), tuple(checks), cycle,
                         None if reference is None else reference.cycle_time, dwell, waits, margin, clearance, pair,
-                        tuple(problems), time.perf_counter() - t0, tuple(lines), reference is not None)
+                        tuple(problems), time.perf_counter() - t0, tuple(lines), reference is not None,
+                        bool(settings.collisions and reference is not None and reference.bead_width is not None))
 
 
 def _reference(plan, cell) -> Optional[PlanReference]:
