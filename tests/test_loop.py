@@ -94,7 +94,6 @@ def test_learning_keeps_what_repeats_and_forgets_what_does_not():
     c = segments.centres
     dip = np.where(c > 0.065 - 7.5e-3, -1.5e-3, 0.0) + 0.1e-3  # an arc-off dip and a bias, every layer
     rng = np.random.default_rng(0)
-    ok = np.ones(segments.n, dtype=bool)
     for _ in range(30):
         strategy.learn(segments, dip + rng.normal(0, 0.1e-3, segments.n))
     steady = beta * gamma / (1 - beta * (1 - gamma))  # the ends: F = beta (F + gamma (E - F)) at rest

@@ -37,10 +37,9 @@ last complete one, bit for bit the uninterrupted run (the plant's noise and ever
 seeded by (seed, layer[, chunk]), no generator state is carried). At the end: continuous/ (commands.csv,
 helix_truth.csv, metrics.json).
 
-Measured (benchmarks/bench_loop.py --cases cylinder_er4043, seed 0; 2 base layers + 26 turns, 894 chunks):
-per-turn STD 0.447 mm open loop, 0.161 mm inversion (64 %), 0.159 mm edge_learning (64 %; RMSE 0.195 vs
-0.214 mm); 34-38 s a run on a loaded 2-core machine (the height-sensor stand-in this replaced: 0.156 / 0.154 mm
-in 5-8 s).
+Measured (benchmarks/bench_loop.py --cases cylinder_er4043, seed 0; 2 base layers + 26 turns; 2026-12-18):
+per-turn STD 0.442 mm open loop, 0.153 mm inversion (65 %), 0.152 mm edge_learning (66 %; RMSE 0.189 vs
+0.208 mm); 24-25 s a run at load 1.1.
 """
 
 from __future__ import annotations

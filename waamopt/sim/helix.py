@@ -68,12 +68,7 @@ class HelixPlant:
         if j1 <= j0:
             return
         idx = np.arange(j0, j1)
-        support = self.base[idx].copy()
-        above = idx >= self.K
-        if above.any():
-            j, p, n = idx[above], self.frame.points, self.frame.normals
-            below = p[j - self.K] + self.top[j - self.K, None] * n[j - self.K]
-            support[above] = np.einsum("ij,ij->i", n[j], below - p[j])
+        support = self._under(idx)
         self.support[idx] = support
         lo, hi = max(0, j0 - self.pad), min(self.n, j1 + self.pad)
         v = np.nan_to_num(self.speed[lo:hi], nan=float(np.nanmean(self.speed[lo:hi])) if np.isfinite(self.speed[lo:hi]).any() else 1.0)
@@ -87,7 +82,11 @@ class HelixPlant:
     def surface_under(self, key: np.ndarray) -> np.ndarray:
         """True elevation (m) of the surface the torch will weld on at path positions `key` (m), relative to
         the helix target there: the base on the first turn, else the top laid one turn back (NaN if not yet)."""
-        j = np.clip(np.rint(np.asarray(key) / self.grid).astype(np.int64), 0, self.n - 1)
+        return self._under(np.clip(np.rint(np.asarray(key) / self.grid).astype(np.int64), 0, self.n - 1))
+
+    def _under(self, j: np.ndarray) -> np.ndarray:
+        """Elevation (m) of what cells `j` lie on, relative to their target points: the base on the first
+        turn, else the top laid one turn back, along their build directions."""
         out = self.base[j].copy()
         above = j >= self.K
         if above.any():
