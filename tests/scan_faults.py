@@ -24,6 +24,11 @@ def out_of_window(scan):
     return dataclasses.replace(scan, z=np.full_like(scan.z, 0.2))
 
 
+def one_range(scan):
+    """Every sample at one range inside the sensor's window (a stuck sensor)."""
+    return dataclasses.replace(scan, z=np.where(np.isfinite(scan.z), 0.095, np.nan))
+
+
 def short_logs(scan):
     """Joint logs that stop a third of the way into the scan."""
     logs = tuple(dataclasses.replace(log, t=log.t[: len(log.t) // 3], q=log.q[: len(log.t) // 3]) for log in scan.joint_logs)
@@ -35,4 +40,4 @@ def wrong_layer(scan):
     return dataclasses.replace(scan, layer=scan.layer + 1)
 
 
-ALL = (empty, no_return, out_of_window, short_logs, wrong_layer)
+ALL = (empty, no_return, out_of_window, one_range, short_logs, wrong_layer)

@@ -438,3 +438,23 @@ def test_the_cli_knows_the_laws_by_their_names():
     from waamopt.loop.strategies import CLOSED_LOOP, STEPWISE
 
     assert cli.STRATEGY_NAMES == STEPWISE and cli.CLOSED_LOOP_NAMES == CLOSED_LOOP
+
+
+def test_update_refuses_a_scan_of_another_layer_and_a_degenerate_scan(short, runs, tmp_path):
+    """A scan labelled two layers low lies within the 6 mm window around the planned top, but not where its
+    layer's top is expected from the layer below; a stuck sensor reads one range. Neither writes a weld."""
+    from waamopt.output import write_plan
+    from waamopt.scanning import write_scan
+
+    _, plan = short
+    folder = write_plan(plan, tmp_path / "plan", jobs=False, plots=False, view=False)
+    layers = runs["qp"].out / "layers"
+    assert main(["update", str(layers / "L002" / "scan.npz"), "--plan", str(folder)]) == 0
+    later = read_scan(layers / "L004" / "scan.npz")  # layer 4's top, labelled as layer 3
+    write_scan(dataclasses.replace(later, layer=3), tmp_path / "mislabelled.npz")
+    before = sorted(p.name for p in (folder / "updates").iterdir())
+    assert main(["update", str(tmp_path / "mislabelled.npz"), "--plan", str(folder)]) == 2
+    write_scan(scan_faults.one_range(read_scan(layers / "L003" / "scan.npz")), tmp_path / "stuck.npz")
+    assert main(["update", str(tmp_path / "stuck.npz"), "--plan", str(folder)]) == 2
+    assert sorted(p.name for p in (folder / "updates").iterdir()) == before  # no L004 written
+    assert main(["update", str(layers / "L003" / "scan.npz"), "--plan", str(folder)]) == 0  # the right scan passes

@@ -17,7 +17,7 @@ from typing import Optional
 
 import numpy as np
 
-from ..errors import InvalidInput, NoScanner
+from ..errors import InvalidInput, NoScanner, ScanError
 from ..files import atomic_directory, write_atomically
 from ..output import PlanFolder, write_trajectory_csv
 from ..paths import SpeedProfile
@@ -25,6 +25,8 @@ from ..units import MM
 from .store import update_json, write_command_csv
 
 NEEDS = "`waamopt update` (the runtime step reads the last layer's scan)"
+LAYER_FIT = 0.5  # a scan whose top is farther than this many layer thicknesses (at least 1 mm) from where its
+# layer's top is expected is refused: a scan labelled with the wrong layer
 
 
 def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: float = 0.05,
@@ -95,15 +97,24 @@ def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: f
         command = law.nominal_command(scanned, float(scanned_path.s[-1]))
         achieved = command.profile.speeds
     expected = expected_offset(law.model, scanned, command.segments, achieved, float(state.get("top_offset_m", 0.0)))
-    profile = height_profile(scan, cell, scanned, settings=ScanSettings(bin_width=0.5e-3), expected=expected)
+    try:
+        profile = height_profile(scan, cell, scanned, settings=ScanSettings(bin_width=0.5e-3), expected=expected)
+    except ScanError as exc:
+        raise ScanError(f"{scan_file}: {exc}; nothing was written") from None
     before = None if state.get("top_points_m") is None else np.array(state["top_points_m"])
     after = profile.top_points[profile.valid]
+    measured = top_offset(segment_heights(after, scanned, command.segments), command.segments)
+    thickness = float(np.mean(scanned.thickness))
+    if measured is not None and abs(measured - expected) > max(LAYER_FIT * thickness, 1e-3):
+        raise ScanError(f"{scan_file}: the scanned top is {(measured - expected) / MM:+.2f} mm from where the top of layer "
+                        f"{scan.layer} is expected ({expected / MM:+.2f} mm from its plan: the layer below as measured "
+                        f"and what was welded on it; layers are {thickness / MM:.2f} mm): is this a scan of another "
+                        "layer? Nothing was written")
     law.observe(scanned, command, achieved, before, after)
     path = folder.weld_path(nxt, cell)
     new = law.command(layer, float(path.s[-1]), after)
     trajectory = retime(path, cell, new.profile)
     new_achieved = achieved_speeds(new, trajectory.shortfall)
-    measured = top_offset(segment_heights(after, scanned, command.segments), command.segments)
     target = plan_dir / "updates" / f"L{nxt:03d}"
     with atomic_directory(target, force=True) as tmp:
         write_command_csv(tmp / "speeds.csv", new, new_achieved)

@@ -67,6 +67,9 @@ def joints_at(scan: Scan, cell: Cell, times: np.ndarray, groups: list[str], max_
     return q, in_gap
 
 
+DEGENERATE_SPREAD = 1e-6  # m: a scan whose samples all read within this of one range is refused
+
+
 def register(scan: Scan, cell: Cell, latency: Optional[float] = None, sensor: LaserSensor = LaserSensor(),
              scanner_frame: str = "R2.scanner", part_frame: str = "S1.tcp", max_gap: float = 0.05,
              tolerance: float = 0.01) -> RegisteredCloud:
@@ -84,6 +87,9 @@ def register(scan: Scan, cell: Cell, latency: Optional[float] = None, sensor: La
                   f"every sample lies outside the sensor's window ({sensor.standoff_min * 1e3:g}-"
                   f"{sensor.standoff_max * 1e3:g} mm standoff)")
         raise ScanError(f"{where}: no valid sample: {reason}")
+    if np.ptp(scan.z[valid]) < DEGENERATE_SPREAD:
+        raise ScanError(f"{where}: every valid sample reads the same range (Z = {scan.z[valid][0] * 1e3:.3f} mm): "
+                        "a degenerate scan (a laser line across a bead never reads one range)")
     lag = scan.latency if latency is None else float(latency)
     captured = scan.t - lag
     q, dropped = joints_at(scan, cell, captured, needed_groups(cell, (scanner_frame, part_frame)), max_gap, tolerance)
