@@ -182,3 +182,17 @@ def test_extends_merges_named_entries_and_refuses_cycles(tmp_path):
     loop.write_text("extends: loop.yaml\nname: x\n")
     with pytest.raises(CellFileError, match="extends itself"):
         load_cell(loop)
+
+
+@pytest.mark.parametrize("edit, key", [
+    (lambda d: group(d, "S1")["joints"][0].update(max_vel_deg_s=float("inf")), r"groups\[2\]\.joints\[0\]\.max_vel_deg_s"),
+    (lambda d: group(d, "R1")["joints"][1].update(axis=[0.0, float("nan"), 1.0]), r"groups\[0\]\.joints\[1\]\.axis.*"),
+    (lambda d: group(d, "R2")["base"].update(translation_mm=[float("nan"), 0.0, 0.0]), r"groups\[1\]\.base\.translation_mm.*"),
+    (lambda d: group(d, "R1")["joints"][0].update(lower_deg=float("nan")), r"groups\[0\]\.joints\[0\]\.lower_deg"),
+], ids=["infinite speed", "nan axis", "nan base pose", "nan limit"])
+def test_non_finite_numbers_are_refused_naming_the_key(tmp_path, edit, key):
+    """NaN passes every range check (a comparison with NaN is false) and inf passes a lower bound: a cell
+    with either was planned (an infinite speed) or failed deep inside Drake (issue 15, item 2)."""
+    data = reference_data()
+    edit(data)
+    expect_error(tmp_path, data, key, "finite|NaN|nan|inf")

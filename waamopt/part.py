@@ -17,10 +17,10 @@ from typing import ClassVar, Literal, Optional, Union
 import numpy as np
 import shapely
 import trimesh
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import Field, field_validator, model_validator
 from shapely.geometry.polygon import orient
 
-from .specfile import read_mapping, validate
+from .specfile import StrictModel, read_mapping, validate
 from .errors import InvalidInput
 from .units import MM, frozen_array
 
@@ -165,14 +165,12 @@ class Part:
 # ------------------------------------------------------------------------------------------ the spec file
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
 
 
 MAX_AXIS_TILT_DEG = 75.0  # a build axis leans at most this far from vertical (the layer planes get too steep)
 
 
-class _PlanarSpec(_Strict):
+class _PlanarSpec(StrictModel):
     seam_angle_deg: float = 0.0
     build_axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
 
@@ -190,21 +188,21 @@ class _PlanarSpec(_Strict):
         return tuple(float(c) for c in v / length)
 
 
-class _NonplanarSpec(_Strict):
+class _NonplanarSpec(StrictModel):
     seam_angle_deg: float = 0.0
     top_face_max_angle_deg: float = Field(default=60.0, gt=0.0, lt=90.0)
 
 
-class _HelicalSpec(_Strict):
+class _HelicalSpec(StrictModel):
     seam_angle_deg: float = 0.0
 
 
-class _PlacementSpec(_Strict):
+class _PlacementSpec(StrictModel):
     yaw_deg: Optional[float] = None
     offset_mm: tuple[float, float] = (0.0, 0.0)
 
 
-class PartSpec(_Strict):
+class PartSpec(StrictModel):
     """The part spec file (YAML). Only the parameter block of the chosen slicing method may be given."""
 
     name: str = Field(min_length=1)

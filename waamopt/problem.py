@@ -6,19 +6,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, Optional, Union
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
 from .errors import InvalidInput
 from .redundancy.settings import ResolutionSettings
 from .resources import data_path
-from .specfile import read_mapping, validate
+from .specfile import StrictModel, read_mapping, validate
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
 
 
-class ProcessSpec(_Strict):
+class ProcessSpec(StrictModel):
     torch_speed_mm_s: Optional[float] = Field(default=None, gt=0)  # nominal; default from the deposition model
     scan_speed_mm_s: float = Field(default=10.0, gt=0)
     scan_standoff_mm: float = Field(default=95.0, ge=65.0, le=125.0)
@@ -29,7 +27,7 @@ class ProcessSpec(_Strict):
     speed_max_mm_s: Optional[float] = Field(default=None, gt=0)  # default min(2 v_d, 20)
 
 
-class PlanningSpec(_Strict):
+class PlanningSpec(StrictModel):
     path_spacing_mm: float = Field(default=2.0, gt=0.1, le=20.0)  # joint path sample spacing along a layer
     approach_mm: float = Field(default=20.0, gt=0.0)  # torch approach / retract distance along the normal
     gravity_tolerance_deg: float = Field(default=1.0, gt=0.0, le=30.0)
@@ -43,12 +41,12 @@ class PlanningSpec(_Strict):
     resolver: Literal["nlp", "baseline"] = "nlp"
 
 
-class PlacementSpec(_Strict):
+class PlacementSpec(StrictModel):
     yaw_deg: Optional[float] = None
     offset_mm: tuple[float, float] = (0.0, 0.0)
 
 
-class ProblemSpec(_Strict):
+class ProblemSpec(StrictModel):
     name: str
     part: str  # part spec file, relative to the problem file, or the name of a bundled part
     cell: Optional[str] = None  # cell file relative to the problem file; default the bundled reference cell

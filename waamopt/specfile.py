@@ -7,11 +7,18 @@ from pathlib import Path
 from typing import TypeVar
 
 import yaml
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel, ConfigDict, ValidationError
 
 from .errors import SpecFileError
 
 Schema = TypeVar("Schema", bound=BaseModel)
+
+
+class StrictModel(BaseModel):
+    """The base of every file schema: unknown keys are errors, values are frozen, and no number may be NaN or
+    infinite (a comparison with NaN is false, so a range check alone lets it through)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class KeyedError(ValueError):

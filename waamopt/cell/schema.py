@@ -9,7 +9,9 @@ from __future__ import annotations
 from typing import Annotated, Literal, Optional
 
 import numpy as np
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import AfterValidator, Field, field_validator, model_validator
+
+from ..specfile import StrictModel
 
 Vec3 = tuple[float, float, float]
 
@@ -17,8 +19,6 @@ _UNIT_TOL = 1e-6
 _ROTATION_TOL = 1e-3  # published rotations are rounded to ~5 digits; they are projected onto SO(3)
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
 
 
 def _unit(axis: Vec3) -> Vec3:
@@ -31,7 +31,7 @@ def _unit(axis: Vec3) -> Vec3:
 UnitVec3 = Annotated[Vec3, AfterValidator(_unit)]
 
 
-class PoseSpec(_Strict):
+class PoseSpec(StrictModel):
     """A fixed transform to a parent frame: rotation (rows) or roll-pitch-yaw, and a translation."""
 
     parent: str = "world"
@@ -66,7 +66,7 @@ class ToolSpec(PoseSpec):
     tool_number: Optional[int] = Field(default=None, ge=0, le=63)
 
 
-class BoxSpec(_Strict):
+class BoxSpec(StrictModel):
     """An axis-aligned box in its frame: either min_mm/max_mm corners or center_mm/size_mm."""
 
     min_mm: Optional[Vec3] = None
@@ -92,7 +92,7 @@ class BoxSpec(_Strict):
         return (lo + hi) / 2, hi - lo
 
 
-class RoundSpec(_Strict):
+class RoundSpec(StrictModel):
     """A cylinder or capsule: centre, radius, length (of the straight part) along `axis`."""
 
     center_mm: Vec3 = (0.0, 0.0, 0.0)
@@ -101,12 +101,12 @@ class RoundSpec(_Strict):
     axis: UnitVec3 = (0.0, 0.0, 1.0)
 
 
-class SphereSpec(_Strict):
+class SphereSpec(StrictModel):
     center_mm: Vec3 = (0.0, 0.0, 0.0)
     radius_mm: float = Field(gt=0)
 
 
-class ShapeSpec(_Strict):
+class ShapeSpec(StrictModel):
     """One collision primitive. `name` defaults to its link's; `frame` defaults to its link's frame."""
 
     name: Optional[str] = None
@@ -128,7 +128,7 @@ class ShapeSpec(_Strict):
         return next(k for k in ("box", "cylinder", "capsule", "sphere") if getattr(self, k) is not None)
 
 
-class JointSpec(_Strict):
+class JointSpec(StrictModel):
     name: str
     axis: UnitVec3
     lower_deg: float
@@ -144,7 +144,7 @@ class JointSpec(_Strict):
         return self
 
 
-class LinkSpec(_Strict):
+class LinkSpec(StrictModel):
     """A rigid link: entry 0 of a group is its base, entry i moves with joint i."""
 
     name: str = Field(pattern=r"^[A-Za-z][A-Za-z0-9_]*$")
@@ -152,7 +152,7 @@ class LinkSpec(_Strict):
     collision: list[ShapeSpec] = []
 
 
-class GroupSpec(_Strict):
+class GroupSpec(StrictModel):
     name: str = Field(pattern=r"^[A-Z][A-Z0-9]*$")
     model: str = ""
     role: Literal["weld", "scan", "positioner", "other"] = "other"
@@ -177,7 +177,7 @@ class GroupSpec(_Strict):
         return self
 
 
-class CellSpec(_Strict):
+class CellSpec(StrictModel):
     name: str
     description: str = ""
     settings: dict[str, object] = {}

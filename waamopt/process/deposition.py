@@ -40,11 +40,11 @@ from typing import Iterable, Optional, Sequence, Union
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from ..errors import InvalidInput, MaterialFileError
 from ..files import write_atomically
-from ..specfile import KeyedError, read_mapping, validate
+from ..specfile import KeyedError, StrictModel, read_mapping, validate
 from ..units import MM, frozen_array
 
 PathLike = Union[str, os.PathLike]
@@ -225,8 +225,6 @@ def _covariance_problem(cov: np.ndarray) -> str:
 # the material file format
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 def _check_range(value):
@@ -235,7 +233,7 @@ def _check_range(value):
     return value
 
 
-class FeedRateSpec(_Strict):
+class FeedRateSpec(StrictModel):
     """One entry of `feed_rates`: the model at one wire feed rate."""
 
     feed_ipm: float = Field(gt=0)
@@ -265,7 +263,7 @@ class FeedRateSpec(_Strict):
         return cov
 
 
-class MaterialSpec(_Strict):
+class MaterialSpec(StrictModel):
     """A material file: one material, a default speed range, and its models by feed rate."""
 
     material: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9._+-]*$")

@@ -12,11 +12,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import ClassVar, Literal, Optional, Union
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_serializer
+from pydantic import Field, field_validator, model_serializer
 
 from ..errors import InvalidInput
 from ..resources import data_path
-from ..specfile import read_mapping, validate
+from ..specfile import StrictModel, read_mapping, validate
 
 BUNDLED = {"ER4043": "aluminium", "ER70S-6": "steel"}
 EDGE_SHAPES = ("raised_cosine", "linear", "exponential")  # sim.plant.edge_shape defines them
@@ -24,8 +24,7 @@ MAX_BASE_TRANSLATION_MM = 20.0  # a base pose error beyond these is a wrong cell
 MAX_BASE_ROTATION_DEG = 5.0
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+class _Strict(StrictModel):
     # keys added after runs were first stored: left out of a dump while at their default, so that the record
     # of a run (run.json, compared key by key on resume) of a scenario without them stays as it was
     LATER_KEYS: ClassVar[tuple[str, ...]] = ()
