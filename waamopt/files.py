@@ -1,4 +1,9 @@
-"""Files and folders that appear whole or not at all: everything waamopt writes goes through here."""
+"""Files and folders that appear whole or not at all: everything waamopt writes goes through here.
+
+A folder is written into a hidden temporary one beside it and renamed into place, under an exclusive lock
+(`.NAME.lock` beside it, filelock) so that a second writer of the same folder is refused instead of replacing
+the first one's output; temporary folders that a killed writer left behind are removed by the next writer.
+Files and folders get the permissions of the user's umask (the temporary ones start private)."""
 
 from __future__ import annotations
 
@@ -9,7 +14,20 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator, Optional, Union
 
+from filelock import FileLock, Timeout
+
 from .errors import InvalidInput
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def default_mode(folder: bool = False) -> int:
+    """Permission bits a new file (or folder) gets from the user's umask: 0o666 (0o777) minus it."""
+    return (0o777 if folder else 0o666) & ~_umask()
 
 
 def _temporary(parent: Path, make, target: Path):
@@ -23,7 +41,8 @@ def _temporary(parent: Path, make, target: Path):
 @contextmanager
 def atomic_file(path: Union[str, Path], mode: Optional[int] = None) -> Iterator[Path]:
     """Yield a temporary path beside `path` (same suffix) to write to; on success it replaces `path` (with
-    permission bits `mode` if given), on failure it is removed and an existing `path` is left as it was."""
+    permission bits `mode`, by default the umask's), on failure it is removed and an existing `path` is left
+    as it was."""
     path = Path(path)
     fd, name = _temporary(path.parent, lambda: tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.",
                                                                  suffix=path.suffix or ".tmp"), path)
@@ -31,8 +50,7 @@ def atomic_file(path: Union[str, Path], mode: Optional[int] = None) -> Iterator[
     tmp = Path(name)
     try:
         yield tmp
-        if mode is not None:
-            os.chmod(tmp, mode)
+        os.chmod(tmp, default_mode() if mode is None else mode)
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -56,23 +74,40 @@ def atomic_directory(out: Union[str, Path], force: bool = False) -> Iterator[Pat
     """Yield a temporary folder beside `out`; on success it replaces `out`, on failure it is removed.
 
     An existing non-empty `out` is refused unless force=True (then it is replaced only once the new one is
-    complete)."""
+    complete). Another process writing `out` at the same time is refused (InvalidInput); the temporary
+    folders of writers of `out` that died are removed first."""
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise InvalidInput(f"{out}: exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()) and not force:
-        raise InvalidInput(f"{out}: folder exists and is not empty (use --force to replace it)")
     parent = out.resolve().parent
-    tmp = Path(_temporary(parent, lambda: tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=parent), out))
+    _temporary(parent, lambda: None, out)
+    lock = FileLock(str(parent / f".{out.name}.lock"), timeout=0)
     try:
-        yield tmp
-        if out.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=parent))
-            os.replace(out, old / out.name)
-            os.replace(tmp, out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        lock.acquire()
+    except Timeout:
+        raise InvalidInput(f"{out}: another waamopt is writing this folder now; wait for it to finish or choose "
+                           "another folder") from None
+    except OSError as exc:
+        raise InvalidInput(f"{out}: cannot write here: {exc.strerror or exc}") from None
+    try:
+        if out.is_dir() and any(out.iterdir()) and not force:
+            raise InvalidInput(f"{out}: folder exists and is not empty (use --force to replace it)")
+        for stale in [*parent.glob(f".{out.name}.partial-*"), *parent.glob(f".{out.name}.old-*")]:
+            shutil.rmtree(stale, ignore_errors=True)  # we hold the lock: their writers are gone
+        tmp = Path(_temporary(parent, lambda: tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=parent), out))
+        try:
+            yield tmp
+            os.chmod(tmp, default_mode(folder=True))  # (mkdtemp made it private)
+            if out.exists():
+                old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=parent))
+                os.replace(out, old / out.name)
+                os.replace(tmp, out)
+                shutil.rmtree(old, ignore_errors=True)
+            else:
+                os.replace(tmp, out)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+    finally:
+        lock.release()
+        Path(lock.lock_file).unlink(missing_ok=True)
