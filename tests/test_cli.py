@@ -54,3 +54,44 @@ def test_installed_command_runs():
     assert done.returncode == 0 and "cell" in done.stdout
     done = subprocess.run([sys.executable, "-m", "waamopt.cli", "cell", "/no/such.yaml"], capture_output=True, text=True)
     assert done.returncode == 2 and "cannot read" in done.stderr
+
+
+def _no_planning(monkeypatch):
+    def refuse(*args, **kwargs):
+        raise AssertionError("planned before the output was checked")
+
+    monkeypatch.setattr("waamopt.pipeline.plan_part", refuse)
+
+
+def test_plan_and_simulate_check_their_output_before_any_planning(tmp_path, monkeypatch, capsys):
+    """--out a file, a non-empty folder, an unwritable place, or a sample period outside 1 ms - 1 s is refused
+    in seconds, not after minutes of planning (issue 15, item 6)."""
+    _no_planning(monkeypatch)
+    afile = tmp_path / "a_file"
+    afile.write_text("x")
+    full = tmp_path / "full"
+    full.mkdir()
+    (full / "keep.txt").write_text("x")
+    cases = [(["plan", "wall_er4043", "--out", str(afile)], "is not a folder"),
+             (["plan", "wall_er4043", "--out", str(full)], "not empty"),
+             (["plan", "wall_er4043", "--out", str(afile / "plan")], "cannot write here"),
+             (["plan", "wall_er4043", "--out", str(tmp_path / "p"), "--sample-period", "1e-6"], "sample period"),
+             (["plan", "wall_er4043", "--out", str(tmp_path / "p"), "--sample-period", "nan"], "sample period"),
+             (["simulate", "wall_er4043", "--out", str(afile)], "is not a folder"),
+             (["simulate", "wall_er4043", "--out", str(afile / "sim")], "cannot write here")]
+    for args, message in cases:
+        assert main(args) == 2, args
+        assert message in capsys.readouterr().err, args
+    assert afile.read_text() == "x" and sorted(p.name for p in full.iterdir()) == ["keep.txt"]
+
+
+def test_simulate_resume_refuses_a_plan_folder(tmp_path, monkeypatch, capsys):
+    """`simulate --resume --out PLAN_DIR` replaced the plan's summary.json, after which `update` failed."""
+    _no_planning(monkeypatch)
+    plan = tmp_path / "plan"
+    plan.mkdir()
+    summary = json.dumps({"problem": "wall_er4043", "steps": [], "mode": "stepwise"})
+    (plan / "summary.json").write_text(summary)
+    assert main(["simulate", "wall_er4043", "--out", str(plan), "--resume"]) == 2
+    assert "not the folder of a `waamopt simulate` run" in capsys.readouterr().err
+    assert (plan / "summary.json").read_text() == summary

@@ -112,10 +112,13 @@ def _value(mm: Optional[float]) -> str:
 
 
 def cmd_plan(args) -> int:
-    from .output import write_plan
+    from .files import check_output_folder
+    from .output import check_sample_period, write_plan
     from .pipeline import plan_part
     from .problem import load_problem
 
+    check_output_folder(args.out, force=args.force)  # before any planning
+    check_sample_period(args.sample_period)
     problem = load_problem(args.problem)
     bar = _Progress("planning layers", args.quiet)
     plan = plan_part(problem, progress=bar.update_to)
@@ -194,7 +197,7 @@ def cmd_simulate(args) -> int:
     """Closed loop on the simulated process: plan once, run every strategy (one subfolder each), plots and
     OUT/summary.json {"strategies": {name: {height_std_mm, height_std_no_edges_mm, rmse_mm, ...}}}."""
     from .cell import load_cell
-    from .files import write_atomically
+    from .files import check_output_folder, write_atomically
     from .loop import DEFAULT_STRATEGIES, LoopSettings, simulate
     from .loop.metrics import improvement
     from .loop.plots import write_loop_plots
@@ -208,8 +211,12 @@ def cmd_simulate(args) -> int:
     if "replay" in names and not any(n in names for n in CLOSED_LOOP) and args.replay_from is None:
         raise InvalidInput("--strategy replay needs a closed-loop strategy in the same run or --replay-from FOLDER")
     out = Path(args.out)
-    if out.exists() and any(out.iterdir()) and not args.resume:
+    if out.is_dir() and any(out.iterdir()) and not args.resume:
         raise InvalidInput(f"{out}: folder exists and is not empty (use --resume to continue its runs)")
+    check_output_folder(out, keep=args.resume)
+    if args.resume and (out / "summary.json").is_file() and not _is_simulation(out / "summary.json"):
+        raise InvalidInput(f"{out}: not the folder of a `waamopt simulate` run (its summary.json has no strategies: a "
+                           "plan folder?); --resume continues only simulate output")
     bar = _Progress("planning layers", args.quiet)
     plan = plan_part(problem, progress=bar.update_to)
     bar.close()
@@ -248,6 +255,13 @@ def cmd_simulate(args) -> int:
             print(f"warning: {name}: {warning}", file=sys.stderr)
     print(f"-> {out}")
     return 1 if warned and args.strict else EXIT_OK
+
+
+def _is_simulation(summary: Path) -> bool:
+    try:
+        return "strategies" in json.loads(summary.read_text())
+    except (OSError, UnicodeDecodeError, ValueError):
+        return False
 
 
 def cmd_update(args) -> int:

@@ -69,6 +69,21 @@ def write_atomically(path: Union[str, Path], data: Union[bytes, str], mode: Opti
     return Path(path)
 
 
+def check_output_folder(out: Union[str, Path], force: bool = False, keep: bool = False) -> Path:
+    """Refuse, before any work, an output folder that cannot be written (InvalidInput naming it): a file in
+    its place, a non-empty folder without `force` (or `keep`: its content is continued), a place where no
+    folder can be made."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InvalidInput(f"{out}: exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()) and not (force or keep):
+        raise InvalidInput(f"{out}: folder exists and is not empty (use --force to replace it)")
+    existing = next(p for p in [out, *out.absolute().parents] if p.exists())
+    if not existing.is_dir() or not os.access(existing, os.W_OK | os.X_OK):
+        raise InvalidInput(f"{out}: cannot write here ({existing} is not a writable folder)")
+    return out
+
+
 @contextmanager
 def atomic_directory(out: Union[str, Path], force: bool = False) -> Iterator[Path]:
     """Yield a temporary folder beside `out`; on success it replaces `out`, on failure it is removed.

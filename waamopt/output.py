@@ -54,13 +54,24 @@ def write_layers_csv(path: Path, layers) -> None:
                                  f"{h / MM:.4f}"])
 
 
+SAMPLE_PERIOD_RANGE = (1e-3, 1.0)  # s: a trajectory CSV sampled finer than the controller's 1 ms interpolation
+# says nothing more and grows without bound (1e-6 s: gigabytes a layer); coarser than 1 s hides the motion
+
+
+def check_sample_period(sample_period) -> float:
+    """The trajectory CSV sample period (s), or InvalidInput: a number within SAMPLE_PERIOD_RANGE."""
+    lo, hi = SAMPLE_PERIOD_RANGE
+    if not (isinstance(sample_period, (int, float)) and math.isfinite(sample_period) and lo <= sample_period <= hi):
+        raise InvalidInput(f"sample period {sample_period!r} s: must be a number from {lo:g} to {hi:g} s")
+    return float(sample_period)
+
+
 def write_plan(plan, out: Path, force: bool = False, sample_period: float = 0.02, jobs: bool = True,
                plots: bool = True, view: bool = True, export_settings=None, on_stage=None) -> Path:
     """Write a plan, the whole folder or nothing: summary.json, layers.csv, trajectories/NNN_LLL_kind.csv (see
     write_trajectory_csv), and unless switched off jobs/*.JBI (INFORM, `waamopt.export`), plots/*.png and
     view.html (`waamopt.report`). on_stage(name): called before each part is written (progress)."""
-    if not (isinstance(sample_period, (int, float)) and math.isfinite(sample_period) and sample_period > 0):
-        raise InvalidInput(f"sample period must be a positive number of seconds, got {sample_period!r}")
+    check_sample_period(sample_period)
     stage = on_stage or (lambda name: None)
     with atomic_directory(out, force) as tmp:
         stage("trajectories")
