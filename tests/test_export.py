@@ -676,13 +676,25 @@ def test_validate_command(good, cell, tmp_path, capsys):
     ok.write_bytes(good)
     bad = tmp_path / "BAD.JBI"
     bad.write_bytes(good.replace(b"///NPOS 7,0,7,0,0,0", b"///NPOS 7,0,6,0,0,0").replace(b"\r\n", b"\n", 1))
-    assert main(["validate", str(ok)]) == 0
-    assert capsys.readouterr().out == f"{ok}: ok\n"
+    assert main(["validate", str(ok)]) == 0  # against the bundled cell by default
+    assert capsys.readouterr().out == f"{ok}: ok (limits of cell {cell.name})\n"
+    # a point past R1.T's limit: refused by default (it said "ok" without --cell: issue 15, item 5)
+    c_line = next(line for line in good.split(b"\r\n") if line.startswith(b"C0000"))
+    name, values = c_line.split(b"=")
+    pulses = values.split(b",")
+    t = next(j for j in cell.joints if j.group == "R1" and j.name == "T")
+    pulses[5] = str(int(round((np.degrees(t.upper) + 10.0) * t.pulses_per_deg))).encode()
+    far = tmp_path / "FAR.JBI"
+    far.write_bytes(good.replace(c_line, name + b"=" + b",".join(pulses), 1))
+    assert main(["validate", str(far)]) == 1
+    assert "limit" in capsys.readouterr().out
+    assert main(["validate", str(far), "--structure-only"]) == 0
+    assert "structure only" in capsys.readouterr().out
     assert main(["validate", str(ok), "--cell", str(Path(cell.source))]) == 0
     capsys.readouterr()
     assert main(["validate", str(ok), str(bad)]) == 1
     out = capsys.readouterr().out.splitlines()
-    assert out == [f"{ok}: ok", f"{bad}:1: line ends with LF only (CRLF required)",
+    assert out == [f"{ok}: ok (limits of cell {cell.name})", f"{bad}:1: line ends with LF only (CRLF required)",
                    f"{bad}:4: NPOS gives 6 EC positions but 7 EC lines follow"]
     assert main(["validate", str(tmp_path / "MISSING.JBI"), str(ok)]) == 2
     assert "cannot read" in capsys.readouterr().err

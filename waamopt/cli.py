@@ -172,10 +172,10 @@ def cmd_validate(args) -> int:
     from .export import validate_file
 
     cell = None
-    if args.cell is not None:
+    if not args.structure_only:
         from .cell import load_cell
 
-        cell = load_cell(args.cell)
+        cell = load_cell(args.cell)  # (None: the bundled reference cell)
     status = EXIT_OK
     for name in args.files:
         try:
@@ -189,7 +189,8 @@ def cmd_validate(args) -> int:
         if issues and status == EXIT_OK:
             status = EXIT_CHECK_FAILED
         elif not issues:
-            print(f"{name}: ok" + (f" (limits of cell {cell.name})" if cell is not None else ""))
+            print(f"{name}: ok" + (f" (limits of cell {cell.name})" if cell is not None else
+                                   " (structure only: axes, tools and limits not checked)"))
     return status
 
 
@@ -403,10 +404,14 @@ def build_parser() -> argparse.ArgumentParser:
     check = sub.add_parser("validate", help="check INFORM job files (.JBI): structure, counts, line endings, limits",
                            description="Check Motoman INFORM job files: CRLF line endings, ASCII, sections, NPOS "
                                        "counts, position use, instruction syntax and ranges, arc on/off balance; "
-                                       "with --cell also axes, tool numbers and soft limits in pulses. Prints "
-                                       "FILE:LINE: message for each problem; exit 0 valid, 1 problems, 2 unreadable.")
+                                       "and the cell's axes, tool numbers and soft limits in pulses (--cell, by "
+                                       "default the bundled reference cell). Prints FILE:LINE: message for each "
+                                       "problem; exit 0 valid, 1 problems, 2 unreadable.")
     check.add_argument("files", nargs="+", metavar="FILE.JBI", help="job files")
-    check.add_argument("--cell", default=None, help="cell YAML file whose limits and tools the jobs must respect")
+    check.add_argument("--cell", default=None, help="cell YAML file whose limits and tools the jobs must respect "
+                                                    "(default: the bundled reference cell)")
+    check.add_argument("--structure-only", action="store_true",
+                       help="check the file's structure only, against no cell (no axes, tools or limits)")
     check.set_defaults(run=cmd_validate)
     return parser
 
