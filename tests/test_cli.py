@@ -2,6 +2,7 @@ import json
 import subprocess
 import sys
 
+import pytest
 import yaml
 
 from waamopt.cli import main
@@ -95,3 +96,21 @@ def test_simulate_resume_refuses_a_plan_folder(tmp_path, monkeypatch, capsys):
     assert main(["simulate", "wall_er4043", "--out", str(plan), "--resume"]) == 2
     assert "not the folder of a `waamopt simulate` run" in capsys.readouterr().err
     assert (plan / "summary.json").read_text() == summary
+
+
+@pytest.mark.slow
+def test_ctrl_c_while_planning_exits_130_and_leaves_nothing(tmp_path):
+    """CasADi swallows a SIGINT inside an IPOPT solve (planning went on and wrote its folder); a Ctrl-C at
+    any moment ends `waamopt plan` with exit code 130 and no output (issue 15, item 7)."""
+    import signal
+    import time
+
+    out = tmp_path / "plan"
+    for delay in (1.5, 4.0):
+        process = subprocess.Popen([sys.executable, "-m", "waamopt.cli", "plan", "blade_er4043", "--out", str(out),
+                                    "--quiet"], stderr=subprocess.PIPE, text=True)
+        time.sleep(delay)
+        process.send_signal(signal.SIGINT)
+        assert process.wait(timeout=60) == 130, process.stderr.read()
+        assert "interrupted" in process.stderr.read()
+        assert list(tmp_path.iterdir()) == []  # no folder, no hidden partial one, no lock

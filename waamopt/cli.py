@@ -18,6 +18,7 @@ STRATEGY_NAMES = ("open_loop", "inversion", "qp", "edge_learning", "adaptive", "
 CLOSED_LOOP_NAMES = ("inversion", "qp", "edge_learning", "adaptive")
 
 EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a Ctrl-C
 
 
 def cell_summary(cell, report) -> dict:
@@ -419,14 +420,32 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    import signal
+    import threading
+
+    from .errors import interrupted, on_interrupt
+
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, on_interrupt) if main_thread else None
     try:
         return args.run(args)
+    except KeyboardInterrupt:
+        print("waamopt: interrupted (nothing half-written is left)", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except InvalidInput as exc:
         print(f"waamopt: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except WaamError as exc:
         print(f"waamopt: {exc}", file=sys.stderr)
         return EXIT_CHECK_FAILED
+    except Exception:
+        if interrupted():  # a Ctrl-C that surfaced as another error (e.g. an import cut short: ImportError)
+            print("waamopt: interrupted (nothing half-written is left)", file=sys.stderr)
+            return EXIT_INTERRUPTED
+        raise
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGINT, previous)
 
 
 if __name__ == "__main__":

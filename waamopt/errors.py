@@ -67,3 +67,29 @@ class ExportError(WaamError):
 
 class ScanError(InvalidInput):
     """A scan is empty, malformed or does not fit its layer; the message names the file or the profile."""
+
+
+# ----- Ctrl-C -------------------------------------------------------------------------------------------
+# CasADi catches SIGINT inside an IPOPT solve and returns a failed solve instead of raising, so the planner
+# would go on. `on_interrupt` (the CLI's SIGINT handler) remembers the signal; a solver call that comes back
+# failed after it raises KeyboardInterrupt (`raise_if_interrupted`).
+
+_INTERRUPTED = False
+
+
+def on_interrupt(signum=None, frame=None) -> None:
+    """SIGINT handler: remember it and raise KeyboardInterrupt as Python's default handler does."""
+    global _INTERRUPTED
+    _INTERRUPTED = True
+    raise KeyboardInterrupt
+
+
+def interrupted() -> bool:
+    """A SIGINT arrived since the handler was installed."""
+    return _INTERRUPTED
+
+
+def raise_if_interrupted() -> None:
+    """KeyboardInterrupt if a SIGINT arrived (one a library swallowed)."""
+    if _INTERRUPTED:
+        raise KeyboardInterrupt

@@ -19,7 +19,7 @@ import casadi as ca
 import numpy as np
 
 from ..cell.model import Cell
-from ..errors import InvalidInput, Unreachable
+from ..errors import InvalidInput, Unreachable, raise_if_interrupted
 from ..paths import JointPath
 from ..toolpaths import ScanPath, ToolPath, WeldPath
 from ..units import MM_PER_M
@@ -668,6 +668,8 @@ class Resolver:
         sol = solver(**args)
         solve_time = time.perf_counter() - t0
         stats = solver.stats()
+        if not stats["success"]:
+            raise_if_interrupted()  # a Ctrl-C that CasADi turned into a failed solve
         x = np.array(sol["x"]).ravel()
         g = np.array(shape.g_function(x, p)).ravel()
         tol = {"mm": st.position_tolerance_mm}
