@@ -116,6 +116,13 @@ def test_place_as_specified_uses_the_spec_placement(tmp_path):
         ({"slicing": "spiral"}, (), "slicing"),
         ({"placement": {"yaw": 10}}, (), "placement.yaw"),
         ({"point_spacing_mm": 0}, (), "point_spacing_mm"),
+        # issue 15: outside a wire-arc process (a planner fed these ran out of memory or never ended), NaN
+        ({"point_spacing_mm": 1e-5}, (), "point_spacing_mm"),
+        ({"bead_width_mm": 0.01}, (), "bead_width_mm"),
+        ({"bead_width_mm": 1000}, (), "bead_width_mm"),
+        ({"layer_height_mm": 50}, (), "layer_height_mm"),
+        ({"feed_ipm": float("inf")}, (), "feed_ipm"),
+        ({"placement": {"yaw_deg": float("nan")}}, (), "placement.yaw_deg"),
         ({"mesh_units": "furlong"}, (), "mesh_units"),
     ],
 )

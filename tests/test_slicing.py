@@ -593,7 +593,7 @@ def test_the_build_axis_turns_with_the_placement_and_is_checked():
     assert PartSpec(**base, planar={"build_axis": [0, 1, 1]}).slicing_settings().build_axis == pytest.approx(
         (0.0, math.sqrt(0.5), math.sqrt(0.5)))
     for bad, what in (([0, 0, 0], "non-zero"), ([1, 0, 0.1], "leans 84.3 deg"), ([0, 0, float("nan")], "finite")):
-        with pytest.raises(ValueError, match=f"planar.build_axis .*{what}"):
+        with pytest.raises(ValueError, match=f"(?s)planar.build_axis.*{what}"):
             PartSpec(**base, planar={"build_axis": bad})
 
 

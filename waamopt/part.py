@@ -210,16 +210,18 @@ class PartSpec(StrictModel):
     mesh: str = Field(min_length=1)
     mesh_units: Literal["mm", "m", "in"] = "mm"
     material: str = Field(min_length=1)
-    feed_ipm: float = Field(gt=0)
-    layer_height_mm: float = Field(gt=0)
+    # bounds of a wire-arc process (a bead 1-30 mm wide and 0.2-10 mm high, points 0.1-10 mm apart): beyond
+    # them a value is a typo or a unit slip, and a planner fed one runs out of memory or never ends
+    feed_ipm: float = Field(gt=0, le=2000)
+    layer_height_mm: float = Field(ge=0.2, le=10.0)
     base_layers: int = Field(ge=0)
-    base_layer_height_mm: Optional[float] = Field(default=None, gt=0)
-    bead_width_mm: float = Field(gt=0)
+    base_layer_height_mm: Optional[float] = Field(default=None, ge=0.2, le=10.0)
+    bead_width_mm: float = Field(ge=1.0, le=30.0)
     slicing: Literal["planar", "nonplanar", "helical"]
     planar: Optional[_PlanarSpec] = None
     nonplanar: Optional[_NonplanarSpec] = None
     helical: Optional[_HelicalSpec] = None
-    point_spacing_mm: float = Field(default=1.0, gt=0)
+    point_spacing_mm: float = Field(default=1.0, ge=0.1, le=10.0)
     corner_deviation_ratio: float = Field(default=0.25, ge=0.0, le=1.0)  # bead widths a blended corner may cut
     stop_turn_deg: Optional[float] = Field(default=None, gt=0.0, le=180.0)  # sharper corners: stop-turn-go
     max_bead_offset_ratio: float = Field(default=0.5, gt=0.0, le=1.0)  # bead widths a bead may sit off the one below
