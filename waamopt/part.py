@@ -412,10 +412,12 @@ def place(part: Part, yaw_deg: Optional[float] = None, offset_mm=(0.0, 0.0), pla
     placed.apply_transform(X)
     reach = float(np.max(np.linalg.norm(placed.vertices[:, :2], axis=1)))
     if reach > plate_radius:
+        units = (f"; the part is {np.max(mesh.extents) / MM:.0f} mm across: is the part file's mesh_units "
+                 "right?") if reach > 10 * plate_radius else ""
         raise InvalidInput(
             f"part {part.name!r}: the footprint reaches {reach / MM:.1f} mm from the plate centre, "
             f"{(reach - plate_radius) / MM:.1f} mm beyond the plate radius {plate_radius / MM:.1f} mm "
-            f"(yaw {math.degrees(yaw):.1f} deg, offset {list(np.round(offset / MM, 3))} mm)"
+            f"(yaw {math.degrees(yaw):.1f} deg, offset [{offset[0] / MM:.3f}, {offset[1] / MM:.3f}] mm){units}"
         )
     return dataclasses.replace(part, mesh=placed, X_S_part=X)
 

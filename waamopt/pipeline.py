@@ -164,7 +164,10 @@ class _Clock:
 def speed_settings(problem: Problem, part) -> tuple[float, tuple[float, float], tuple[float, float]]:
     """Nominal torch speed, speed caps (m/s) and the layer thickness they allow (m), from the deposition
     model of the part's material and wire feed (the paper's caps [v_d / 1.5, min(2 v_d, 20)] by default)."""
-    model = deposition_model(part.material, part.feed_ipm)
+    try:
+        model = deposition_model(part.material, part.feed_ipm)
+    except InvalidInput as exc:  # an unknown material or feed rate: say which file sets it
+        raise InvalidInput(f"{problem.part_path}: material / feed_ipm: {exc}") from None
     spec = problem.spec.process
     v_d = spec.torch_speed_mm_s or float(model.speed_mm_s(part.layer_height / MM))
     lo, hi = model.speed_range_mm_s

@@ -151,8 +151,9 @@ class _DaskPool:
             raise InvalidInput("--scheduler needs Dask: pip install 'dask[distributed]'") from None
         try:
             self.client = Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S}s")
-        except (OSError, TimeoutError) as exc:
-            raise InvalidInput(f"Dask scheduler {scheduler}: cannot connect ({exc})") from None
+        except (OSError, TimeoutError, ValueError) as exc:  # (ValueError: an address without a port)
+            raise InvalidInput(f"Dask scheduler {scheduler!r}: cannot connect ({exc}; an address is "
+                               "tcp://HOST:PORT)") from None
         self.workers = max(1, sum(w.get("nthreads", 1) for w in self.client.scheduler_info()["workers"].values()))
 
     def submit(self, task: dict):
@@ -188,13 +189,14 @@ def run_bench(problems: Sequence[str], out, planners: Optional[Sequence[str]] = 
         except ImportError as exc:
             raise InvalidInput(f"loop strategies need the closed loop (waamopt.loop), which is not importable: {exc}") from None
     todo = [c for c in combos if not finished(out, c, retry_failed)]
-    (out / RUNS).mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     ran = failed = crashed = 0
     run_time = 0.0
     pool = None
-    if todo:
+    if todo:  # the pool first: a scheduler that cannot be reached leaves no output folder behind
         pool = _DaskPool(scheduler) if scheduler else _LocalPool(min(len(todo), workers or os.cpu_count() or 1))
+    (out / RUNS).mkdir(parents=True, exist_ok=True)
+    if todo:
         if progress:
             progress(0, len(todo), None)
         try:
