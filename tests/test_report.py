@@ -220,3 +220,37 @@ def test_browser_shows_the_cell_offline(view, tmp_path):
     blue = (b > 0.5) & (r < 0.3) & (g < 0.6)
     assert orange.mean() > 0.005, "no welding robot (orange) in the screenshot"
     assert blue.mean() > 0.005, "no scanning robot (blue) in the screenshot"
+
+
+def test_the_speed_map_is_every_layers_speed_along_its_path(plan):
+    data = plots.torch_speeds(plan)
+    m = plots.speed_map(data, bin_width=1e-3)
+    assert m.layers == tuple(d.layer for d in data) and m.speed.shape == (len(data), len(m.s))
+    for row, d in enumerate(data):
+        inside = m.s <= d.s[-1]
+        np.testing.assert_allclose(m.speed[row, inside], np.interp(m.s[inside], d.s, d.v))
+        assert np.all(np.isnan(m.speed[row, ~inside]))
+        steady = inside & (m.s > 0.005) & (m.s < d.s[-1] - 0.005)
+        assert np.abs(m.ratio[row, steady] - 1).max() < 0.01
+
+
+def test_clearances_are_reported_by_kind(plan):
+    """The torch-to-part clearance is its own line, apart from robot links, robots and the cell (issue 15:
+    the margin plot named R2.link_4 vs R2.scanner, a pair of one robot, as the minimum)."""
+    data = plots.collision_margins(plan)
+    first = min(m.layer for m in data)
+    welds = [m for m in data if m.kind == "weld" and m.layer > first]  # (on a part deposited before them)
+    assert welds
+    for m in data:
+        np.testing.assert_allclose(m.distance, np.min(np.vstack(list(m.by_kind.values())), axis=0))
+        for kind, pair in m.closest_by_kind.items():
+            a, b = pair.split(" - ")
+            if kind == "tool-part":
+                assert {a.split(".")[0], b.split(".")[0]} & {"part"} and ({a, b} & {"R1.torch", "R2.scanner"})
+            elif kind == "self":
+                assert a.split(".")[0] == b.split(".")[0]
+            elif kind == "robot-robot":
+                assert a.split(".")[0] != b.split(".")[0] and "part" not in (a.split(".")[0], b.split(".")[0])
+    # while welding, the torch is the closest thing to the part, well under the search window
+    assert all(m.by_kind["tool-part"].min() < m.by_kind["robot-part"].min() for m in welds)
+    assert all(m.by_kind["tool-part"].min() < 0.5 * m.window for m in welds)

@@ -18,6 +18,7 @@ from .drake_plant import build_drake_cell
 from .model import Cell
 
 PART = "part"
+CLEARANCE_KINDS = ("tool-part", "robot-part", "robot-robot", "robot-cell", "self")
 
 
 @dataclass(frozen=True, eq=False)
@@ -293,6 +294,31 @@ class CollisionChecker:
                     if key not in first:
                         first[key] = self._proximity(pair, sample, q)
         return CollisionReport(len(qs), tuple(first.values()), closest, self.max_distance)
+
+    def clearances(self, q, part: Optional[PartGeometry] = None) -> dict[str, Proximity]:
+        """The closest pair of each kind (CLEARANCE_KINDS, `pair_kind`) within max_distance at one
+        configuration (n_joints,) rad; a kind with no pair that near is left out."""
+        q = self._configs(q)[0]
+        self._set_part(part)
+        out: dict[str, Proximity] = {}
+        for pair in self._query(q).ComputeSignedDistancePairwiseClosestPoints(self.max_distance):
+            kind = self.pair_kind(self._names[pair.id_A], self._names[pair.id_B])
+            if kind not in out or pair.distance < out[kind].distance:
+                out[kind] = self._proximity(pair, 0, q)
+        return out
+
+    def pair_kind(self, a: str, b: str) -> str:
+        """What a pair of named shapes is (CLEARANCE_KINDS): a tool (a shape named as a tool frame) or a robot
+        against the part, robots of different groups (or the positioner), a robot against the cell's
+        obstacles, or a group against itself."""
+        group_a, group_b = (name.split(".", 1)[0] for name in (a, b))
+        if PART in (group_a, group_b):
+            other = b if group_a == PART else a
+            return "tool-part" if other in self.cell.frame_specs and self.cell.frame_specs[other].tool_number is not None \
+                else "robot-part"
+        if "obstacle" in (group_a, group_b):
+            return "robot-cell"
+        return "self" if group_a == group_b else "robot-robot"
 
     def _proximity(self, pair, sample, q) -> Proximity:
         a, b = sorted((self._names[pair.id_A], self._names[pair.id_B]))

@@ -23,6 +23,7 @@ KIND_COLOURS = {"move": "0.55", "approach": "tab:purple", "weld": "tab:orange", 
                 "scan": "tab:blue"}
 DPI = 110
 MESH_MAX_FACES = 5000  # the part's mesh is drawn under the layers only up to this size
+CLEARANCE_WINDOW = 0.1  # m: clearances are measured up to this far (the torch stands off the part by ~15-25 mm)
 
 
 # --------------------------------------------------------------------------------------------- the data
@@ -62,7 +63,9 @@ class TorchSpeed:
 @dataclass(frozen=True)
 class Margin:
     """One motion: plan times t (k,) s and the minimum signed distance (k,) m over all checked pairs with
-    the part as deposited before it (distances beyond `window` read `window`); the closest pair."""
+    the part as deposited before it (distances beyond `window` read `window`); the same per kind of pair
+    (`by_kind`: CLEARANCE_KINDS -> (k,) m: tool-part, robot-part, robot-robot, robot-cell, self); the
+    closest pair and, per kind, its closest pair."""
 
     step: int
     kind: str
@@ -71,6 +74,8 @@ class Margin:
     distance: np.ndarray
     window: float
     closest: str
+    by_kind: dict = None
+    closest_by_kind: dict = None
 
 
 def layer_curves(plan) -> LayerCurves:
@@ -113,16 +118,41 @@ def torch_speeds(plan) -> list[TorchSpeed]:
     return out
 
 
+@dataclass(frozen=True)
+class SpeedMap:
+    """Torch speed relative to the part on a grid of weld layers x path position: layers (L,), s (M,) m bin
+    centres, speed and ratio (L, M) (m/s; achieved / commanded), NaN past a layer's end."""
+
+    layers: tuple[int, ...]
+    s: np.ndarray
+    speed: np.ndarray
+    ratio: np.ndarray
+
+
+def speed_map(data: list[TorchSpeed], bin_width: float = 0.5e-3) -> SpeedMap:
+    """The weld layers' torch speeds (`torch_speeds`) binned along the path: each bin the mean over the
+    trajectory samples in it (interpolated where a bin holds none)."""
+    length = max((float(d.s[-1]) for d in data), default=0.0)
+    n = max(1, int(math.ceil(length / bin_width)))
+    s = (np.arange(n) + 0.5) * bin_width
+    speed, ratio = np.full((len(data), n), np.nan), np.full((len(data), n), np.nan)
+    for row, d in enumerate(data):
+        inside = s <= d.s[-1]
+        speed[row, inside] = np.interp(s[inside], d.s, d.v)
+        ratio[row, inside] = np.interp(s[inside], d.s, d.v / d.command)
+    return SpeedMap(tuple(d.layer for d in data), s, speed, ratio)
+
+
 def collision_margins(plan, period: float = 0.25, min_samples: int = 5, max_samples: int = 200, checker=None) -> list[Margin]:
     """Per motion, the minimum signed distance recomputed at trajectory samples about `period` s apart
     (min_samples to max_samples per motion) plus the configuration the plan's own dense check
     found closest, with the part as deposited before the motion (boxes as the planner built them)."""
-    from ..cell.collision import CollisionChecker
+    from ..cell.collision import CLEARANCE_KINDS, CollisionChecker
     from ..slicing.deposited import deposited_geometry
 
     if not plan.steps:
         return []
-    window = max(s.collision.max_distance for s in plan.steps)
+    window = max(max(s.collision.max_distance for s in plan.steps), CLEARANCE_WINDOW)
     checker = checker or CollisionChecker(plan.cell, max_distance=window)
     layers = {layer.index: layer for layer in plan.layers}
     parts = {}
@@ -140,11 +170,20 @@ def collision_margins(plan, period: float = 0.25, min_samples: int = 5, max_samp
             t.append(starts[i] + tr.t[min(closest.sample, len(tr.t) - 1)])
             qs.append(np.asarray(closest.q))
         order = np.argsort(t, kind="stable")
-        reports = [checker.check(q, part=parts[before]) for q in qs]
-        nearest = min(reports, key=lambda r: r.min_distance)
-        pair = f"{nearest.closest.a} - {nearest.closest.b}" if nearest.closest else ""
-        out.append(Margin(i, step.kind, step.layer, np.asarray(t)[order],
-                          np.array([r.min_distance for r in reports])[order], window, pair))
+        reports = [checker.clearances(q, part=parts[before]) for q in qs]
+        by_kind = {kind: np.array([r[kind].distance if kind in r else window for r in reports])[order]
+                   for kind in CLEARANCE_KINDS}
+        closest_by_kind = {}
+        for kind in CLEARANCE_KINDS:
+            found = [r[kind] for r in reports if kind in r]
+            if found:
+                near = min(found, key=lambda p: p.distance)
+                closest_by_kind[kind] = f"{near.a} - {near.b}"
+        overall = np.min(np.vstack(list(by_kind.values())), axis=0)
+        kinds = [k for k in CLEARANCE_KINDS if k in closest_by_kind]
+        worst = min(kinds, key=lambda k: by_kind[k].min()) if kinds else None
+        out.append(Margin(i, step.kind, step.layer, np.asarray(t)[order], overall, window,
+                          closest_by_kind.get(worst, ""), by_kind, closest_by_kind))
     return out
 
 
@@ -214,80 +253,101 @@ def _shade_steps(ax, spans) -> None:
 
 
 def plot_joints(data: JointSeries, cell, title: str = "") -> bytes:
-    """One panel per group: every axis as its position within its range (0 = lower, 1 = upper limit) over
-    plan time; welds and scans shaded."""
-    fig = _figure(12, 2.6 * len(cell.groups))
-    axes = fig.subplots(len(cell.groups), 1, sharex=True, squeeze=False)[:, 0]
-    fraction = (data.q - data.lower) / (data.upper - data.lower)
-    for ax, group in zip(axes, cell.groups):
-        _shade_steps(ax, data.spans)
-        for i in group.indices:
+    """One panel per axis, a column per group: the axis in degrees over plan time with its limits (red
+    dashed; the panel spans the motion and the nearer limits, so a multi-turn rotate axis shows its turns);
+    welds and scans shaded."""
+    rows = max(len(g.indices) for g in cell.groups)
+    fig = _figure(4.2 * len(cell.groups), 1.45 * rows + 0.8)
+    axes = fig.subplots(rows, len(cell.groups), sharex=True, squeeze=False)
+    degrees = np.degrees(data.q)
+    for col, group in enumerate(cell.groups):
+        for row in range(rows):
+            ax = axes[row, col]
+            if row >= len(group.indices):
+                ax.set_visible(False)
+                continue
+            i = group.indices[row]
             joint = cell.joints[i]
-            ax.plot(data.t, fraction[:, i], lw=1.0,
-                    label=f"{joint.name} [{math.degrees(joint.lower):.0f}, {math.degrees(joint.upper):.0f}] deg")
-        for limit in (0.0, 1.0):
-            ax.axhline(limit, color="tab:red", lw=1.0, ls="--")
-        ax.set(ylim=(-0.05, 1.05), ylabel=f"{group.name}\nposition in range")
-        ax.legend(loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=8, frameon=False)
-        ax.grid(alpha=0.3)
-    axes[-1].set_xlabel("plan time (s)   (shaded: weld orange, scan blue; dashed: joint limits)")
+            lower, upper = math.degrees(joint.lower), math.degrees(joint.upper)
+            _shade_steps(ax, data.spans)
+            ax.plot(data.t, degrees[:, i], lw=1.0, color="tab:blue")
+            lo, hi = degrees[:, i].min(), degrees[:, i].max()
+            pad = max(0.15 * (hi - lo), 5.0)
+            view = (max(lower - 3.0, lo - pad), min(upper + 3.0, hi + pad))
+            for limit in (lower, upper):
+                if view[0] <= limit <= view[1]:
+                    ax.axhline(limit, color="tab:red", lw=1.0, ls="--")
+            ax.set_ylim(*view)
+            ax.set_ylabel(f"{group.name}.{joint.name} (deg)", fontsize=8)
+            ax.set_title(f"limits [{lower:.0f}, {upper:.0f}] deg; margin {min(lo - lower, upper - hi):.1f}", fontsize=8)
+            ax.tick_params(labelsize=7)
+            ax.grid(alpha=0.3)
+        axes[len(group.indices) - 1, col].set_xlabel("plan time (s)")
+    fig.supxlabel("shaded: weld orange, scan blue; red dashed: joint limits (shown where within view)", fontsize=8)
     if title:
         fig.suptitle(title)
     return _png(fig)
 
 
 def plot_torch_speed(data: list[TorchSpeed], caps=None, title: str = "") -> bytes:
-    """Top: torch speed relative to the part along each weld layer (mm/s) and its command (dashed);
-    bottom: achieved / commanded."""
-    from matplotlib.cm import ScalarMappable
+    """The torch speed relative to the part as a map of weld layer x path position (mm/s; caps, if given,
+    bound the colour scale), and beside it achieved / commanded (1 = on command; the start and stop ramps
+    are the blue ends)."""
+    from matplotlib.colors import TwoSlopeNorm
 
-    fig = _figure(11, 6.5)
-    top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=[2, 1])
+    fig = _figure(12, 5.5)
+    left, right = fig.subplots(1, 2, sharey=True)
     if not data:
-        top.text(0.5, 0.5, "no weld in this plan", ha="center", va="center", transform=top.transAxes)
+        left.text(0.5, 0.5, "no weld in this plan", ha="center", va="center", transform=left.transAxes)
     else:
-        cmap, norm = _layer_colours([d.layer for d in data])
-        for d in data:
-            colour = cmap(norm(d.layer))
-            top.plot(d.s / MM, d.v / MM, color=colour, lw=1.2)
-            top.plot(d.s / MM, d.command / MM, color="k", lw=0.8, ls=(0, (4, 4)), zorder=3)
-            bottom.plot(d.s / MM, d.v / d.command, color=colour, lw=1.0)
-        fig.colorbar(ScalarMappable(norm, cmap), ax=[top, bottom], label="layer")
-    if caps is not None:
-        for cap in caps:
-            top.axhline(cap / MM, color="0.5", lw=0.8, ls=":")
-    top.set(ylabel="torch speed rel. part (mm/s)", title="achieved (coloured by layer) and commanded (black dashed); "
-            "dotted: speed caps")
-    bottom.axhline(1.0, color="k", lw=0.8, ls="--")
-    bottom.set(xlabel="path position along the layer (mm)", ylabel="achieved / commanded", ylim=(0.9, 1.05))
-    bottom.text(0.01, 0.04, "the start and stop ramps run off this scale", transform=bottom.transAxes, fontsize=8)
-    for ax in (top, bottom):
-        ax.grid(alpha=0.3)
+        m = speed_map(data)
+        rows = np.arange(len(m.layers) + 1) - 0.5
+        edges = np.append(m.s - (m.s[1] - m.s[0] if len(m.s) > 1 else m.s[0]) / 2, m.s[-1] + (m.s[1] - m.s[0] if len(m.s) > 1 else m.s[0]) / 2)
+        lo, hi = (c / MM for c in caps) if caps is not None else (np.nanmin(m.speed) / MM, np.nanmax(m.speed) / MM)
+        image = left.pcolormesh(edges / MM, rows, m.speed / MM, cmap="viridis", vmin=lo, vmax=hi, shading="flat")
+        fig.colorbar(image, ax=left, label="torch speed rel. part (mm/s)" + ("; scale: the caps" if caps is not None else ""))
+        ratio = right.pcolormesh(edges / MM, rows, m.ratio, cmap="coolwarm_r", norm=TwoSlopeNorm(1.0, 0.9, 1.05),
+                                 shading="flat")
+        fig.colorbar(ratio, ax=right, label="achieved / commanded", extend="both")
+        ticks = np.arange(len(m.layers)) if len(m.layers) <= 25 else np.linspace(0, len(m.layers) - 1, 12).round().astype(int)
+        left.set_yticks(ticks, [str(m.layers[k]) for k in ticks])
+    left.set(xlabel="path position along the layer (mm)", ylabel="weld layer (pass)", title="torch speed")
+    right.set(xlabel="path position along the layer (mm)", title="achieved / commanded (start and stop ramps: blue)")
     if title:
         fig.suptitle(title)
     return _png(fig)
 
 
+KIND_STYLES = {"tool-part": "tab:red", "robot-part": "tab:orange", "robot-robot": "tab:purple", "robot-cell": "tab:brown",
+               "self": "0.5"}
+
+
 def plot_collision_margin(data: list[Margin], title: str = "") -> bytes:
-    """Minimum signed distance (mm) over plan time, one line per motion coloured by kind; zero in red."""
-    fig = _figure(12, 4.5)
+    """Clearance (mm) over plan time by kind of pair: the tools (torch, scanner) to the part as deposited,
+    the robots to the part, robot to robot, robot to the cell, a group to itself; the closest pair of each
+    kind named in the legend; zero in red; welds and scans shaded."""
+    fig = _figure(12, 5)
     ax = fig.add_subplot()
-    seen = set()
+    if not data:
+        ax.text(0.5, 0.5, "no motion in this plan", ha="center", va="center", transform=ax.transAxes)
+    window = data[0].window if data else 0.0
+    for kind, colour in KIND_STYLES.items():
+        t = np.concatenate([m.t for m in data]) if data else np.zeros(0)
+        d = np.concatenate([m.by_kind[kind] for m in data]) if data else np.zeros(0)
+        if not len(d) or d.min() >= window:
+            continue
+        k = int(np.argmin(d))
+        pair = next((m.closest_by_kind.get(kind, "") for m in data if m.by_kind[kind].min() <= d[k]), "")
+        ax.plot(t, d / MM, color=colour, lw=1.1, marker=".", ms=2.5, label=f"{kind}: min {d[k] / MM:.1f} mm ({pair})")
     for m in data:
-        ax.plot(m.t, m.distance / MM, color=KIND_COLOURS.get(m.kind, "k"), lw=1.2, marker=".", ms=3,
-                label=None if m.kind in seen else m.kind)
-        seen.add(m.kind)
+        if m.kind in ("weld", "scan"):
+            ax.axvspan(m.t[0], m.t[-1], color=KIND_COLOURS[m.kind], alpha=0.08, lw=0)
     if data:
-        worst = min(data, key=lambda m: m.distance.min())
-        k = int(np.argmin(worst.distance))
-        ax.annotate(f"{worst.distance[k] / MM:.1f} mm: {worst.closest}\n(layer {worst.layer}, {worst.kind})",
-                    (worst.t[k], worst.distance[k] / MM), xytext=(10, 25), textcoords="offset points", fontsize=8,
-                    arrowprops={"arrowstyle": "->", "lw": 0.8})
-        ax.axhline(data[0].window / MM, color="0.5", lw=0.8, ls=":")
-        ax.set_ylim(min(0.0, min(m.distance.min() for m in data) / MM) - 5, data[0].window / MM * 1.08)
+        ax.axhline(window / MM, color="0.5", lw=0.8, ls=":")
+        ax.set_ylim(min(0.0, min(m.distance.min() for m in data) / MM) - 5, window / MM * 1.08)
     ax.axhline(0.0, color="tab:red", lw=1.0)
-    ax.set(xlabel="plan time (s)", ylabel="min signed distance (mm)",
-           title="collision margin with the part as deposited (dotted: search window; farther reads as the window)")
+    ax.set(xlabel="plan time (s)   (shaded: weld orange, scan blue)", ylabel="clearance (mm)",
+           title="clearance by kind with the part as deposited (dotted: search window; farther reads as the window)")
     ax.legend(loc="lower right", fontsize=8)
     ax.grid(alpha=0.3)
     if title:
