@@ -114,3 +114,20 @@ def test_ctrl_c_while_planning_exits_130_and_leaves_nothing(tmp_path):
         assert process.wait(timeout=60) == 130, process.stderr.read()
         assert "interrupted" in process.stderr.read()
         assert list(tmp_path.iterdir()) == []  # no folder, no hidden partial one, no lock
+
+
+def test_plan_json_and_verbose(tmp_path, capsys):
+    """`plan --json` prints the summary a script reads (the same figures as summary.json); `-v` says what is
+    being done on stderr (issue 15, item 13)."""
+    from planning import fast_problem
+
+    problem = fast_problem(tmp_path, max_layers=2)
+    out = tmp_path / "plan"
+    assert main(["-v", "plan", str(problem), "--out", str(out), "--quiet", "--json", "--no-view", "--no-plots"]) == 0
+    captured = capsys.readouterr()
+    printed = json.loads(captured.out)
+    written = json.loads((out / "summary.json").read_text())
+    for key in ("problem", "layers", "cycle_time_s", "min_collision_distance_mm", "min_joint_limit_margin_deg"):
+        assert printed[key] == written[key], key
+    assert printed["out"] == str(out)
+    assert "layer 0 planned" in captured.err and "layer 1 planned" in captured.err

@@ -138,9 +138,12 @@ def cmd_plan(args) -> int:
     writing.close()
     s = plan.summary()
     passes = f" ({s['passes']} passes)" if s["passes"] != s["layers"] else ""
-    print(f"planned {s['layers']} layers{passes} of {s['part']} ({s['mode']}) in {s['timings_s']['total']:.1f} s: "
-          f"cycle {s['cycle_time_s']:.0f} s, min clearance {s['min_collision_distance_mm']:.1f} mm, "
-          f"min joint margin {s['min_joint_limit_margin_deg']:.1f} deg -> {args.out}")
+    if args.json:  # the summary on stdout, for a script; warnings stay on stderr
+        print(json.dumps(dict(s, out=str(args.out))))
+    else:
+        print(f"planned {s['layers']} layers{passes} of {s['part']} ({s['mode']}) in {s['timings_s']['total']:.1f} s: "
+              f"cycle {s['cycle_time_s']:.0f} s, min clearance {s['min_collision_distance_mm']:.1f} mm, "
+              f"min joint margin {s['min_joint_limit_margin_deg']:.1f} deg -> {args.out}")
     for slow in s["torch_slowdowns"]:
         x, y, z = slow["at_mm"]
         print(f"warning: layer {slow['level']} region {slow['region']}: the torch slows to {slow['speed_mm_s']:.2f} of "
@@ -321,6 +324,8 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Exit codes: 0 ok, 1 a check failed (e.g. a collision), 2 bad input.",
     )
     parser.add_argument("--version", action="version", version=f"waamopt {__version__}")
+    parser.add_argument("-v", "--verbose", action="count", default=0,
+                        help="say what is being done on stderr (-v: stages and layers, -vv: every timing)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     cell = sub.add_parser("cell", help="summarise a cell file and collision-check its home pose",
                           description="Summarise a cell (groups, axes, limits, frames, tools) and check its home pose for collisions.")
@@ -336,6 +341,7 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--out", required=True, type=Path, help="output folder (created; refused if not empty)")
     plan.add_argument("--force", action="store_true", help="replace a non-empty output folder")
     plan.add_argument("--sample-period", type=float, default=0.02, help="trajectory CSV sample period, s (default 0.02)")
+    plan.add_argument("--json", action="store_true", help="print the plan's summary (summary.json's figures) as JSON on stdout")
     plan.add_argument("--no-jobs", action="store_true", help="do not write the INFORM jobs (jobs/*.JBI)")
     plan.add_argument("--no-plots", action="store_true", help="do not write the plots (plots/*.png)")
     plan.add_argument("--no-view", action="store_true", help="do not write the 3D web view (view.html)")
@@ -425,6 +431,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
     from .errors import interrupted, on_interrupt
 
+    if args.verbose:
+        import logging
+
+        logging.basicConfig(level=logging.INFO if args.verbose == 1 else logging.DEBUG, stream=sys.stderr,
+                            format="waamopt: %(name)s: %(message)s", force=True)
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGINT, on_interrupt) if main_thread else None
     try:

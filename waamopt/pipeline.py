@@ -3,6 +3,7 @@ collision-checked, retimed trajectories (`plan_part`)."""
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from contextlib import contextmanager
@@ -148,6 +149,9 @@ class Plan:
         }
 
 
+LOG = logging.getLogger("waamopt.plan")
+
+
 class _Clock:
     def __init__(self):
         self.timings: dict[str, float] = {}
@@ -158,7 +162,9 @@ class _Clock:
         try:
             yield
         finally:
-            self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t0
+            took = time.perf_counter() - t0
+            self.timings[name] = self.timings.get(name, 0.0) + took
+            LOG.debug("%s: %.3f s (%.2f s in all)", name, took, self.timings[name])
 
 
 def speed_settings(problem: Problem, part) -> tuple[float, tuple[float, float], tuple[float, float]]:
@@ -210,6 +216,7 @@ def plan_part(problem: Problem, progress: Optional[Callable[[int, int], None]] =
     solvers = _Solvers(problem, cell, clock)
     failures = []
     for candidate in candidates:
+        LOG.info("%s: placing part %r at yaw %s deg", problem.name, part.name, "PCA" if candidate is None else f"{candidate:.1f}")
         with clock.stage("place"):
             try:
                 placed = place(part, yaw_deg=candidate, offset_mm=offset, plate_radius=plate_radius(cell, table))
@@ -223,6 +230,7 @@ def plan_part(problem: Problem, progress: Optional[Callable[[int, int], None]] =
             steps, stats = _plan_layers(problem, cell, placed, layers[:max_layers] if max_layers else layers,
                                         nominal, clock, progress, solvers)
         except (Unreachable, CollisionFound) as exc:
+            LOG.info("yaw %s deg does not work: %s", candidate, exc)
             failures.append((candidate, exc))
             if progress:
                 progress(0, 0)
@@ -466,6 +474,8 @@ class _Planner:
                 if layer.name != counted and str(exc.args[0]).startswith(counted):
                     exc.args = (f"{layer.name} (pass {layer.index}){exc.args[0][len(counted):]}",) + exc.args[1:]
                 raise
+            LOG.info("%s planned: %d motions so far, %.1f s of cycle", layer.name, len(self.steps),
+                     sum(step.trajectory.duration for step in self.steps))
             self.progress(layer.index + 1)
         return q
 
