@@ -11,6 +11,7 @@ from types import MappingProxyType
 
 import numpy as np
 import pytest
+from conftest import solve_torch_pose
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -21,7 +22,7 @@ from waamopt.export import (ExportSettings, Issue, SpeedRoundingWarning, from_pu
                             validate_file, write_jobs)
 from waamopt.export import writer as writer_module
 from waamopt.paths import JointPath
-from waamopt.retiming.examples import example_weld_path, relative_arclength, weld_joint_curve
+from waamopt.retiming.examples import WELD_POSE_R1_DEG, example_weld_path, relative_arclength, weld_joint_curve
 from waamopt.retiming.trajectory import PathGeometry, Trajectory, joint_state, parametrization_times
 
 GOLDEN = Path(__file__).parent / "golden"
@@ -687,3 +688,109 @@ def test_validate_command(good, cell, tmp_path, capsys):
     assert main(["validate", str(tmp_path / "MISSING.JBI"), str(ok)]) == 2
     assert "cannot read" in capsys.readouterr().err
     assert main(["validate", str(ok), "--cell", str(tmp_path / "nope.yaml")]) == 2
+
+
+# ===== issue 14, requirement 2: timing from the written pulses =====
+
+def planned_line_times(job, cell, trajectory):
+    """Planned time (s) of every motion line after the positioning line: the plan's time between the samples
+    the line's end points were written from (matched by their pulse counts on every unit of the job)."""
+    angles = job_angles(job, cell)
+    t = times_at(trajectory, trajectory.path.s)
+    sample_pulses = {g: to_pulses(cell, g, trajectory.path.q[:, cell.group(g).start:cell.group(g).stop]) for g in angles}
+    matched = []
+    for k in range(len(job.motions)):
+        same = np.ones(len(t), dtype=bool)
+        for g, rows in angles.items():
+            same &= np.all(sample_pulses[g] == to_pulses(cell, g, rows[k]), axis=1)
+        later = [i for i in np.flatnonzero(same) if not matched or i > matched[-1]]
+        assert later, f"motion {k} is no sample of the trajectory"
+        matched.append(later[0])
+    return np.diff(t[matched])
+
+
+def two_group_line_times(job, cell):
+    """Time (s) of every line after the first of an R1 + S1 job, computed here from the written pulses and
+    speeds (not through the writer): the torch's chord in the R1 base frame / V, the station's slowest axis
+    / (VJ / 100 * its max speed); the line takes the longer."""
+    angles = job_angles(job, cell)
+    q = np.tile(cell.home, (len(angles["R1"]), 1))
+    q[:, 0:6], q[:, 12:14] = angles["R1"], angles["S1"]
+    X_WT, X_WB = cell.pose(q, "R1.torch"), cell.pose(q, "R1.base")
+    p_B = np.einsum("kji,kj->ki", X_WB[:, :3, :3], X_WT[:, :3, 3] - X_WB[:, :3, 3])
+    chord_mm = np.linalg.norm(np.diff(p_B, axis=0), axis=1) * 1e3
+    v = np.array([m.moves[0].v for m in job.motions[1:]])
+    vj = np.array([m.moves[1].vj for m in job.motions[1:]])
+    station = (np.abs(np.diff(angles["S1"], axis=0)) / cell.max_velocity[12:14]).max(axis=1) / (vj / 100)
+    return np.maximum(chord_mm / v, station)
+
+
+def turning_under_a_still_torch(cell, n=25, creep=1.0) -> JointPath:
+    """S1 turns the part 60 deg under a torch 35 mm off the rotate axis that creeps by about `creep` x two
+    pulses per axis and sample (as on the cylinder's base layers): the torch's chord in its base frame is
+    ~0.05 mm, and rounding its pulses changes that chord by tens of percent."""
+    q = np.tile(cell.home, (n, 1))
+    q[:, :6] = np.radians(WELD_POSE_R1_DEG)
+    X_WS = cell.pose(q[0], "S1.tcp")
+    q[:, :6] = solve_torch_pose(cell, q[0], X_WS[:3, 3] + X_WS[:3, :3] @ [0.035, 0, 0], -X_WS[:3, 2])[:6]
+    creep_pulses = np.array([2.3, 1.7, -2.1, 1.4, 0.9, 1.2])  # per sample
+    q[:, :6] += np.radians(np.arange(n)[:, None] * creep * creep_pulses / pulse_ratios(cell, "R1"))
+    q[:, 13] += np.radians(np.linspace(-30, 30, n))
+    return JointPath("weld", 0, relative_arclength(cell, q), q, ("R1", "S1"))
+
+
+@pytest.mark.parametrize("creep", [1.0, 1.2, 1.6])
+def test_a_tiny_torch_chord_runs_in_its_planned_time_from_the_written_pulses(cell, creep):
+    """The case of the cylinder's base layers. Computed from the unrounded trajectory (before issue 14), V of
+    such lines was rounded up from a chord the pulses do not have: with creep 1.2 and 1.6, 6 and 7 lines
+    ran more than 1 % long (the worst 17 %)."""
+    trajectory = timed(cell, turning_under_a_still_torch(cell, creep=creep), 0.006)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no SpeedRoundingWarning: every line can be timed
+        (job,) = trajectory_jobs("TURN", [trajectory], cell, SETTINGS, arc_condition=210)
+    dt = planned_line_times(job, cell, trajectory)
+    v = np.array([m.moves[0].v for m in job.motions[1:]])
+    assert v.max() <= 1.0  # the torch barely moves: V is a few steps of 0.1 mm/s
+    np.testing.assert_allclose(two_group_line_times(job, cell), dt, rtol=0.01)
+
+
+def test_a_line_that_cannot_be_timed_is_named_by_job_and_line(cell):
+    """A slow torch over a still station: only V (0.1 mm/s steps) can time the lines, some cannot be within
+    1 %; the warning names the worst by its job and file line."""
+    q = weld_joint_curve(cell, np.linspace(0, 1, 9))
+    q[:, 12:] = cell.home[12:]
+    trajectory = timed(cell, JointPath("weld", 4, relative_arclength(cell, q), q, ("R1", "S1")), 0.00125)
+    with pytest.warns(SpeedRoundingWarning) as caught:
+        (job,) = trajectory_jobs("SLOW", [trajectory], cell, SETTINGS, arc_condition=210)
+    error = two_group_line_times(job, cell) / planned_line_times(job, cell, trajectory) - 1
+    off = np.flatnonzero(np.abs(error) > 0.01)
+    assert len(off) > 0
+    worst = int(np.argmax(np.abs(error)))
+    lines = job.text().split("\r\n")
+    line = next(n for n, text in enumerate(lines, start=1) if text.startswith(f"MOVL C{worst + 1:05d} "))
+    message = str(caught[0].message)
+    assert f"{len(off)} segment(s)" in message
+    assert f"job SLOW line {line}: {error[worst]:+.1%} (layer 4 weld, sample {worst + 1})" in message
+    listed = [int(n) for n in re.findall(r"job SLOW line (\d+):", message)]
+    motion_line = {n: k for k, n in enumerate(
+        [n for n, text in enumerate(lines, start=1) if MOTION.match(text)][1:])}  # file line -> line after positioning
+    assert listed and all(motion_line[n] in off for n in listed)
+    # what can be timed is: the other lines within 1 %, each V within one step of the exact speed
+    assert np.all(np.abs(np.delete(error, off)) <= 0.01)
+
+
+def test_the_time_model_of_read_back_jobs_agrees_with_the_independent_one(cell):
+    from waamopt.export.timing import job_line_times
+
+    trajectory = timed(cell, turning_under_a_still_torch(cell), 0.006)
+    (job,) = trajectory_jobs("TURN", [trajectory], cell, SETTINGS, arc_condition=210)
+    read = read_job_bytes(job.data(), cell)
+    times = job_line_times(read, cell)
+    assert np.isnan(times[0])
+    np.testing.assert_allclose(times[1:], two_group_line_times(job, cell), rtol=1e-9)
+
+
+def read_job_bytes(data: bytes, cell):
+    read, issues = parse_job(data, cell)
+    assert issues == []
+    return read.job

@@ -25,10 +25,9 @@ import numpy as np
 from ..errors import ExportError, InvalidInput
 from .job import (ARC_CONTINUED, ARC_CONTINUES, NAME_RULE, InformJob, Motion, Move, Position, controller_unit,
                   position_kind, position_name)
-from .pulses import pulse_ratios, to_pulses
+from .pulses import from_pulses, pulse_ratios, to_pulses
 from .reader import validate, validate_file
-
-SPEED_UNITS = {"mm/s": 1e3, "cm/min": 6e3}  # cell setting speed_unit -> factor from m/s
+from .timing import joint_travel, linear_travel, part_frame, speed_unit
 LINEAR_KINDS = ("approach", "weld", "retract", "scan")
 MAIN_KINDS = ("weld", "scan")
 WELD_FORMS = ("two_groups", "coordinated")
@@ -68,7 +67,7 @@ class ExportSettings:
     arc_condition: Optional[int] = None
     arc_across_split: bool = False
     start_vj: float = 5.0
-    speed_tolerance: float = 0.02
+    speed_tolerance: float = 0.01
     tool_frames: tuple[str, ...] = ()
     job_prefix: Optional[str] = None
     date: Optional[datetime] = None
@@ -97,15 +96,9 @@ class _Units:
 
     def __init__(self, cell, settings: ExportSettings):
         self.cell, self.settings = cell, settings
-        unit = cell.settings.get("speed_unit")
-        if unit not in SPEED_UNITS:
-            raise ExportError(f"cell {cell.name!r} ({cell.source}): settings.speed_unit must be one of "
-                              f"{sorted(SPEED_UNITS)}, got {unit!r}")
-        self.speed_unit, self.speed_scale = unit, SPEED_UNITS[unit]
+        self.speed_unit, self.speed_scale = speed_unit(cell)
         self.positioner = next((g.name for g in cell.groups if g.role == "positioner"), None)
-        self.part_frame = f"{self.positioner}.tcp" if self.positioner else None
-        if self.part_frame not in cell.frame_specs:
-            self.part_frame = None
+        self.part_frame = part_frame(cell)
         self.tool_frames = {}
         for frame in settings.tool_frames:
             spec = cell.frame_specs.get(frame)
@@ -146,12 +139,6 @@ class _Units:
             return fitting[0]
         raise ExportError(f"{path.kind} path (layer {path.layer}): no robot moves its tool along it "
                           f"(groups {path.groups})")
-
-    def tool_points(self, q: np.ndarray, group: str, relative: bool) -> np.ndarray:
-        """Tool point (m) of a robot at joint rows q, in its base frame or (relative) in the part frame."""
-        frame = self.part_frame if relative and self.part_frame else f"{group}.base"
-        X_WT, X_WF = self.cell.pose(q, self.tool_frame(group)), self.cell.pose(q, frame)
-        return np.einsum("kji,kj->ki", X_WF[:, :3, :3], X_WT[:, :3, 3] - X_WF[:, :3, 3])
 
 
 # ----- trajectories -> segments -----
@@ -275,31 +262,52 @@ def _chunks(steps: list[list[_Segment]], capacity: int) -> list[list[_Segment]]:
     return chunks
 
 
+@dataclass(frozen=True)
+class _Speed:
+    """One unit list's part of a written line: command, "V" / "VJ" / None (no speed: the station under
+    SMOVL), the written value, and the travel it covers (timing.py: the list's time = travel / value)."""
+
+    command: str
+    key: Optional[str]
+    value: Optional[float]
+    travel: float
+
+    def time(self) -> float:
+        return self.travel / self.value if self.key and self.travel > 0 else 0.0
+
+
 class _JobBuilder:
-    """Renders segments as one InformJob: positions, motion lines with speeds, arc instructions."""
+    """Renders segments as one InformJob: positions, motion lines with speeds, arc instructions.
+
+    Speeds come from what is written: each unit list's travel between the rounded positions of its line
+    (timing.py) over the segment's planned time dt, rounded to the controller's decimals so that the line's
+    time (its slowest list) is nearest dt; lines still off by more than speed_tolerance are recorded."""
 
     def __init__(self, units: _Units, settings: ExportSettings, date: str, arc_condition: Optional[int]):
         self.units, self.settings, self.date, self.arc_condition = units, settings, date, arc_condition
-        self.rounding: list[tuple[str, float]] = []  # (where, relative time change) beyond the tolerance
+        self.rounding: list[tuple[str, int, str, float]] = []  # (job, file line, where, time change) beyond tolerance
 
     def build(self, name: str, groups, q_start: np.ndarray, segments: list[_Segment], arc_in: bool,
               arc_out: bool, comment: str) -> InformJob:
         units, cell = self.units, self.units.cell
         Q = np.vstack([q_start] + [s.q for s in segments])
-        dt = np.array([math.nan] + [s.dt for s in segments])
         members = [g for part in groups for g in part]
         pulses = {g: to_pulses(cell, g, Q[:, units.group(g).start:units.group(g).stop]) for g in members}
         exact = {g: np.degrees(Q[:, units.group(g).start:units.group(g).stop]) * pulse_ratios(cell, g) for g in members}
-        vj = {k: self._vj(Q, dt, part) for k, part in enumerate(groups)}
-        v = {r: self._v(Q, dt, r) for r in {s.linear for s in segments if s.linear}}
+        written = Q.copy()  # the positions as the controller reads them back from the pulses
+        for g in members:
+            written[:, units.group(g).start:units.group(g).stop] = from_pulses(cell, g, pulses[g])
+        travel = self._travel(written, groups, segments)
+        rows = ([] if arc_in else [(0, None)]) + [(i + 1, s) for i, s in enumerate(segments)]
+        lines = {row: self._line(segment, row, groups, travel) for row, segment in rows}
         errors: list[tuple[int, str]] = []
+        late: list[tuple[int, str, float]] = []  # (instruction, where, time change)
         counters = {"C": 0, "BC": 0, "EC": 0}
         positions: dict[str, list[Position]] = {"C": [], "BC": [], "EC": []}
         instructions: list = []
         arc = arc_in
         if arc_in:
             instructions.append(ARC_CONTINUED)
-        rows = ([] if arc_in else [(0, None)]) + [(i + 1, s) for i, s in enumerate(segments)]
         for row, segment in rows:
             problem = None
             if segment is not None:
@@ -307,10 +315,12 @@ class _JobBuilder:
                     problem = f"zero-speed segment ({segment.where}): it takes {segment.dt} s"
                 elif all(np.abs(exact[g][row] - exact[g][row - 1]).max() < STILL_PULSES for g in members):
                     problem = f"zero-speed segment ({segment.where}): nothing moves in {segment.dt:.3f} s"
+                elif all(np.array_equal(pulses[g][row], pulses[g][row - 1]) for g in members):
+                    problem = f"zero-speed segment ({segment.where}): no axis moves by a pulse in {segment.dt:.3f} s"
+                if arc and not segment.arc:
+                    instructions.append("ARCOF")
                 if segment.arc and not arc:
                     instructions.append(f"ARCON ASF#({self.arc_condition})")
-                elif arc and not segment.arc:
-                    instructions.append("ARCOF")
                 arc = segment.arc
             targets = []
             for part in groups:
@@ -321,12 +331,13 @@ class _JobBuilder:
                     counters[kind] += 1
                     tool = units.tool_number(g) if kind == "C" else None
                     positions[kind].append(Position(targets[-1][-1], tuple(int(p) for p in pulses[g][row]), tool))
-            speeds = self._speeds(segment, row, v, vj, groups)
-            moves = self._moves(speeds, targets, segment)
-            self._note_rounding(speeds, moves, segment)
-            instructions.append(Motion(tuple(moves)))
+            instructions.append(Motion(tuple(self._moves(lines[row], targets, segment))))
             if problem:
                 errors.append((len(instructions) - 1, problem))
+            elif segment is not None:
+                change = max(s.time() for s in lines[row]) / segment.dt - 1.0
+                if abs(change) > self.settings.speed_tolerance:
+                    late.append((len(instructions) - 1, segment.where, change))
         if arc:
             instructions.append(ARC_CONTINUES if arc_out else "ARCOF")
         job = InformJob(name, tuple(tuple(controller_unit(g) for g in part) for part in groups),
@@ -334,88 +345,100 @@ class _JobBuilder:
                         self.date, comment)
         if errors:
             raise ExportError(f"job {name}: " + "; ".join(f"line {job.instruction_line(i)}: {m}" for i, m in errors))
+        self.rounding += [(name, job.instruction_line(i), where, change) for i, where, change in late]
         return job
 
-    def _vj(self, Q: np.ndarray, dt: np.ndarray, part) -> np.ndarray:
-        """Exact VJ (percent) of one unit list per row: the slowest-limited axis sets the time."""
-        idx = [i for g in part for i in self.units.group(g).indices]
-        ratio = np.abs(np.diff(Q[:, idx], axis=0)) / self.units.cell.max_velocity[idx]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return np.concatenate([[math.nan], 100.0 * ratio.max(axis=1) / dt[1:]])
+    def _travel(self, written: np.ndarray, groups, segments) -> dict:
+        """What each list's speed covers per line (index row - 1), from the written positions: ("J", k) the
+        joint travel of list k, ("L", robot) its tool's chord as V measures it."""
+        cell, scale = self.units.cell, self.units.speed_scale
+        out = {("J", k): joint_travel(cell, part, written) for k, part in enumerate(groups)}
+        for robot in {s.linear for s in segments if s.linear}:
+            tool = self.units.tool_frame(robot)
+            out["L", robot] = linear_travel(cell, robot, tool, written, self.settings.weld_form == "coordinated", scale)
+        return out
 
-    def _v(self, Q: np.ndarray, dt: np.ndarray, robot: str) -> np.ndarray:
-        """Exact V (controller unit) of a robot's tool per row: its chord in its base frame (two_groups) or
-        relative to the part (coordinated) over the segment time."""
-        p = self.units.tool_points(Q, robot, relative=self.settings.weld_form == "coordinated")
-        chord = np.linalg.norm(np.diff(p, axis=0), axis=1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return np.concatenate([[math.nan], chord / dt[1:] * self.units.speed_scale])
-
-    def _speeds(self, segment, row, v, vj, groups) -> list[tuple[str, Optional[str], float]]:
-        """Per unit list of a line: (command, "V" / "VJ" / None, exact value). The linear robot's list is
-        MOVL (SMOVL in the coordinated two-group form) with V; combined with the station (three units, two_groups
-        form) it is MOVJ with VJ instead when rounding V would change the time by more than the tolerance
-        and VJ expresses it more finely (a robot that barely moves while the station turns the part). The station under SMOVL has no speed; every other
-        list is MOVJ with VJ."""
+    def _line(self, segment, row, groups, travel) -> list[_Speed]:
+        """The written speeds of one line. The linear robot's list is MOVL (SMOVL in the coordinated two-group
+        form) with V; combined with the station (three units, two_groups form) it is MOVJ with VJ instead
+        when V cannot give that list the segment time within the tolerance and VJ comes nearer (a robot that
+        barely moves while the station turns the part). The station under SMOVL has no speed; every other
+        list is MOVJ with VJ. The positioning line (segment None) moves every list at start_vj."""
+        if segment is None:
+            return [_Speed("MOVJ", "VJ", round(self.settings.start_vj, 2), 0.0) for _ in groups]
         coordinated = self.settings.weld_form == "coordinated"
-        out = []
+        options = []
         for k, part in enumerate(groups):
-            if segment is None:
-                out.append(("MOVJ", "VJ", self.settings.start_vj))
-            elif segment.linear is None or segment.linear not in part:
+            joint = ("MOVJ", "VJ", float(travel["J", k][row - 1]))
+            if segment.linear is None or segment.linear not in part:
                 under_smovl = segment.linear and coordinated and len(groups[0]) == 1 and \
                     not any(self.units.is_robot(g) for g in part)
-                out.append(("MOVJ", None, math.nan) if under_smovl else ("MOVJ", "VJ", _finite(vj[k][row])))
+                options.append(("MOVJ", None, 0.0) if under_smovl else joint)
             elif k != 0:
                 raise ExportError(f"{segment.where}: the linear motion of {segment.linear} must be in GROUP1")
             else:
-                speed = _finite(v[segment.linear][row])
+                linear = float(travel["L", segment.linear][row - 1])
                 if coordinated:
-                    out.append(("SMOVL" if len(part) == 1 and len(groups) > 1 else "MOVL", "V", speed))
-                elif len(part) > 1 and 0.5 * V_STEP / max(speed, 1e-12) > self.settings.speed_tolerance and \
-                        V_STEP / max(speed, 1e-12) > VJ_STEP / max(_finite(vj[k][row]), 1e-12):
-                    out.append(("MOVJ", "VJ", _finite(vj[k][row])))
+                    options.append(("SMOVL" if len(part) == 1 and len(groups) > 1 else "MOVL", "V", linear))
                 else:
-                    out.append(("MOVL", "V", speed))
-        return out
+                    v_step, vj_step = _resolution("V", linear, segment.dt), _resolution("VJ", joint[2], segment.dt)
+                    by_vj = len(part) > 1 and v_step / 2 > self.settings.speed_tolerance and vj_step < v_step
+                    options.append(joint if by_vj else ("MOVL", "V", linear))
+        return _rounded(options, segment.dt)
 
-    def _moves(self, speeds, targets, segment) -> list[Move]:
-        """The written moves. One list's speed is rounded to the nearest step: the one whose step is the
-        smallest fraction of its speed (it sets the line's time most precisely; under SMOVL always V). The
-        others are rounded up, so they finish a hair early (by less than one step times dt) and never slow
-        the line."""
-        steps = [(V_STEP if key == "V" else VJ_STEP) / max(exact, 1e-12) if key else math.inf
-                 for _, key, exact in speeds]
-        nearest = 0 if segment is None or (segment.linear and self.settings.weld_form == "coordinated") \
-            else int(np.argmin(steps))
+    def _moves(self, speeds: list[_Speed], targets, segment) -> list[Move]:
         pl = 0 if segment is None else segment.pl
-        moves = []
-        for k, ((command, key, exact), names) in enumerate(zip(speeds, targets)):
-            value = round(exact, 2) if segment is None else (
-                _written(exact, 1 if key == "V" else 2, V_MIN if key == "V" else VJ_MIN, up=k != nearest) if key else None)
-            moves.append(Move(command, names, v=value if key == "V" else None, vj=value if key == "VJ" else None,
-                              pl=pl if k == 0 else None))
-        return moves
-
-    def _note_rounding(self, speeds, moves, segment) -> None:
-        """Time of the line with the written speeds vs dt (each unit list takes dt * exact / written)."""
-        if segment is None or not (math.isfinite(segment.dt) and segment.dt > 0):
-            return
-        times = [exact / (move.v if key == "V" else move.vj) for (_, key, exact), move in zip(speeds, moves) if key]
-        change = max(times) - 1.0
-        if abs(change) > self.settings.speed_tolerance:
-            self.rounding.append((segment.where, change))
+        return [Move(s.command, names, v=s.value if s.key == "V" else None, vj=s.value if s.key == "VJ" else None,
+                     pl=pl if k == 0 else None) for k, (s, names) in enumerate(zip(speeds, targets))]
 
 
-def _finite(value) -> float:
-    return float(value) if math.isfinite(value) else 0.0
+def _step(key: str) -> tuple[int, float]:
+    """Decimals and minimum of a written V / VJ."""
+    return (1, V_MIN) if key == "V" else (2, VJ_MIN)
 
 
-def _written(exact: float, decimals: int, minimum: float, up: bool = False) -> float:
-    """A speed as written: `decimals` decimals (rounded up, or to the nearest), at least `minimum`. Values
-    above the controller's maximum are kept for the validator to report."""
+def _resolution(key: str, travel: float, dt: float) -> float:
+    """One step of a written V / VJ as a fraction of the speed that covers `travel` in dt (inf if it does
+    not move or takes no time): rounding to the nearest step changes the time by up to half of it."""
+    if not (travel > 0 and dt > 0):
+        return math.inf
+    return (V_STEP if key == "V" else VJ_STEP) / (travel / dt)
+
+
+def _rounded(options: list[tuple[str, Optional[str], float]], dt: float) -> list[_Speed]:
+    """Written speeds for one line's lists (command, key, travel) so that the line's time (the slowest
+    list: travel / value) is nearest dt. Candidates: every list rounded up (finishing no later than dt),
+    or one list (the pacer) rounded down or up and the others up; the best candidate wins, ties by the
+    pacer whose step is the smallest fraction of its speed."""
+    exact = [travel / dt if key and dt > 0 else 0.0 for _, key, travel in options]
+    up = [_written(e, *_step(key), up=True) if key else None for e, (_, key, _) in zip(exact, options)]
+    keyed = sorted((k for k, (_, key, _) in enumerate(options) if key), key=lambda k: _resolution(*options[k][1:], dt))
+    candidates = []
+    for k in keyed:
+        decimals, minimum = _step(options[k][1])
+        for value in (_written(exact[k], decimals, minimum), _written(exact[k], decimals, minimum, down=True), up[k]):
+            candidates.append(up[:k] + [value] + up[k + 1:])
+    candidates.append(up)
+
+    def speeds(values) -> list[_Speed]:
+        return [_Speed(command, key, value, travel) for (command, key, travel), value in zip(options, values)]
+
+    def error(values) -> float:
+        return abs(max(s.time() for s in speeds(values)) / dt - 1.0) if dt > 0 else 0.0
+
+    return speeds(min(candidates, key=error))
+
+
+def _written(exact: float, decimals: int, minimum: float, up: bool = False, down: bool = False) -> float:
+    """A speed as written: `decimals` decimals (rounded up, down, or to the nearest), at least `minimum`.
+    Values above the controller's maximum are kept for the validator to report."""
     scale = 10.0**decimals
-    value = math.ceil(exact * scale - 1e-6) / scale if up else round(exact, decimals)
+    if up:
+        value = math.ceil(exact * scale - 1e-6) / scale
+    elif down:
+        value = math.floor(exact * scale + 1e-6) / scale
+    else:
+        value = round(exact, decimals)
     return max(value, minimum)
 
 
@@ -472,9 +495,12 @@ class _Exporter:
     def warn(self, where: str) -> None:
         rounding = self.builder.rounding
         if rounding:
-            worst = max(rounding, key=lambda r: abs(r[1]))
-            warnings.warn(f"{where}: rounding V / VJ changes the time of {len(rounding)} segment(s) by more than "
-                          f"{self.settings.speed_tolerance:.0%} (worst {worst[1]:+.1%} at {worst[0]})",
+            worst = sorted(rounding, key=lambda r: -abs(r[3]))
+            listed = "; ".join(f"job {job} line {line}: {change:+.1%} ({at})" for job, line, at, change in worst[:5])
+            more = f"; and {len(rounding) - 5} more" if len(rounding) > 5 else ""
+            warnings.warn(f"{where}: with the written V / VJ and pulses, {len(rounding)} segment(s) take more than "
+                          f"{self.settings.speed_tolerance:.0%} longer or shorter than planned (V steps of "
+                          f"{V_STEP} {self.units.speed_unit}, VJ of {VJ_STEP} %): {listed}{more}",
                           SpeedRoundingWarning, stacklevel=3)
 
 
