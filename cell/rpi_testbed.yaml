@@ -21,6 +21,12 @@ settings:
   speed_unit: mm/s           # unit of MOVL V= on this controller
   arc_condition_offset: 200  # ASF# = feed_ipm / 10 + offset (welder job number)
 
+# Cell-side I/O written into the jobs (docs/export.md), each off unless given; e.g.
+# export:
+#   section_comments: true       # ' comment lines: layer, kind, commanded speed
+#   interpass: {timer_s: 60.0}   # and / or wait_input: <n>  (TIMER / WAIT IN#(n)=ON between layers)
+#   scanner_output: <n>          # DOUT OT#(n) ON at scan start, OFF at scan stop
+
 fixed_frames:
   floor: {parent: world, translation_mm: [0, 0, -1267]}
 

@@ -690,7 +690,7 @@ def test_validate_command(good, cell, tmp_path, capsys):
     assert main(["validate", str(ok), "--cell", str(tmp_path / "nope.yaml")]) == 2
 
 
-# ===== issue 14, requirement 2: timing from the written pulses =====
+# ===== issue 14, requirements 2 and 4: timing from the written pulses; cell-side I/O and readability =====
 
 def planned_line_times(job, cell, trajectory):
     """Planned time (s) of every motion line after the positioning line: the plan's time between the samples
@@ -794,3 +794,158 @@ def read_job_bytes(data: bytes, cell):
     read, issues = parse_job(data, cell)
     assert issues == []
     return read.job
+
+
+# ----- cell-side I/O -----
+
+def with_io(cell, **io):
+    from waamopt.cell import JobIO
+
+    return dataclasses.replace(cell, job_io=JobIO(**io))
+
+
+@pytest.fixture(scope="module")
+def io_jobs(plan):
+    io = dict(section_comments=True, interpass_timer_s=30.0, interpass_input=5, scanner_output=12)
+    io_plan = dataclasses.replace(plan, cell=with_io(plan.cell, **io))
+    return {job.name: job for job in writer_module.plan_jobs(io_plan, SETTINGS)}
+
+
+def body(job):
+    return [i if isinstance(i, str) else i.text() for i in job.instructions]
+
+
+def test_defaults_write_no_io_lines(plan):
+    for job in writer_module.plan_jobs(plan, SETTINGS):
+        assert not any(line.startswith(("'", "TIMER", "WAIT", "DOUT")) for line in body(job))
+
+
+def test_io_settings_change_no_motion(plan, io_jobs):
+    for job in writer_module.plan_jobs(plan, SETTINGS):
+        assert io_jobs[job.name].motions == job.motions and io_jobs[job.name].positions == job.positions
+        assert validate(io_jobs[job.name].data(), plan.cell) == []
+
+
+def test_a_comment_line_opens_each_section(plan, io_jobs):
+    weld = io_jobs["WALL_ER4043_L000_WELD"]
+    lines = body(weld)
+    comments = [line for line in lines if line.startswith("'")]
+    assert [c.split()[:2] for c in comments] == [["'L0", kind] for kind in ("MOVE", "APPROACH", "WELD", "RETRACT", "MOVE")]
+    assert all(len(c) <= 31 for c in comments)
+    k = lines.index(comments[2])
+    assert lines[k + 1] == "ARCON ASF#(210)" and lines[k + 2].startswith("MOVL")  # the weld's comment, then its arc
+    # the weld's commanded speed relative to the part, as planned: min-max of its segments
+    step = next(s for s in plan.steps if s.layer == 0 and s.kind == "weld")
+    speed = np.diff(step.path.s) / np.diff(times_at(step.trajectory, step.path.s)) * 1e3
+    low, high = re.fullmatch(r"'L0 WELD (\d+\.\d)(?:-(\d+\.\d))? MM/S", comments[2]).groups()
+    high = high or low
+    assert float(low) == pytest.approx(speed.min(), abs=0.05 + 0.01 * speed.min())
+    assert float(high) == pytest.approx(speed.max(), abs=0.05 + 0.01 * speed.max())
+    move = re.fullmatch(r"'L0 MOVE VJ=(\d+\.\d\d)", comments[0]).group(1)
+    assert float(move) == max(m.vj for m in weld.motions[1:2] for m in m.moves)  # the move's one line
+    assert body(io_jobs["WALL_ER4043_L001_SCAN"])[1].startswith("'L1 MOVE VJ=")
+
+
+def test_interpass_wait_stands_between_layers_in_the_parent(io_jobs):
+    main_lines = body(io_jobs["WALL_ER4043_MAIN"])
+    assert main_lines == ["'LAYER 0", "CALL JOB:WALL_ER4043_L000_WELD", "CALL JOB:WALL_ER4043_L000_SCAN",
+                          "'LAYER 1", "TIMER T=30.00", "WAIT IN#(5)=ON", "CALL JOB:WALL_ER4043_L001_WELD",
+                          "CALL JOB:WALL_ER4043_L001_SCAN"]
+
+
+def test_scanner_output_switches_at_scan_start_and_stop(plan, io_jobs):
+    scan = io_jobs["WALL_ER4043_L000_SCAN"]
+    lines = body(scan)
+    on, off = lines.index("DOUT OT#(12) ON"), lines.index("DOUT OT#(12) OFF")
+    assert lines.count("DOUT OT#(12) ON") == lines.count("DOUT OT#(12) OFF") == 1
+    assert lines[on - 1] == "'L0 SCAN " + lines[on - 1].split(" ", 2)[2] and lines[on + 1].startswith("MOVL")
+    step = next(s for s in plan.steps if s.layer == 0 and s.kind == "scan")
+    motions_before = lambda k: len([i for i in scan.instructions[:k] if not isinstance(i, str)])
+    r2 = job_angles(scan, plan.cell)["R2"]
+    ratios = pulse_ratios(plan.cell, "R2")
+    at_start, at_end = r2[motions_before(on) - 1], r2[motions_before(off) - 1]
+    assert np.all(np.abs(np.degrees(at_start - step.path.q[0, 6:12])) * ratios <= 0.5 + 1e-6)
+    assert np.all(np.abs(np.degrees(at_end - step.path.q[-1, 6:12])) * ratios <= 0.5 + 1e-6)
+    assert all("DOUT" not in line for line in body(io_jobs["WALL_ER4043_L000_WELD"]))  # step-wise welds: no scan
+
+
+def test_the_scanner_rides_along_the_helix_with_its_output_on(cell):
+    trajectory = timed(cell, three_unit_path(cell), 0.006)
+    (job,) = trajectory_jobs("HELIX", [trajectory], with_io(cell, scanner_output=3, section_comments=True), SETTINGS,
+                             arc_condition=210)
+    lines = body(job)
+    assert lines[1:4] == [lines[1], "ARCON ASF#(210)", "DOUT OT#(3) ON"] and lines[1].startswith("'L3 WELD ")
+    assert lines[-2:] == ["DOUT OT#(3) OFF", "ARCOF"]
+    assert validate(job.data(), cell) == []
+
+
+def test_a_split_scan_turns_the_scanner_off_and_on_at_the_cut(plan):
+    settings = dataclasses.replace(SETTINGS, max_points=10)
+    jobs = writer_module.plan_jobs(dataclasses.replace(plan, cell=with_io(plan.cell, scanner_output=7)), settings)
+    for job in jobs:
+        lines = body(job)
+        assert lines.count("DOUT OT#(7) ON") == lines.count("DOUT OT#(7) OFF")  # no job leaves it on
+        assert validate(job.data(), plan.cell) == []
+    assert sum(body(j).count("DOUT OT#(7) ON") for j in jobs if "_L000_SCAN" in j.name) > 1
+
+
+@pytest.mark.parametrize("line", ["TIMER T=0.00", "TIMER T=655.35", "TIMER T=12.50", "DOUT OT#(12) ON",
+                                  "DOUT OT#(1) OFF", "WAIT IN#(5)=ON", "WAIT IN#(5)=OFF", "'L12 APPROACH 1.0-9.9 MM/S"])
+def test_the_validator_accepts_the_io_lines(good, cell, line):
+    data = good.replace(b"\r\nARCOF\r\n", f"\r\nARCOF\r\n{line}\r\n".encode())
+    assert issues_of(data, cell) == []
+
+
+@pytest.mark.parametrize("line, message", [
+    ("TIMER T=655.36", "malformed TIMER 'TIMER T=655.36': expected TIMER T=<s> with 0-655.35 s and two decimals"),
+    ("TIMER T=5", "malformed TIMER"), ("TIMER T=-1.00", "malformed TIMER"), ("TIMER T=1.234", "malformed TIMER"),
+    ("TIMER", "malformed TIMER"),
+    ("DOUT OT#(0) ON", "malformed DOUT 'DOUT OT#(0) ON': expected DOUT OT#(<n>) ON or OFF with n a positive integer"),
+    ("DOUT OT#(3) MAYBE", "malformed DOUT"), ("DOUT OT#(-3) ON", "malformed DOUT"), ("DOUT OT#(03) ON", "malformed DOUT"),
+    ("WAIT IN#(x)=ON", "malformed WAIT"), ("WAIT IN#(2)", "malformed WAIT"), ("WAIT IN#(0)=ON", "malformed WAIT"),
+    ("DOUTS OT#(1) ON", "unknown or malformed instruction 'DOUTS OT#(1) ON'"),
+    ("PULSE OT#(1) T=0.50", "unknown or malformed instruction"),
+    ("'" + "X" * 33, "comment longer than 32 characters"),
+])
+def test_the_validator_rejects_malformed_io_lines(good, cell, line, message):
+    data = good.replace(b"\r\nARCOF\r\n", f"\r\nARCOF\r\n{line}\r\n".encode())
+    assert [(n, m) for n, m in issues_of(data, cell) if m.startswith(message)] == [(line_of(data, line), issues_of(data, cell)[0][1])]
+
+
+def cell_file_with(tmp_path, export) -> Path:
+    import yaml
+    from waamopt.resources import data_path
+
+    path = tmp_path / "cell.yaml"
+    path.write_text(yaml.safe_dump({"extends": str(data_path("cell", "rpi_testbed.yaml")), "export": export}))
+    return path
+
+
+def test_the_cell_file_sets_the_io(tmp_path):
+    from waamopt.cell import JobIO, load_cell
+
+    cell = load_cell(cell_file_with(tmp_path, {"section_comments": True, "interpass": {"timer_s": 45.5},
+                                               "scanner_output": 12}))
+    assert cell.job_io == JobIO(section_comments=True, interpass_timer_s=45.5, interpass_input=None, scanner_output=12)
+    assert load_cell().job_io == JobIO()  # the bundled cell writes none of them
+
+
+@pytest.mark.parametrize("export, key, problem", [
+    ({"interpass": {"timer_s": 700}}, "export.interpass.timer_s", "less than or equal to 655.35"),
+    ({"interpass": {"timer_s": 1.234}}, "export.interpass.timer_s", "more than two decimals"),
+    ({"interpass": {"timer_s": -1}}, "export.interpass.timer_s", "greater than or equal to 0"),
+    ({"interpass": {}}, "export.interpass", "give timer_s .* or wait_input"),
+    ({"interpass": {"wait_input": 0}}, "export.interpass.wait_input", "greater than or equal to 1"),
+    ({"scanner_output": 2.5}, "export.scanner_output", "valid integer"),
+    ({"scanner_output": True}, "export.scanner_output", "valid integer"),
+    ({"section_comments": "yes"}, "export.section_comments", "valid boolean"),
+    ({"scaner_output": 3}, "export.scaner_output", "Extra inputs are not permitted"),
+])
+def test_a_bad_io_setting_is_refused_naming_the_key(tmp_path, export, key, problem):
+    from waamopt.cell import load_cell
+    from waamopt.errors import CellFileError
+
+    path = cell_file_with(tmp_path, export)
+    with pytest.raises(CellFileError) as info:
+        load_cell(path)
+    assert info.value.path == str(path) and info.value.key == key and re.search(problem, info.value.problem)

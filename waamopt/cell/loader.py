@@ -13,7 +13,7 @@ from ..errors import CellFileError
 from ..resources import data_path
 from ..specfile import read_mapping, validate
 from ..units import MM, frozen_array
-from .model import WORLD, Cell, Frame, Group, Joint, Shape
+from .model import WORLD, Cell, Frame, Group, Joint, JobIO, Shape
 from .schema import CellSpec, GroupSpec, PoseSpec, ShapeSpec
 
 REFERENCE_CELL = "rpi_testbed.yaml"
@@ -148,7 +148,13 @@ class _CellBuilder:
             link_parents=MappingProxyType(dict(self.link_parents)),
             allowed_collisions=tuple(tuple(p) for p in self.spec.allowed_collisions),
             settings=MappingProxyType(dict(self.spec.settings)),
+            job_io=self.job_io(),
         )
+
+    def job_io(self) -> JobIO:
+        export, interpass = self.spec.export, self.spec.export.interpass
+        return JobIO(export.section_comments, interpass.timer_s if interpass else None,
+                     interpass.wait_input if interpass else None, export.scanner_output)
 
     def resolve(self, key: str, name: str, group: Optional[str]) -> str:
         """A frame name as written in the file -> its full name ('flange' in group R1 -> 'R1.flange')."""

@@ -92,6 +92,18 @@ class Shape:
     X_FG: np.ndarray
 
 
+@dataclass(frozen=True)
+class JobIO:
+    """Cell-side I/O written into the INFORM jobs (cell file key `export`): a comment line per job section,
+    the wait between layers (TIMER seconds and / or an input to wait for), the scanner trigger output.
+    None / False: not written."""
+
+    section_comments: bool = False
+    interpass_timer_s: Optional[float] = None
+    interpass_input: Optional[int] = None
+    scanner_output: Optional[int] = None
+
+
 @dataclass(frozen=True, eq=False)
 class Cell:
     """The robot cell. Built once by `load_cell`, never mutated; joint values are passed in."""
@@ -105,6 +117,7 @@ class Cell:
     link_parents: Mapping[str, str]  # link -> the link it is jointed to (adjacent pair)
     allowed_collisions: tuple[tuple[str, str], ...]
     settings: Mapping[str, object]
+    job_io: JobIO = JobIO()
 
     # ----- structure -----
     @property

@@ -177,10 +177,44 @@ class GroupSpec(_Strict):
         return self
 
 
+class InterpassSpec(_Strict):
+    """The wait between layers, in the parent job before the first job of every layer after the first:
+    `TIMER T=<timer_s>` and/or `WAIT IN#(<wait_input>)=ON` (timer first)."""
+
+    timer_s: Optional[float] = Field(default=None, ge=0, le=655.35)
+    wait_input: Optional[int] = Field(default=None, ge=1, strict=True)
+
+    @field_validator("timer_s")
+    @classmethod
+    def _two_decimals(cls, value):
+        if value is not None and abs(round(value, 2) - value) > 1e-9:
+            raise ValueError(f"{value} s has more than two decimals (TIMER T= takes 0.01 s steps)")
+        return value
+
+    @model_validator(mode="after")
+    def _something(self):
+        if self.timer_s is None and self.wait_input is None:
+            raise ValueError("give timer_s (TIMER) or wait_input (WAIT IN#), or both")
+        return self
+
+
+class ExportSpec(_Strict):
+    """Cell-side I/O and readability of the INFORM jobs (all off by default: the jobs are then unchanged).
+
+    section_comments: a comment line (`'L3 WELD 4.9-7.3 MM/S`) before each motion of a job;
+    interpass: the wait between layers; scanner_output: the output (`DOUT OT#(n)`) switched ON where a
+    scan starts and OFF where it stops."""
+
+    section_comments: bool = Field(default=False, strict=True)
+    interpass: Optional[InterpassSpec] = None
+    scanner_output: Optional[int] = Field(default=None, ge=1, strict=True)
+
+
 class CellSpec(_Strict):
     name: str
     description: str = ""
     settings: dict[str, object] = {}
+    export: ExportSpec = ExportSpec()
     fixed_frames: dict[str, PoseSpec] = {}
     groups: list[GroupSpec] = Field(min_length=1)
     obstacles: list[ShapeSpec] = []

@@ -4,7 +4,9 @@ Checks (shared/reference/inform.md): CRLF after every line including END, ASCII,
 (/JOB, //NAME, //POS, ///NPOS, position lines, //INST, ///DATE, ///ATTR, ///GROUPn, NOP ... END), NPOS
 counts equal the lines, positions listed C then BC then EC, each defined once and used by exactly one
 motion instruction in the order of their numbers, motion syntax per group (V > 0 one decimal, VJ
-0.01-100 two decimals, PL 0-8), balanced ARCON/ARCOF, job names `[A-Z][A-Z0-9_]{0,31}`; with a cell also
+0.01-100 two decimals, PL 0-8), balanced ARCON/ARCOF, the cell-side I/O lines (TIMER T= 0-655.35 s with two
+decimals, DOUT OT#(n) ON|OFF, WAIT IN#(n)=ON|OFF, n a positive integer), comments of at most 32 characters,
+job names `[A-Z][A-Z0-9_]{0,31}`; an unknown instruction is an error; with a cell also
 the number of axes of each unit, the tool numbers and the soft limits in pulses.
 """
 
@@ -31,11 +33,16 @@ OTHER_INSTRUCTIONS = [
     re.compile(r"ARCON( ASF#\([1-9][0-9]*\))?\Z"),
     re.compile(r"ARCSET ASF#\([1-9][0-9]*\)\Z"),
     re.compile(r"ARCOF( AEF#\([1-9][0-9]*\))?\Z"),
-    re.compile(r"TIMER T=\d{1,3}\.\d\d\Z"),
-    re.compile(r"DOUT OT#\([1-9][0-9]*\) (ON|OFF)\Z"),
-    re.compile(r"WAIT IN#\([1-9][0-9]*\)=(ON|OFF)\Z"),
     re.compile(r"CALL JOB:\S+\Z"),
 ]
+TIMER_MAX_S = 655.35
+CELL_IO = {  # instruction word -> (its form, what a malformed one is told)
+    "TIMER": (re.compile(r"TIMER T=(\d{1,3}\.\d\d)\Z"), f"expected TIMER T=<s> with 0-{TIMER_MAX_S} s and two decimals"),
+    "DOUT": (re.compile(r"DOUT OT#\(([1-9][0-9]*)\) (?:ON|OFF)\Z"),
+             "expected DOUT OT#(<n>) ON or OFF with n a positive integer"),
+    "WAIT": (re.compile(r"WAIT IN#\(([1-9][0-9]*)\)=(?:ON|OFF)\Z"),
+             "expected WAIT IN#(<n>)=ON or =OFF with n a positive integer"),
+}
 HEADER_KEYS = {"DATE", "COMM", "ATTR", "LVARS", "FRAME"}
 
 
@@ -311,6 +318,13 @@ def _check_other(line: str, number: int, issues: list[Issue], arc: list) -> None
     if line.startswith("'"):
         if len(line) - 1 > COMMENT_CHARS:
             issues.append(Issue(number, f"comment longer than {COMMENT_CHARS} characters"))
+        return
+    word = line.split(" ", 1)[0]
+    if word in CELL_IO:
+        form, expected = CELL_IO[word]
+        m = form.match(line)
+        if m is None or (word == "TIMER" and float(m.group(1)) > TIMER_MAX_S):
+            issues.append(Issue(number, f"malformed {word} {line!r}: {expected}"))
         return
     if not any(p.match(line) for p in OTHER_INSTRUCTIONS):
         issues.append(Issue(number, f"unknown or malformed instruction {line!r}"))

@@ -35,6 +35,8 @@ STRAIGHT_TOL_PULSES = 0.5  # a move whose samples stay this close to the joint-s
 STILL_PULSES = 0.5  # a segment in which no axis moves this much does not move at all
 V_MIN, VJ_MIN, VJ_MAX = 0.1, 0.01, 100.0
 V_STEP, VJ_STEP = 0.1, 0.01  # the written decimals
+COMMENT_TEXT = 30  # characters of a section comment after its quote (the validator allows 32)
+SECTION = re.compile(r"layer (-?\d+) (\w+)")  # a segment's `where`: the plan motion it belongs to
 
 
 class SpeedRoundingWarning(UserWarning):
@@ -99,6 +101,7 @@ class _Units:
         self.speed_unit, self.speed_scale = speed_unit(cell)
         self.positioner = next((g.name for g in cell.groups if g.role == "positioner"), None)
         self.part_frame = part_frame(cell)
+        self.scan_robot = next((g.name for g in cell.groups if g.role == "scan"), None)
         self.tool_frames = {}
         for frame in settings.tool_frames:
             spec = cell.frame_specs.get(frame)
@@ -277,7 +280,8 @@ class _Speed:
 
 
 class _JobBuilder:
-    """Renders segments as one InformJob: positions, motion lines with speeds, arc instructions.
+    """Renders segments as one InformJob: positions, motion lines with speeds, arc, scanner and comment
+    lines.
 
     Speeds come from what is written: each unit list's travel between the rounded positions of its line
     (timing.py) over the segment's planned time dt, rounded to the controller's decimals so that the line's
@@ -285,27 +289,30 @@ class _JobBuilder:
 
     def __init__(self, units: _Units, settings: ExportSettings, date: str, arc_condition: Optional[int]):
         self.units, self.settings, self.date, self.arc_condition = units, settings, date, arc_condition
+        self.io = units.cell.job_io
         self.rounding: list[tuple[str, int, str, float]] = []  # (job, file line, where, time change) beyond tolerance
 
     def build(self, name: str, groups, q_start: np.ndarray, segments: list[_Segment], arc_in: bool,
               arc_out: bool, comment: str) -> InformJob:
         units, cell = self.units, self.units.cell
         Q = np.vstack([q_start] + [s.q for s in segments])
+        dt = np.array([math.nan] + [s.dt for s in segments])
         members = [g for part in groups for g in part]
         pulses = {g: to_pulses(cell, g, Q[:, units.group(g).start:units.group(g).stop]) for g in members}
         exact = {g: np.degrees(Q[:, units.group(g).start:units.group(g).stop]) * pulse_ratios(cell, g) for g in members}
         written = Q.copy()  # the positions as the controller reads them back from the pulses
         for g in members:
             written[:, units.group(g).start:units.group(g).stop] = from_pulses(cell, g, pulses[g])
-        travel = self._travel(written, groups, segments)
+        travel = self._travel(Q, written, groups, segments)
         rows = ([] if arc_in else [(0, None)]) + [(i + 1, s) for i, s in enumerate(segments)]
         lines = {row: self._line(segment, row, groups, travel) for row, segment in rows}
+        comments = self._comments(rows, lines, travel, dt) if self.io.section_comments else {}
         errors: list[tuple[int, str]] = []
         late: list[tuple[int, str, float]] = []  # (instruction, where, time change)
         counters = {"C": 0, "BC": 0, "EC": 0}
         positions: dict[str, list[Position]] = {"C": [], "BC": [], "EC": []}
         instructions: list = []
-        arc = arc_in
+        arc, scanning = arc_in, False
         if arc_in:
             instructions.append(ARC_CONTINUED)
         for row, segment in rows:
@@ -317,11 +324,18 @@ class _JobBuilder:
                     problem = f"zero-speed segment ({segment.where}): nothing moves in {segment.dt:.3f} s"
                 elif all(np.array_equal(pulses[g][row], pulses[g][row - 1]) for g in members):
                     problem = f"zero-speed segment ({segment.where}): no axis moves by a pulse in {segment.dt:.3f} s"
+                scan = self._scanning(segment, members)
+                if scanning and not scan:
+                    instructions.append(f"DOUT OT#({self.io.scanner_output}) OFF")
                 if arc and not segment.arc:
                     instructions.append("ARCOF")
+                if row in comments:
+                    instructions.append(comments[row])
                 if segment.arc and not arc:
                     instructions.append(f"ARCON ASF#({self.arc_condition})")
-                arc = segment.arc
+                if scan and not scanning:
+                    instructions.append(f"DOUT OT#({self.io.scanner_output}) ON")
+                arc, scanning = segment.arc, scan
             targets = []
             for part in groups:
                 targets.append(())
@@ -338,6 +352,8 @@ class _JobBuilder:
                 change = max(s.time() for s in lines[row]) / segment.dt - 1.0
                 if abs(change) > self.settings.speed_tolerance:
                     late.append((len(instructions) - 1, segment.where, change))
+        if scanning:
+            instructions.append(f"DOUT OT#({self.io.scanner_output}) OFF")
         if arc:
             instructions.append(ARC_CONTINUES if arc_out else "ARCOF")
         job = InformJob(name, tuple(tuple(controller_unit(g) for g in part) for part in groups),
@@ -348,14 +364,17 @@ class _JobBuilder:
         self.rounding += [(name, job.instruction_line(i), where, change) for i, where, change in late]
         return job
 
-    def _travel(self, written: np.ndarray, groups, segments) -> dict:
+    def _travel(self, Q: np.ndarray, written: np.ndarray, groups, segments) -> dict:
         """What each list's speed covers per line (index row - 1), from the written positions: ("J", k) the
-        joint travel of list k, ("L", robot) its tool's chord as V measures it."""
+        joint travel of list k, ("L", robot) its tool's chord as V measures it; and ("R", robot) the planned
+        chord relative to the part (the comment's speed)."""
         cell, scale = self.units.cell, self.units.speed_scale
         out = {("J", k): joint_travel(cell, part, written) for k, part in enumerate(groups)}
         for robot in {s.linear for s in segments if s.linear}:
             tool = self.units.tool_frame(robot)
             out["L", robot] = linear_travel(cell, robot, tool, written, self.settings.weld_form == "coordinated", scale)
+            if self.io.section_comments:
+                out["R", robot] = linear_travel(cell, robot, tool, Q, True, scale)
         return out
 
     def _line(self, segment, row, groups, travel) -> list[_Speed]:
@@ -390,6 +409,49 @@ class _JobBuilder:
         pl = 0 if segment is None else segment.pl
         return [Move(s.command, names, v=s.value if s.key == "V" else None, vj=s.value if s.key == "VJ" else None,
                      pl=pl if k == 0 else None) for k, (s, names) in enumerate(zip(speeds, targets))]
+
+    def _scanning(self, segment, members) -> bool:
+        """The scanner records along this segment: a scan, or (continuous mode) a weld the scan robot rides
+        along. Only with a scanner output in the cell file."""
+        if self.io.scanner_output is None:
+            return False
+        _, kind = _section(segment)
+        return kind == "scan" or (kind == "weld" and self.units.scan_robot in members)
+
+    def _comments(self, rows, lines, travel, dt) -> dict[int, str]:
+        """A comment line at the first row of each section (one motion of the plan) of the job: layer, kind
+        and the commanded speed (linear motions: the planned speed relative to the part, min-max in the
+        cell's unit; moves: the highest written VJ)."""
+        sections: list[tuple[tuple, list[int], Optional[str]]] = []
+        for row, segment in rows:
+            if segment is None:
+                continue
+            key = _section(segment)
+            if not sections or sections[-1][0] != key:
+                sections.append((key, [], segment.linear))
+            sections[-1][1].append(row)
+        out = {}
+        for (layer, kind), section_rows, robot in sections:
+            head = f"L{layer} {kind.upper()}" if layer is not None else kind.upper()
+            if robot is not None:
+                speed = np.array([travel["R", robot][r - 1] / dt[r] for r in section_rows])
+                lo, hi = f"{np.nanmin(speed):.1f}", f"{np.nanmax(speed):.1f}"
+                unit = self.units.speed_unit.upper()
+                text = f"{head} {lo}-{hi} {unit}" if lo != hi else f"{head} {hi} {unit}"
+                if len(text) > COMMENT_TEXT:
+                    text = f"{head} MAX {hi} {unit}"
+            else:
+                vj = max(s.value for r in section_rows for s in lines[r] if s.key == "VJ")
+                text = f"{head} VJ={vj:.2f}"
+            out[section_rows[0]] = "'" + text[:COMMENT_TEXT]
+        return out
+
+
+def _section(segment) -> tuple[Optional[int], str]:
+    """(layer, kind) of the plan motion a segment belongs to, read from its `where` ("layer 3 weld, sample
+    12"); (None, the text before the comma) for anything else."""
+    m = SECTION.match(segment.where)
+    return (int(m.group(1)), m.group(2)) if m else (None, segment.where.split(",")[0])
 
 
 def _step(key: str) -> tuple[int, float]:
@@ -487,9 +549,22 @@ class _Exporter:
             q = chunk[-1].q
         return jobs
 
-    def parent(self, name: str, called: list[InformJob], comment: str) -> InformJob:
-        job = InformJob(name, called[0].groups, (), tuple(f"CALL JOB:{j.name}" for j in called),
-                        self.builder.date, comment[:32])
+    def parent(self, name: str, called: list[InformJob], comment: str, layers: Sequence[int] = (),
+               welded: frozenset = frozenset()) -> InformJob:
+        """The job that calls `called` in order. layers: the layer of each called job; before the first job
+        of every welded layer after the first, the cell's interpass wait (TIMER and / or WAIT IN#), and with
+        section comments a comment line per layer."""
+        io, instructions, first = self.units.cell.job_io, [], True
+        for k, job in enumerate(called):
+            if layers and (k == 0 or layers[k] != layers[k - 1]):
+                if io.section_comments:
+                    instructions.append(f"'LAYER {layers[k]}")
+                if layers[k] in welded:
+                    if not first:
+                        instructions += _interpass(io)
+                    first = False
+            instructions.append(f"CALL JOB:{job.name}")
+        job = InformJob(name, called[0].groups, (), tuple(instructions), self.builder.date, comment[:32])
         return _checked(job, self.cell)
 
     def warn(self, where: str) -> None:
@@ -502,6 +577,16 @@ class _Exporter:
                           f"{self.settings.speed_tolerance:.0%} longer or shorter than planned (V steps of "
                           f"{V_STEP} {self.units.speed_unit}, VJ of {VJ_STEP} %): {listed}{more}",
                           SpeedRoundingWarning, stacklevel=3)
+
+
+def _interpass(io) -> list[str]:
+    """The interpass wait of the cell file: TIMER, then WAIT for the input."""
+    lines = []
+    if io.interpass_timer_s is not None:
+        lines.append(f"TIMER T={io.interpass_timer_s:.2f}")
+    if io.interpass_input is not None:
+        lines.append(f"WAIT IN#({io.interpass_input})=ON")
+    return lines
 
 
 def arc_condition(cell, feed_ipm: float, settings: ExportSettings = ExportSettings()) -> int:
@@ -550,12 +635,16 @@ def plan_jobs(plan, settings: ExportSettings = ExportSettings()) -> list[InformJ
         names.append(f"L{d.layer:0{width}d}_{d.label}" + (str(labels[key]) if labels[key] > 1 else ""))
     longest = max(len(n) for n in names) + 1 + 3  # "_" + a sub-job suffix "_NN"
     prefix = _job_prefix(settings, plan.problem.name, longest)
-    jobs = []
+    jobs, job_layers = [], []
     for d, n in zip(drafts, names):
-        jobs += exporter.jobs(f"{prefix}_{n}", d, f"LAYER {d.layer} {d.label}")
+        made = exporter.jobs(f"{prefix}_{n}", d, f"LAYER {d.layer} {d.label}")
+        jobs += made
+        job_layers += [d.layer] * len(made)
     exporter.warn(f"plan {plan.problem.name}")
     layers = len({d.layer for d in drafts})
-    return [exporter.parent(f"{prefix}_MAIN", jobs, f"{plan.problem.name} {layers} LAYERS".upper())] + jobs
+    welded = frozenset(d.layer for d in drafts if d.label == "WELD")
+    main = exporter.parent(f"{prefix}_MAIN", jobs, f"{plan.problem.name} {layers} LAYERS".upper(), job_layers, welded)
+    return [main] + jobs
 
 
 def write_jobs(plan, folder, settings: ExportSettings = ExportSettings(), force: bool = False) -> list[Path]:
