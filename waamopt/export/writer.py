@@ -380,8 +380,8 @@ class _JobBuilder:
     def _line(self, segment, row, groups, travel) -> list[_Speed]:
         """The written speeds of one line. The linear robot's list is MOVL (SMOVL in the coordinated two-group
         form) with V; combined with the station (three units, two_groups form) it is MOVJ with VJ instead
-        when V cannot give that list the segment time within the tolerance and VJ comes nearer (a robot that
-        barely moves while the station turns the part). The station under SMOVL has no speed; every other
+        when half a step of V is more than the tolerance and a step of VJ is a smaller fraction of its speed
+        (a robot that barely moves while the station turns the part). The station under SMOVL has no speed; every other
         list is MOVJ with VJ. The positioning line (segment None) moves every list at start_vj."""
         if segment is None:
             return [_Speed("MOVJ", "VJ", round(self.settings.start_vj, 2), 0.0) for _ in groups]
