@@ -19,8 +19,6 @@ _UNIT_TOL = 1e-6
 _ROTATION_TOL = 1e-3  # published rotations are rounded to ~5 digits; they are projected onto SO(3)
 
 
-
-
 def _unit(axis: Vec3) -> Vec3:
     norm = float(np.linalg.norm(axis))
     if abs(norm - 1.0) > _UNIT_TOL:
@@ -177,10 +175,44 @@ class GroupSpec(StrictModel):
         return self
 
 
+class InterpassSpec(StrictModel):
+    """The wait between layers, in the parent job before the first job of every layer after the first:
+    `TIMER T=<timer_s>` and/or `WAIT IN#(<wait_input>)=ON` (timer first)."""
+
+    timer_s: Optional[float] = Field(default=None, ge=0, le=655.35)
+    wait_input: Optional[int] = Field(default=None, ge=1, strict=True)
+
+    @field_validator("timer_s")
+    @classmethod
+    def _two_decimals(cls, value):
+        if value is not None and abs(round(value, 2) - value) > 1e-9:
+            raise ValueError(f"{value} s has more than two decimals (TIMER T= takes 0.01 s steps)")
+        return value
+
+    @model_validator(mode="after")
+    def _something(self):
+        if self.timer_s is None and self.wait_input is None:
+            raise ValueError("give timer_s (TIMER) or wait_input (WAIT IN#), or both")
+        return self
+
+
+class ExportSpec(StrictModel):
+    """Cell-side I/O and readability of the INFORM jobs (all off by default: the jobs are then unchanged).
+
+    section_comments: a comment line (`'L3 WELD 4.9-7.3 MM/S`) before each motion of a job;
+    interpass: the wait between layers; scanner_output: the output (`DOUT OT#(n)`) switched ON where a
+    scan starts and OFF where it stops."""
+
+    section_comments: bool = Field(default=False, strict=True)
+    interpass: Optional[InterpassSpec] = None
+    scanner_output: Optional[int] = Field(default=None, ge=1, strict=True)
+
+
 class CellSpec(StrictModel):
     name: str
     description: str = ""
     settings: dict[str, object] = {}
+    export: ExportSpec = ExportSpec()
     fixed_frames: dict[str, PoseSpec] = {}
     groups: list[GroupSpec] = Field(min_length=1)
     obstacles: list[ShapeSpec] = []
