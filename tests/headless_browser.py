@@ -40,6 +40,7 @@ class PageReport:
     errors: list = field(default_factory=list)  # console errors, exceptions, log errors (text)
     remote_requests: list = field(default_factory=list)  # URLs
     canvases: int = 0
+    values: dict = field(default_factory=dict)  # expression -> its value in the page after settling
 
 
 class _DevTools:
@@ -118,7 +119,7 @@ class _DevTools:
 
 
 def open_page(url: str, screenshot: str, settle: float = 3.0, size: tuple[int, int] = (1280, 800),
-              executable: str | None = None) -> PageReport:
+              executable: str | None = None, expressions: tuple = ()) -> PageReport:
     executable = executable or chromium()
     if executable is None:
         raise FileNotFoundError("chromium is not installed")
@@ -135,6 +136,8 @@ def open_page(url: str, screenshot: str, settle: float = 3.0, size: tuple[int, i
         browser.wait(settle)
         report.canvases = browser.call("Runtime.evaluate", session,
                                        expression="document.querySelectorAll('canvas').length")["result"]["value"]
+        for expression in expressions:
+            report.values[expression] = browser.call("Runtime.evaluate", session, expression=expression)["result"].get("value")
         png = browser.call("Page.captureScreenshot", session, format="png")["data"]
         with open(screenshot, "wb") as f:
             f.write(base64.b64decode(png))

@@ -204,8 +204,14 @@ def test_browser_shows_the_cell_offline(view, tmp_path):
             pytest.fail("chromium is required (WAAMOPT_REQUIRE_BROWSER=1) but not installed")
         pytest.skip("chromium is not installed (apt-get install chromium); set WAAMOPT_REQUIRE_BROWSER=1 to require it")
     shot = tmp_path / "view.png"
-    report = headless_browser.open_page(view.path.resolve().as_uri(), str(shot), settle=3.0)
+    status = "document.getElementById('waamopt-status').textContent"
+    report = headless_browser.open_page(view.path.resolve().as_uri(), str(shot), settle=3.0,
+                                        expressions=("document.title", status))
     assert report.loaded
+    # the tab says what it shows; the status line gives plan time, layer and what moves (issue 15, item 11)
+    assert report.values["document.title"] == "wall_er4043 - waamopt"
+    assert re.fullmatch(r"wall_er4043: t = \d+\.\d of \d+ s, layer \d+, (weld, arc on|scan, laser on|approach|retract|move)",
+                        report.values[status]), report.values[status]
     assert report.errors == []
     assert report.remote_requests == []
     assert report.canvases >= 1

@@ -32,7 +32,7 @@ COLOURS = {  # role or kind -> (r, g, b, a)
     "ground": (0.45, 0.47, 0.50, 1.0),
     "tool": (0.15, 0.15, 0.15, 1.0),
     "part": (0.20, 0.75, 0.55, 1.0),
-    "ghost": (0.72, 0.75, 0.80, 0.15),
+    "ghost": (0.72, 0.75, 0.80, 0.3),
     "spark": (1.0, 0.95, 0.4, 1.0),
     "laser": (1.0, 0.0, 0.0, 1.0),
 }
@@ -83,7 +83,34 @@ def view_html(plan, fps: float = 10.0, piece_length: float = 5e-3) -> tuple[str,
     scene = _Scene(plan, meshcat)
     scene.draw_static()
     frames = scene.record(fps, piece_length)
-    return meshcat.StaticHtml(), frames
+    return _titled(meshcat.StaticHtml(), plan), frames
+
+
+def _titled(html: str, plan) -> str:
+    """The page with the plan's name as its title and a status line over the view: plan time, the layer, and
+    what is moving (weld with the arc on, scan, move), read from the animation's clock."""
+    import html as escape
+    import json
+
+    name = escape.escape(plan.problem.name)
+    starts = step_starts(plan)
+    steps = [[round(float(a), 3), round(float(b), 3), s.kind, f"layer {s.layer}"] for a, b, s in zip(starts, starts[1:], plan.steps)]
+    status = (
+        '<div id="waamopt-status" style="position:fixed;left:12px;top:10px;z-index:10;font:14px sans-serif;'
+        'color:#111;background:rgba(255,255,255,0.85);padding:4px 8px;border-radius:4px">' + name + '</div>\n'
+        "<script>(function () {\n"
+        f"  const steps = {json.dumps(steps)}, total = {float(starts[-1]):.3f}, name = {json.dumps(plan.problem.name)};\n"
+        "  const what = {weld: 'weld, arc on', scan: 'scan, laser on', approach: 'approach', retract: 'retract', move: 'move'};\n"
+        "  function show() {\n"
+        "    const t = (typeof viewer !== 'undefined' && viewer.animator) ? viewer.animator.time : 0;\n"
+        "    const step = steps.find(s => t < s[1]) || steps[steps.length - 1];\n"
+        "    document.getElementById('waamopt-status').textContent =\n"
+        "      `${name}: t = ${t.toFixed(1)} of ${total.toFixed(0)} s, ${step[3]}, ${what[step[2]] || step[2]}`;\n"
+        "  }\n"
+        "  show(); setInterval(show, 200);\n"
+        "})();</script>\n")
+    html = html.replace("<title>Drake MeshCat</title>", f"<title>{name} - waamopt</title>", 1)
+    return html.replace("</body>", status + "</body>", 1) if "</body>" in html else html + status
 
 
 class _Scene:
@@ -126,8 +153,14 @@ class _Scene:
         q0 = self.plan.steps[0].trajectory.q[0]
         for frame in self.shape_frames():
             m.SetTransform(f"{ROOT}/cell/{frame}", RigidTransform(self.cell.pose(q0, frame)))
-        target = self.cell.pose(q0, self.part_frame)[:3, 3]
-        m.SetCameraPose(target + np.array([0.6, -3.4, 1.6]), target + np.array([-0.3, 0.3, 0.0]))
+        # frame the part: looking at its middle from the robots' side, far enough to show it and the torch
+        table = self.cell.pose(q0, self.part_frame)
+        mesh = getattr(self.plan.part, "mesh", None)
+        extent = float(np.max(mesh.extents)) if mesh is not None else 0.1
+        centre = mesh.bounds.mean(axis=0) if mesh is not None else np.zeros(3)
+        target = table[:3, :3] @ centre + table[:3, 3]
+        direction = np.array([0.6, -3.0, 2.2]) / np.linalg.norm([0.6, -3.0, 2.2])
+        m.SetCameraPose(target + direction * float(np.clip(10.0 * extent, 0.8, 3.5)), target)
 
     def draw_ghost(self) -> None:
         from pydrake.geometry import Rgba
