@@ -1,5 +1,6 @@
-"""A corpus of bad input as a new user makes it: every case ends with exit code 2, a message naming the file
-and the key (or the line), no traceback, and nothing left behind (issue 15)."""
+"""A corpus of bad input as a new user makes it: every case ends with exit code 2 (1 for a job file read whole
+with problems), a message naming the file and the key (or the line), no traceback, and nothing left behind
+(issue 15)."""
 
 import re
 from pathlib import Path
@@ -82,9 +83,61 @@ CASES = {
 }
 
 
-def _file(folder: Path, name: str = "a_file") -> Path:
+CASES.update({
+    # files that are not what they claim, missing, or broken
+    "plan: no such problem file": (lambda f: ["plan", str(f / "nope.yaml"), "--out", str(f / "out")], r"nope\.yaml"),
+    "plan: problem YAML broken": (lambda f: ["plan", str(_file(f, "broken.yaml", "name: [unclosed")), "--out", str(f / "out")],
+                                  r"broken\.yaml"),
+    "plan: problem with an unknown key": (lambda f: ["plan", str(_problem(f, problem_changes={"planing": {}})), "--out",
+                                                     str(f / "out"), "--quiet"], r"problem\.yaml: planing"),
+    "plan: problem names a missing cell": (lambda f: ["plan", str(_problem(f, problem_changes={"cell": str(f / "nocell.yaml")})),
+                                                      "--out", str(f / "out"), "--quiet"], r"nocell\.yaml"),
+    "plan: part names a missing mesh": (lambda f: _plan_args(f, mesh=str(f / "nomesh.stl")), r"nomesh\.stl"),
+    "plan: a mesh that is not a mesh": (lambda f: _plan_args(f, mesh=str(_file(f, "junk.stl", "solid x\nnot a facet\n"))),
+                                        r"junk\.stl"),
+    "plan: an unsafe YAML tag": (lambda f: ["plan", str(_file(f, "evil.yaml", "name: !!python/object/apply:os.system ['true']")),
+                                            "--out", str(f / "out")], r"evil\.yaml"),
+    "plan: negative max_layers": (lambda f: ["plan", str(_problem(f, problem_changes={"planning": {"max_layers": -1}})), "--out",
+                                             str(f / "out"), "--quiet"], r"problem\.yaml: planning\.max_layers"),
+    "cell: no such file": (lambda f: ["cell", str(f / "nope.yaml")], r"nope\.yaml"),
+    "cell: YAML broken": (lambda f: ["cell", str(_file(f, "cell.yaml", "groups: [\n"))], r"cell\.yaml"),
+    "cell: misspelt key": (lambda f: ["cell", str(_cell(f, lambda d: d.update(grups=[])))], r"cell\.yaml: grups"),
+    "validate: no such job": (lambda f: ["validate", str(f / "NOPE.JBI")], r"NOPE\.JBI"),
+    "validate: a job that is binary": (lambda f: ["validate", str(_file(f, "BIN.JBI", "\x00\x01\x02"))], r"BIN\.JBI:1: ", 1),
+    "simulate: no such problem": (lambda f: ["simulate", str(f / "nope.yaml"), "--out", str(f / "sim"), "--quiet"], r"nope\.yaml"),
+    "simulate: replay from a missing run": (lambda f: ["simulate", "wall_er4043", "--out", str(f / "sim"), "--strategy", "replay",
+                                                       "--replay-from", str(f / "norun"), "--quiet"], r"norun"),
+    "update: a scan that is not a scan": (lambda f: ["update", str(_file(f, "scan.npz", "not a zip")), "--plan",
+                                                     str(_plan_folder(f, layers=True))],
+                                          r"scan\.npz: not a readable scan file"),
+    "update: a plan folder without layers.csv": (lambda f: ["update", str(_file(f, "scan.npz")), "--plan", str(_plan_folder(f))],
+                                                 r"scan\.npz|layers\.csv"),
+    "bench: no such problem": (lambda f: ["bench", str(f / "nope.yaml"), "--out", str(f / "bench"), "--quiet"], r"nope\.yaml"),
+    "bench: zero workers": (lambda f: ["bench", "wall_er4043", "--out", str(f / "bench"), "--workers", "0", "--quiet"],
+                            r"workers must be >= 1"),
+})
+
+
+def _plan_folder(folder: Path, layers: bool = False) -> Path:
+    """A plan folder cut short: its summary.json (and, with `layers`, a layers.csv of two straight layers)."""
+    import numpy as np
+
+    from waamopt.output import write_layers_csv
+    from waamopt.slicing.layer import Layer
+
+    plan = folder / "plan"
+    plan.mkdir()
+    (plan / "summary.json").write_text('{"problem": "wall_er4043", "mode": "stepwise", "scanning": true, "steps": []}')
+    if layers:
+        x = np.linspace(-0.03, 0.03, 31)
+        write_layers_csv(plan / "layers.csv", [Layer(k, np.c_[x, 0 * x, 0 * x + 0.002 * (k + 1)], np.tile([0.0, 0.0, 1.0], (31, 1)),
+                                                     np.full(31, 0.002)) for k in range(2)])
+    return plan
+
+
+def _file(folder: Path, name: str = "a_file", text: str = "not what was asked for") -> Path:
     path = folder / name
-    path.write_text("not what was asked for")
+    path.write_text(text)
     return path
 
 
@@ -97,12 +150,15 @@ def _half_plan(folder: Path) -> Path:
 
 @pytest.mark.parametrize("name", list(CASES))
 def test_bad_input_is_refused_naming_what_and_where(name, tmp_path, capsys):
-    build, message = CASES[name]
+    build, message, *code = CASES[name]
+    code = code[0] if code else 2  # 2: bad input; 1: a file read whole, with problems (FILE:LINE on stdout)
     args = build(tmp_path)
     before = {p: p.stat().st_mtime_ns for p in tmp_path.rglob("*")}
-    assert main(args) == 2, name
-    err = capsys.readouterr().err
-    assert "Traceback" not in err and err.startswith("waamopt: "), err
+    assert main(args) == code, name
+    captured = capsys.readouterr()
+    err = captured.err if code == 2 else captured.out
+    assert "Traceback" not in err and (code != 2 or err.startswith("waamopt: ")), err
+    assert len(err.strip().splitlines()) <= 3, err  # a message, not a dump
     assert re.search(message, err), err
     after = {p: p.stat().st_mtime_ns for p in tmp_path.rglob("*")}
     assert after == before, f"{name}: left {sorted(set(after) - set(before))}"  # nothing written or changed

@@ -219,6 +219,10 @@ def cmd_simulate(args) -> int:
     if out.is_dir() and any(out.iterdir()) and not args.resume:
         raise InvalidInput(f"{out}: folder exists and is not empty (use --resume to continue its runs)")
     check_output_folder(out, keep=args.resume)
+    if args.replay_from is not None:
+        from .loop.store import recorded_run
+
+        recorded_run(args.replay_from)  # before any planning
     if args.resume and (out / "summary.json").is_file() and not _is_simulation(out / "summary.json"):
         raise InvalidInput(f"{out}: not the folder of a `waamopt simulate` run (its summary.json has no strategies: a "
                            "plan folder?); --resume continues only simulate output")

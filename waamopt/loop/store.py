@@ -46,6 +46,15 @@ def versions() -> dict:
     return {"waamopt": __version__, "numpy": numpy.__version__, "scipy": scipy.__version__}
 
 
+def recorded_run(folder) -> Path:
+    """The folder of a recorded run (its run.json), or InvalidInput naming what it is not."""
+    folder = Path(folder)
+    if not (folder / "run.json").is_file():
+        raise InvalidInput(f"{folder}: not a recorded run (no run.json): --replay-from needs the folder of a "
+                           "`waamopt simulate` run of a closed-loop strategy, e.g. OUT/edge_learning")
+    return folder
+
+
 class RunStore:
     """The run folder `out` (see the module docstring)."""
 

@@ -349,8 +349,11 @@ class Replay(Strategy):
 
 
 def _require_recording(folder: Optional[Path]) -> None:
+    from .store import recorded_run
+
     if folder is None:
         raise InvalidInput("strategy 'replay' needs the folder of a recorded closed-loop run (replay_from)")
+    recorded_run(folder)
 
 
 def _blend(old: np.ndarray, new: np.ndarray, gamma: float) -> np.ndarray:
