@@ -1,4 +1,5 @@
 import json
+import re
 import subprocess
 import sys
 
@@ -131,3 +132,20 @@ def test_plan_json_and_verbose(tmp_path, capsys):
         assert printed[key] == written[key], key
     assert printed["out"] == str(out)
     assert "layer 0 planned" in captured.err and "layer 1 planned" in captured.err
+
+
+def test_the_readme_front_page_is_short_and_has_what_ci_runs():
+    """The README a new user reads: under 150 lines, the install and test commands CI runs, the main
+    commands, links to the rest; no path of a particular machine in it or in parts/README.md (issue 15)."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    readme = (root / "README.md").read_text()
+    assert len(readme.splitlines()) < 150
+    assert 'pip install ".[test]" && python -m pytest -q' in readme and "-m \"not slow\"" in readme
+    for command in ("waamopt plan", "waamopt validate", "waamopt simulate", "waamopt update", "waamopt bench"):
+        assert command in readme, command
+    for page in ("docs/usage.md", "docs/results.md", "parts/README.md"):
+        assert page in readme and (root / page).is_file(), page
+    for text in (readme, (root / "parts" / "README.md").read_text()):
+        assert not re.search(r"(/work/|/home/\w+|/root/|C:\\\\Users)", text)
