@@ -1,7 +1,9 @@
 import json
+import re
 import subprocess
 import sys
 
+import pytest
 import yaml
 
 from waamopt.cli import main
@@ -54,3 +56,96 @@ def test_installed_command_runs():
     assert done.returncode == 0 and "cell" in done.stdout
     done = subprocess.run([sys.executable, "-m", "waamopt.cli", "cell", "/no/such.yaml"], capture_output=True, text=True)
     assert done.returncode == 2 and "cannot read" in done.stderr
+
+
+def _no_planning(monkeypatch):
+    def refuse(*args, **kwargs):
+        raise AssertionError("planned before the output was checked")
+
+    monkeypatch.setattr("waamopt.pipeline.plan_part", refuse)
+
+
+def test_plan_and_simulate_check_their_output_before_any_planning(tmp_path, monkeypatch, capsys):
+    """--out a file, a non-empty folder, an unwritable place, or a sample period outside 1 ms - 1 s is refused
+    in seconds, not after minutes of planning (issue 15, item 6)."""
+    _no_planning(monkeypatch)
+    afile = tmp_path / "a_file"
+    afile.write_text("x")
+    full = tmp_path / "full"
+    full.mkdir()
+    (full / "keep.txt").write_text("x")
+    cases = [(["plan", "wall_er4043", "--out", str(afile)], "is not a folder"),
+             (["plan", "wall_er4043", "--out", str(full)], "not empty"),
+             (["plan", "wall_er4043", "--out", str(afile / "plan")], "cannot write here"),
+             (["plan", "wall_er4043", "--out", str(tmp_path / "p"), "--sample-period", "1e-6"], "sample period"),
+             (["plan", "wall_er4043", "--out", str(tmp_path / "p"), "--sample-period", "nan"], "sample period"),
+             (["simulate", "wall_er4043", "--out", str(afile)], "is not a folder"),
+             (["simulate", "wall_er4043", "--out", str(afile / "sim")], "cannot write here")]
+    for args, message in cases:
+        assert main(args) == 2, args
+        assert message in capsys.readouterr().err, args
+    assert afile.read_text() == "x" and sorted(p.name for p in full.iterdir()) == ["keep.txt"]
+
+
+def test_simulate_resume_refuses_a_plan_folder(tmp_path, monkeypatch, capsys):
+    """`simulate --resume --out PLAN_DIR` replaced the plan's summary.json, after which `update` failed."""
+    _no_planning(monkeypatch)
+    plan = tmp_path / "plan"
+    plan.mkdir()
+    summary = json.dumps({"problem": "wall_er4043", "steps": [], "mode": "stepwise"})
+    (plan / "summary.json").write_text(summary)
+    assert main(["simulate", "wall_er4043", "--out", str(plan), "--resume"]) == 2
+    assert "not the folder of a `waamopt simulate` run" in capsys.readouterr().err
+    assert (plan / "summary.json").read_text() == summary
+
+
+@pytest.mark.slow
+def test_ctrl_c_while_planning_exits_130_and_leaves_nothing(tmp_path):
+    """CasADi swallows a SIGINT inside an IPOPT solve (planning went on and wrote its folder); a Ctrl-C at
+    any moment ends `waamopt plan` with exit code 130 and no output (issue 15, item 7)."""
+    import signal
+    import time
+
+    out = tmp_path / "plan"
+    for delay in (1.5, 4.0):
+        process = subprocess.Popen([sys.executable, "-m", "waamopt.cli", "plan", "blade_er4043", "--out", str(out),
+                                    "--quiet"], stderr=subprocess.PIPE, text=True)
+        time.sleep(delay)
+        process.send_signal(signal.SIGINT)
+        assert process.wait(timeout=60) == 130, process.stderr.read()
+        assert "interrupted" in process.stderr.read()
+        assert list(tmp_path.iterdir()) == []  # no folder, no hidden partial one, no lock
+
+
+def test_plan_json_and_verbose(tmp_path, capsys):
+    """`plan --json` prints the summary a script reads (the same figures as summary.json); `-v` says what is
+    being done on stderr (issue 15, item 13)."""
+    from planning import fast_problem
+
+    problem = fast_problem(tmp_path, max_layers=2)
+    out = tmp_path / "plan"
+    assert main(["-v", "plan", str(problem), "--out", str(out), "--quiet", "--json", "--no-view", "--no-plots"]) == 0
+    captured = capsys.readouterr()
+    printed = json.loads(captured.out)
+    written = json.loads((out / "summary.json").read_text())
+    for key in ("problem", "layers", "cycle_time_s", "min_collision_distance_mm", "min_joint_limit_margin_deg"):
+        assert printed[key] == written[key], key
+    assert printed["out"] == str(out)
+    assert "layer 0 planned" in captured.err and "layer 1 planned" in captured.err
+
+
+def test_the_readme_front_page_is_short_and_has_what_ci_runs():
+    """The README a new user reads: under 150 lines, the install and test commands CI runs, the main
+    commands, links to the rest; no path of a particular machine in it or in parts/README.md (issue 15)."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    readme = (root / "README.md").read_text()
+    assert len(readme.splitlines()) < 150
+    assert 'pip install ".[test]" && python -m pytest -q' in readme and "-m \"not slow\"" in readme
+    for command in ("waamopt plan", "waamopt validate", "waamopt simulate", "waamopt update", "waamopt bench"):
+        assert command in readme, command
+    for page in ("docs/usage.md", "docs/results.md", "parts/README.md"):
+        assert page in readme and (root / page).is_file(), page
+    for text in (readme, (root / "parts" / "README.md").read_text()):
+        assert not re.search(r"(/work/|/home/\w+|/root/|C:\\\\Users)", text)

@@ -19,9 +19,10 @@ from waamopt.cli import main
 from waamopt.errors import InvalidInput
 from waamopt.export import (ArcRestartWarning, ExportSettings, FitSettings, plan_jobs, read_job, replay_jobs,
                             trajectory_jobs, validate_file, write_jobs)
-from waamopt.export.interpolation import Controller, PlannedPath, UnitMove, follow, line_time, tool_points
+from waamopt.export.interpolation import Controller, PlannedPath, UnitMove, follow
 from waamopt.export.pulses import from_pulses, to_pulses
 from waamopt.export.replay import PlanReference, ReplaySettings
+from waamopt.export.timing import job_line_times, tool_points
 from waamopt.output import PlanFolder, write_plan
 from waamopt.paths import JointPath, SpeedProfile
 from waamopt.pipeline import plan_part
@@ -96,7 +97,7 @@ def test_movl_moves_the_tool_straight_in_its_base_frame_and_the_joints_follow_by
     assert np.abs(np.cross(p_joint - p_joint[0], chord)).max() / np.linalg.norm(chord) > 1e-4  # MOVJ bows
 
 
-def test_a_line_lasts_as_long_as_its_slowest_unit_list(cell):
+def test_each_unit_list_takes_its_travel_over_its_speed_and_the_line_its_slowest(cell, tmp_path):
     q0 = weld_pose(cell)
     q1 = q0.copy()
     q1[0] += np.radians(0.5)
@@ -109,14 +110,19 @@ def test_a_line_lasts_as_long_as_its_slowest_unit_list(cell):
     t_station = np.radians(8.0) / cell.max_velocity[13] / 0.025
     assert controller.unit_time(robot, q0, q1) == pytest.approx(t_robot)
     assert controller.unit_time(station, q0, q1) == pytest.approx(t_station)
-    assert controller.line_time((robot, station), q0, q1) == pytest.approx(max(t_robot, t_station))
-    assert line_time([1.0, 3.0, 2.0]) == 3.0
-    tau = np.array([0.0, min(t_robot, t_station), max(t_robot, t_station)])
-    together = controller.fractions((robot, station), q0, q1, tau)
-    own = controller.fractions((robot, station), q0, q1, tau, together=False)
-    np.testing.assert_allclose(together[1], min(t_robot, t_station) / max(t_robot, t_station))
+    T = max(t_robot, t_station)
+    tau = np.array([0.0, min(t_robot, t_station), T])
+    together = controller.fractions((robot, station), q0, q1, tau, T)
+    own = controller.fractions((robot, station), q0, q1, tau, T, together=False)
+    np.testing.assert_allclose(together[1], min(t_robot, t_station) / T)
     assert own[1].max() == pytest.approx(1.0) and own[1].min() < 1.0  # the faster list waits at its end
     np.testing.assert_allclose(together[-1], 1.0)
+    # the replay times every line of a job by the writer's model (timing.job_line_times)
+    trajectory = timed(cell, example_weld_path(cell, n_samples=9), 0.006)
+    (job,) = trajectory_jobs("WELD", [trajectory], cell, FITTED, arc_condition=210)
+    report = replay_jobs(write_one(tmp_path, job), cell, None, NO_COLLISIONS)
+    expected = job_line_times(job, cell, cell.home)  # (without a plan the replay starts at home)
+    np.testing.assert_allclose([line.time for line in report.lines], expected, rtol=1e-12)
 
 
 def test_tool_ik_reaches_a_pose_from_a_nearby_seed(cell):

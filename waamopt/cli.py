@@ -18,6 +18,7 @@ STRATEGY_NAMES = ("open_loop", "inversion", "qp", "edge_learning", "adaptive", "
 CLOSED_LOOP_NAMES = ("inversion", "qp", "edge_learning", "adaptive")
 
 EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a Ctrl-C
 
 
 def cell_summary(cell, report) -> dict:
@@ -112,10 +113,13 @@ def _value(mm: Optional[float]) -> str:
 
 
 def cmd_plan(args) -> int:
-    from .output import write_plan
+    from .files import check_output_folder
+    from .output import check_sample_period, write_plan
     from .pipeline import plan_part
     from .problem import load_problem
 
+    check_output_folder(args.out, force=args.force)  # before any planning
+    check_sample_period(args.sample_period)
     problem = load_problem(args.problem)
     bar = _Progress("planning layers", args.quiet)
     plan = plan_part(problem, progress=bar.update_to)
@@ -134,16 +138,19 @@ def cmd_plan(args) -> int:
     writing.close()
     s = plan.summary()
     passes = f" ({s['passes']} passes)" if s["passes"] != s["layers"] else ""
-    print(f"planned {s['layers']} layers{passes} of {s['part']} ({s['mode']}) in {s['timings_s']['total']:.1f} s: "
-          f"cycle {s['cycle_time_s']:.0f} s, min clearance {s['min_collision_distance_mm']:.1f} mm, "
-          f"min joint margin {s['min_joint_limit_margin_deg']:.1f} deg -> {args.out}")
-    if "jobs" in parts:
-        replayed = json.loads((Path(args.out) / "summary.json").read_text())["replay"]
-        print(f"replayed the jobs: {_replay_line(replayed)}")
-        for problem in replayed["problems"][:10]:
-            print(f"warning: replay: {problem}", file=sys.stderr)
-        if len(replayed["problems"]) > 10:
-            print(f"warning: replay: and {len(replayed['problems']) - 10} more (summary.json \"replay\")", file=sys.stderr)
+    replayed = json.loads((Path(args.out) / "summary.json").read_text()).get("replay") if "jobs" in parts else None
+    if args.json:  # the summary on stdout, for a script; warnings stay on stderr
+        print(json.dumps(dict(s, out=str(args.out), **({"replay": replayed} if replayed else {}))))
+    else:
+        print(f"planned {s['layers']} layers{passes} of {s['part']} ({s['mode']}) in {s['timings_s']['total']:.1f} s: "
+              f"cycle {s['cycle_time_s']:.0f} s, min clearance {s['min_collision_distance_mm']:.1f} mm, "
+              f"min joint margin {s['min_joint_limit_margin_deg']:.1f} deg -> {args.out}")
+        if replayed:
+            print(f"replayed the jobs: {_replay_line(replayed)}")
+    for problem in (replayed or {}).get("problems", [])[:10]:
+        print(f"warning: replay: {problem}", file=sys.stderr)
+    if replayed and len(replayed.get("problems", [])) > 10:
+        print(f"warning: replay: and {len(replayed['problems']) - 10} more (summary.json \"replay\")", file=sys.stderr)
     for slow in s["torch_slowdowns"]:
         x, y, z = slow["at_mm"]
         print(f"warning: layer {slow['level']} region {slow['region']}: the torch slows to {slow['speed_mm_s']:.2f} of "
@@ -176,10 +183,10 @@ def cmd_validate(args) -> int:
     from .export import validate_file
 
     cell = None
-    if args.cell is not None:
+    if not args.structure_only:
         from .cell import load_cell
 
-        cell = load_cell(args.cell)
+        cell = load_cell(args.cell)  # (None: the bundled reference cell)
     status = EXIT_OK
     for name in args.files:
         try:
@@ -193,7 +200,8 @@ def cmd_validate(args) -> int:
         if issues and status == EXIT_OK:
             status = EXIT_CHECK_FAILED
         elif not issues:
-            print(f"{name}: ok" + (f" (limits of cell {cell.name})" if cell is not None else ""))
+            print(f"{name}: ok" + (f" (limits of cell {cell.name})" if cell is not None else
+                                   " (structure only: axes, tools and limits not checked)"))
     return status
 
 
@@ -260,7 +268,7 @@ def cmd_simulate(args) -> int:
     """Closed loop on the simulated process: plan once, run every strategy (one subfolder each), plots and
     OUT/summary.json {"strategies": {name: {height_std_mm, height_std_no_edges_mm, rmse_mm, ...}}}."""
     from .cell import load_cell
-    from .files import write_atomically
+    from .files import check_output_folder, write_atomically
     from .loop import DEFAULT_STRATEGIES, LoopSettings, simulate
     from .loop.metrics import improvement
     from .loop.plots import write_loop_plots
@@ -274,8 +282,16 @@ def cmd_simulate(args) -> int:
     if "replay" in names and not any(n in names for n in CLOSED_LOOP) and args.replay_from is None:
         raise InvalidInput("--strategy replay needs a closed-loop strategy in the same run or --replay-from FOLDER")
     out = Path(args.out)
-    if out.exists() and any(out.iterdir()) and not args.resume:
+    if out.is_dir() and any(out.iterdir()) and not args.resume:
         raise InvalidInput(f"{out}: folder exists and is not empty (use --resume to continue its runs)")
+    check_output_folder(out, keep=args.resume)
+    if args.replay_from is not None:
+        from .loop.store import recorded_run
+
+        recorded_run(args.replay_from)  # before any planning
+    if args.resume and (out / "summary.json").is_file() and not _is_simulation(out / "summary.json"):
+        raise InvalidInput(f"{out}: not the folder of a `waamopt simulate` run (its summary.json has no strategies: a "
+                           "plan folder?); --resume continues only simulate output")
     bar = _Progress("planning layers", args.quiet)
     plan = plan_part(problem, progress=bar.update_to)
     bar.close()
@@ -314,6 +330,13 @@ def cmd_simulate(args) -> int:
             print(f"warning: {name}: {warning}", file=sys.stderr)
     print(f"-> {out}")
     return 1 if warned and args.strict else EXIT_OK
+
+
+def _is_simulation(summary: Path) -> bool:
+    try:
+        return "strategies" in json.loads(summary.read_text())
+    except (OSError, UnicodeDecodeError, ValueError):
+        return False
 
 
 def cmd_update(args) -> int:
@@ -371,6 +394,8 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Exit codes: 0 ok, 1 a check failed (e.g. a collision), 2 bad input.",
     )
     parser.add_argument("--version", action="version", version=f"waamopt {__version__}")
+    parser.add_argument("-v", "--verbose", action="count", default=0,
+                        help="say what is being done on stderr (-v: stages and layers, -vv: every timing)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     cell = sub.add_parser("cell", help="summarise a cell file and collision-check its home pose",
                           description="Summarise a cell (groups, axes, limits, frames, tools) and check its home pose for collisions.")
@@ -386,6 +411,7 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--out", required=True, type=Path, help="output folder (created; refused if not empty)")
     plan.add_argument("--force", action="store_true", help="replace a non-empty output folder")
     plan.add_argument("--sample-period", type=float, default=0.02, help="trajectory CSV sample period, s (default 0.02)")
+    plan.add_argument("--json", action="store_true", help="print the plan's summary (summary.json's figures) as JSON on stdout")
     plan.add_argument("--no-jobs", action="store_true", help="do not write the INFORM jobs (jobs/*.JBI)")
     plan.add_argument("--no-plots", action="store_true", help="do not write the plots (plots/*.png)")
     plan.add_argument("--no-view", action="store_true", help="do not write the 3D web view (view.html)")
@@ -455,10 +481,14 @@ def build_parser() -> argparse.ArgumentParser:
     check = sub.add_parser("validate", help="check INFORM job files (.JBI): structure, counts, line endings, limits",
                            description="Check Motoman INFORM job files: CRLF line endings, ASCII, sections, NPOS "
                                        "counts, position use, instruction syntax and ranges, arc on/off balance; "
-                                       "with --cell also axes, tool numbers and soft limits in pulses. Prints "
-                                       "FILE:LINE: message for each problem; exit 0 valid, 1 problems, 2 unreadable.")
+                                       "and the cell's axes, tool numbers and soft limits in pulses (--cell, by "
+                                       "default the bundled reference cell). Prints FILE:LINE: message for each "
+                                       "problem; exit 0 valid, 1 problems, 2 unreadable.")
     check.add_argument("files", nargs="+", metavar="FILE.JBI", help="job files")
-    check.add_argument("--cell", default=None, help="cell YAML file whose limits and tools the jobs must respect")
+    check.add_argument("--cell", default=None, help="cell YAML file whose limits and tools the jobs must respect "
+                                                    "(default: the bundled reference cell)")
+    check.add_argument("--structure-only", action="store_true",
+                       help="check the file's structure only, against no cell (no axes, tools or limits)")
     check.set_defaults(run=cmd_validate)
 
     replay = sub.add_parser("replay", help="replay INFORM jobs as the controller interpolates them, against the plan",
@@ -484,14 +514,37 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    import signal
+    import threading
+
+    from .errors import interrupted, on_interrupt
+
+    if args.verbose:
+        import logging
+
+        logging.basicConfig(level=logging.INFO if args.verbose == 1 else logging.DEBUG, stream=sys.stderr,
+                            format="waamopt: %(name)s: %(message)s", force=True)
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, on_interrupt) if main_thread else None
     try:
         return args.run(args)
+    except KeyboardInterrupt:
+        print("waamopt: interrupted (nothing half-written is left)", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except InvalidInput as exc:
         print(f"waamopt: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except WaamError as exc:
         print(f"waamopt: {exc}", file=sys.stderr)
         return EXIT_CHECK_FAILED
+    except Exception:
+        if interrupted():  # a Ctrl-C that surfaced as another error (e.g. an import cut short: ImportError)
+            print("waamopt: interrupted (nothing half-written is left)", file=sys.stderr)
+            return EXIT_INTERRUPTED
+        raise
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGINT, previous)
 
 
 if __name__ == "__main__":

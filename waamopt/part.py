@@ -17,10 +17,10 @@ from typing import ClassVar, Literal, Optional, Union
 import numpy as np
 import shapely
 import trimesh
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import Field, field_validator, model_validator
 from shapely.geometry.polygon import orient
 
-from .specfile import read_mapping, validate
+from .specfile import StrictModel, read_mapping, validate
 from .errors import InvalidInput
 from .units import MM, frozen_array
 
@@ -165,14 +165,12 @@ class Part:
 # ------------------------------------------------------------------------------------------ the spec file
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
 
 
 MAX_AXIS_TILT_DEG = 75.0  # a build axis leans at most this far from vertical (the layer planes get too steep)
 
 
-class _PlanarSpec(_Strict):
+class _PlanarSpec(StrictModel):
     seam_angle_deg: float = 0.0
     build_axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
 
@@ -190,21 +188,21 @@ class _PlanarSpec(_Strict):
         return tuple(float(c) for c in v / length)
 
 
-class _NonplanarSpec(_Strict):
+class _NonplanarSpec(StrictModel):
     seam_angle_deg: float = 0.0
     top_face_max_angle_deg: float = Field(default=60.0, gt=0.0, lt=90.0)
 
 
-class _HelicalSpec(_Strict):
+class _HelicalSpec(StrictModel):
     seam_angle_deg: float = 0.0
 
 
-class _PlacementSpec(_Strict):
+class _PlacementSpec(StrictModel):
     yaw_deg: Optional[float] = None
     offset_mm: tuple[float, float] = (0.0, 0.0)
 
 
-class PartSpec(_Strict):
+class PartSpec(StrictModel):
     """The part spec file (YAML). Only the parameter block of the chosen slicing method may be given."""
 
     name: str = Field(min_length=1)
@@ -212,16 +210,18 @@ class PartSpec(_Strict):
     mesh: str = Field(min_length=1)
     mesh_units: Literal["mm", "m", "in"] = "mm"
     material: str = Field(min_length=1)
-    feed_ipm: float = Field(gt=0)
-    layer_height_mm: float = Field(gt=0)
+    # bounds of a wire-arc process (a bead 1-30 mm wide and 0.2-10 mm high, points 0.1-10 mm apart): beyond
+    # them a value is a typo or a unit slip, and a planner fed one runs out of memory or never ends
+    feed_ipm: float = Field(gt=0, le=2000)
+    layer_height_mm: float = Field(ge=0.2, le=10.0)
     base_layers: int = Field(ge=0)
-    base_layer_height_mm: Optional[float] = Field(default=None, gt=0)
-    bead_width_mm: float = Field(gt=0)
+    base_layer_height_mm: Optional[float] = Field(default=None, ge=0.2, le=10.0)
+    bead_width_mm: float = Field(ge=1.0, le=30.0)
     slicing: Literal["planar", "nonplanar", "helical"]
     planar: Optional[_PlanarSpec] = None
     nonplanar: Optional[_NonplanarSpec] = None
     helical: Optional[_HelicalSpec] = None
-    point_spacing_mm: float = Field(default=1.0, gt=0)
+    point_spacing_mm: float = Field(default=1.0, ge=0.1, le=10.0)
     corner_deviation_ratio: float = Field(default=0.25, ge=0.0, le=1.0)  # bead widths a blended corner may cut
     stop_turn_deg: Optional[float] = Field(default=None, gt=0.0, le=180.0)  # sharper corners: stop-turn-go
     max_bead_offset_ratio: float = Field(default=0.5, gt=0.0, le=1.0)  # bead widths a bead may sit off the one below
@@ -412,10 +412,12 @@ def place(part: Part, yaw_deg: Optional[float] = None, offset_mm=(0.0, 0.0), pla
     placed.apply_transform(X)
     reach = float(np.max(np.linalg.norm(placed.vertices[:, :2], axis=1)))
     if reach > plate_radius:
+        units = (f"; the part is {np.max(mesh.extents) / MM:.0f} mm across: is the part file's mesh_units "
+                 "right?") if reach > 10 * plate_radius else ""
         raise InvalidInput(
             f"part {part.name!r}: the footprint reaches {reach / MM:.1f} mm from the plate centre, "
             f"{(reach - plate_radius) / MM:.1f} mm beyond the plate radius {plate_radius / MM:.1f} mm "
-            f"(yaw {math.degrees(yaw):.1f} deg, offset {list(np.round(offset / MM, 3))} mm)"
+            f"(yaw {math.degrees(yaw):.1f} deg, offset [{offset[0] / MM:.3f}, {offset[1] / MM:.3f}] mm){units}"
         )
     return dataclasses.replace(part, mesh=placed, X_S_part=X)
 

@@ -3,6 +3,7 @@ collision-checked, retimed trajectories (`plan_part`)."""
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from contextlib import contextmanager
@@ -150,6 +151,9 @@ class Plan:
         }
 
 
+LOG = logging.getLogger("waamopt.plan")
+
+
 class _Clock:
     def __init__(self):
         self.timings: dict[str, float] = {}
@@ -160,13 +164,18 @@ class _Clock:
         try:
             yield
         finally:
-            self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t0
+            took = time.perf_counter() - t0
+            self.timings[name] = self.timings.get(name, 0.0) + took
+            LOG.debug("%s: %.3f s (%.2f s in all)", name, took, self.timings[name])
 
 
 def speed_settings(problem: Problem, part) -> tuple[float, tuple[float, float], tuple[float, float]]:
     """Nominal torch speed, speed caps (m/s) and the layer thickness they allow (m), from the deposition
     model of the part's material and wire feed (the paper's caps [v_d / 1.5, min(2 v_d, 20)] by default)."""
-    model = deposition_model(part.material, part.feed_ipm)
+    try:
+        model = deposition_model(part.material, part.feed_ipm)
+    except InvalidInput as exc:  # an unknown material or feed rate: say which file sets it
+        raise InvalidInput(f"{problem.part_path}: material / feed_ipm: {exc}") from None
     spec = problem.spec.process
     v_d = spec.torch_speed_mm_s or float(model.speed_mm_s(part.layer_height / MM))
     lo, hi = model.speed_range_mm_s
@@ -209,6 +218,7 @@ def plan_part(problem: Problem, progress: Optional[Callable[[int, int], None]] =
     solvers = _Solvers(problem, cell, clock)
     failures = []
     for candidate in candidates:
+        LOG.info("%s: placing part %r at yaw %s deg", problem.name, part.name, "PCA" if candidate is None else f"{candidate:.1f}")
         with clock.stage("place"):
             try:
                 placed = place(part, yaw_deg=candidate, offset_mm=offset, plate_radius=plate_radius(cell, table))
@@ -222,6 +232,7 @@ def plan_part(problem: Problem, progress: Optional[Callable[[int, int], None]] =
             steps, stats = _plan_layers(problem, cell, placed, layers[:max_layers] if max_layers else layers,
                                         nominal, clock, progress, solvers)
         except (Unreachable, CollisionFound) as exc:
+            LOG.info("yaw %s deg does not work: %s", candidate, exc)
             failures.append((candidate, exc))
             if progress:
                 progress(0, 0)
@@ -462,6 +473,8 @@ class _Planner:
                 if layer.name != counted and str(exc.args[0]).startswith(counted):
                     exc.args = (f"{layer.name} (pass {layer.index}){exc.args[0][len(counted):]}",) + exc.args[1:]
                 raise
+            LOG.info("%s planned: %d motions so far, %.1f s of cycle", layer.name, len(self.steps),
+                     sum(step.trajectory.duration for step in self.steps))
             self.progress(layer.index + 1)
         return q
 

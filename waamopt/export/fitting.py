@@ -28,7 +28,8 @@ import numpy as np
 from ..errors import InvalidInput
 from ..retiming.trajectory import speeds_at, times_at
 from ..units import MM
-from .interpolation import Controller, PlannedPath, UnitMove, follow, project, tool_points
+from .interpolation import Controller, PlannedPath, UnitMove, follow, project
+from .timing import tool_points
 
 
 @dataclass(frozen=True)

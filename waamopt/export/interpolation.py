@@ -10,14 +10,14 @@ A motion line moves each of its unit lists from the previous line's point to its
 The joints of a Cartesian list's robot follow by IK (`cell/ik.py`) from the joint-linear interpolation of the
 line (which starts at the line's start configuration).
 
-Timing (`Controller.unit_time`, `line_time`): each unit list takes its written length over its written
-speed: a Cartesian list its tool chord (in its base frame for MOVL, relative to the part for SMOVL) over V,
-a MOVJ list max_i(|dq_i| / vmax_i) over VJ / 100; a list without a speed (the station under SMOVL) moves
-with the line. The line lasts the longest. By default every list is spread over the whole line (they
-finish together); `together=False` lets each run at its own speed and wait at its end (whether the DX200
-synchronises the groups of one non-coordinated line is not known: both are offered). Every line starts and
-ends at rest at its points at constant speed in between: PL (blending) and the controller's acceleration
-ramps are not modelled.
+Timing: the line-time model of `timing.py` (the writer's): each unit list covers its travel at its written
+speed (a Cartesian list its tool chord in its base frame for MOVL, relative to the part for SMOVL, over V;
+a MOVJ list 100 max_i(|dq_i| / vmax_i) over VJ; a list without a speed, the station under SMOVL, moves with
+the line), the line lasts the longest (`timing.job_line_times`). Within the line, by default every list is
+spread over the whole line (they finish together); `together=False` lets each run at its own speed and
+wait at its end (whether the DX200 synchronises the groups of one non-coordinated line is not known: both
+are offered). Every line starts and ends at rest at its points at constant speed in between: PL
+(blending) and the controller's acceleration ramps are not modelled.
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ from scipy.spatial.transform import Rotation
 
 from ..cell.ik import tool_ik
 from ..errors import ExportError
+from .timing import joint_travel, linear_travel
 
 CARTESIAN = ("MOVL", "SMOVL")
 COMMANDS = ("MOVJ",) + CARTESIAN
@@ -64,12 +65,6 @@ def frame_pose(cell, q: np.ndarray, frame: str, reference: str) -> np.ndarray:
     return np.linalg.solve(X_WR, X_WF)
 
 
-def tool_points(cell, q: np.ndarray, tool: str, reference: str) -> np.ndarray:
-    """Origin (k, 3) m of the frame `tool` in the frame `reference` at joint rows q (k, n_joints)."""
-    X_WR, X_WT = cell.pose(q, reference), cell.pose(q, tool)
-    return np.einsum("kji,kj->ki", X_WR[:, :3, :3], X_WT[:, :3, 3] - X_WR[:, :3, 3])
-
-
 def interpolate_poses(X0: np.ndarray, X1: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Poses (k, 4, 4) between X0 and X1 (4, 4) at fractions u (k,): position linear, rotation about one
     axis (slerp, the short way)."""
@@ -99,40 +94,29 @@ class Controller:
             return self.part_frame
         return self.cell.base_frame(move.robot)
 
-    def length(self, move: UnitMove, q0: np.ndarray, q1: np.ndarray) -> float:
-        """A list's written length: its tool chord (m) for MOVL / SMOVL, max_i |dq_i| / vmax_i (s at 100 %)
-        over its axes for MOVJ."""
-        if move.command in CARTESIAN:
-            p = tool_points(self.cell, np.vstack([q0, q1]), move.tool, self.reference(move))
-            return float(np.linalg.norm(p[1] - p[0]))
-        idx = self.indices(move.groups)
-        return float((np.abs(q1[idx] - q0[idx]) / self.cell.max_velocity[idx]).max(initial=0.0))
-
     def unit_time(self, move: UnitMove, q0: np.ndarray, q1: np.ndarray) -> float:
-        """Time (s) a list takes at its written speed: length * scale / V, or length / (VJ / 100); 0 for a
-        list without a speed (it moves with the line)."""
+        """Time (s) a list takes at its written speed: its travel (`timing.linear_travel` /
+        `timing.joint_travel`) over V or VJ; 0 for a list without a speed (it moves with the line)."""
         if move.key is None:
             return 0.0
-        length = self.length(move, q0, q1)
-        if move.key == "V":
-            return length * self.speed_scale / move.value
-        return length / (move.value / 100.0)
+        Q = np.vstack([q0, q1])
+        if move.command in CARTESIAN:
+            travel = linear_travel(self.cell, move.robot, move.tool, Q, move.command == "SMOVL", self.speed_scale)[0]
+        else:
+            travel = joint_travel(self.cell, move.groups, Q)[0]
+        return float(travel / move.value)
 
-    def line_time(self, moves: Sequence[UnitMove], q0: np.ndarray, q1: np.ndarray) -> float:
-        """The time (s) of a motion line: its slowest unit list (`unit_time`)."""
-        return line_time([self.unit_time(m, q0, q1) for m in moves])
-
-    def fractions(self, moves: Sequence[UnitMove], q0, q1, tau: np.ndarray, together: bool = True,
-                  duration: Optional[float] = None) -> np.ndarray:
-        """Progress (k, n_lists) in [0, 1] of each list at times tau (k,) s into the line: tau / T for all
-        (together), or each list at its own speed, then waiting (tau / T_list, at most 1). duration: the
-        line's time if not its written one (every list's time scaled to it)."""
+    def fractions(self, moves: Sequence[UnitMove], q0, q1, tau: np.ndarray, duration: float,
+                  together: bool = True) -> np.ndarray:
+        """Progress (k, n_lists) in [0, 1] of each list at times tau (k,) s into a line lasting `duration`
+        (s): tau / duration for all (together), or each list at its own speed (its `unit_time`, scaled so
+        that the slowest takes the line's duration), then waiting."""
         tau = np.asarray(tau, dtype=float)
-        times = np.array([self.unit_time(m, q0, q1) for m in moves])
-        T = line_time(times)
-        if duration is not None:
-            times, T = (times * (duration / T), duration) if T > 0 else (times, duration)
-        own = np.where(times > 0, times, T) if not together else np.full(len(moves), T)
+        own = np.full(len(moves), float(duration))
+        if not together:
+            times = np.array([self.unit_time(m, q0, q1) for m in moves])
+            if times.max(initial=0.0) > 0:
+                own = np.where(times > 0, times * (duration / times.max()), duration)
         with np.errstate(divide="ignore", invalid="ignore"):
             u = np.where(own[None, :] > 0, tau[:, None] / own[None, :], 1.0)
         return np.clip(u, 0.0, 1.0)
@@ -175,11 +159,6 @@ class Controller:
             q[:, idx] = solved[:, idx]
             ok &= (pos_err <= IK_POSITION_TOL) & (ang_err <= IK_ANGLE_TOL)
         return q, ok
-
-
-def line_time(unit_times: Sequence[float]) -> float:
-    """A motion line lasts as long as its slowest unit list (each: its written length / its written speed)."""
-    return float(max(unit_times, default=0.0))
 
 
 # ----- against a planned path -----

@@ -39,14 +39,14 @@ from ..output import PlanFolder
 from ..retiming.trajectory import speeds_at, times_at
 from ..slicing.deposited import Deposits
 from ..units import MM
-from .interpolation import (CARTESIAN, IK_ANGLE_TOL, IK_POSITION_TOL, Controller, PlannedPath, UnitMove, follow,
-                            project, tool_points)
+from .interpolation import CARTESIAN, IK_ANGLE_TOL, IK_POSITION_TOL, Controller, PlannedPath, UnitMove, follow, project
 from .job import ARC_CONTINUED, Motion, cell_group_name
-from .pulses import from_pulses
 from .reader import ReadJob, parse_job
+from .timing import job_line_times, job_rows, tool_frame_of, tool_points
 from .writer import WELD_FORMS, ExportSettings, _Units
 
 LINEAR_KINDS = ("approach", "weld", "retract", "scan")
+CIRCULAR = ("MOVC", "SMOVC")
 MATCH_DEG = 0.01  # a written point farther than this (every axis) from the planned motion is reported
 REFINE = 4  # planned rows per path sample interval (a Plan's reference)
 
@@ -272,22 +272,24 @@ class Line:
         return any(m.command in CARTESIAN for m in self.moves)
 
 
-def _tool_frame(cell, group: str, number: Optional[int], where: str) -> str:
-    frames = [n for n, f in cell.frame_specs.items() if n.startswith(group + ".") and f.tool_number == number]
-    if not frames:
-        raise InvalidInput(f"{where}: tool {number} of {group} is not a tool frame of cell {cell.name!r}")
-    return frames[-1]
-
-
-def _lines(jobs: Sequence[JobFile], cell, controller: Controller, q_start: np.ndarray,
-           settings: ReplaySettings) -> tuple[list[Line], float, int]:
+def _lines(jobs: Sequence[JobFile], cell, q_start: np.ndarray, settings: ReplaySettings) -> tuple[list[Line], float, int]:
     """Every motion line in execution order (timed, not yet reconstructed), the TIMER waits (s) and the
-    number of WAITs for an input."""
+    number of WAITs for an input. Where each line ends and how long it takes: `timing.job_rows` and
+    `timing.job_line_times` (the writer's line-time model) from where the job before ended."""
     lines, q, t, arc, dwell, waits = [], np.array(q_start, dtype=float), 0.0, False, 0.0, 0
+    coordinated = settings.weld_form == "coordinated"
     for job in jobs:
-        positions = {p.name: p for p in job.read.job.positions}
-        first = True
-        for instruction, number in zip(job.read.job.instructions, job.read.instruction_lines):
+        read = job.read.job
+        if not read.motions:
+            continue
+        try:
+            rows = job_rows(read, cell, q)
+            durations = job_line_times(read, cell, q, coordinated=coordinated)
+        except (ExportError, InvalidInput) as exc:
+            raise InvalidInput(f"{job.path}: {exc}") from None
+        positions = {p.name: p for p in read.positions}
+        first, k = True, 0
+        for instruction, number in zip(read.instructions, job.read.instruction_lines):
             if not isinstance(instruction, Motion):
                 text = instruction
                 if text == ARC_CONTINUED:
@@ -305,29 +307,29 @@ def _lines(jobs: Sequence[JobFile], cell, controller: Controller, q_start: np.nd
                 elif text.startswith("WAIT"):
                     waits += 1
                 continue
-            q1, moves, tools = q.copy(), [], {}
-            for move, units in zip(instruction.moves, job.read.job.groups):
+            moves, tools = [], {}
+            for move, units in zip(instruction.moves, read.groups):
                 groups = tuple(cell_group_name(u) for u in units)
-                robot = None
+                if move.command in CIRCULAR:
+                    raise InvalidInput(f"{job.where(number)}: {move.command}: circular lines are not modelled by the replay")
+                robot = next((g for g, target in zip(groups, move.targets) if positions[target].kind == "C"), None)
                 for target, group in zip(move.targets, groups):
-                    g = cell.group(group)
-                    position = positions[target]
-                    q1[g.start:g.stop] = from_pulses(cell, group, position.pulses)
-                    if position.kind == "C":
-                        tools[group] = _tool_frame(cell, group, position.tool, job.where(number))
-                        robot = robot or group
-                command = move.command if move.command in CARTESIAN else "MOVJ"
-                if command in CARTESIAN and settings.weld_form == "coordinated" and len(groups) > 1:
+                    if positions[target].kind == "C":
+                        try:
+                            tools[group] = tool_frame_of(cell, group, positions[target].tool)
+                        except ExportError as exc:
+                            raise InvalidInput(f"{job.where(number)}: {exc}") from None
+                command = move.command if move.command in CARTESIAN else "MOVJ"  # (SMOVJ: joint-linear too)
+                if command in CARTESIAN and coordinated and len(groups) > 1:
                     command = "SMOVL"  # V of a robot combined with the station: relative to the part
                 key = "V" if move.v is not None else "VJ" if move.vj is not None else None
                 value = move.v if key == "V" else move.vj if key == "VJ" else math.nan
                 moves.append(UnitMove(groups, command, key, value, robot if command in CARTESIAN else None,
                                       tools.get(robot) if command in CARTESIAN else None))
-            moves = tuple(moves)
-            duration = controller.line_time(moves, q, q1)
-            lines.append(Line(job, number, first, moves, tools, q, q1, t, duration, arc))
-            first = False
-            q, t = q1, t + duration
+            q1 = rows[k]
+            lines.append(Line(job, number, first, tuple(moves), tools, q, q1, t, float(durations[k]), arc))
+            first, k = False, k + 1
+            q, t = q1, t + float(durations[k - 1])
     return lines, dwell, waits
 
 
@@ -339,7 +341,7 @@ def _reconstruct(lines: list[Line], controller: Controller, settings: ReplaySett
     rows, pending = [], {}  # per line its joint-linear rows; (robot, tool) -> [(line, targets, seeds)]
     for k, line in enumerate(lines):
         tau = np.linspace(0.0, 1.0, _instants(line, controller, settings) + 1) * line.time
-        u = controller.fractions(line.moves, line.q0, line.q1, tau, together, line.time) if line.time > 0 else \
+        u = controller.fractions(line.moves, line.q0, line.q1, tau, line.time, together) if line.time > 0 else \
             np.ones((len(tau), len(line.moves)))
         q_lin = controller.joints_linear(line.moves, line.q0, line.q1, u)
         rows.append((tau, q_lin))
@@ -499,7 +501,7 @@ def replay_jobs(jobs_dir, cell, plan=None, settings: ReplaySettings = ReplaySett
     reference = _reference(plan, cell)
     jobs = read_jobs(jobs_dir, cell)
     q_start = reference.steps[0].q[0] if reference is not None and reference.steps else cell.home
-    lines, dwell, waits = _lines(jobs, cell, controller, q_start, settings)
+    lines, dwell, waits = _lines(jobs, cell, q_start, settings)
     if not lines:
         raise InvalidInput(f"{jobs_dir}: the jobs hold no motion")
     problems: list[str] = []
