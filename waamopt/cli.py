@@ -145,7 +145,9 @@ def cmd_plan(args) -> int:
         print(f"planned {s['layers']} layers{passes} of {s['part']} ({s['mode']}) in {s['timings_s']['total']:.1f} s: "
               f"cycle {s['cycle_time_s']:.0f} s, min clearance {s['min_collision_distance_mm']:.1f} mm, "
               f"min joint margin {s['min_joint_limit_margin_deg']:.1f} deg -> {args.out}")
-        if replayed:
+        if replayed and "error" in replayed:
+            print(f"warning: the jobs could not be replayed: {replayed['error']}", file=sys.stderr)
+        elif replayed:
             print(f"replayed the jobs: {_replay_line(replayed)}")
     for problem in (replayed or {}).get("problems", [])[:10]:
         print(f"warning: replay: {problem}", file=sys.stderr)

@@ -68,10 +68,15 @@ def check_sample_period(sample_period) -> float:
 
 def replay_summary(plan, jobs_dir: Path) -> dict:
     """The exported jobs replayed against the plan (`export.replay`, a few instants per line, collisions
-    included) as summary.json's "replay" figures."""
+    included) as summary.json's "replay" figures; a replay that cannot run (a job it does not model) is
+    recorded as {"error": ...} and the plan is still written."""
+    from .errors import WaamError
     from .export.replay import ReplaySettings, replay_jobs
 
-    summary = replay_jobs(jobs_dir, plan.cell, plan, ReplaySettings()).summary()
+    try:
+        summary = replay_jobs(jobs_dir, plan.cell, plan, ReplaySettings()).summary()
+    except WaamError as exc:
+        return {"folder": jobs_dir.name, "error": str(exc).replace(str(jobs_dir), jobs_dir.name), "problems": []}
     summary["folder"] = jobs_dir.name
     return summary
 
