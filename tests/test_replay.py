@@ -224,6 +224,12 @@ def test_replay_of_the_wall_is_within_tolerance(wall_plan, wall_jobs):
     assert [j["job"] for j in s["per_job"]] == ["WALL_ER4043_L000_WELD", "WALL_ER4043_L000_SCAN",
                                                 "WALL_ER4043_L001_WELD", "WALL_ER4043_L001_SCAN"]
     assert weld["lines"] <= 2 * 3  # a straight wall weld: a line or three per layer (33 samples each)
+    for job in s["per_job"]:  # per job: its time against the plan, and its welds
+        assert job["time_s"] == pytest.approx(job["planned_time_s"], rel=0.01)
+        if job["job"].endswith("_WELD"):
+            assert job["weld_path_deviation_mm"] <= 0.1 and abs(job["weld_speed_error"]) <= 0.01
+        else:
+            assert job["weld_path_deviation_mm"] is None
     assert s["min_clearance_mm"] > 0 and s["min_joint_limit_margin_deg"] > 0
 
 

@@ -241,7 +241,10 @@ def format_replay(s: dict) -> str:
         lines.append(f"  waits: {s['dwell_s']:.1f} s of TIMER, {s['waits_for_input']} WAIT for an input (not timed)")
     for job in s["per_job"]:
         planned = "" if job["planned_time_s"] is None else f" (planned {job['planned_time_s']:.2f} s)"
-        lines.append(f"  {job['job']:<32} {job['lines']:5d} lines {job['time_s']:9.2f} s{planned}")
+        weld = "" if job["weld_path_deviation_mm"] is None else f", weld within {job['weld_path_deviation_mm']:.3f} mm"
+        if job["weld_speed_error"] is not None:
+            weld += f" and {100 * job['weld_speed_error']:+.2f} %"
+        lines.append(f"  {job['job']:<32} {job['lines']:5d} lines {job['time_s']:9.2f} s{planned}{weld}")
     lines += s["problems"]
     return "\n".join(lines)
 

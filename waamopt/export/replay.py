@@ -403,13 +403,16 @@ class LineCheck:
 
 @dataclass(frozen=True)
 class JobTimes:
-    """One job's replayed and planned duration (s) and its number of motion lines."""
+    """One job's replayed and planned duration (s), its number of motion lines, and over its weld lines the
+    largest tool distance from the planned path (m) and speed error (relative; NaN: none compared)."""
 
     name: str
     file: str
     lines: int
     time: float
     planned_time: float
+    weld_deviation: float = math.nan
+    weld_speed_error: float = math.nan
 
 
 @dataclass(frozen=True, eq=False)
@@ -477,7 +480,9 @@ class ReplayReport:
             "collisions_with_the_part_checked": self.part_checked,
             "problems": list(self.problems),
             "per_job": [{"job": j.name, "lines": j.lines, "time_s": round(j.time, 3),
-                         "planned_time_s": None if math.isnan(j.planned_time) else round(j.planned_time, 3)}
+                         "planned_time_s": None if math.isnan(j.planned_time) else round(j.planned_time, 3),
+                         "weld_path_deviation_mm": None if math.isnan(j.weld_deviation) else round(j.weld_deviation / MM, 4),
+                         "weld_speed_error": None if math.isnan(j.weld_speed_error) else round(j.weld_speed_error, 5)}
                         for j in self.jobs],
             "tolerances": {"path_mm": s.path_mm, "speed": s.speed, "speed_window_mm": s.speed_window_mm,
                            "line_time": s.line_time},
@@ -526,13 +531,21 @@ def replay_jobs(jobs_dir, cell, plan=None, settings: ReplaySettings = ReplaySett
             job_times.append([line.job, []])
         job_times[-1][1].append(k)
     job_times = [JobTimes(job.name, job.path.name, len(mine), sum(lines[k].time for k in mine),
-                          sum(checks[k].planned_time for k in mine) if checks else math.nan)
+                          sum(checks[k].planned_time for k in mine) if checks else math.nan,
+                          *_worst_weld([checks[k] for k in mine] if checks else []))
                  for job, mine in job_times]
     cycle = float(sum(line.time for line in lines) + dwell)
     return ReplayReport(Path(jobs_dir), settings, tuple(job_times), tuple(checks), cycle,
                         None if reference is None else reference.cycle_time, dwell, waits, margin, clearance, pair,
                         tuple(problems), time.perf_counter() - t0, tuple(lines), reference is not None,
                         bool(settings.collisions and reference is not None and reference.bead_width is not None))
+
+
+def _worst_weld(checks: Sequence[LineCheck]) -> tuple[float, float]:
+    """The largest tool distance (m) and speed error (signed, the largest in magnitude) over weld lines."""
+    welds = [c for c in checks if c.kind == "weld"]
+    deviations = [c.deviation for c in welds if math.isfinite(c.deviation)]
+    return (max(deviations) if deviations else math.nan), _worst(np.array([c.speed_error for c in welds]))
 
 
 def _reference(plan, cell) -> Optional[PlanReference]:
