@@ -249,7 +249,7 @@ def test_replay_welds_the_recorded_continuous_speeds_blind(plan, problem, stored
     replay = simulate(problem, "replay", seed=1, plan=plan, out=tmp_path / "rep", replay_from=stored.out)
     np.testing.assert_array_equal(replay.commands[0].speeds, stored.commands[0].speeds)
     assert not list((tmp_path / "rep").rglob("*.npz")) and replay.extra["scan_chunks"] == 0
-    with pytest.raises(InvalidInput, match="complete continuous run"):
+    with pytest.raises(InvalidInput, match="not a recorded run"):  # (its turns/ folder, not the run)
         simulate(problem, "replay", plan=plan, replay_from=tmp_path / "rep" / "turns")
 
 
