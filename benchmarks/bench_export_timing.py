@@ -11,6 +11,10 @@ later sample with the same pulse counts on every unit of the job), whose time th
 gives (`times_at`). A job's positioning line (a no-op when the jobs run in sequence) is not counted.
 Prints per problem and kind: lines, lines off by more than the tolerance, the worst line with its job,
 file line, planned and written time.
+
+The jobs are written at every path sample (`ExportSettings(fitting=None)`), where a written point is a plan
+sample and the rounding weighs most (2 mm lines). The fitted jobs `waamopt plan` writes by default put some
+points between samples; their line times against the plan are measured by benchmarks/bench_replay.py.
 """
 
 from __future__ import annotations
@@ -127,7 +131,7 @@ def main() -> None:
         t_plan = time.perf_counter() - t0
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
-            write_jobs(plan, Path(tmp) / "jobs", ExportSettings())
+            write_jobs(plan, Path(tmp) / "jobs", ExportSettings(fitting=None))  # every sample: see the docstring
             t_export = time.perf_counter() - t0
             records = line_errors(plan, Path(tmp) / "jobs")
         table = summary(records, args.tolerance)
