@@ -93,3 +93,21 @@ class JointPath:
         s_arr = np.atleast_1d(np.asarray(s, dtype=float))
         out = np.column_stack([np.interp(s_arr, self.s, self.q[:, j]) for j in range(self.q.shape[1])])
         return out[0] if np.ndim(s) == 0 else out
+
+
+@dataclass(frozen=True, eq=False)
+class JointSamples:
+    """Joint values q (k, n_joints) rad at times t (k,) s, linear in between (held outside): a stand-in for
+    a retimed Trajectory (e.g. a recorded motion) with the same `duration` and `at(t)`."""
+
+    t: np.ndarray
+    q: np.ndarray
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1])
+
+    def at(self, t) -> np.ndarray:
+        t_arr = np.atleast_1d(np.asarray(t, dtype=float))
+        out = np.column_stack([np.interp(t_arr, self.t, self.q[:, j]) for j in range(self.q.shape[1])])
+        return out[0] if np.ndim(t) == 0 else out

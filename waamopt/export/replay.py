@@ -36,6 +36,7 @@ from ..cell.collision import CollisionChecker
 from ..cell.ik import tool_ik
 from ..errors import ExportError, InvalidInput
 from ..output import PlanFolder
+from ..paths import JointSamples
 from ..retiming.trajectory import speeds_at, times_at
 from ..slicing.deposited import Deposits
 from ..units import MM
@@ -745,22 +746,12 @@ def _collisions(lines: list[Line], steps: list, reference: Optional[PlanReferenc
 # ----- the view -----
 
 @dataclass(frozen=True, eq=False)
-class ReplayedTrajectory:
+class ReplayedTrajectory(JointSamples):
     """Replayed instants of one motion as the view reads a trajectory: t (k,) s from its start, q (k,
-    n_joints) rad, s (k,) m the tool's path length relative to the part (0 for moves); at(t) interpolates."""
+    n_joints) rad (JointSamples: `duration`, `at(t)`), s (k,) m the tool's path length relative to the part
+    (0 for moves)."""
 
-    t: np.ndarray
-    q: np.ndarray
     s: np.ndarray
-
-    @property
-    def duration(self) -> float:
-        return float(self.t[-1])
-
-    def at(self, t) -> np.ndarray:
-        t_arr = np.atleast_1d(np.asarray(t, dtype=float))
-        q = np.column_stack([np.interp(t_arr, self.t, self.q[:, j]) for j in range(self.q.shape[1])])
-        return q[0] if np.ndim(t) == 0 else q
 
 
 @dataclass(frozen=True, eq=False)

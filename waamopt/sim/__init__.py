@@ -6,7 +6,8 @@ scenarios (problems/scenarios/*.yaml) hold every parameter."""
 from .helix import HelixPlant, LocalSurface
 from .plant import (DepositedLayer, EdgeScales, PartSurface, SimulatedPlant, TorchMotion, correlated_noise, edge_profile,
                     edge_scales, edge_shape, travel_direction)
-from .scanner import JointSamples, SimulatedScanner
+from ..paths import JointSamples
+from .scanner import SimulatedScanner
 from .scenario import PlantSpec, PoseErrorSpec, ScannerSpec, ScenarioSpec, load_scenario, problem_scenario
 
 __all__ = [
