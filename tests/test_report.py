@@ -260,3 +260,18 @@ def test_clearances_are_reported_by_kind(plan):
     # while welding, the torch is the closest thing to the part, well under the search window
     assert all(m.by_kind["tool-part"].min() < m.by_kind["robot-part"].min() for m in welds)
     assert all(m.by_kind["tool-part"].min() < 0.5 * m.window for m in welds)
+
+
+def test_joints_are_drawn_in_degrees_against_their_limits(plan):
+    """joints.png showed every axis as a 0..1 fraction of its range: a multi-turn rotate axis (+-344 deg on
+    the multi-turn cell, a few degrees of motion) became a flat line (issue 15, item 10)."""
+    data = plots.joint_series(plan, max_points=3000)
+    panels = plots.joint_panels(data, plan.cell)
+    assert [p.name for p in panels] == [f"{j.group}.{j.name}" for j in plan.cell.joints]
+    for panel, joint in zip(panels, plan.cell.joints):
+        np.testing.assert_allclose(panel.degrees, np.degrees(data.q[:, joint.index]))
+        assert (panel.lower, panel.upper) == pytest.approx((math.degrees(joint.lower), math.degrees(joint.upper)))
+        lo, hi = panel.degrees.min(), panel.degrees.max()
+        assert panel.view[0] < lo and hi < panel.view[1]  # the motion is in view ...
+        assert panel.view[1] - panel.view[0] <= max(1.3 * (hi - lo) + 10.0 + 6.0, 0)  # ... and fills it
+        assert panel.margin == pytest.approx(min(lo - panel.lower, panel.upper - hi))

@@ -252,6 +252,33 @@ def _shade_steps(ax, spans) -> None:
             ax.axvspan(a, b, color=KIND_COLOURS[kind], alpha=0.12, lw=0)
 
 
+@dataclass(frozen=True)
+class JointPanel:
+    """One axis as joints.png draws it: its name, its values (k,) deg over the series' time, its limits
+    (deg), the y range shown (deg: the motion and the nearer limits) and its margin to the limits (deg)."""
+
+    name: str
+    degrees: np.ndarray
+    lower: float
+    upper: float
+    view: tuple[float, float]
+    margin: float
+
+
+def joint_panels(data: JointSeries, cell) -> list[JointPanel]:
+    """Every axis in degrees against its limits; the view spans the motion (padded) and the limits within
+    3 deg of it, so a multi-turn rotate axis shows its turns instead of a flat line."""
+    out = []
+    for joint in cell.joints:
+        values = np.degrees(data.q[:, joint.index])
+        lower, upper = math.degrees(joint.lower), math.degrees(joint.upper)
+        lo, hi = float(values.min()), float(values.max())
+        pad = max(0.15 * (hi - lo), 5.0)
+        out.append(JointPanel(f"{joint.group}.{joint.name}", values, lower, upper,
+                              (max(lower - 3.0, lo - pad), min(upper + 3.0, hi + pad)), min(lo - lower, upper - hi)))
+    return out
+
+
 def plot_joints(data: JointSeries, cell, title: str = "") -> bytes:
     """One panel per axis, a column per group: the axis in degrees over plan time with its limits (red
     dashed; the panel spans the motion and the nearer limits, so a multi-turn rotate axis shows its turns);
@@ -259,27 +286,22 @@ def plot_joints(data: JointSeries, cell, title: str = "") -> bytes:
     rows = max(len(g.indices) for g in cell.groups)
     fig = _figure(4.2 * len(cell.groups), 1.45 * rows + 0.8)
     axes = fig.subplots(rows, len(cell.groups), sharex=True, squeeze=False)
-    degrees = np.degrees(data.q)
+    panels = joint_panels(data, cell)
     for col, group in enumerate(cell.groups):
         for row in range(rows):
             ax = axes[row, col]
             if row >= len(group.indices):
                 ax.set_visible(False)
                 continue
-            i = group.indices[row]
-            joint = cell.joints[i]
-            lower, upper = math.degrees(joint.lower), math.degrees(joint.upper)
+            panel = panels[group.indices[row]]
             _shade_steps(ax, data.spans)
-            ax.plot(data.t, degrees[:, i], lw=1.0, color="tab:blue")
-            lo, hi = degrees[:, i].min(), degrees[:, i].max()
-            pad = max(0.15 * (hi - lo), 5.0)
-            view = (max(lower - 3.0, lo - pad), min(upper + 3.0, hi + pad))
-            for limit in (lower, upper):
-                if view[0] <= limit <= view[1]:
+            ax.plot(data.t, panel.degrees, lw=1.0, color="tab:blue")
+            for limit in (panel.lower, panel.upper):
+                if panel.view[0] <= limit <= panel.view[1]:
                     ax.axhline(limit, color="tab:red", lw=1.0, ls="--")
-            ax.set_ylim(*view)
-            ax.set_ylabel(f"{group.name}.{joint.name} (deg)", fontsize=8)
-            ax.set_title(f"limits [{lower:.0f}, {upper:.0f}] deg; margin {min(lo - lower, upper - hi):.1f}", fontsize=8)
+            ax.set_ylim(*panel.view)
+            ax.set_ylabel(f"{panel.name} (deg)", fontsize=8)
+            ax.set_title(f"limits [{panel.lower:.0f}, {panel.upper:.0f}] deg; margin {panel.margin:.1f}", fontsize=8)
             ax.tick_params(labelsize=7)
             ax.grid(alpha=0.3)
         axes[len(group.indices) - 1, col].set_xlabel("plan time (s)")
