@@ -12,15 +12,21 @@ from waamopt.errors import InvalidInput
 from waamopt.files import atomic_directory, write_atomically
 
 
+def _writer(out, name: str, seconds: float) -> subprocess.Popen:
+    """Another process writing `out` (a file `name` in it) for `seconds`; returns once it is writing."""
+    process = subprocess.Popen([sys.executable, "-c", (
+        "import time; from waamopt.files import atomic_directory\n"
+        f"with atomic_directory({str(out)!r}) as tmp:\n"
+        f"    (tmp / {name!r}).write_text('x'); print('writing', flush=True); time.sleep({seconds})\n")],
+        stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    assert process.stdout.readline().strip() == "writing"
+    return process
+
+
 def test_a_second_writer_of_the_same_folder_is_refused(tmp_path):
     out = tmp_path / "plan"
-    holder = subprocess.Popen([sys.executable, "-c", (
-        "import sys, time; from waamopt.files import atomic_directory\n"
-        f"with atomic_directory({str(out)!r}) as tmp:\n"
-        "    (tmp / 'first.txt').write_text('first'); print('writing', flush=True); time.sleep(2)\n")],
-        stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    holder = _writer(out, "first.txt", 2)
     try:
-        assert holder.stdout.readline().strip() == "writing"
         with pytest.raises(InvalidInput, match="another waamopt is writing"):
             with atomic_directory(out, force=True) as tmp:
                 (tmp / "second.txt").write_text("second")
@@ -35,12 +41,7 @@ def test_a_second_writer_of_the_same_folder_is_refused(tmp_path):
 
 def test_the_leftovers_of_a_killed_writer_are_removed_by_the_next(tmp_path):
     out = tmp_path / "plan"
-    killed = subprocess.Popen([sys.executable, "-c", (
-        "import os, time; from waamopt.files import atomic_directory\n"
-        f"with atomic_directory({str(out)!r}) as tmp:\n"
-        "    (tmp / 'half.txt').write_text('half'); print('writing', flush=True); time.sleep(60)\n")],
-        stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
-    assert killed.stdout.readline().strip() == "writing"
+    killed = _writer(out, "half.txt", 60)
     killed.kill()
     killed.wait(timeout=30)
     assert list(tmp_path.glob(".plan.partial-*"))  # what a kill leaves

@@ -91,9 +91,7 @@ def atomic_directory(out: Union[str, Path], force: bool = False) -> Iterator[Pat
     An existing non-empty `out` is refused unless force=True (then it is replaced only once the new one is
     complete). Another process writing `out` at the same time is refused (InvalidInput); the temporary
     folders of writers of `out` that died are removed first."""
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise InvalidInput(f"{out}: exists and is not a folder")
+    out = check_output_folder(out, force)
     parent = out.resolve().parent
     _temporary(parent, lambda: None, out)
     lock = FileLock(str(parent / f".{out.name}.lock"), timeout=0)
@@ -105,8 +103,7 @@ def atomic_directory(out: Union[str, Path], force: bool = False) -> Iterator[Pat
     except OSError as exc:
         raise InvalidInput(f"{out}: cannot write here: {exc.strerror or exc}") from None
     try:
-        if out.is_dir() and any(out.iterdir()) and not force:
-            raise InvalidInput(f"{out}: folder exists and is not empty (use --force to replace it)")
+        check_output_folder(out, force)  # again under the lock: another writer may have finished meanwhile
         for stale in [*parent.glob(f".{out.name}.partial-*"), *parent.glob(f".{out.name}.old-*")]:
             shutil.rmtree(stale, ignore_errors=True)  # we hold the lock: their writers are gone
         tmp = Path(_temporary(parent, lambda: tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=parent), out))

@@ -61,7 +61,7 @@ from ..sim import HelixPlant, JointSamples, LocalSurface, PartSurface, Simulated
 from ..units import MM
 from .metrics import LayerMetrics, deviation_metrics, truth_metrics
 from .store import RunStore, optional
-from .strategies import CONTINUOUS, TICK_LAWS, make_tick_law
+from .strategies import make_tick_law, tick_law
 
 TICK = 0.8e-3  # m of path between speed commands (the published implementation)
 CHUNK_TICKS = 8  # ticks per scan chunk
@@ -84,8 +84,7 @@ class _Continuous:
     def __init__(self, problem, plan, strategy, seed, out, progress, resume, replay_from, settings, faults):
         from .run import loop_context, speed_caps
 
-        if strategy not in CONTINUOUS:
-            make_tick_law(strategy, None, 0.0, None, 0.0, 1.0, 0.0)  # says what is known
+        law = tick_law(strategy)  # an unknown name is refused before anything is built
         self.problem, self.plan, self.name, self.seed = problem, plan, strategy, seed
         self.progress, self.resume, self.settings, self.faults = progress, resume, settings, faults
         self.replay_from = None if replay_from is None else Path(replay_from)
@@ -95,7 +94,7 @@ class _Continuous:
         if self.helix is None or self.helix.index not in self.welds:
             raise InvalidInput(f"simulate {problem.name}: the plan has no weld of a helix")
         self.path = getattr(self.welds[self.helix.index], "path", None)
-        self.scans = TICK_LAWS[strategy].scans and plan.scanning  # a weld-only plan welds blind (open loop)
+        self.scans = law.scans and plan.scanning  # a weld-only plan welds blind (open loop)
         if self.scans and (self.path is None or getattr(plan, "cell", None) is None):
             raise InvalidInput(f"simulate {problem.name}: continuous mode needs the plan's cell and helix JointPath "
                                "(the scanner rides on its R2 + S1 motion)")

@@ -119,7 +119,7 @@ def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: f
     with atomic_directory(target, force=True) as tmp:
         write_command_csv(tmp / "speeds.csv", new, new_achieved)
         data = dict(update_json(new), scan=str(Path(scan_file).resolve()), scanned_layer=scan.layer, layer=nxt,
-                    strategy=strategy, tracking=law.tracking if not law.adapting else "absolute",
+                    strategy=strategy, tracking=law.tracking,
                     valid_bins=int(profile.valid.sum()), bins=len(profile.valid),
                     expected_offset_mm=round(expected / MM, 4),
                     measured_offset_mm=None if measured is None else round(measured / MM, 4), notes=notes, **law.summary())

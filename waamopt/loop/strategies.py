@@ -174,7 +174,8 @@ class Strategy:
 
     @property
     def tracking(self) -> str:
-        return self.settings.tracking
+        """The target: the settings' ("relative" or "absolute"); the adaptive law always tracks the plan."""
+        return "absolute" if self.adapting else self.settings.tracking
 
     # ----- commands -------------------------------------------------------------------------------------
     def nominal_command(self, layer: Layer, length: float, kind: str = "nominal") -> Command:
@@ -209,7 +210,7 @@ class Strategy:
         measured deposition (top points `after` minus `before`, both on this layer's segments; None: not
         measured), the model estimate and what the law learns."""
         predicted = deposited(self.model, achieved)
-        if self.tracking == "absolute" or self.adapting:
+        if self.tracking == "absolute":
             self.carry = 0.0  # what is owed shows in the next scan, measured from the plan
         elif command.desired is not None:
             self.carry = interior_mean(command.segments, command.desired - predicted)
@@ -252,7 +253,7 @@ class Inversion(Strategy):
     name, closed, method = "inversion", True, "direct"
 
     def speed_update(self, layer, segments, heights, caps):
-        inp = update_input(segments, heights, layer, caps, self.carry, "absolute" if self.adapting else self.tracking)
+        inp = update_input(segments, heights, layer, caps, self.carry, self.tracking)
         return self._solved(inp, heights)
 
     def _solved(self, inp: SpeedUpdateInput, heights: np.ndarray) -> Command:
@@ -555,11 +556,16 @@ TICK_LAWS = {law.name: law for law in (TickLaw, LookAhead, LookAheadQP, LookAhea
 CONTINUOUS = tuple(TICK_LAWS)
 
 
+def tick_law(name: str) -> type:
+    """The class of the continuous law `name`, or InvalidInput naming the known ones."""
+    if name not in TICK_LAWS:
+        step_only = f" ({name!r} is step-wise only)" if name in LAWS else ""
+        raise InvalidInput(f"continuous mode: unknown strategy {name!r}{step_only}; known: {', '.join(CONTINUOUS)}")
+    return TICK_LAWS[name]
+
+
 def make_tick_law(name: str, model: DepositionModel, nominal: float, caps: SpeedCaps, layer_height: float,
                   turn: float, tick: float, settings: LoopSettings = LoopSettings(),
                   replay_from: Optional[Path] = None) -> TickLaw:
     """The continuous law `name` (CONTINUOUS)."""
-    if name not in TICK_LAWS:
-        step_only = f" ({name!r} is step-wise only)" if name in LAWS else ""
-        raise InvalidInput(f"continuous mode: unknown strategy {name!r}{step_only}; known: {', '.join(CONTINUOUS)}")
-    return TICK_LAWS[name](model, nominal, caps, layer_height, turn, tick, settings, replay_from)
+    return tick_law(name)(model, nominal, caps, layer_height, turn, tick, settings, replay_from)
