@@ -218,6 +218,7 @@ def test_a_pass_that_cannot_be_planned_is_named_by_its_level_and_region(tmp_path
         return real(self, k, layer, *args)
 
     monkeypatch.setattr(pipeline._Planner, "scan_layer", failing)
-    problem = load_problem(fast_problem(tmp_path, "two_walls_er4043", max_layers=2, placement__yaw_deg=0))
+    problem = load_problem(fast_problem(tmp_path, "two_walls_er4043", max_layers=2, placement__yaw_deg=0,
+                                        planning__reach_check=False))  # the passes planned in order
     with pytest.raises(Unreachable, match=r"^layer 0 region 1 \(pass 1\): scan point 3 of 40"):
         plan_part(problem)

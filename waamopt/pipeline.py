@@ -263,6 +263,19 @@ def _move(q_from: np.ndarray, q_to: np.ndarray, cell: Cell, layer: int, samples:
     return JointPath("move", layer, s, q_from + s[:, None] * delta, moving)
 
 
+@dataclass(frozen=True, eq=False)
+class _HelixWindows:
+    """A helix cut into windows of one turn: n path positions (m) each, the positioner's closed-form motion
+    over all of them (None: the NLP chooses it), and the layers below the helix."""
+
+    helix: Layer
+    perimeter: float  # m
+    n: int
+    table: Optional[np.ndarray]
+    s: list
+    base_layers: list
+
+
 class _Solvers:
     """The solvers (one per problem shape, built on first use) and the collision checker of one problem's
     planning, shared by every placement it tries."""
@@ -272,16 +285,34 @@ class _Solvers:
             self.resolver = Resolver(cell, problem.resolution_settings)
             self.turning = Resolver(cell, turning(problem.resolution_settings))  # closed loops
             self.checker = CollisionChecker(cell, max_distance=problem.spec.planning.clearance_window_mm * MM)
+        self.problem, self.cell, self.clock = problem, cell, clock
+        self._helix: Optional[Resolver] = None
+
+    @property
+    def helix(self) -> Resolver:
+        """The helix's scan resolver (built on first use): the scanner works beside the torch, so it keeps
+        their wrists apart."""
+        if self._helix is None:
+            with self.clock.stage("build"):
+                self._helix = Resolver(self.cell, replace(turning(self.problem.resolution_settings),
+                                                          separation_margin_mm=5.0))
+        return self._helix
+
+    @property
+    def build_time(self) -> float:
+        """s spent building the solvers so far."""
+        return sum(r.build_time for r in (self.resolver, self.turning, self._helix) if r is not None)
 
 
 class _Planner:
     """Turns layers into checked, timed motions on one cell; owns the solvers and the collision checker."""
 
     def __init__(self, problem: Problem, cell: Cell, part, layers, nominal: float, clock: _Clock, solvers: "_Solvers",
-                 on_progress: Optional[Callable[[float, int], None]] = None):
+                 on_progress: Optional[Callable[[float, int], None]] = None, deposits: Optional[Deposits] = None):
         self.problem, self.cell, self.part, self.layers, self.nominal, self.clock = problem, cell, part, layers, nominal, clock
         self.on_progress = on_progress
         self.process, self.planning = problem.spec.process, problem.spec.planning
+        self.solvers = solvers
         self.resolver, self.turning, self.checker = solvers.resolver, solvers.turning, solvers.checker
         self.spacing = self.planning.path_spacing_mm * MM
         self.extension = self.process.scan_extension_mm * MM
@@ -292,7 +323,7 @@ class _Planner:
         self.iterations = {"weld": [], "scan": []}
         self.previous = {}  # warm starts: "weld", "scan", "retract"
         self.part_frame = _positioner_tcp(cell)
-        self.deposits = Deposits(part.bead_width, self.part_frame)  # the part as deposited, per layer made once
+        self.deposits = deposits or Deposits(part.bead_width, self.part_frame)  # the part as deposited, per layer made once
 
     # ----- helpers -----
     def add(self, step_kind: str, path: Optional[JointPath], part_so_far: PartGeometry, retiming=None,
@@ -459,24 +490,37 @@ class _Planner:
     def stepwise(self, layers, q: np.ndarray) -> np.ndarray:
         """Every step-wise layer: welded, then scanned when the cell has a scanning robot (`scanning`), so a
         weld-only cell's layers are move, approach, weld, retract, park."""
-        if not layers:
-            return q
-        n_weld = max(path_samples(layer, self.spacing) for layer in layers)
-        n_scan = max(path_samples(layer, self.spacing, self.extension) for layer in layers)
         for layer in layers:
-            try:
-                weld, q = self.weld_layer(layer.index, layer, q, n_weld)
-                if self.scanning:
-                    q = self.scan_layer(layer.index, layer, weld, q, n_scan)
-            except (Unreachable, CollisionFound) as exc:
-                counted = f"layer {layer.index}"  # the motions count passes: say which level and region
-                if layer.name != counted and str(exc.args[0]).startswith(counted):
-                    exc.args = (f"{layer.name} (pass {layer.index}){exc.args[0][len(counted):]}",) + exc.args[1:]
-                raise
+            q = self.stepwise_layer(layer, q, layers)
             LOG.info("%s planned: %d motions so far, %.1f s of cycle", layer.name, len(self.steps),
                      sum(step.trajectory.duration for step in self.steps))
             self.progress(layer.index + 1)
         return q
+
+    def stepwise_layer(self, layer: Layer, q: np.ndarray, layers) -> np.ndarray:
+        """One step-wise layer of `layers` (which set the path sample counts: one solver shape for all) from
+        q; returns the configuration after it. Failures name the layer by level and region."""
+        n_weld = max(path_samples(other, self.spacing) for other in layers)
+        n_scan = max(path_samples(other, self.spacing, self.extension) for other in layers)
+        try:
+            weld, q = self.weld_layer(layer.index, layer, q, n_weld)
+            return self.scan_layer(layer.index, layer, weld, q, n_scan) if self.scanning else q
+        except (Unreachable, CollisionFound) as exc:
+            counted = f"layer {layer.index}"  # the motions count passes: say which level and region
+            if layer.name != counted and str(exc.args[0]).startswith(counted):
+                exc.args = (f"{layer.name} (pass {layer.index}){exc.args[0][len(counted):]}",) + exc.args[1:]
+            raise
+
+    def check_top(self, layers) -> None:
+        """The reach pre-check: the last step-wise layer of each region planned alone, from home, the part
+        below it an obstacle (its motions are not kept). Where the part is too tall or too wide for the cell,
+        Unreachable or CollisionFound (prefixed "pre-check") comes in seconds, not after the layers below."""
+        for layer in {layer.region: layer for layer in layers}.values():
+            try:
+                self.stepwise_layer(layer, self.cell.home.copy(), layers)
+            except (Unreachable, CollisionFound) as exc:
+                exc.args = (f"pre-check (the top layer planned first, alone): {exc.args[0]}",) + exc.args[1:]
+                raise
 
     # ----- continuous -----
     def continuous(self, helix: Layer, q: np.ndarray) -> np.ndarray:
@@ -486,47 +530,63 @@ class _Planner:
         the look-ahead point on the scanning robot's); where it would turn too fast, the 8-axis NLP chooses
         it. Solved window by window (one turn each), every window pinned to the last and warm-started from
         its motion repeated."""
-        cell, resolver = self.cell, self.turning  # the weld: the torch on the given positioner motion
-        with self.clock.stage("build"):  # the scanner works beside the torch: keep their wrists apart
-            self.helix_resolver = Resolver(cell, replace(turning(self.problem.resolution_settings),
-                                                         separation_margin_mm=5.0))
-        k = helix.index
+        windows = self.helix_windows(helix, q)
+        windows_q, previous, q_window = [], (None, None), None
+        for w in range(len(windows.s)):
+            combined, previous = self.helix_window(windows, w, q if q_window is None else q_window, *previous)
+            windows_q.append(combined if w == 0 else combined[1:])
+            q_window = combined[-1]
+            self.progress(len(windows.base_layers) + (w + 1) / len(windows.s))
+        q_helix = np.concatenate(windows_q)
+        s_helix = np.concatenate([s[(0 if w == 0 else 1):] for w, s in enumerate(windows.s)])
+        path = JointPath("weld", helix.index, s_helix, q_helix, tuple(g.name for g in self.cell.groups),
+                         SpeedProfile.constant(helix.arclength[-1], self.nominal))
+        return self.continuous_motions(helix, path, windows.base_layers, q)
+
+    def helix_windows(self, helix: Layer, q: np.ndarray) -> "_HelixWindows":
+        """The helix cut into windows of one turn each, with the positioner's closed-form motion from q."""
         s_all = helix.arclength
         perimeter = helix_perimeter(helix)
         n_windows = max(1, math.ceil(s_all[-1] / perimeter - 1e-6))
         n = max(3, math.ceil(perimeter / self.spacing) + 1)
         with self.clock.stage("resolve"):
-            table = resolver.facing_positioner(helix_window(helix, 0.0, s_all[-1], n_windows * (n - 1) + 1,
-                                                            self.nominal), q)
+            table = self.turning.facing_positioner(helix_window(helix, 0.0, s_all[-1], n_windows * (n - 1) + 1,
+                                                                self.nominal), q)
         edges = np.linspace(0.0, s_all[-1], n_windows + 1)
-        window_s = [np.linspace(edges[w], edges[w + 1], n) for w in range(n_windows)]  # m, path positions
-        base_layers = [layer for layer in self.layers if layer.index < k]
-        windows_q, previous_weld, previous_scan, q_window = [], None, None, None
-        for w, s in enumerate(window_s):
-            weld_tool = helix_window(helix, s[0], s[-1], n, self.nominal)
-            if previous_weld is not None:  # repeat the last window's motion (one more turn of the table)
-                previous_weld = repeated(previous_weld)
-            start = q if q_window is None else q_window
-            positioner = None if table is None else table[w * (n - 1): w * (n - 1) + n]
-            with self.clock.stage("resolve"):
-                weld = resolver.resolve_path(weld_tool, start, previous_weld, positioner=positioner,
-                                             pin_start=q_window is not None)
-            scan = (self.scan_ahead(self.helix_resolver, helix, s, perimeter, start, weld, previous_scan,
-                                    pinned=q_window is not None) if self.scanning else None)
-            self.iterations["weld"].append(weld.iterations)
-            combined = weld.path.q.copy()
-            if scan is not None:
-                previous_scan = scan
-                combined[:, self.scan_arm] = scan.path.q[:, self.scan_arm]
-            windows_q.append(combined if w == 0 else combined[1:])
-            q_window = combined[-1]
-            previous_weld = weld
-            self.progress(len(base_layers) + (w + 1) / n_windows)
-        q_helix = np.concatenate(windows_q)
-        s_helix = np.concatenate([s[(0 if w == 0 else 1):] for w, s in enumerate(window_s)])
-        path = JointPath("weld", k, s_helix, q_helix, tuple(g.name for g in cell.groups),
-                         SpeedProfile.constant(s_all[-1], self.nominal))
-        return self.continuous_motions(helix, path, base_layers, q)
+        return _HelixWindows(helix, perimeter, n, table, [np.linspace(edges[w], edges[w + 1], n) for w in range(n_windows)],
+                             [layer for layer in self.layers if layer.index < helix.index])
+
+    def helix_window(self, windows: "_HelixWindows", w: int, start: np.ndarray, previous_weld=None, previous_scan=None):
+        """Window w's weld (and scan, on a scanning cell) from start: pinned to it and warm-started from the
+        last window's resolutions when they are given. Returns the window's joint values and its resolutions."""
+        helix, n, s = windows.helix, windows.n, windows.s[w]
+        continuing = previous_weld is not None
+        weld_tool = helix_window(helix, s[0], s[-1], n, self.nominal)
+        positioner = None if windows.table is None else windows.table[w * (n - 1): w * (n - 1) + n]
+        with self.clock.stage("resolve"):  # a continued window repeats the last one's motion (one more turn)
+            weld = self.turning.resolve_path(weld_tool, start, repeated(previous_weld) if continuing else None,
+                                             positioner=positioner, pin_start=continuing)
+        scan = (self.scan_ahead(self.solvers.helix, helix, s, windows.perimeter, start, weld, previous_scan,
+                                pinned=continuing) if self.scanning else None)
+        self.iterations["weld"].append(weld.iterations)
+        combined = weld.path.q.copy()
+        if scan is not None:
+            combined[:, self.scan_arm] = scan.path.q[:, self.scan_arm]
+        return combined, (weld, scan if scan is not None else previous_scan)
+
+    def check_helix_top(self, helix: Layer) -> None:
+        """The reach pre-check of a continuous part: the helix's last turn resolved alone, from home, and
+        checked against the base (as the helix is); Unreachable or CollisionFound, prefixed "pre-check"."""
+        try:
+            windows = self.helix_windows(helix, self.cell.home)
+            q, _ = self.helix_window(windows, len(windows.s) - 1, self.cell.home)
+            with self.clock.stage("collision"):
+                report = self.checker.check_trajectory(q, part=self.deposited(windows.base_layers),
+                                                       max_step=math.radians(0.5), distances=False)
+            report.raise_if_colliding(f"layer {helix.index}, weld (last turn)", COLLISION_HINTS["weld"])
+        except (Unreachable, CollisionFound) as exc:
+            exc.args = (f"pre-check (the helix's last turn planned first, alone): {exc.args[0]}",) + exc.args[1:]
+            raise
 
     def scan_ahead(self, resolver, helix: Layer, s: np.ndarray, perimeter: float, start: np.ndarray, weld,
                    previous, pinned: bool):
@@ -574,17 +634,26 @@ class _Planner:
 
 
 def _plan_layers(problem: Problem, cell: Cell, part, layers, nominal: float, clock: _Clock, progress, solvers):
-    planner = _Planner(problem, cell, part, layers, nominal, clock, solvers, progress)
     helix = [layer for layer in layers if layer.helical]
-    q = planner.stepwise([layer for layer in layers if not layer.helical], cell.home.copy())
+    stepwise = [layer for layer in layers if not layer.helical]
+    check = _Planner(problem, cell, part, layers, nominal, clock, solvers)
+    t0 = time.perf_counter()
+    if problem.spec.planning.reach_check:  # its time is in the stages (resolve, collision, ...) and the stats
+        if helix:
+            check.check_helix_top(helix[0])
+        elif len(stepwise) > 1:
+            check.check_top(stepwise)
+    reach_check_s = time.perf_counter() - t0
+    planner = _Planner(problem, cell, part, layers, nominal, clock, solvers, progress, deposits=check.deposits)
+    q = planner.stepwise(stepwise, cell.home.copy())
     if helix:
         q = planner.continuous(helix[0], q)
     planner.move(q, nearest_equivalent(cell, cell.home, q), layers[-1].index, planner.deposited(layers))
     median = lambda values: float(np.median(values)) if values else None  # a weld-only cell has no scans
     stats = {"weld_iterations_median": median(planner.iterations["weld"]),
              "scan_iterations_median": median(planner.iterations["scan"]),
-             "solver_build_s": round(sum(r.build_time for r in (planner.resolver, planner.turning,
-                                                                 getattr(planner, "helix_resolver", None)) if r), 3)}
+             "reach_check_s": round(reach_check_s, 3),
+             "solver_build_s": round(solvers.build_time, 3)}
     return planner.steps, stats
 
 

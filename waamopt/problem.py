@@ -34,6 +34,8 @@ class PlanningSpec(StrictModel):
     torch_tolerance_deg: float = Field(default=1.0, gt=0.0, le=30.0)
     max_layers: Optional[int] = Field(default=None, ge=1)  # plan only the first N layers (fast settings)
     clearance_window_mm: float = Field(default=25.0, gt=0.0)  # clearances are measured exactly below this
+    # plan the top layer of each region alone before the rest: a part the cell cannot reach fails in seconds
+    reach_check: bool = True
     # welds: "aligned" positioner in closed form + R1 NLP, or "optimised" (the 8-axis NLP), see ResolutionSettings
     positioner_mode: Literal["aligned", "optimised"] = "aligned"
     # welds: our NLP ("nlp"), or the published point-by-point Drake IK with a fixed torch orientation and the
