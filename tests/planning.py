@@ -55,3 +55,24 @@ def polygon_tube_problem(folder: Path, sides: int, height: float, **part_keys) -
     problem.update(name=f"tube_{sides}", part=str(folder / "tube.yaml"))
     (folder / "problem.yaml").write_text(yaml.safe_dump(problem))
     return folder / "problem.yaml"
+
+
+def tall_wall_problem(folder: Path, height_mm: float, **changes) -> Path:
+    """The bundled wall problem on a wall `height_mm` tall (the paper's 65 x 4 mm section); changes to the
+    problem as section__key=value (e.g. placement__yaw_deg=0)."""
+    from waamopt.part_meshes import wall_mesh
+
+    folder = Path(folder)
+    mesh = wall_mesh(height=height_mm * 1e-3)
+    mesh.apply_scale(1e3)
+    mesh.export(folder / "tall_wall.stl")
+    spec = yaml.safe_load(data_path("parts", "wall.yaml").read_text())
+    spec.update(name=f"wall_{height_mm:g}mm", mesh="tall_wall.stl")
+    (folder / "tall_wall.yaml").write_text(yaml.safe_dump(spec))
+    problem = yaml.safe_load(data_path("problems", "wall_er4043.yaml").read_text())
+    problem.update(name=f"wall_{height_mm:g}mm", part=str(folder / "tall_wall.yaml"))
+    for key, value in changes.items():
+        section, field = key.split("__")
+        problem.setdefault(section, {})[field] = value
+    (folder / "problem.yaml").write_text(yaml.safe_dump(problem))
+    return folder / "problem.yaml"

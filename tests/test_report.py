@@ -275,3 +275,22 @@ def test_joints_are_drawn_in_degrees_against_their_limits(plan):
         assert panel.view[0] < lo and hi < panel.view[1]  # the motion is in view ...
         assert panel.view[1] - panel.view[0] <= max(1.3 * (hi - lo) + 10.0 + 6.0, 0)  # ... and fills it
         assert panel.margin == pytest.approx(min(lo - panel.lower, panel.upper - hi))
+
+
+def test_joints_png_draws_the_panels_in_degrees(plan, monkeypatch):
+    """The figure itself: each axis's curve is its values in degrees, its y range the panel's view, its red
+    dashed lines the limits in view, its label in degrees (the drawing, not only the data behind it)."""
+    drawn = []
+    monkeypatch.setattr(plots, "_png", lambda fig: drawn.append(fig) or b"")
+    data = plots.joint_series(plan, max_points=3000)
+    plots.plot_joints(data, plan.cell)
+    panels = {p.name: p for p in plots.joint_panels(data, plan.cell)}
+    axes = [ax for ax in drawn[0].axes if ax.get_visible()]
+    assert len(axes) == len(panels)
+    for ax in axes:
+        panel = panels[ax.get_ylabel().removesuffix(" (deg)")]
+        assert ax.get_ylabel().endswith(" (deg)") and ax.get_ylim() == pytest.approx(panel.view)
+        curve = next(line for line in ax.get_lines() if line.get_linestyle() == "-")
+        np.testing.assert_allclose(curve.get_ydata(), panel.degrees)
+        limits = sorted(line.get_ydata()[0] for line in ax.get_lines() if line.get_linestyle() == "--")
+        assert limits == pytest.approx([v for v in (panel.lower, panel.upper) if panel.view[0] <= v <= panel.view[1]])

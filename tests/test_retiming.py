@@ -1,6 +1,7 @@
 """Retiming (JointPath + SpeedProfile -> Trajectory): limits on a dense sampling, speed tracking, real
 relative torch speed by FK, shortfall, moves, interpolation, the derating loop, bad input."""
 
+import re
 from dataclasses import replace
 from types import SimpleNamespace
 
@@ -280,6 +281,20 @@ def test_derating_loop_and_its_error(cell):
     assert_limits(cell, tr, factor=0.3)
     with pytest.raises(WaamError, match=r"move path \(layer 3\).*R1\.\w+.*acceleration"):
         retime(path, cell, settings=replace(coarse, max_attempts=1))
+
+
+def test_the_derating_error_names_settings_the_files_have(cell):
+    """Its advice names keys a user can set (issue 15, item 13): the part file's and the problem file's."""
+    from waamopt.part import PartSpec
+    from waamopt.problem import PlanningSpec
+
+    with pytest.raises(WaamError) as failure:
+        retime(approach_path(cell), cell, settings=RetimingSettings(move_gridpoints=10, derate=1.0, max_attempts=1))
+    message = str(failure.value)
+    part_keys = re.findall(r"(\w+) \(part file\)", message)
+    problem_keys = re.findall(r"planning\.(\w+) \(problem file\)", message)
+    assert part_keys and problem_keys
+    assert set(part_keys) <= set(PartSpec.model_fields) and set(problem_keys) <= set(PlanningSpec.model_fields)
 
 
 # ---------------------------------------------------------------- bad input
