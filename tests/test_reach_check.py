@@ -52,17 +52,29 @@ def test_the_check_changes_nothing_in_a_plan_that_works(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("case", ["wall_800mm", "tube_540mm"])
-def test_a_part_too_tall_for_the_cell_fails_before_its_layers_are_planned(tmp_path, case):
-    if case == "wall_800mm":  # 342 layers; planned in order, it fails at layer 282 after ~70 s
-        problem = tall_wall_problem(tmp_path, 800.0, placement__yaw_deg=0.0)
-        prefix = "pre-check (the top layer planned first, alone): layer 341"
-    else:  # continuous: 298 helix turns, solved one by one in order
-        problem = short_tube_problem(tmp_path, 300)
-        problem.write_text(yaml.safe_dump({**yaml.safe_load(problem.read_text()), "placement": {"yaw_deg": 0.0}}))
-        prefix = "pre-check (the helix's last turn planned first, alone): layer 2"
+def test_a_wall_too_tall_for_the_cell_fails_before_its_layers_are_planned(tmp_path):
+    """800 mm, 342 layers: planned in order, it fails at layer 282 after ~70 s (bench_reach_check.py)."""
+    problem = tall_wall_problem(tmp_path, 800.0, placement__yaw_deg=0.0)
     done = []
     with pytest.raises((Unreachable, CollisionFound)) as failure:
         plan_part(load_problem(problem), progress=lambda layers, _total: done.append(layers))
-    assert str(failure.value).startswith(prefix)
+    assert str(failure.value).startswith("pre-check (the top layer planned first, alone): layer 341")
     assert max(done, default=0) == 0  # no layer was planned before it failed
+
+
+def test_the_helix_is_tried_on_its_last_turn_first(tmp_path, monkeypatch):
+    real, asked = pipeline._Planner.helix_window, []
+
+    def helix_window(self, windows, w, *args):
+        asked.append((w, len(windows.s)))
+        if w == len(windows.s) - 1:
+            raise Unreachable(f"layer {windows.helix.index}: weld point 5 of 20: constraint 'x' violated")
+        return real(self, windows, w, *args)
+
+    monkeypatch.setattr(pipeline._Planner, "helix_window", helix_window)
+    problem = short_tube_problem(tmp_path, 5)
+    problem.write_text(yaml.safe_dump({**yaml.safe_load(problem.read_text()), "placement": {"yaw_deg": 0.0}}))
+    with pytest.raises(Unreachable, match=r"^pre-check \(the helix's last turn planned first, alone\): layer 2: "):
+        plan_part(load_problem(problem))
+    (last, windows), = asked  # the only window solved: the last
+    assert windows > 1 and last == windows - 1
