@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import median_time
+from common import median_time, write_results
 from waamopt.cell import load_cell
 from waamopt.cell.collision import CollisionChecker
 
@@ -65,8 +65,7 @@ def main() -> None:
     meta = {"python": platform.python_version(), "machine": platform.machine(), "cpus": __import__("os").cpu_count()}
     print(json.dumps({"meta": meta, "results": results}, indent=2))
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps({"meta": meta, "results": results}, indent=2) + "\n")
+        write_results(args.out, {"meta": meta, "results": results})
 
 
 if __name__ == "__main__":

@@ -20,7 +20,6 @@ points between samples; their line times against the plan are measured by benchm
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import tempfile
 import time
@@ -31,10 +30,10 @@ import numpy as np
 from waamopt.export import ExportSettings, parse_job, times_at, to_pulses, write_jobs
 from waamopt.export.job import ARC_CONTINUED, Motion, cell_group_name
 from waamopt.export.timing import job_line_times, job_rows
-from waamopt.files import write_atomically
 from waamopt.pipeline import plan_part
 from waamopt.problem import load_problem
 from waamopt.resources import data_path
+from common import write_results
 
 PROBLEMS = ("wall_er4043", "blade_er4043", "cylinder_er4043")
 KINDS = ("weld", "scan", "approach", "retract", "move")
@@ -141,8 +140,7 @@ def main() -> None:
             print(f"{name:<18} {kind:<9} {row['lines']:>6} {row['off']:>6}  {w['job']}:{w['line']}, "
                   f"{w['planned_s']:.4f} s -> {w['written_s']:.4f} s ({w['error']:+.2%})")
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        write_atomically(args.out, json.dumps(results, indent=2) + "\n")
+        write_results(args.out, results)
 
 
 if __name__ == "__main__":

@@ -34,12 +34,12 @@ from pathlib import Path
 
 import yaml
 
-from waamopt.files import write_atomically
 from waamopt.loop import LoopSettings, simulate
 from waamopt.loop.metrics import improvement
 from waamopt.pipeline import plan_part
 from waamopt.problem import load_problem
 from waamopt.resources import data_path
+from common import write_results
 
 PAPER = {  # reference/process.md: open loop -> scan-n-print, improvement %
     "wall_er4043": {"height_std_mm": (1.38, 0.47, 66), "height_std_no_edges_mm": (0.33, 0.13, 60),
@@ -185,8 +185,7 @@ def main() -> None:
             print("50-layer wall:", report["timing_50_layers"], flush=True)
         if not args.update:  # (an update keeps the full run's; each case has its own)
             report["load_average"] = [round(v, 2) for v in os.getloadavg()]
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        write_atomically(args.out, json.dumps(report, indent=2) + "\n")
+        write_results(args.out, report)
         print(f"-> {args.out}")
     finally:
         shutil.rmtree(folder, ignore_errors=True)

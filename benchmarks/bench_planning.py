@@ -23,6 +23,7 @@ import numpy as np
 from waamopt.pipeline import plan_part
 from waamopt.problem import load_problem
 from waamopt.resources import data_path
+from common import write_results
 
 
 def smoothness(q: np.ndarray) -> dict:
@@ -112,8 +113,7 @@ def main() -> None:
         print(name, json.dumps(entry, indent=1), flush=True)
     meta = {"python": platform.python_version(), "machine": platform.machine(), "cpus": __import__("os").cpu_count()}
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps({"meta": meta, "results": results}, indent=2) + "\n")
+        write_results(args.out, {"meta": meta, "results": results})
 
 
 if __name__ == "__main__":

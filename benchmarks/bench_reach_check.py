@@ -30,6 +30,7 @@ from waamopt.errors import WaamError  # noqa: E402
 from waamopt.pipeline import plan_part  # noqa: E402
 from waamopt.problem import load_problem  # noqa: E402
 from waamopt.resources import data_path  # noqa: E402
+from common import write_results  # noqa: E402
 
 CASES = ("wall_800mm", "tube_540mm", "wall_er4043", "blade_er4043", "cylinder_er4043")
 
@@ -80,8 +81,7 @@ def main() -> None:
         results["cases"][case] = entry
         print(json.dumps({case: entry}, indent=1), flush=True)
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(results, indent=2) + "\n")
+        write_results(args.out, results)
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ from waamopt.export.replay import ReplaySettings
 from waamopt.pipeline import plan_part
 from waamopt.problem import load_problem
 from waamopt.resources import data_path
+from common import write_results
 
 PROBLEMS = ("wall_er4043", "blade_er4043", "cylinder_er4043")
 KINDS = ("weld", "scan", "approach", "retract")
@@ -77,8 +78,7 @@ def main() -> None:
         results["problems"][name] = entry
         print(json.dumps({name: entry}, indent=1), flush=True)
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(results, indent=2) + "\n")
+        write_results(args.out, results)
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common import median_time
+from common import median_time, write_results
 from waamopt.cell import load_cell
 from waamopt.retiming import build_retiming, relative_speed, retime
 from waamopt.retiming.examples import example_weld_path, piecewise_speeds
@@ -62,8 +62,7 @@ def main() -> None:
         }
     print(json.dumps(results, indent=2))
     if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(results, indent=2) + "\n")
+        write_results(args.out, results)
 
 
 if __name__ == "__main__":

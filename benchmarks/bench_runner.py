@@ -22,6 +22,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from common import write_results
+
 SUITE = ["wall_er4043", "wall_er70s6", "blade_er4043", "wall_reach_limit"]
 PLANNERS = ["nlp", "baseline"]
 MAX_LAYERS = 2
@@ -88,8 +90,7 @@ def main() -> None:
             "python": platform.python_version(), "cpus": os.cpu_count(), "load_average_1min": [round(v, 2) for v in load],
             "note": "each command a fresh process, end to end (imports included); per repeat the three back to back"}
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps({"meta": meta, "summary": summary, "results": results}, indent=2) + "\n")
+        write_results(args.out, {"meta": meta, "summary": summary, "results": results})
 
 
 if __name__ == "__main__":

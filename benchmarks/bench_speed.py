@@ -44,6 +44,7 @@ from waamopt.speed import (
     solve_speed_update,
 )
 from waamopt.units import MM
+from common import write_results
 
 MODEL = deposition_model("ER4043", 100)
 DH = 2.34e-3  # m: 5 mm/s at 100 ipm, the paper's wall
@@ -242,10 +243,7 @@ def main() -> None:
     text = json.dumps(results, indent=2)
     print(text)
     if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.out.with_suffix(".json.tmp")
-        tmp.write_text(text + "\n")
-        tmp.replace(args.out)
+        write_results(args.out, results)
 
 
 if __name__ == "__main__":
