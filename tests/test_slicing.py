@@ -607,3 +607,28 @@ def test_a_sharp_bend_is_one_bead_not_an_arm_and_a_fold_no_bead_fits_is_refused(
     folded = polyline_wall_mesh([[-0.03, 0.0], [0.0, 0.0], [-0.025, 0.01]], thickness=0.004, height=0.006)
     with pytest.raises(InvalidInput, match=r"layer 0 .*no bead fits the region .* bead_width_mm"):
         slice_part(placed(folded, yaw_deg=0.0, base_layers=1), RANGE)
+
+
+SYMMETRIC = {  # branched walls with several centre lines of the same length: which is longest flips with noise
+    "tee": shapely.union(box(-0.03, -0.002, 0.03, 0.002), box(-0.002, 0.0, 0.002, 0.035)),
+    "cross": shapely.union(box(-0.03, -0.002, 0.03, 0.002), box(-0.002, -0.03, 0.002, 0.03)),
+}
+
+
+@pytest.mark.parametrize("name", ["tee", pytest.param("cross", marks=pytest.mark.xfail(strict=True, reason=(
+    "known limit: with an L as its first curve, a cross's other two arms can join off it in the Voronoi graph "
+    "(refused as an arm that branches), and the first curve then falls back to another longest line")))])
+def test_a_symmetric_branched_wall_keeps_its_beads_from_level_to_level(name):
+    """Each bead continues the one below: the same ends at every level, straight up (planar layers: the
+    thickness is the layer height). The first curve used to flip between the equally long centre lines, and
+    the build directions leaned to the other branch (a thickness outside the range at the junction)."""
+    from waamopt.part_meshes import prism_mesh
+
+    layers = slice_part(placed(prism_mesh(SYMMETRIC[name], 0.012), yaw_deg=0.0, layer_height=2.0 * MM, base_layers=1),
+                        RANGE)
+    first = {layer.region: layer.points[[0, -1], :2] for layer in layers if layer.level == 0}
+    assert len(first) > 1  # one bead per arm
+    for layer in layers:
+        ends, below = layer.points[[0, -1], :2], first[layer.region]
+        assert min(np.abs(ends - below).max(), np.abs(ends[::-1] - below).max()) < 1.0 * MM  # either way round
+        np.testing.assert_allclose(layer.thickness, 2.0 * MM, rtol=1e-3)  # (straight up, within 2.6 deg)

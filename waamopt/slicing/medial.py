@@ -11,6 +11,7 @@ boundary, so the weld covers the full length of the wall.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Sequence
 
 import networkx as nx
 import numpy as np
@@ -27,6 +28,7 @@ SMOOTHING_PASSES = 3
 GOLDEN = 0.6180339887  # sample phase step between rings
 BRANCH = 3.0  # a side branch longer than BRANCH inscribed radii is a real arm of the section (a T or Y) ...
 ARM_START, ARM_WIDTH = 2.0, 0.75  # ... if beyond ARM_START radii it is still ARM_WIDTH of the radius wide
+CONTINUE = 3.0  # a branched section's first curve continues the one below if its ends are this many radii from leaves
 
 
 @dataclass(frozen=True, eq=False)
@@ -65,17 +67,29 @@ def medial_curve(polygon: shapely.Polygon, sample_spacing: float, where: str = "
     return curves[0]
 
 
-def medial_curves(polygon: shapely.Polygon, sample_spacing: float, where: str = "section") -> list[MedialCurve]:
+def medial_curves(polygon: shapely.Polygon, sample_spacing: float, where: str = "section",
+                  previous: Sequence[tuple[np.ndarray, np.ndarray]] = ()) -> list[MedialCurve]:
     """The centre curves one bead each follows over a thin section: `medial_curve`'s, or for an open section
     that branches (a T, a Y, a cross, a comb) its longest centre line first, then each arm off it, from the
     edge of the first one's bead (an inscribed radius from its centre line: the junction is welded once) out
-    to the section's boundary. InvalidInput for an arm that branches again."""
+    to the section's boundary. `previous`: the (start, end) points (m, section plane) of the open curves one
+    level below; a branched section's first curve continues the one of them whose ends it reaches (a
+    symmetric T or a cross has several longest centre lines: the choice must not flip from level to level).
+    InvalidInput for an arm that branches again."""
     if polygon.interiors:
         return [medial_curve(polygon, sample_spacing, where)]
     graph, vertices, samples = _voronoi_graph(polygon, sample_spacing)
     if graph.number_of_edges() == 0:
         raise InvalidInput(f"{where}: the section is too small to find its centre line")
     curves, arms = _open_curves(graph, vertices, samples, polygon, sample_spacing, follow_arms=True)
+    if len(curves) > 1 or arms:  # branched: the first curve continues the one below where that works
+        tree = _tree(graph)
+        reference = float(np.median(_radius(samples, curves[0].points)))
+        for nodes in _continuing_paths(tree, vertices, previous, CONTINUE * reference):
+            followed, refused = _open_curves(graph, vertices, samples, polygon, sample_spacing, follow_arms=True,
+                                             nodes=nodes)
+            if not refused:
+                return followed
     if arms:
         length, at = arms[0]
         raise InvalidInput(f"{where}: an arm of the section branches again (a branch of {length * 1e3:.1f} mm at "
@@ -84,12 +98,12 @@ def medial_curves(polygon: shapely.Polygon, sample_spacing: float, where: str = 
     return curves
 
 
-def _open_curves(graph, vertices, samples, polygon, spacing, follow_arms: bool = False):
-    """The open centre curve of a section's Voronoi graph and the arms off it: (curves, refused) where
-    refused lists (length m, point (2,)) of the arms not followed (all of them unless follow_arms; with it,
-    the branches of the arms)."""
-    tree = graph if nx.is_tree(graph) else nx.minimum_spanning_tree(graph)
-    nodes = _longest_path(tree)
+def _open_curves(graph, vertices, samples, polygon, spacing, follow_arms: bool = False, nodes=None):
+    """The open centre curve of a section's Voronoi graph (along the tree path `nodes`; default its longest)
+    and the arms off it: (curves, refused) where refused lists (length m, point (2,)) of the arms not
+    followed (all of them unless follow_arms; with it, the branches of the arms)."""
+    tree = _tree(graph)
+    nodes = _longest_path(tree) if nodes is None else nodes
     radius = _radius(samples, vertices[nodes])
     reference = float(np.median(radius))
     first, last = _trim_ends(tree, vertices, nodes, END_WINDOW * reference)
@@ -158,6 +172,27 @@ def _longest_path(tree) -> list:
     a = max(far, key=far.get)
     far, paths = nx.single_source_dijkstra(tree, a)
     return paths[max(far, key=far.get)]
+
+
+def _tree(graph):
+    """The graph if it is a tree, else its minimum spanning tree (noise adds tiny cycles)."""
+    return graph if nx.is_tree(graph) else nx.minimum_spanning_tree(graph)
+
+
+def _continuing_paths(tree, vertices, previous, tolerance: float) -> list[list]:
+    """The tree paths between two leaves that lie within `tolerance` (m) of the two ends of one of the
+    `previous` curves ((start, end) points, m), longest first."""
+    leaves = [n for n in tree.nodes if tree.degree(n) == 1]
+    if len(leaves) < 2 or not len(previous):
+        return []
+    at = vertices[leaves]
+    found = []
+    for ends in previous:
+        d = np.linalg.norm(at[:, None, :] - np.asarray(ends)[None, :, :2], axis=2)  # (leaves, 2)
+        a, b = (int(i) for i in np.argmin(d, axis=0))
+        if a != b and d[a, 0] <= tolerance and d[b, 1] <= tolerance:
+            found.append(nx.single_source_dijkstra(tree, leaves[a], leaves[b]))
+    return [path for _, path in sorted(found, key=lambda item: -item[0])]
 
 
 def _trim_ends(tree, vertices, nodes, window) -> tuple[int, int]:

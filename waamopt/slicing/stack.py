@@ -50,7 +50,9 @@ def stack_layers(part: Part, tops: Sequence[HeightPlane], cuts: Sequence[HeightP
     spacing, deviation = part.point_spacing, part.corner_deviation_ratio * part.bead_width
     for k, (top, cut) in enumerate(zip(tops, cuts)):
         taken = set()
-        for g, section in enumerate(section_beads(part, cut, f"part {part.name!r}: layer {k}")):
+        below = [(c.points[0], c.points[-1]) for track in tracks for level, c in track[-1:]
+                 if level == k - 1 and not c.closed]
+        for g, section in enumerate(section_beads(part, cut, f"part {part.name!r}: layer {k}", below)):
             for j, (points, closed, stepover) in enumerate(section):
                 r = _continued_track(points, tracks, k, part.bead_width)
                 if r is None or r in taken:  # a new track (or a split): its history is the one it stands on
@@ -178,11 +180,14 @@ def _shortest_travel(groups: list[list[int]], curves: list[Curve], end: Optional
         end = last.points[0] if last.closed else last.points[-1]
 
 
-def section_beads(part: Part, cut: HeightPlane, where: str) -> list[list[tuple[np.ndarray, bool, float]]]:
+def section_beads(part: Part, cut: HeightPlane, where: str, below: Sequence[tuple[np.ndarray, np.ndarray]] = ()
+                  ) -> list[list[tuple[np.ndarray, bool, float]]]:
     """Per region of the part's section by the plane `cut`: its beads (points (m, 3), closed, stepover): the
     medial curve of a region at most MAX_WIDTH_BEADS bead widths thick (stepover 1; a branched one, a T or a
-    Y: its longest centre line, then one bead per arm from the first bead's edge), else a contour fill of
-    beads `part.stepover_ratio` bead widths apart, outside in. Raises InvalidInput if the section is empty."""
+    Y: its longest centre line, or the one continuing an open curve of the level below (`below`: their
+    (start, end) points, m, part frame), then one bead per arm from the first bead's edge), else a contour
+    fill of beads `part.stepover_ratio` bead widths apart, outside in. Raises InvalidInput if the section is
+    empty."""
     bead = part.bead_width
     regions, to_3D = section_regions(part.mesh, cut, min_area=(0.1 * bead) ** 2)
     if not regions:
@@ -192,11 +197,17 @@ def section_beads(part: Part, cut: HeightPlane, where: str) -> list[list[tuple[n
         flat = np.column_stack([points2d, np.zeros(len(points2d)), np.ones(len(points2d))])
         return (flat @ to_3D.T)[:, :3]
 
+    to_plane = np.linalg.inv(to_3D)
+
+    def flat(point):  # a point (3,) m of the part frame in the section plane's coordinates (2,)
+        return (to_plane @ np.append(point, 1.0))[:2]
+
     sections = []
     for i, region in enumerate(regions):
         at = cut.describe() + (f" (region {i} of {len(regions)})" if len(regions) > 1 else "")
         if region.buffer(-MAX_WIDTH_BEADS * bead / 2).is_empty:  # at most 1.5 beads wide: one on its centre line
-            medial = medial_curves(region, bead / SAMPLES_PER_BEAD, where=f"{where} ({at})")  # (a T: one per arm)
+            medial = medial_curves(region, bead / SAMPLES_PER_BEAD, where=f"{where} ({at})",  # (a T: one per arm)
+                                   previous=[(flat(start), flat(end)) for start, end in below])
             if medial[0].width <= MAX_WIDTH_BEADS * bead:
                 sections.append([(lifted(curve.points), curve.closed, 1.0) for curve in medial])
                 continue
