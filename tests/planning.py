@@ -1,6 +1,7 @@
 """Problem files for tests: the bundled problems with fast settings (a few layers)."""
 
 from pathlib import Path
+from typing import Optional
 
 import yaml
 
@@ -62,15 +63,21 @@ def tall_wall_problem(folder: Path, height_mm: float, **changes) -> Path:
     problem as section__key=value (e.g. placement__yaw_deg=0)."""
     from waamopt.part_meshes import wall_mesh
 
+    return mesh_problem(folder, wall_mesh(height=height_mm * 1e-3), f"wall_{height_mm:g}mm", **changes)
+
+
+def mesh_problem(folder: Path, mesh, name: str, part_keys: Optional[dict] = None, **changes) -> Path:
+    """The bundled wall problem (and part spec, changed by part_keys) on another mesh (m); changes to the
+    problem as section__key=value."""
     folder = Path(folder)
-    mesh = wall_mesh(height=height_mm * 1e-3)
+    mesh = mesh.copy()
     mesh.apply_scale(1e3)
-    mesh.export(folder / "tall_wall.stl")
+    mesh.export(folder / f"{name}.stl")
     spec = yaml.safe_load(data_path("parts", "wall.yaml").read_text())
-    spec.update(name=f"wall_{height_mm:g}mm", mesh="tall_wall.stl")
-    (folder / "tall_wall.yaml").write_text(yaml.safe_dump(spec))
+    spec.update(name=name, mesh=f"{name}.stl", **(part_keys or {}))
+    (folder / f"{name}.yaml").write_text(yaml.safe_dump(spec))
     problem = yaml.safe_load(data_path("problems", "wall_er4043.yaml").read_text())
-    problem.update(name=f"wall_{height_mm:g}mm", part=str(folder / "tall_wall.yaml"))
+    problem.update(name=name, part=str(folder / f"{name}.yaml"))
     for key, value in changes.items():
         section, field = key.split("__")
         problem.setdefault(section, {})[field] = value

@@ -222,3 +222,29 @@ def test_a_pass_that_cannot_be_planned_is_named_by_its_level_and_region(tmp_path
                                         planning__reach_check=False))  # the passes planned in order
     with pytest.raises(Unreachable, match=r"^layer 0 region 1 \(pass 1\): scan point 3 of 40"):
         plan_part(problem)
+
+
+@pytest.mark.slow
+def test_the_scans_of_a_symmetric_tee_keep_the_part_still(tmp_path):
+    """A T wall's passes are its L-shaped first curve and the arm. Each pass is warm-started from its own bead
+    one level below (it was the last pass, the other region's), and a scan starts its laser line on the half
+    turn of the scanner's last axis that is cheaper: the L's scans used to turn R2.T to 2 deg from its limit
+    and swing the part (tilt 57 deg, rotate 121 deg) round the corner instead."""
+    import shapely
+    from shapely.geometry import box
+
+    from waamopt.part_meshes import prism_mesh
+    from planning import mesh_problem
+
+    tee = prism_mesh(shapely.union(box(-0.03, -0.002, 0.03, 0.002), box(-0.002, 0.0, 0.002, 0.035)), 0.012)
+    problem = mesh_problem(tmp_path, tee, "tee", part_keys={"layer_height_mm": 2.0, "base_layers": 1},
+                           planning__max_layers=4, placement__yaw_deg=0.0)
+    plan = plan_part(load_problem(problem))
+    cell = plan.cell
+    scans = [s for s in plan.steps if s.kind == "scan"]
+    assert len(scans) == 4
+    for scan in scans:
+        q = scan.path.q
+        assert np.degrees(np.ptp(q[:, 12:], axis=0)).max() < 5.0  # the positioner nearly still
+        margin = np.minimum(q.min(axis=0) - cell.lower, cell.upper - q.max(axis=0))
+        assert np.degrees(margin[6:12]).min() > 20.0  # R2 far from its limits

@@ -321,7 +321,7 @@ class _Planner:
         self.scanning = cell.scans  # a weld-only cell: no scans, open-loop plans (decided here, once)
         self.steps: list[PlanStep] = []
         self.iterations = {"weld": [], "scan": []}
-        self.previous = {}  # warm starts: "weld", "scan", "retract"
+        self.previous = {}  # warm starts per (kind, region): a pass continues its own bead's solution one level below
         self.part_frame = _positioner_tcp(cell)
         self.deposits = deposits or Deposits(part.bead_width, self.part_frame)  # the part as deposited, per layer made once
 
@@ -418,7 +418,6 @@ class _Planner:
                                                    q_first, pin_start=True)
         up = self.resolver.resolve_weld(straight_path(layer, end, end + self.approach * n1, n1, speed), q_last,
                                         pin_start=True)
-        self.previous["retract"] = up
         return up_from_start.path.reversed("approach"), replace(up.path, kind="retract")
 
     def baseline_weld(self, resolver, tool, q: np.ndarray):
@@ -441,13 +440,13 @@ class _Planner:
                 weld = self.baseline_weld(resolver, tool, q)
             elif layer.closed:  # the part turned under the torch; where that fails, the torch traces the loop
                 try:
-                    weld = resolver.resolve_weld(tool, q, previous=self.previous.get("weld"))
+                    weld = resolver.resolve_weld(tool, q, previous=self.previous.get(("weld", layer.region)))
                 except Unreachable:
                     weld = self.resolver.resolve_weld(tool, q)
             else:
-                weld = resolver.resolve_weld(tool, q, previous=self.previous.get("weld"))
+                weld = resolver.resolve_weld(tool, q, previous=self.previous.get(("weld", layer.region)))
             approach, retract = self.approach_and_retract(tool, weld.path.q[0], weld.path.q[-1])
-        self.previous["weld"] = weld
+        self.previous["weld", layer.region] = weld
         self.iterations["weld"].append(weld.iterations)
         welder_parked = np.where(self.weld_arm, self.cell.home, retract.q[-1])  # the torch leaves the part
         self.move(q, approach.q[0], k, below)
@@ -478,8 +477,8 @@ class _Planner:
             if layer.closed:
                 swept = float(np.ptp(weld.path.q[:, resolver.positioner_joints[-1]]))
                 given = rest[:, table] if swept >= np.pi else resolver.aligned_positioner(scan_tool, q, turning=True)
-            scan = resolver.resolve_scan(scan_tool, q, previous=self.previous.get("scan"), positioner=given, rest=rest)
-        self.previous["scan"] = scan
+            scan = resolver.resolve_scan(scan_tool, q, previous=self.previous.get(("scan", layer.region)), positioner=given, rest=rest)
+        self.previous["scan", layer.region] = scan
         self.iterations["scan"].append(scan.iterations)
         scanner_parked = np.where(self.scan_arm, self.cell.home, scan.path.q[-1])
         self.move(q, scan.path.q[0], k, with_layer)

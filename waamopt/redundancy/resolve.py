@@ -81,6 +81,7 @@ class MotionRole:
     kind: ClassVar[str]
     path_type: ClassVar[type]
     aligns_positioner: ClassVar[bool] = False  # warm starts take the positioner motion in closed form
+    symmetric_roll: ClassVar[bool] = False  # the tool is the same turned half a turn about its axis
 
     def tool_x(self, normal: np.ndarray, tangent: np.ndarray) -> Optional[np.ndarray]:
         """The direction (3,) the tool's x axis should take at a path point of this normal and travel
@@ -169,6 +170,7 @@ class ScanRole(MotionRole):
 
     kind: ClassVar[str] = "scan"
     path_type: ClassVar[type] = ScanPath
+    symmetric_roll: ClassVar[bool] = True  # the laser line either way round measures the same profile
 
     def standoff(self, path: ScanPath) -> float:
         return path.standoff
@@ -322,6 +324,18 @@ def wrist_twin(cell: Cell, arm: Arm, q: np.ndarray) -> Optional[np.ndarray]:
 
 CHUNK = 9  # points per chunk of a continued cold-start guess
 SEPARATION_STRIDE = 8  # arm separation is constrained at every 8th path point (the arms move slowly)
+
+
+def rolled_half_turn(cell: Cell, role: "MotionRole", q: np.ndarray) -> Optional[np.ndarray]:
+    """q with the arm's last axis turned half a turn (towards the middle of its range), where the role's
+    tool is the same either way round about its axis (a laser line: `symmetric_roll`); else None."""
+    if not role.symmetric_roll:
+        return None
+    last = role.arm.joints[-1]
+    middle = (cell.lower[last] + cell.upper[last]) / 2
+    turned = q.copy()
+    turned[last] += -np.pi if q[last] > middle else np.pi
+    return turned if cell.lower[last] <= turned[last] <= cell.upper[last] else None
 
 
 def continued(resolution: "Resolution", overlap: int = 1) -> "Resolution":
@@ -748,10 +762,12 @@ class Resolver:
                 continue
             # the same tool pose on the other wrist branch may be far better (e.g. away from a limit, and
             # not sweeping the tool through the forearm on the way there): keep the cheaper of the two
-            twin = wrist_twin(self.cell, role.arm, found.path.q[0])
-            if twin is not None:
+            q0 = found.path.q[0]
+            for other_start in (wrist_twin(self.cell, role.arm, q0), rolled_half_turn(self.cell, role, q0)):
+                if other_start is None:
+                    continue
                 try:
-                    other = self._resolve(role, head, twin, None, fixed, seed=twin, rest=rest)
+                    other = self._resolve(role, head, other_start, None, fixed, seed=other_start, rest=rest)
                     if other.cost < found.cost:
                         found = other
                 except Unreachable:
