@@ -317,6 +317,9 @@ class _Planner:
         self.spacing = self.planning.path_spacing_mm * MM
         self.extension = self.process.scan_extension_mm * MM
         self.approach = self.planning.approach_mm * MM
+        stepwise = [layer for layer in layers if not layer.helical]  # one solver shape for all their paths:
+        self.n_weld = max((path_samples(layer, self.spacing) for layer in stepwise), default=0)  # samples
+        self.n_scan = max((path_samples(layer, self.spacing, self.extension) for layer in stepwise), default=0)
         self.weld_arm, self.scan_arm = _role_mask(cell, "weld"), _role_mask(cell, "scan")
         self.scanning = cell.scans  # a weld-only cell: no scans, open-loop plans (decided here, once)
         self.steps: list[PlanStep] = []
@@ -490,20 +493,18 @@ class _Planner:
         """Every step-wise layer: welded, then scanned when the cell has a scanning robot (`scanning`), so a
         weld-only cell's layers are move, approach, weld, retract, park."""
         for layer in layers:
-            q = self.stepwise_layer(layer, q, layers)
+            q = self.stepwise_layer(layer, q)
             LOG.info("%s planned: %d motions so far, %.1f s of cycle", layer.name, len(self.steps),
                      sum(step.trajectory.duration for step in self.steps))
             self.progress(layer.index + 1)
         return q
 
-    def stepwise_layer(self, layer: Layer, q: np.ndarray, layers) -> np.ndarray:
-        """One step-wise layer of `layers` (which set the path sample counts: one solver shape for all) from
-        q; returns the configuration after it. Failures name the layer by level and region."""
-        n_weld = max(path_samples(other, self.spacing) for other in layers)
-        n_scan = max(path_samples(other, self.spacing, self.extension) for other in layers)
+    def stepwise_layer(self, layer: Layer, q: np.ndarray) -> np.ndarray:
+        """One step-wise layer from q; returns the configuration after it. Failures name the layer by level
+        and region."""
         try:
-            weld, q = self.weld_layer(layer.index, layer, q, n_weld)
-            return self.scan_layer(layer.index, layer, weld, q, n_scan) if self.scanning else q
+            weld, q = self.weld_layer(layer.index, layer, q, self.n_weld)
+            return self.scan_layer(layer.index, layer, weld, q, self.n_scan) if self.scanning else q
         except (Unreachable, CollisionFound) as exc:
             counted = f"layer {layer.index}"  # the motions count passes: say which level and region
             if layer.name != counted and str(exc.args[0]).startswith(counted):
@@ -516,7 +517,7 @@ class _Planner:
         Unreachable or CollisionFound (prefixed "pre-check") comes in seconds, not after the layers below."""
         for layer in {layer.region: layer for layer in layers}.values():
             try:
-                self.stepwise_layer(layer, self.cell.home.copy(), layers)
+                self.stepwise_layer(layer, self.cell.home.copy())
             except (Unreachable, CollisionFound) as exc:
                 exc.args = (f"pre-check (the top layer planned first, alone): {exc.args[0]}",) + exc.args[1:]
                 raise
