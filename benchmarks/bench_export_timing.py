@@ -30,7 +30,7 @@ import numpy as np
 from waamopt.export import ExportSettings, parse_job, times_at, to_pulses, write_jobs
 from waamopt.export.job import ARC_CONTINUED, Motion, cell_group_name
 from waamopt.export.timing import job_line_times, job_rows
-from waamopt.pipeline import plan_part
+from waamopt.plan import plan_part
 from waamopt.problem import load_problem
 from waamopt.resources import data_path
 from common import write_results

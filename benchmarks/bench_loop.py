@@ -32,11 +32,15 @@ import tempfile
 import time
 from pathlib import Path
 
+import sys
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the tests' meshes and example paths
+
 import yaml
 
 from waamopt.loop import LoopSettings, simulate
 from waamopt.loop.metrics import improvement
-from waamopt.pipeline import plan_part
+from waamopt.plan import plan_part
 from waamopt.problem import load_problem
 from waamopt.resources import data_path
 from common import write_results
@@ -68,7 +72,7 @@ def problem_file(name: str) -> Path:
 
 def tall_wall(folder: Path, layers: int = 50) -> Path:
     """The paper's wall, `layers` layers of 2.34 mm tall (ER4043, 100 ipm)."""
-    from waamopt.part_meshes import wall_mesh
+    from meshes import wall_mesh
 
     mesh = wall_mesh(height=layers * 2.34e-3)
     mesh.apply_scale(1e3)

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from waamopt.pipeline import plan_part
+from waamopt.plan import plan_part
 from waamopt.problem import load_problem
 from waamopt.resources import data_path
 from common import write_results

@@ -27,7 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from planning import short_tube_problem, tall_wall_problem  # noqa: E402  (the tests' problem writers)
 
 from waamopt.errors import WaamError  # noqa: E402
-from waamopt.pipeline import plan_part  # noqa: E402
+from waamopt.plan import plan_part  # noqa: E402
 from waamopt.problem import load_problem  # noqa: E402
 from waamopt.resources import data_path  # noqa: E402
 from common import write_results  # noqa: E402

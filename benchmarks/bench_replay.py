@@ -22,7 +22,7 @@ from pathlib import Path
 
 from waamopt.export import ExportSettings, plan_jobs, replay_jobs, write_jobs
 from waamopt.export.replay import ReplaySettings
-from waamopt.pipeline import plan_part
+from waamopt.plan import plan_part
 from waamopt.problem import load_problem
 from waamopt.resources import data_path
 from common import write_results

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import yaml
 
-from waamopt.pipeline import plan_part
+from waamopt.plan import plan_part
 from waamopt.problem import load_problem
 from waamopt.report import write_plots, write_view
 from waamopt.resources import data_path
@@ -49,7 +49,7 @@ def main() -> None:
             t0 = time.perf_counter()
             write_plots(plan, tmp / spec / "plots")
             plots_s = time.perf_counter() - t0
-            info = write_view(plan, tmp / spec / "view.html")
+            info = write_view(plan.scene(), tmp / spec / "view.html")
             results[spec] = {"layers_planned": len({s.layer for s in plan.steps if s.kind == "weld"}),
                              "cycle_time_s": round(plan.cycle_time, 1), "plots_s": round(plots_s, 2),
                              "view_s": round(info.seconds, 2), "view_mb": round(info.size / 1e6, 2),

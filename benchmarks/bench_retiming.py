@@ -14,12 +14,16 @@ import platform
 import time
 from pathlib import Path
 
+import sys
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the tests' meshes and example paths
+
 import numpy as np
 
 from common import median_time, write_results
 from waamopt.cell import load_cell
 from waamopt.retiming import build_retiming, relative_speed, retime
-from waamopt.retiming.examples import example_weld_path, piecewise_speeds
+from weld_examples import example_weld_path, piecewise_speeds
 
 
 def main() -> None:

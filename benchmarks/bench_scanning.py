@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from waamopt.pipeline import plan_part
+from waamopt.plan import plan_part
 from waamopt.problem import load_problem
 from waamopt.process import deposition_model
 from waamopt.resources import data_path

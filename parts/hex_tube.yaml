@@ -1,5 +1,5 @@
 # hexagonal tube 50 mm across the flats, 4 mm wall, 20 mm tall, sharp corners, planar layers.
-# Mesh: waamopt.part_meshes.polygon_tube_mesh(6, width=0.050, wall=0.004, height=0.020) (python -m waamopt.part_meshes parts).
+# Mesh: meshes.polygon_tube_mesh(6, width=0.050, wall=0.004, height=0.020) (python tests/meshes.py parts).
 name: hex_tube
 description: hexagonal tube 50 mm across the flats, 4 mm wall, 20 mm tall, sharp corners, planar layers
 mesh: hex_tube.stl

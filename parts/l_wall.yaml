@@ -1,5 +1,5 @@
 # L-shaped open wall, legs 60 and 50 mm, 4 mm thick, 30 mm tall, a sharp 90 deg corner, planar layers.
-# Mesh: waamopt.part_meshes.polyline_wall_mesh([[-0.03, -0.02], [0.03, -0.02], [0.03, 0.03]], thickness=0.004, height=0.030) (python -m waamopt.part_meshes parts).
+# Mesh: meshes.polyline_wall_mesh([[-0.03, -0.02], [0.03, -0.02], [0.03, 0.03]], thickness=0.004, height=0.030) (python tests/meshes.py parts).
 name: l_wall
 description: L-shaped open wall, legs 60 and 50 mm, 4 mm thick, 30 mm tall, a sharp 90 deg corner, planar layers
 mesh: l_wall.stl

@@ -1,7 +1,7 @@
 # straight wall 50 x 4 mm, 30 mm tall, leaning 30 deg from vertical, sliced along its lean: planar layers
 # normal to the wall's axis (planar.build_axis), each bead square on the one below; the positioner tilts
 # the axis up.
-# Mesh: waamopt.part_meshes.wall_mesh(length=0.050, height=0.030, lean_deg=30.0) (python -m waamopt.part_meshes parts).
+# Mesh: meshes.wall_mesh(length=0.050, height=0.030, lean_deg=30.0) (python tests/meshes.py parts).
 name: leaning_wall
 description: straight wall 50 x 4 mm, 30 mm tall, leaning 30 deg from vertical (planar layers normal to its axis)
 mesh: leaning_wall.stl

@@ -1,5 +1,5 @@
 # square tube 40 x 40 mm outside, 4 mm wall, 20 mm tall, sharp corners, planar layers.
-# Mesh: waamopt.part_meshes.polygon_tube_mesh(4, width=0.040, wall=0.004, height=0.020) (python -m waamopt.part_meshes parts).
+# Mesh: meshes.polygon_tube_mesh(4, width=0.040, wall=0.004, height=0.020) (python tests/meshes.py parts).
 name: square_tube
 description: square tube 40 x 40 mm outside, 4 mm wall, 20 mm tall, sharp corners, planar layers
 mesh: square_tube.stl

@@ -1,5 +1,5 @@
 # five-pointed star tube (inner points at 0.6 of the outer radius), 4 mm wall, 20 mm tall, planar layers.
-# Mesh: waamopt.part_meshes.polygon_tube_mesh(5, width=0.070, wall=0.004, height=0.020, star_depth=0.6) (python -m waamopt.part_meshes parts).
+# Mesh: meshes.polygon_tube_mesh(5, width=0.070, wall=0.004, height=0.020, star_depth=0.6) (python tests/meshes.py parts).
 name: star_tube
 description: five-pointed star tube (inner points at 0.6 of the outer radius), 4 mm wall, 20 mm tall, planar layers
 mesh: star_tube.stl

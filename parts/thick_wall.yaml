@@ -1,5 +1,5 @@
 # solid block 50 x 10 mm, 12 mm tall, welded with 4 mm beads 0.7 bead widths apart: a contour loop and a centre bead per layer.
-# Mesh: waamopt.part_meshes.wall_mesh(length=0.050, thickness=0.010, height=0.012) (python -m waamopt.part_meshes parts).
+# Mesh: meshes.wall_mesh(length=0.050, thickness=0.010, height=0.012) (python tests/meshes.py parts).
 name: thick_wall
 description: "solid block 50 x 10 mm, 12 mm tall, welded with 4 mm beads 0.7 bead widths apart: a contour loop and a centre bead per layer"
 mesh: thick_wall.stl

@@ -1,6 +1,6 @@
 # triangular tube (the outside's incircle 40 mm across), 4 mm wall, 12 mm tall: its 120 deg
 # corners welded stop-turn-go (stop_turn_deg), planar layers.
-# Mesh: waamopt.part_meshes.polygon_tube_mesh(3, width=0.040, wall=0.004, height=0.012) (python -m waamopt.part_meshes parts).
+# Mesh: meshes.polygon_tube_mesh(3, width=0.040, wall=0.004, height=0.012) (python tests/meshes.py parts).
 name: triangle_tube
 description: triangular tube, 4 mm wall, 12 mm tall, 120 deg corners welded stop-turn-go, planar layers
 mesh: triangle_tube.stl

@@ -1,5 +1,5 @@
 # two parallel walls 50 x 4 mm, 20 mm tall, 30 mm apart on one plate: two regions per layer.
-# Mesh: waamopt.part_meshes.walls_mesh(2) (python -m waamopt.part_meshes parts).
+# Mesh: meshes.walls_mesh(2) (python tests/meshes.py parts).
 name: two_walls
 description: "two parallel walls 50 x 4 mm, 20 mm tall, 30 mm apart on one plate, two regions per layer"
 mesh: two_walls.stl

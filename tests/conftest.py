@@ -14,7 +14,7 @@ def cell():
 def wall_plan(tmp_path_factory):
     """The bundled wall problem planned for its first two layers (shared by the tests that read a plan)."""
     from planning import fast_problem
-    from waamopt.pipeline import plan_part
+    from waamopt.plan import plan_part
     from waamopt.problem import load_problem
 
     return plan_part(load_problem(fast_problem(tmp_path_factory.mktemp("wall"), max_layers=2)))

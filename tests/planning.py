@@ -25,7 +25,7 @@ def fast_problem(tmp_path: Path, name: str = "wall_er4043", max_layers: int = 2,
 def short_tube_problem(folder: Path, layers: int) -> Path:
     """The bundled cylinder problem on a tube only `layers` x 1.8 mm tall (2 base layers, the rest helix
     turns), on the multi-turn cell variant: continuous mode at test cost."""
-    from waamopt.part_meshes import tube_mesh
+    from meshes import tube_mesh
 
     folder = Path(folder)
     mesh = tube_mesh(height=0.0018 * layers)
@@ -43,7 +43,7 @@ def short_tube_problem(folder: Path, layers: int) -> Path:
 def polygon_tube_problem(folder: Path, sides: int, height: float, **part_keys) -> Path:
     """The bundled square tube problem on a `sides`-gon tube (40 mm across, 4 mm wall) `height` (m) tall,
     the part spec changed by part_keys (e.g. stop_turn_deg=100)."""
-    from waamopt.part_meshes import polygon_tube_mesh
+    from meshes import polygon_tube_mesh
 
     folder = Path(folder)
     mesh = polygon_tube_mesh(sides, width=0.040, wall=0.004, height=height)
@@ -61,7 +61,7 @@ def polygon_tube_problem(folder: Path, sides: int, height: float, **part_keys) -
 def tall_wall_problem(folder: Path, height_mm: float, **changes) -> Path:
     """The bundled wall problem on a wall `height_mm` tall (the paper's 65 x 4 mm section); changes to the
     problem as section__key=value (e.g. placement__yaw_deg=0)."""
-    from waamopt.part_meshes import wall_mesh
+    from meshes import wall_mesh
 
     return mesh_problem(folder, wall_mesh(height=height_mm * 1e-3), f"wall_{height_mm:g}mm", **changes)
 

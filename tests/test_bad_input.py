@@ -122,7 +122,7 @@ def _plan_folder(folder: Path, layers: bool = False) -> Path:
     """A plan folder cut short: its summary.json (and, with `layers`, a layers.csv of two straight layers)."""
     import numpy as np
 
-    from waamopt.output import write_layers_csv
+    from waamopt.plan.folder import write_layers_csv
     from waamopt.slicing.layer import Layer
 
     plan = folder / "plan"

@@ -62,7 +62,7 @@ def _no_planning(monkeypatch):
     def refuse(*args, **kwargs):
         raise AssertionError("planned before the output was checked")
 
-    monkeypatch.setattr("waamopt.pipeline.plan_part", refuse)
+    monkeypatch.setattr("waamopt.plan.plan_part", refuse)
 
 
 def test_plan_and_simulate_check_their_output_before_any_planning(tmp_path, monkeypatch, capsys):

@@ -253,7 +253,7 @@ def test_banded_part_finds_the_plunge_and_frees_the_weld_on_its_top(cell, checke
     """A tube as deposited (few hulls per band): the torch 2 mm above the top layer's bead is free, 40 mm
     down into the wall collides, named by the top layer's shape."""
     from waamopt.part import Part, place
-    from waamopt.part_meshes import tube_mesh
+    from meshes import tube_mesh
     from waamopt.slicing import slice_part
     from waamopt.slicing.deposited import banded_geometry, layer_boxes
 

@@ -14,7 +14,7 @@ from planning import short_tube_problem
 from waamopt.errors import InvalidInput
 from waamopt.loop import StopRun, simulate
 from waamopt.loop.continuous import simulate_continuous
-from waamopt.pipeline import plan_part
+from waamopt.plan import plan_part
 from waamopt.problem import load_problem
 from waamopt.scanning import chunk_heights, read_scan
 from waamopt.scanning.profile import PathFrame

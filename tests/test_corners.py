@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from waamopt.part_meshes import polygon_tube_mesh, polyline_wall_mesh
+from meshes import polygon_tube_mesh, polyline_wall_mesh
 from waamopt.slicing.corners import blend_corners, corner_radius
 from waamopt.slicing.curves import arclength, closest_points, resample, tangents
 from waamopt.toolpaths import turn_limited_speeds
@@ -132,7 +132,7 @@ def test_corner_meshes_are_closed_solids():
 def triangle_plans(tmp_path_factory):
     """A triangular tube (120 deg corners) two levels tall, planned blended and stop-turn-go."""
     from planning import polygon_tube_problem
-    from waamopt.pipeline import plan_part
+    from waamopt.plan import plan_part
     from waamopt.problem import load_problem
 
     return {mode: plan_part(load_problem(polygon_tube_problem(tmp_path_factory.mktemp(mode), 3, 0.0047, **keys)))

@@ -8,7 +8,7 @@ from scipy.spatial import ConvexHull
 
 from waamopt.errors import InvalidInput
 from waamopt.part import Part, place
-from waamopt.part_meshes import funnel_mesh, tube_mesh, wall_mesh
+from meshes import funnel_mesh, tube_mesh, wall_mesh
 from waamopt.slicing import slice_part
 from waamopt.slicing.deposited import (Banding, _stacked, _stacked_layers, banded_geometry, deposited_geometry,
                                        layer_boxes)
@@ -115,7 +115,7 @@ def test_layerwise_stacking_equals_the_one_by_one_reference():
 def test_regions_are_banded_apart():
     """Two parallel walls on one plate: every bead is inside a shape of its own region, and no shape reaches
     into the gap between the walls (a band of both regions would fill it)."""
-    from waamopt.part_meshes import walls_mesh
+    from meshes import walls_mesh
 
     layers = sliced(walls_mesh(2, length=0.05, height=0.02, gap=0.03))
     assert {layer.region for layer in layers} == {0, 1} and len(layers) > 10

@@ -22,7 +22,7 @@ from waamopt.export import (ExportSettings, Issue, SpeedRoundingWarning, from_pu
                             validate_file, write_jobs)
 from waamopt.export import writer as writer_module
 from waamopt.paths import JointPath
-from waamopt.retiming.examples import WELD_POSE_R1_DEG, example_weld_path, relative_arclength, weld_joint_curve
+from weld_examples import WELD_POSE_R1_DEG, example_weld_path, relative_arclength, weld_joint_curve
 from waamopt.retiming.trajectory import PathGeometry, Trajectory, joint_state, parametrization_times
 
 GOLDEN = Path(__file__).parent / "golden"
@@ -244,7 +244,7 @@ def test_times_invert_the_parametrization(cell, weld):
 
 def test_retimed_trajectory_timing(cell):
     from waamopt.retiming import retime
-    from waamopt.retiming.examples import piecewise_speeds
+    from weld_examples import piecewise_speeds
 
     path = dataclasses.replace(example_weld_path(cell, n_samples=9), speeds=None)
     path = dataclasses.replace(path, speeds=piecewise_speeds(path.s[-1], [0.004, 0.008]))

@@ -14,7 +14,7 @@ from waamopt.cli import main
 from waamopt.errors import InvalidInput, ScanError
 from waamopt.loop import LoopSettings, StopRun, simulate
 from waamopt.loop.identification import identify_in_loop
-from waamopt.pipeline import plan_part
+from waamopt.plan import plan_part
 from waamopt.problem import load_problem
 from waamopt.process import identification_schedule
 from waamopt.scanning import read_scan
@@ -223,7 +223,7 @@ def test_simulate_command_writes_summary_and_plots(short, tmp_path, monkeypatch,
         planned.append(problem.source)
         return three
 
-    monkeypatch.setattr("waamopt.pipeline.plan_part", plan_part)
+    monkeypatch.setattr("waamopt.plan.plan_part", plan_part)
     problem = problem.source
     out = tmp_path / "sim"
     assert main(["simulate", str(problem), "--out", str(out), "--quiet"]) == 0
@@ -395,7 +395,7 @@ def test_the_adaptive_law_learns_a_biased_plant_and_keeps_the_part_on_its_plan(t
     assert s["scans_refused"] == 0 and abs(s["final_mean_deviation_mm"]) < 0.5
     assert s["height_std_mm"] < fixed["height_std_mm"]
     estimate = s["model_estimate"]
-    from waamopt.loop.run import loop_context
+    from waamopt.loop.result import loop_context
 
     _, model, truth = loop_context(problem, plan, 0)
     true_height = float(truth.true_height_mm(estimate["speed_mm_s"]))

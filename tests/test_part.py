@@ -24,7 +24,7 @@ from waamopt.part import (
     placement_candidates,
     principal_yaw,
 )
-from waamopt.part_meshes import BUNDLED, blade_mesh, tube_mesh, wall_mesh, write_bundled_meshes
+from meshes import BUNDLED, blade_mesh, tube_mesh, wall_mesh, write_bundled_meshes
 from waamopt.resources import data_path
 from waamopt.units import MM
 

@@ -8,7 +8,7 @@ import yaml
 
 from waamopt.cli import main
 from waamopt.errors import InvalidInput, Unreachable
-from waamopt.pipeline import plan_part
+from waamopt.plan import plan_part
 from waamopt.problem import load_problem
 from planning import fast_problem
 from waamopt.resources import data_path
@@ -147,7 +147,7 @@ def test_cli_plan_writes_the_folder_and_refuses_to_overwrite(tmp_path, capsys):
 
 
 def test_cli_plan_export_failure_leaves_no_folder(tmp_path, monkeypatch, capsys):
-    import waamopt.export as export
+    import waamopt.output as output
     from waamopt.errors import ExportError
 
     def refuse(plan, folder, settings=None, force=False):
@@ -155,7 +155,7 @@ def test_cli_plan_export_failure_leaves_no_folder(tmp_path, monkeypatch, capsys)
         (folder / "HALF.JBI").write_text("/JOB\r\n")
         raise ExportError("job HALF: line 3: refused for the test")
 
-    monkeypatch.setattr(export, "write_jobs", refuse)
+    monkeypatch.setattr(output, "write_jobs", refuse)  # where write_plan looks it up
     out = tmp_path / "never"
     problem = fast_problem(tmp_path, max_layers=1)
     assert main(["plan", str(problem), "--out", str(out), "--quiet", "--no-plots", "--no-view"]) == 1  # a check failed
@@ -175,9 +175,9 @@ def test_a_timed_motion_that_leaves_a_joint_limit_is_refused(tmp_path, monkeypat
     samples): plan_part checks the retimed trajectory itself."""
     import dataclasses
 
-    import waamopt.pipeline as pipeline
+    import waamopt.plan.sequencing as sequencing
 
-    real = pipeline.retime
+    real = sequencing.retime
 
     def overshooting(path, cell, speeds=None, settings=None):
         trajectory = real(path, cell, speeds, settings) if settings is not None else real(path, cell, speeds)
@@ -187,7 +187,7 @@ def test_a_timed_motion_that_leaves_a_joint_limit_is_refused(tmp_path, monkeypat
         q[len(q) // 2, 13] = cell.upper[13] + np.radians(3.0)  # S1.rotate 3 deg past its limit mid-weld
         return dataclasses.replace(trajectory, q=q)
 
-    monkeypatch.setattr(pipeline, "retime", overshooting)  # where the planner looks it up
+    monkeypatch.setattr(sequencing, "retime", overshooting)  # where the planner looks it up
     problem = load_problem(fast_problem(tmp_path, max_layers=1, placement__yaw_deg=0.0))
     with pytest.raises(Unreachable, match=r"layer 0, weld: S1.rotate leaves its limit by 3.00 deg"):
         plan_part(problem)
@@ -208,16 +208,16 @@ def test_the_wall_plans_at_its_first_placement_candidate(plan):
 
 @pytest.mark.slow
 def test_a_pass_that_cannot_be_planned_is_named_by_its_level_and_region(tmp_path, monkeypatch):
-    import waamopt.pipeline as pipeline
+    from waamopt.plan.stepwise import StepwisePlanner
 
-    real = pipeline._Planner.scan_layer
+    real = StepwisePlanner.scan_layer
 
     def failing(self, k, layer, *args):
         if layer.region:  # the second wall's pass
             raise Unreachable(f"layer {k}: scan point 3 of 40: constraint 'x' violated")
         return real(self, k, layer, *args)
 
-    monkeypatch.setattr(pipeline._Planner, "scan_layer", failing)
+    monkeypatch.setattr(StepwisePlanner, "scan_layer", failing)
     problem = load_problem(fast_problem(tmp_path, "two_walls_er4043", max_layers=2, placement__yaw_deg=0,
                                         planning__reach_check=False))  # the passes planned in order
     with pytest.raises(Unreachable, match=r"^layer 0 region 1 \(pass 1\): scan point 3 of 40"):
@@ -233,7 +233,7 @@ def test_the_scans_of_a_symmetric_tee_keep_the_part_still(tmp_path):
     import shapely
     from shapely.geometry import box
 
-    from waamopt.part_meshes import prism_mesh
+    from meshes import prism_mesh
     from planning import mesh_problem
 
     tee = prism_mesh(shapely.union(box(-0.03, -0.002, 0.03, 0.002), box(-0.002, 0.0, 0.002, 0.035)), 0.012)

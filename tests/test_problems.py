@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from waamopt.part import load_part
-from waamopt.pipeline import plan_part, speed_settings
+from waamopt.plan import plan_part, speed_settings
 from waamopt.problem import PlanningSpec, load_problem
 from waamopt.resources import data_path
 from waamopt.sim.scenario import problem_scenario

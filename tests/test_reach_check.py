@@ -6,16 +6,17 @@ import pytest
 import yaml
 from planning import fast_problem, short_tube_problem, tall_wall_problem
 
-import waamopt.pipeline as pipeline
+from waamopt.plan.continuous import ContinuousPlanner
+from waamopt.plan.stepwise import StepwisePlanner
 from waamopt.errors import CollisionFound, Unreachable
-from waamopt.pipeline import plan_part
+from waamopt.plan import plan_part
 from waamopt.problem import load_problem
 
 
 def welded_layers(monkeypatch, problem) -> tuple[list[int], Exception]:
     """The layers weld_layer was asked for, in order, and the error plan_part raised with the wall's top
     layer made unreachable."""
-    real, asked = pipeline._Planner.weld_layer, []
+    real, asked = StepwisePlanner.weld_layer, []
 
     def weld_layer(self, k, layer, *args):
         asked.append(k)
@@ -23,7 +24,7 @@ def welded_layers(monkeypatch, problem) -> tuple[list[int], Exception]:
             raise Unreachable(f"layer {k}: weld point 3 of 9: constraint 'x' violated")
         return real(self, k, layer, *args)
 
-    monkeypatch.setattr(pipeline._Planner, "weld_layer", weld_layer)
+    monkeypatch.setattr(StepwisePlanner, "weld_layer", weld_layer)
     with pytest.raises(Unreachable) as failure:
         plan_part(problem)
     return asked, failure.value
@@ -63,7 +64,7 @@ def test_a_wall_too_tall_for_the_cell_fails_before_its_layers_are_planned(tmp_pa
 
 
 def test_the_helix_is_tried_on_its_last_turn_first(tmp_path, monkeypatch):
-    real, asked = pipeline._Planner.helix_window, []
+    real, asked = ContinuousPlanner.helix_window, []
 
     def helix_window(self, windows, w, *args):
         asked.append((w, len(windows.s)))
@@ -71,7 +72,7 @@ def test_the_helix_is_tried_on_its_last_turn_first(tmp_path, monkeypatch):
             raise Unreachable(f"layer {windows.helix.index}: weld point 5 of 20: constraint 'x' violated")
         return real(self, windows, w, *args)
 
-    monkeypatch.setattr(pipeline._Planner, "helix_window", helix_window)
+    monkeypatch.setattr(ContinuousPlanner, "helix_window", helix_window)
     problem = short_tube_problem(tmp_path, 5)
     problem.write_text(yaml.safe_dump({**yaml.safe_load(problem.read_text()), "placement": {"yaw_deg": 0.0}}))
     with pytest.raises(Unreachable, match=r"^pre-check \(the helix's last turn planned first, alone\): layer 2: "):

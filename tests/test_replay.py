@@ -23,13 +23,14 @@ from waamopt.export.interpolation import Controller, PlannedPath, UnitMove, foll
 from waamopt.export.pulses import from_pulses, to_pulses
 from waamopt.export.replay import PlanReference, ReplaySettings
 from waamopt.export.timing import job_line_times, tool_points
-from waamopt.output import PlanFolder, write_plan
+from waamopt.output import write_plan
+from waamopt.plan.folder import PlanFolder
 from waamopt.paths import JointPath, SpeedProfile
-from waamopt.pipeline import plan_part
+from waamopt.plan import plan_part
 from waamopt.problem import load_problem
 from waamopt.resources import data_path
 from waamopt.retiming import retime
-from waamopt.retiming.examples import WELD_POSE_R1_DEG, example_weld_path, relative_arclength
+from weld_examples import WELD_POSE_R1_DEG, example_weld_path, relative_arclength
 
 DATE = datetime(2024, 1, 2, 3, 4)
 FITTED = ExportSettings(date=DATE)

@@ -25,7 +25,7 @@ def plan(wall_plan):
 @pytest.fixture(scope="module")
 def view(plan, tmp_path_factory):
     path = tmp_path_factory.mktemp("view") / "view.html"
-    return write_view(plan, path, fps=10.0)
+    return write_view(plan.scene(), path, fps=10.0)
 
 
 def read_png(path):
@@ -153,9 +153,9 @@ def test_view_refuses_bad_settings(plan, tmp_path):
     from dataclasses import replace
 
     with pytest.raises(InvalidInput, match="fps"):
-        write_view(plan, tmp_path / "v.html", fps=0)
+        write_view(plan.scene(), tmp_path / "v.html", fps=0)
     with pytest.raises(InvalidInput, match="no motions"):
-        write_view(replace(plan, steps=()), tmp_path / "v.html")
+        write_view(replace(plan.scene(), steps=()), tmp_path / "v.html")
     with pytest.raises(InvalidInput, match="no motions"):
         write_plots(replace(plan, steps=()), tmp_path / "plots")
     assert os.listdir(tmp_path) == []

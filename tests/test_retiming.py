@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings as hsettings, strategies as 
 from waamopt.errors import InvalidInput, WaamError
 from waamopt.paths import JointPath, SpeedProfile
 from waamopt.retiming import RetimingSettings, retime, relative_speed, verify
-from waamopt.retiming.examples import example_weld_path, piecewise_speeds
+from weld_examples import example_weld_path, piecewise_speeds
 
 TOL = 0.01  # relative tolerance on limits and commanded speed
 EDGE = 3e-3  # m: the tests' own transition distance around speed changes and ends (plus the ramp length)

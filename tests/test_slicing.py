@@ -12,7 +12,7 @@ from shapely.geometry import Point, box
 
 from waamopt.errors import InvalidInput
 from waamopt.part import HelicalSlicing, NonplanarSlicing, Part, PlanarSlicing, load_part, place, place_as_specified
-from waamopt.part_meshes import blade_mesh, polyline_wall_mesh, prism_mesh, tube_mesh, wall_mesh
+from meshes import blade_mesh, polyline_wall_mesh, prism_mesh, tube_mesh, wall_mesh
 from waamopt.resources import data_path
 from waamopt.slicing import medial_curve, slice_part
 from waamopt.slicing.medial import medial_curves
@@ -622,7 +622,7 @@ def test_a_symmetric_branched_wall_keeps_its_beads_from_level_to_level(name):
     """Each bead continues the one below: the same ends at every level, straight up (planar layers: the
     thickness is the layer height). The first curve used to flip between the equally long centre lines, and
     the build directions leaned to the other branch (a thickness outside the range at the junction)."""
-    from waamopt.part_meshes import prism_mesh
+    from meshes import prism_mesh
 
     layers = slice_part(placed(prism_mesh(SYMMETRIC[name], 0.012), yaw_deg=0.0, layer_height=2.0 * MM, base_layers=1),
                         RANGE)

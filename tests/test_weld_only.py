@@ -20,7 +20,7 @@ from waamopt.export.pulses import pulse_ratios
 from waamopt.export.writer import times_at
 from waamopt.loop import simulate
 from waamopt.output import write_plan
-from waamopt.pipeline import plan_part
+from waamopt.plan import plan_part
 from waamopt.problem import load_problem
 from waamopt.redundancy.resolve import ResolutionSettings, Resolver
 from waamopt.resources import data_path
@@ -167,7 +167,7 @@ def no_planning(monkeypatch):
     def refuse(*args, **kwargs):
         raise AssertionError("planned before refusing")
 
-    monkeypatch.setattr("waamopt.pipeline.plan_part", refuse)
+    monkeypatch.setattr("waamopt.plan.plan_part", refuse)
 
 
 def test_simulate_refuses_with_exit_2(problem_file, tmp_path, capsys, no_planning):

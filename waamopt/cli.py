@@ -114,8 +114,9 @@ def _value(mm: Optional[float]) -> str:
 
 def cmd_plan(args) -> int:
     from .files import check_output_folder
-    from .output import check_sample_period, write_plan
-    from .pipeline import plan_part
+    from .output import write_plan
+    from .plan.folder import check_sample_period
+    from .plan import plan_part
     from .problem import load_problem
 
     check_output_folder(args.out, force=args.force)  # before any planning
@@ -257,7 +258,7 @@ def cmd_replay(args) -> int:
     cell = load_cell(args.cell)
     plan = None
     if args.plan is not None:
-        from .output import PlanFolder
+        from .plan.folder import PlanFolder
 
         plan = PlanFolder.open(args.plan)
     settings = ReplaySettings(samples_per_line=args.samples, collisions=not args.no_collisions, timing=args.timing)
@@ -278,7 +279,7 @@ def cmd_simulate(args) -> int:
     from .loop.metrics import improvement
     from .loop.plots import write_loop_plots
     from .loop.strategies import CLOSED_LOOP, require_scanner
-    from .pipeline import plan_part
+    from .plan import plan_part
     from .problem import load_problem
 
     problem = load_problem(args.problem)
@@ -347,7 +348,7 @@ def _is_simulation(summary: Path) -> bool:
 def cmd_update(args) -> int:
     """The step-wise runtime step: the last layer's scan -> the next layer's speeds and re-timed weld."""
     from .loop.runtime import update_from_scan
-    from .output import PlanFolder
+    from .plan.folder import PlanFolder
 
     target = update_from_scan(args.scan_file, args.plan, cell=PlanFolder.open(args.plan).cell(args.cell), tracking=args.tracking,
                               strategy=args.strategy, adapt=args.adapt)

@@ -1,4 +1,4 @@
-"""Values passed between the planning stages: speed profiles along a path and joint paths.
+"""Values passed between the planning stages: the kind of a motion, speed profiles along a path and joint paths.
 
 A `JointPath` is geometric (joint values at path positions s); `retiming.Trajectory` is the same path in
 time and has the same call interface: path.at(s) -> q, trajectory.at(t) -> q.
@@ -7,12 +7,68 @@ time and has the same call interface: path.at(s) -> q, trajectory.at(t) -> q.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import Enum
 from typing import Optional
 
 import numpy as np
 
 from .errors import InvalidInput
 from .units import frozen_array
+
+
+class MotionKind(str, Enum):
+    """What a motion of a plan is, and what that implies (the one table of kinds). A str, so that it reads,
+    prints and serialises as its name ("weld")."""
+
+    MOVE = "move"  # a joint-space move between process motions, s a 0..1 parameter
+    APPROACH = "approach"  # the torch down to a weld's start along its normal
+    WELD = "weld"  # the arc burns: the torch along the layer
+    RETRACT = "retract"  # the torch up from a weld's end
+    SCAN = "scan"  # the scanner along a welded layer
+
+    def __str__(self) -> str:
+        return self.value
+
+    def __format__(self, spec: str) -> str:
+        return format(self.value, spec)
+
+    @property
+    def linear(self) -> bool:
+        """True for a tool path: s is the tool's arclength relative to the part (m) and the path has a speed
+        relative to the part (the controller runs it as straight lines, MOVL / SMOVL)."""
+        return self is not MotionKind.MOVE
+
+    @property
+    def main(self) -> bool:
+        """True for the motions the process is for (weld, scan): a job is named after them."""
+        return self in (MotionKind.WELD, MotionKind.SCAN)
+
+    @property
+    def tool_role(self) -> str:
+        """The role of the group whose tool runs this motion's path ('scan' for scans, else 'weld')."""
+        return "scan" if self is MotionKind.SCAN else "weld"
+
+    @property
+    def clearance_every(self) -> int:
+        """Every how many collision-checked samples (0.5 deg apart) the clearance is measured: every 4th (2
+        deg) on joint-space moves away from the part, every sample on process motions."""
+        return 4 if self is MotionKind.MOVE else 1
+
+    @property
+    def collision_hint(self) -> str:
+        """What a user can change when a motion of this kind collides."""
+        return {MotionKind.APPROACH: "a shorter planning.approach_mm or another placement would change it",
+                MotionKind.RETRACT: "a shorter planning.approach_mm or another placement would change it",
+                MotionKind.SCAN: "another process.scan_standoff_mm (65-125) or placement would change it",
+                }.get(self, "another placement (placement.offset_mm / yaw_deg) would change it")
+
+    @classmethod
+    def of(cls, kind, where: str = "motion") -> "MotionKind":
+        """kind (a MotionKind or its name) as a MotionKind; InvalidInput naming `where` if it is none."""
+        try:
+            return cls(kind)
+        except ValueError:
+            raise InvalidInput(f"{where}: unknown kind {kind!r} (one of {', '.join(k.value for k in cls)})") from None
 
 
 @dataclass(frozen=True, eq=False)
@@ -59,10 +115,10 @@ class JointPath:
     s (n,) m: path position of each sample (arclength of the tool point relative to the part for weld and
     scan paths; a normalised 0..1 parameter for free moves); q (n, n_joints) rad: full joint vectors (the
     groups that do not move are held at their parked values); `groups`: the groups that move.
-    `kind`: "weld", "scan", "approach", "retract" or "move". `layer`: the layer index (-1 for none).
+    `kind`: a MotionKind (its name is taken too). `layer`: the layer index (-1 for none).
     """
 
-    kind: str
+    kind: MotionKind
     layer: int
     s: np.ndarray
     q: np.ndarray
@@ -70,6 +126,7 @@ class JointPath:
     speeds: Optional[SpeedProfile] = None
 
     def __post_init__(self):
+        object.__setattr__(self, "kind", MotionKind.of(self.kind, f"joint path (layer {self.layer})"))
         s, q = frozen_array(self.s), frozen_array(self.q)
         if s.ndim != 1 or q.ndim != 2 or len(s) != len(q) or len(s) < 2:
             raise InvalidInput(f"joint path ({self.kind}, layer {self.layer}): need n >= 2 samples, got s {s.shape}, q {q.shape}")
@@ -80,7 +137,7 @@ class JointPath:
         object.__setattr__(self, "s", s)
         object.__setattr__(self, "q", q)
 
-    def reversed(self, kind: Optional[str] = None) -> "JointPath":
+    def reversed(self, kind: Optional[MotionKind] = None) -> "JointPath":
         """The same path travelled backwards (s measured from the other end), optionally renamed."""
         speeds = None
         if self.speeds is not None:

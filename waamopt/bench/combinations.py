@@ -23,6 +23,7 @@ from ..errors import InvalidInput
 from ..loop.strategies import CLOSED_LOOP, require_scanner
 from ..problem import PlanningSpec, Problem, load_problem
 from ..specfile import read_mapping
+from .. import __version__
 
 # planner name -> the planning keys it sets
 PLANNERS: dict[str, dict] = {
@@ -79,8 +80,6 @@ class Combination:
 def fingerprint(problem: Problem) -> str:
     """SHA-256 (16 hex) of the problem's, its part's and its cell's files and the waamopt version: a finished
     run whose inputs changed since is run again."""
-    from .. import __version__
-
     digest = hashlib.sha256(__version__.encode())
     for path in (problem.source, problem.part_path, problem.cell_path):
         if path is not None:

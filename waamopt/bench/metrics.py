@@ -8,6 +8,8 @@ from typing import Optional
 
 import numpy as np
 
+from ..plan import Plan
+
 STAGES = ("load", "build", "place", "slice", "resolve", "geometry", "retime", "collision")
 
 # (column, meaning); one row per run in results.csv, in this order
@@ -54,9 +56,9 @@ LOOP_KEYS = {"layers": "loop_layers", "height_std_mm": "height_std_mm", "height_
              "rmse_mm": "rmse_mm", "cad_mean_mm": "cad_mean_mm", "cad_max_mm": "cad_max_mm", "time_s": "t_loop_s"}
 
 
-def _weld_smoothness(plan) -> dict:
+def _weld_smoothness(plan: Plan) -> dict:
     joints = [i for g in plan.cell.groups if g.role in ("weld", "positioner") for i in g.indices]
-    welds = [s.path.q[:, joints] for s in plan.steps if s.kind == "weld"]
+    welds = [s.path.q[:, joints] for s in plan.welds()]
     if not welds:
         return {}
     steps = np.concatenate([np.abs(np.diff(q, axis=0)).ravel() for q in welds])
@@ -67,15 +69,15 @@ def _weld_smoothness(plan) -> dict:
             "weld_travel_deg_per_layer": round(math.degrees(float(np.mean(travel))), 3)}
 
 
-def plan_metrics(plan) -> dict:
-    """The plan columns of a Plan (pipeline.plan_part)."""
+def plan_metrics(plan: Plan) -> dict:
+    """The plan columns of a Plan (plan.plan_part)."""
     s = plan.summary()
     timings = s["timings_s"]
     out = {"layers_total": s["layers"],
-           "layers_planned": len({step.layer for step in plan.steps if step.kind == "weld"}),
+           "layers_planned": len(plan.planned_layers()),
            "t_plan_s": timings["total"],
            **{f"t_{stage}_s": timings.get(stage, 0.0) for stage in STAGES},
-           "t_weld_resolve_s": round(sum(step.solve_time for step in plan.steps if step.kind == "weld"), 4),
+           "t_weld_resolve_s": round(sum(step.solve_time for step in plan.welds()), 4),
            "cycle_time_s": s["cycle_time_s"], "weld_time_s": s["weld_time_s"],
            "min_joint_margin_deg": s["min_joint_limit_margin_deg"], "min_clearance_mm": s["min_collision_distance_mm"],
            "closest_pair": s["closest_pair"], "max_speed_shortfall_mm_s": s["max_speed_shortfall_mm_s"],

@@ -17,6 +17,7 @@ import numpy as np
 from ..files import atomic_file, write_atomically
 from .combinations import PLAN_ONLY, PLANNERS
 from .metrics import COLUMN_NAMES, number, shifted_geometric_mean
+from .metrics import STAGES
 
 SGM_SHIFT_S = 1.0  # shift of the shifted geometric means of times (s)
 BASELINE = "baseline"
@@ -247,7 +248,6 @@ def write_plots(rows: Sequence[dict], folder: Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .metrics import STAGES
 
     written = []
     problems = sorted({r["problem"] for r in rows})

@@ -19,6 +19,10 @@ from ..errors import InvalidInput
 from ..files import write_atomically
 from .combinations import Combination, combinations, with_planner
 from .metrics import loop_metrics, plan_metrics
+from ..loop import simulate
+from ..plan import plan_part
+from ..problem import load_problem
+from .report import write_outputs
 
 RUNS = "runs"
 CONNECT_TIMEOUT_S = 20.0  # how long to try to reach a Dask scheduler
@@ -35,15 +39,10 @@ def run_one(task: dict) -> dict:
     record = {**task, "key": combo.key, "worker": f"{socket.gethostname()}:{os.getpid()}"}
     t0 = time.perf_counter()
     try:
-        from ..pipeline import plan_part
-        from ..problem import load_problem
-
         problem = with_planner(load_problem(combo.source), combo.planner, combo.max_layers)
         plan = plan_part(problem)
         metrics = plan_metrics(plan)
         if combo.strategy is not None:
-            from ..loop import simulate  # the closed loop (optional until it lands)
-
             metrics.update(loop_metrics(simulate(problem, combo.strategy, seed=combo.seed, plan=plan).summary()))
         record.update(status="ok", metrics=metrics)
     except Exception as exc:  # a failed run is a result: recorded, the suite goes on
@@ -183,11 +182,6 @@ def run_bench(problems: Sequence[str], out, planners: Optional[Sequence[str]] = 
     if workers is not None and workers < 1:
         raise InvalidInput(f"workers must be >= 1, got {workers}")
     combos, notes = combinations(problems, planners, strategies, seeds, max_layers)
-    if any(c.strategy for c in combos):
-        try:
-            import waamopt.loop  # noqa: F401
-        except ImportError as exc:
-            raise InvalidInput(f"loop strategies need the closed loop (waamopt.loop), which is not importable: {exc}") from None
     todo = [c for c in combos if not finished(out, c, retry_failed)]
     t0 = time.perf_counter()
     ran = failed = crashed = 0
@@ -220,8 +214,6 @@ def run_bench(problems: Sequence[str], out, planners: Optional[Sequence[str]] = 
         pool.close()
     wall = time.perf_counter() - t0
     if report:
-        from .report import write_outputs
-
         write_outputs(out, load_records(out), notes)
     return BenchRun(out, len(combos), len(combos) - len(todo), ran, failed, crashed, round(wall, 4), round(run_time, 4),
                     pool.workers if pool else (workers or os.cpu_count() or 1), tuple(notes))

@@ -7,12 +7,12 @@ a joint frame). The same fold runs on numpy (batched over configurations, float6
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Sequence
+from dataclasses import dataclass, field
+from typing import Optional, Sequence
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from .model import Frame
+from ..units import frozen_array
 
 
 def skew4(axis: np.ndarray) -> np.ndarray:
@@ -23,6 +23,30 @@ def skew4(axis: np.ndarray) -> np.ndarray:
     return K
 
 
+@dataclass(frozen=True, eq=False)
+class Frame:
+    """A named frame: X_WF = X_WP @ X_PF @ Rot(axis, q[joint]) (rotation only for joint frames).
+
+    `link` names the rigid link the frame moves with ("world" for fixed frames).
+    """
+
+    name: str
+    parent: str
+    X_PF: np.ndarray
+    link: str
+    joint: Optional[int] = None
+    axis: Optional[np.ndarray] = None
+    tool_number: Optional[int] = None
+    K: Optional[np.ndarray] = field(default=None, repr=False)
+    K2: Optional[np.ndarray] = field(default=None, repr=False)
+
+    def __post_init__(self):
+        if self.axis is not None:
+            K = skew4(self.axis)
+            object.__setattr__(self, "K", frozen_array(K))
+            object.__setattr__(self, "K2", frozen_array(K @ K))
+
+
 class NumpyOps:
     """Batched back end: poses are (N, 4, 4) arrays, q is (N, n_joints)."""
 
@@ -31,7 +55,7 @@ class NumpyOps:
         return np.broadcast_to(X, (q.shape[0], 4, 4))
 
     @staticmethod
-    def rotation(frame: "Frame", q: np.ndarray) -> np.ndarray:
+    def rotation(frame: Frame, q: np.ndarray) -> np.ndarray:
         angle = q[:, frame.joint, None, None]
         return np.eye(4) + np.sin(angle) * frame.K + (1.0 - np.cos(angle)) * frame.K2
 
@@ -51,7 +75,7 @@ class CasadiOps:
     def constant(self, X: np.ndarray, q):
         return self.ca.DM(X)
 
-    def rotation(self, frame: "Frame", q):
+    def rotation(self, frame: Frame, q):
         angle = q[frame.joint]
         return self.ca.DM.eye(4) + self.ca.sin(angle) * self.ca.DM(frame.K) + (
             1 - self.ca.cos(angle)
@@ -61,7 +85,7 @@ class CasadiOps:
         return self.ca.mtimes(A, B)
 
 
-def fold(chain: Sequence["Frame"], q, ops) -> list:
+def fold(chain: Sequence[Frame], q, ops) -> list:
     """Poses in world of every frame of `chain` (root first), each after its own joint rotation."""
     poses = []
     X = None
@@ -74,7 +98,7 @@ def fold(chain: Sequence["Frame"], q, ops) -> list:
     return poses
 
 
-def geometric_jacobian(chain: Sequence["Frame"], poses: Sequence[np.ndarray], n_joints: int) -> np.ndarray:
+def geometric_jacobian(chain: Sequence[Frame], poses: Sequence[np.ndarray], n_joints: int) -> np.ndarray:
     """Batched (N, 6, n_joints) Jacobian of the last frame of `chain`: rows (angular; linear) in world.
 
     Column j maps joint rate j to the frame's angular velocity and the velocity of its origin.

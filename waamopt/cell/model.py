@@ -7,7 +7,7 @@ frame, z up).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from functools import cached_property
 from types import MappingProxyType
 from typing import Mapping, Optional
@@ -17,32 +17,9 @@ import numpy as np
 from ..errors import InvalidInput, NoScanner
 from ..units import frozen_array
 from . import kinematics
+from .kinematics import Frame
 
 WORLD = "world"
-
-
-@dataclass(frozen=True, eq=False)
-class Frame:
-    """A named frame: X_WF = X_WP @ X_PF @ Rot(axis, q[joint]) (rotation only for joint frames).
-
-    `link` names the rigid link the frame moves with ("world" for fixed frames).
-    """
-
-    name: str
-    parent: str
-    X_PF: np.ndarray
-    link: str
-    joint: Optional[int] = None
-    axis: Optional[np.ndarray] = None
-    tool_number: Optional[int] = None
-    K: Optional[np.ndarray] = field(default=None, repr=False)
-    K2: Optional[np.ndarray] = field(default=None, repr=False)
-
-    def __post_init__(self):
-        if self.axis is not None:
-            K = kinematics.skew4(self.axis)
-            object.__setattr__(self, "K", frozen_array(K))
-            object.__setattr__(self, "K2", frozen_array(K @ K))
 
 
 @dataclass(frozen=True)
@@ -155,6 +132,35 @@ class Cell:
         if group is None:
             raise NoScanner(self.source, needed_by)
         return group
+
+    @cached_property
+    def part_frame(self) -> Optional[str]:
+        """The frame the part is built in and moves with: the positioner's TCP ('S1.tcp'); None in a cell
+        without one (`require_part_frame` says why)."""
+        group = self.role_group("positioner")
+        frame = f"{group.name}.tcp" if group is not None else None
+        return frame if frame in self.frame_specs else None
+
+    def require_part_frame(self) -> str:
+        """`part_frame`, or InvalidInput naming the cell file if the cell has no positioner TCP."""
+        if self.part_frame is None:
+            raise InvalidInput(f"{self.source}: cell {self.name!r} needs a positioner group with a 'tcp' tool frame")
+        return self.part_frame
+
+    def tool_frame(self, role: str) -> Optional[str]:
+        """The tool frame of the group with this role ('weld': '<group>.torch', 'scan': '<group>.scanner'),
+        None if the cell has no such group or frame."""
+        group = self.role_group(role)
+        frame = f"{group.name}.{ {'weld': 'torch', 'scan': 'scanner'}[role]}" if group is not None else None
+        return frame if frame in self.frame_specs else None
+
+    def role_mask(self, role: str) -> np.ndarray:
+        """(n_joints,) bool: True on the axes of the group with this role (none if the cell has none)."""
+        mask = np.zeros(self.n_joints, dtype=bool)
+        group = self.role_group(role)
+        if group is not None:
+            mask[group.start : group.stop] = True
+        return mask
 
     @cached_property
     def lower(self) -> np.ndarray:

@@ -27,7 +27,6 @@ import math
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Optional, Sequence
 
 import numpy as np
@@ -35,18 +34,20 @@ import numpy as np
 from ..cell.collision import CollisionChecker
 from ..cell.ik import tool_ik
 from ..errors import ExportError, InvalidInput
-from ..output import PlanFolder
-from ..paths import JointSamples
+from ..paths import JointSamples, MotionKind
+from ..plan import Plan, PlanScene, SceneStep
+from ..plan.folder import PlanFolder
+from ..report import write_view
 from ..retiming.trajectory import speeds_at, times_at
 from ..slicing.deposited import Deposits
 from ..units import MM
+from .cell_units import CellUnits
 from .interpolation import CARTESIAN, IK_ANGLE_TOL, IK_POSITION_TOL, Controller, PlannedPath, UnitMove, follow, project
 from .job import ARC_CONTINUED, Motion, cell_group_name
 from .reader import ReadJob, parse_job
 from .timing import job_line_times, job_rows, tool_frame_of, tool_points
-from .writer import WELD_FORMS, ExportSettings, _Units
+from .writer import WELD_FORMS
 
-LINEAR_KINDS = ("approach", "weld", "retract", "scan")
 CIRCULAR = ("MOVC", "SMOVC")
 MATCH_DEG = 0.01  # a written point farther than this (every axis) from the planned motion is reported
 REFINE = 4  # planned rows per path sample interval (a Plan's reference)
@@ -181,7 +182,7 @@ class PlannedStep:
     m/s for linear motions: the tool's arclength relative to the part), q (k, n_joints) rad."""
 
     index: int
-    kind: str
+    kind: MotionKind
     layer: int
     t: np.ndarray
     s: np.ndarray
@@ -221,10 +222,10 @@ class PlanReference:
         return cls(tuple(steps), dict(layers or {}), bead_width, scan_standoff, plan)
 
     @classmethod
-    def from_plan(cls, plan) -> "PlanReference":
+    def from_plan(cls, plan: Plan) -> "PlanReference":
         """A Plan's motions, layers, bead width and scan standoff."""
         return cls.from_trajectories([step.trajectory for step in plan.steps], {l.index: l for l in plan.layers},
-                                     plan.part.bead_width, plan.problem.spec.process.scan_standoff_mm * MM, plan)
+                                     plan.part.bead_width, plan.scan_standoff, plan)
 
     @classmethod
     def from_folder(cls, folder, cell) -> "PlanReference":
@@ -235,7 +236,8 @@ class PlanReference:
         steps, start = [], 0.0
         for i, row in enumerate(folder.summary["steps"]):
             t, s, sd, q = folder.trajectory(i, cell)
-            steps.append(PlannedStep(i, str(row.get("kind")), int(row.get("layer", -1)), start + t, s, sd, q))
+            kind = MotionKind.of(row.get("kind"), f"{folder.path / 'summary.json'}: step {i}")
+            steps.append(PlannedStep(i, kind, int(row.get("layer", -1)), start + t, s, sd, q))
             start += float(t[-1])
         bead = folder.summary.get("bead_width_mm")
         return cls(tuple(steps), folder.layers(), None if bead is None else bead * MM,
@@ -388,7 +390,7 @@ class LineCheck:
     error between its reconstructed instants (relative; NaN: not compared)."""
 
     where: str
-    kind: str
+    kind: MotionKind
     layer: int
     time: float
     planned_time: float
@@ -444,10 +446,10 @@ class ReplayReport:
     def ok(self) -> bool:
         return not self.problems
 
-    def kind(self, kind: str) -> dict:
+    def kind(self, kind: MotionKind) -> dict:
         """Figures of the lines of one planned kind: count, largest deviation (mm), speed error and line time
         error (relative, absolute value), and where the worst of each is."""
-        checks = [c for c in self.checks if c.kind == kind]
+        checks = [c for c in self.checks if c.kind is kind]
         out = {"lines": len(checks)}
         for key, values in (("max_path_deviation_mm", [c.deviation / MM for c in checks]),
                             ("max_speed_error", [abs(c.speed_error) for c in checks]),
@@ -462,7 +464,7 @@ class ReplayReport:
 
     def summary(self) -> dict:
         """Plain data (summary.json "replay", `waamopt replay --json`)."""
-        kinds = sorted({c.kind for c in self.checks}, key=lambda k: (k not in LINEAR_KINDS, k))
+        kinds = sorted({c.kind for c in self.checks}, key=lambda k: (not k.linear, k.value))
         s = self.settings
         return {
             "folder": str(self.folder),
@@ -474,7 +476,7 @@ class ReplayReport:
             "planned_cycle_time_s": None if self.planned_cycle_time is None else round(self.planned_cycle_time, 3),
             "dwell_s": round(self.dwell, 3),
             "waits_for_input": self.waits,
-            "by_kind": {k: self.kind(k) for k in kinds},
+            "by_kind": {k.value: self.kind(k) for k in kinds},
             "min_joint_limit_margin_deg": round(self.joint_margin_deg, 3),
             "min_clearance_mm": None if self.min_clearance is None else round(self.min_clearance / MM, 3),
             "closest_pair": self.closest_pair,
@@ -500,7 +502,7 @@ def replay_jobs(jobs_dir, cell, plan=None, settings: ReplaySettings = ReplaySett
     jobs that cannot be read or belong to another cell."""
     t0 = time.perf_counter()
     try:
-        units = _Units(cell, ExportSettings())
+        units = CellUnits(cell)
     except ExportError as exc:
         raise InvalidInput(str(exc)) from None
     controller = units.controller()
@@ -544,7 +546,7 @@ def replay_jobs(jobs_dir, cell, plan=None, settings: ReplaySettings = ReplaySett
 
 def _worst_weld(checks: Sequence[LineCheck]) -> tuple[float, float]:
     """The largest tool distance (m) and speed error (signed, the largest in magnitude) over weld lines."""
-    welds = [c for c in checks if c.kind == "weld"]
+    welds = [c for c in checks if c.kind is MotionKind.WELD]
     deviations = [c.deviation for c in welds if math.isfinite(c.deviation)]
     return (max(deviations) if deviations else math.nan), _worst(np.array([c.speed_error for c in welds]))
 
@@ -552,7 +554,7 @@ def _worst_weld(checks: Sequence[LineCheck]) -> tuple[float, float]:
 def _reference(plan, cell) -> Optional[PlanReference]:
     if plan is None or isinstance(plan, PlanReference):
         return plan
-    if hasattr(plan, "steps") and hasattr(plan, "cell"):
+    if isinstance(plan, Plan):
         if plan.cell.name != cell.name:
             raise InvalidInput(f"the plan is for cell {plan.cell.name!r}, the jobs are replayed on {cell.name!r}")
         return PlanReference.from_plan(plan)
@@ -591,7 +593,7 @@ def _planned_timing(lines: list[Line], durations: list[float]) -> list[Line]:
     return out
 
 
-def _compare(lines: list[Line], reference: PlanReference, matched, controller: Controller, units: _Units,
+def _compare(lines: list[Line], reference: PlanReference, matched, controller: Controller, units: CellUnits,
              settings: ReplaySettings, problems: list) -> tuple[list[LineCheck], list[int]]:
     """Each line against the planned motion (`_match`): its kind, layer and planned time; the lines of each
     linear motion together: their tool's distance from the planned path and its speed error (the mean over
@@ -605,7 +607,7 @@ def _compare(lines: list[Line], reference: PlanReference, matched, controller: C
         tool = _step_tool(step, lines[k], units)
         while j + 1 < len(lines) and steps[j + 1] == steps[k] and _step_tool(step, lines[j + 1], units) == tool:
             j += 1
-        if step.kind in LINEAR_KINDS and tool is not None:
+        if step.kind.linear and tool is not None:
             _follow_run(range(k, j + 1), lines, checks, step, tool, controller, settings)
         k = j + 1
     for line, check in zip(lines, checks):
@@ -615,7 +617,7 @@ def _compare(lines: list[Line], reference: PlanReference, matched, controller: C
         if math.isfinite(check.speed_error) and abs(check.speed_error) > settings.speed:
             problems.append(f"{line.where}: the {check.kind}'s speed relative to the part is {check.speed_error:+.1%} off "
                             f"the plan over {settings.speed_window_mm:g} mm (tolerance {settings.speed:.0%})")
-        if check.kind in ("weld", "scan") and math.isfinite(check.time_error) and abs(check.time_error) > settings.line_time:
+        if check.kind.main and math.isfinite(check.time_error) and abs(check.time_error) > settings.line_time:
             problems.append(f"{line.where}: the {check.kind} line takes {check.time:.3f} s, planned {check.planned_time:.3f} s "
                             f"({check.time_error:+.1%}, tolerance {settings.line_time:.0%})")
     return checks, steps
@@ -682,11 +684,11 @@ def _locate(q: np.ndarray, position: float, rows_q: np.ndarray, rows_step: np.nd
     return max(a + j + float(f[0]), position), float(np.abs(point - q).max())
 
 
-def _step_tool(step: PlannedStep, line: Line, units: _Units) -> Optional[str]:
+def _step_tool(step: PlannedStep, line: Line, units: CellUnits) -> Optional[str]:
     """The tool a planned linear motion moves along its path (the scanner for scans, else the torch), as
     positioned on this line; None if its robot is not in the line."""
-    role = "scan" if step.kind == "scan" else "weld"
-    group = next((g.name for g in units.cell.groups if g.role == role), None)
+    group = units.cell.role_group(step.kind.tool_role)
+    group = group.name if group is not None else None
     return line.tools.get(group)
 
 
@@ -704,7 +706,7 @@ def _joint_limits(lines: list[Line], cell, problems: list) -> float:
     return math.degrees(smallest)
 
 
-def _collisions(lines: list[Line], steps: list, reference: Optional[PlanReference], cell, units: _Units,
+def _collisions(lines: list[Line], steps: list, reference: Optional[PlanReference], cell, units: CellUnits,
                 settings: ReplaySettings, problems: list, checker) -> tuple[Optional[float], Optional[str]]:
     """Check the reconstructed motion for collisions, the part as deposited an obstacle (the layers whose
     weld is over; none without a plan). Returns the smallest clearance (m) and its pair."""
@@ -722,7 +724,7 @@ def _collisions(lines: list[Line], steps: list, reference: Optional[PlanReferenc
                     chunks.append((tuple(done), current))
                 done, current = done + [reference.layers[last_weld.layer]], []
             last_weld = None
-        if step is not None and step.kind == "weld":
+        if step is not None and step.kind is MotionKind.WELD:
             last_weld = step
         current.append(k)
     if current:
@@ -754,21 +756,16 @@ class ReplayedTrajectory(JointSamples):
     s: np.ndarray
 
 
-@dataclass(frozen=True, eq=False)
-class ReplayedStep:
-    layer: int
-    kind: str
-    trajectory: ReplayedTrajectory
-
-
-def replayed_plan(report: ReplayReport, cell, reference: Optional[PlanReference] = None):
-    """The replayed motion as a plan the report's view draws (`report.write_view`): one step per planned
-    motion (per job and arc state without a plan), the layers growing along the replayed welds."""
+def replayed_scene(report: ReplayReport, cell, reference: Optional[PlanReference] = None) -> PlanScene:
+    """The replayed motion as the report's view draws it (`report.write_view`): one step per planned motion
+    (per job and arc state without a plan), the layers growing along the replayed welds."""
     lines = list(report.lines)
-    kinds = [c.kind for c in report.checks] if report.checks else ["weld" if line.arc else "move" for line in lines]
+    kinds = [c.kind for c in report.checks] if report.checks else \
+        [MotionKind.WELD if line.arc else MotionKind.MOVE for line in lines]
     layers = [c.layer for c in report.checks] if report.checks else [-1] * len(lines)
     keys = [(kinds[k], layers[k], None if report.checks else line.job.name) for k, line in enumerate(lines)]
-    units = _Units(cell, ExportSettings())
+    units = CellUnits(cell)
+    welder = cell.role_group("weld")
     steps, k = [], 0
     while k < len(lines):
         j = k
@@ -777,26 +774,20 @@ def replayed_plan(report: ReplayReport, cell, reference: Optional[PlanReference]
         tau = np.concatenate([lines[i].tau if i == k else lines[i].tau[1:] for i in range(k, j + 1)])
         q = np.concatenate([lines[i].q if i == k else lines[i].q[1:] for i in range(k, j + 1)])
         s = np.zeros(len(tau))
-        tool = units.tool_frame(cell.role_group("weld").name) if kinds[k] == "weld" and cell.role_group("weld") else None
+        tool = units.tool_frame(welder.name) if kinds[k] is MotionKind.WELD and welder is not None else None
         if tool is not None and units.part_frame is not None:
             p = tool_points(cell, q, tool, units.part_frame)
             s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
-        steps.append(ReplayedStep(layers[k], kinds[k], ReplayedTrajectory(tau - tau[0], q, s)))
+        steps.append(SceneStep(layers[k], kinds[k], ReplayedTrajectory(tau - tau[0], q, s)))
         k = j + 1
     if reference is not None and reference.plan is not None:
-        return replace(reference.plan, steps=tuple(steps))
-    # the parts of a plan the view reads, from what the replay knows
+        return replace(reference.plan.scene(), steps=tuple(steps))
     layer_list = tuple(reference.layers[i] for i in sorted(reference.layers)) if reference is not None else ()
     bead = reference.bead_width if reference is not None and reference.bead_width else 4e-3
     standoff = reference.scan_standoff if reference is not None else 95 * MM
-    return SimpleNamespace(cell=cell, steps=tuple(steps), layers=layer_list,
-                           part=SimpleNamespace(bead_width=bead, mesh=None),
-                           problem=SimpleNamespace(name=report.folder.name,
-                                                   spec=SimpleNamespace(process=SimpleNamespace(scan_standoff_mm=standoff / MM))))
+    return PlanScene(report.folder.name, cell, tuple(steps), layer_list, bead, standoff)
 
 
 def write_replay_view(report: ReplayReport, cell, path, plan=None):
     """The report's 3D view (`waamopt.report.write_view`) of the replayed motion, written atomically."""
-    from ..report import write_view
-
-    return write_view(replayed_plan(report, cell, _reference(plan, cell)), path)
+    return write_view(replayed_scene(report, cell, _reference(plan, cell)), path)

@@ -35,13 +35,6 @@ def speed_unit(cell) -> tuple[str, float]:
     return unit, SPEED_UNITS[unit]
 
 
-def part_frame(cell) -> Optional[str]:
-    """The frame the part moves with (the positioner's TCP), None in a cell without one."""
-    positioner = next((g.name for g in cell.groups if g.role == "positioner"), None)
-    frame = f"{positioner}.tcp" if positioner else None
-    return frame if frame in cell.frame_specs else None
-
-
 def tool_points(cell, Q: np.ndarray, tool_frame: str, frame: str) -> np.ndarray:
     """Tool point (m) of `tool_frame` at joint rows Q (N, n_joints), expressed in `frame`: (N, 3)."""
     X_WT, X_WF = cell.pose(Q, tool_frame), cell.pose(Q, frame)
@@ -59,7 +52,7 @@ def linear_travel(cell, robot: str, tool_frame: str, Q: np.ndarray, relative: bo
     """MOVL travel of a robot's tool point between consecutive rows of Q: its chord in the robot's base
     frame, or relative to the part when `relative` (and the cell has a part frame), in the controller's
     speed unit times seconds (scale: factor from m/s), shape (N-1,)."""
-    frame = part_frame(cell) if relative and part_frame(cell) else f"{robot}.base"
+    frame = cell.part_frame if relative and cell.part_frame else f"{robot}.base"
     return np.linalg.norm(np.diff(tool_points(cell, Q, tool_frame, frame), axis=0), axis=1) * scale
 
 

@@ -23,24 +23,25 @@ from typing import Optional, Sequence
 import numpy as np
 
 from ..errors import ExportError, InvalidInput
+from ..files import atomic_directory
+from ..paths import MotionKind
+from ..plan import Plan
 from ..retiming.trajectory import times_at
+from .cell_units import CellUnits
 from .fitting import FitSettings, fit_points
 from .interpolation import Controller, UnitMove
 from .job import (ARC_CONTINUED, ARC_CONTINUES, NAME_RULE, InformJob, Motion, Move, Position, controller_unit,
                   position_kind, position_name)
 from .pulses import from_pulses, pulse_ratios, to_pulses
 from .reader import validate, validate_file
-from .timing import joint_travel, linear_travel, part_frame, speed_unit
+from .timing import joint_travel, linear_travel
 
-LINEAR_KINDS = ("approach", "weld", "retract", "scan")
-MAIN_KINDS = ("weld", "scan")
 WELD_FORMS = ("two_groups", "coordinated")
 STRAIGHT_TOL_PULSES = 0.5  # a move whose samples stay this close to the joint-space chord is one MOVJ
 STILL_PULSES = 0.5  # a segment in which no axis moves this much does not move at all
 V_MIN, VJ_MIN, VJ_MAX = 0.1, 0.01, 100.0
 V_STEP, VJ_STEP = 0.1, 0.01  # the written decimals
 COMMENT_TEXT = 30  # characters of a section comment after its quote (the validator allows 32)
-SECTION = re.compile(r"layer (-?\d+) (\w+)")  # a segment's `where`: the plan motion it belongs to
 
 
 class SpeedRoundingWarning(UserWarning):
@@ -100,75 +101,21 @@ class ExportSettings:
             raise InvalidInput(f"export settings: job_prefix {self.job_prefix!r} does not follow [A-Z][A-Z0-9_]*")
 
 
-# ----- the cell as the controller sees it -----
-
-class _Units:
-    """Tool frames, tool numbers, base and part frames, speed unit of one cell (ExportError when missing)."""
-
-    def __init__(self, cell, settings: ExportSettings):
-        self.cell, self.settings = cell, settings
-        self.speed_unit, self.speed_scale = speed_unit(cell)
-        self.positioner = next((g.name for g in cell.groups if g.role == "positioner"), None)
-        self.part_frame = part_frame(cell)
-        self.scan_robot = next((g.name for g in cell.groups if g.role == "scan"), None)
-        self.tool_frames = {}
-        for frame in settings.tool_frames:
-            spec = cell.frame_specs.get(frame)
-            if spec is None or spec.tool_number is None:
-                raise ExportError(f"unknown tool {frame!r}: not a tool frame (with a tool_number) of cell {cell.name!r}")
-            self.tool_frames[frame.split(".", 1)[0]] = frame
-
-    def group(self, name: str):
-        try:
-            return self.cell.group(name)
-        except InvalidInput as exc:
-            raise ExportError(str(exc)) from None
-
-    def tool_frame(self, group: str) -> str:
-        if group not in self.tool_frames:
-            frames = [n for n, f in self.cell.frame_specs.items() if n.startswith(group + ".") and f.tool_number is not None]
-            if not frames:
-                raise ExportError(f"unknown tool: group {group} of cell {self.cell.name!r} has no tool frame with a "
-                                  "tool_number (needed for its ///TOOL)")
-            self.tool_frames[group] = frames[-1]
-        return self.tool_frames[group]
-
-    def tool_number(self, group: str) -> int:
-        return self.cell.frame_specs[self.tool_frame(group)].tool_number
-
-    def is_robot(self, group: str) -> bool:
-        return self.group(group).role != "positioner" and position_kind(controller_unit(group)) == "C"
-
-    def linear_robot(self, path) -> str:
-        """The robot whose tool a linear motion moves: the only robot of the path, else the one whose role
-        fits the motion (scan robot for scans, weld robot otherwise)."""
-        robots = [g for g in path.groups if self.is_robot(g)]
-        role = "scan" if path.kind == "scan" else "weld"
-        fitting = [g for g in robots if self.group(g).role == role]
-        if len(robots) == 1:
-            return robots[0]
-        if fitting:
-            return fitting[0]
-        raise ExportError(f"{path.kind} path (layer {path.layer}): no robot moves its tool along it "
-                          f"(groups {path.groups})")
-
-    def controller(self) -> Controller:
-        """The controller's interpolation model on this cell (`interpolation.Controller`)."""
-        return Controller(self.cell, self.part_frame, self.speed_scale)
-
-
 # ----- trajectories -> segments -----
 
 @dataclass(frozen=True, eq=False)
 class _Segment:
     """One motion line to configuration q (n_joints, rad) lasting dt (s): MOVL of `linear`'s tool, or
-    MOVJ (linear None); arc: the arc burns along it; where: the motion and sample, for messages."""
+    MOVJ (linear None); arc: the arc burns along it; layer and kind: the plan motion it belongs to; where:
+    the motion and sample, for messages."""
 
     q: np.ndarray
     dt: float
     linear: Optional[str]
     arc: bool
     pl: int
+    layer: int
+    kind: MotionKind
     where: str
 
 
@@ -180,12 +127,12 @@ def _is_straight(cell, path) -> bool:
     return bool(np.all(np.abs(np.degrees(q - chord)) * ratios <= STRAIGHT_TOL_PULSES))
 
 
-def _segments(trajectory, units: _Units, settings: ExportSettings, groups) -> list[_Segment]:
+def _segments(trajectory, units: CellUnits, settings: ExportSettings, groups) -> list[_Segment]:
     """The motion lines of one timed motion in a job of unit lists `groups`: a linear motion at its fitted
     path positions (`_fitted`: the points the controller's interpolation needs; every sample with
     settings.fitting None); a move's end only when it is straight in joint space, else every sample."""
     path = trajectory.path
-    linear = path.kind in LINEAR_KINDS
+    linear = path.kind.linear
     robot = units.linear_robot(path) if linear else None
     for g in path.groups:
         controller_unit(units.group(g).name)  # unknown groups are errors here, before anything is written
@@ -201,12 +148,12 @@ def _segments(trajectory, units: _Units, settings: ExportSettings, groups) -> li
     index = np.interp(s, path.s, np.arange(len(path.s)))
     dt = np.diff(times_at(trajectory, s))
     last = len(s) - 1
-    return [_Segment(q[k], float(dt[k - 1]), robot, path.kind == "weld", settings.pl if k < last else 0,
-                     f"layer {path.layer} {path.kind}, sample {index[k]:.4g}")
+    return [_Segment(q[k], float(dt[k - 1]), robot, path.kind is MotionKind.WELD, settings.pl if k < last else 0,
+                     path.layer, path.kind, f"layer {path.layer} {path.kind}, sample {index[k]:.4g}")
             for k in range(1, len(s))]
 
 
-def _fitted(trajectory, units: _Units, settings: ExportSettings, groups, robot: str) -> np.ndarray:
+def _fitted(trajectory, units: CellUnits, settings: ExportSettings, groups, robot: str) -> np.ndarray:
     """The path positions a linear motion is written at (`fitting.fit_points`), checked under every command
     its robot's unit list may be written with: MOVL (SMOVL in the coordinated form), and also MOVJ when the
     robot shares its list with the station (the builder times such a line by VJ where V is too coarse)."""
@@ -238,7 +185,7 @@ class _Draft:
     trajectories: tuple
 
 
-def _layout(units: _Units, members: set, primary: Optional[str]) -> tuple[tuple[str, ...], ...]:
+def _layout(units: CellUnits, members: set, primary: Optional[str]) -> tuple[tuple[str, ...], ...]:
     """///GROUP lines for a set of cell groups: one robot -> robot, station(s) as their own groups
     (RB1 + ST1); two robots -> the primary robot combined with the station(s), then the other robot
     (RB1,ST1 + RB2)."""
@@ -251,7 +198,7 @@ def _layout(units: _Units, members: set, primary: Optional[str]) -> tuple[tuple[
     return ((primary, *others),) + tuple((g,) for g in robots if g != primary)
 
 
-def _drafts(units: _Units, trajectories: Sequence, by_layer: bool = True) -> list[_Draft]:
+def _drafts(units: CellUnits, trajectories: Sequence, by_layer: bool = True) -> list[_Draft]:
     """Consecutive motions of one layer share a job while their groups fit it: a job's groups grow until its
     weld or scan, and a linear motion of another robot starts a new job. The positioner is in every job.
     by_layer=False: the layer index does not separate jobs."""
@@ -259,7 +206,7 @@ def _drafts(units: _Units, trajectories: Sequence, by_layer: bool = True) -> lis
     for trajectory in trajectories:
         path = trajectory.path
         members = set(path.groups) | ({units.positioner} if units.positioner else set())
-        robot = units.linear_robot(path) if path.kind in LINEAR_KINDS else None
+        robot = units.linear_robot(path) if path.kind.linear else None
         fits = current is not None and (current["layer"] == path.layer or not by_layer) and (
             members <= current["members"] or not current["main"]) and (robot is None or current["primary"] in (None, robot))
         if not fits:
@@ -267,12 +214,12 @@ def _drafts(units: _Units, trajectories: Sequence, by_layer: bool = True) -> lis
             drafts.append(current)
         current["members"] |= members
         current["primary"] = current["primary"] or robot
-        current["main"] = current["main"] or path.kind in MAIN_KINDS
+        current["main"] = current["main"] or path.kind.main
         current["steps"].append(trajectory)
     out = []
     for d in drafts:
         kinds = [t.path.kind for t in d["steps"]]
-        label = "WELD" if "weld" in kinds else "SCAN" if "scan" in kinds else "MOVE"
+        label = "WELD" if MotionKind.WELD in kinds else "SCAN" if MotionKind.SCAN in kinds else "MOVE"
         out.append(_Draft(d["layer"], label, _layout(units, d["members"], d["primary"]), tuple(d["steps"])))
     return out
 
@@ -317,7 +264,7 @@ class _JobBuilder:
     (timing.py) over the segment's planned time dt, rounded to the controller's decimals so that the line's
     time (its slowest list) is nearest dt; lines still off by more than speed_tolerance are recorded."""
 
-    def __init__(self, units: _Units, settings: ExportSettings, date: str, arc_condition: Optional[int]):
+    def __init__(self, units: CellUnits, settings: ExportSettings, date: str, arc_condition: Optional[int]):
         self.units, self.settings, self.date, self.arc_condition = units, settings, date, arc_condition
         self.io = units.cell.job_io
         self.rounding: list[tuple[str, int, str, float]] = []  # (job, file line, where, time change) beyond tolerance
@@ -445,8 +392,7 @@ class _JobBuilder:
         along. Only with a scanner output in the cell file."""
         if self.io.scanner_output is None:
             return False
-        _, kind = _section(segment)
-        return kind == "scan" or (kind == "weld" and self.units.scan_robot in members)
+        return segment.kind is MotionKind.SCAN or (segment.kind is MotionKind.WELD and self.units.scan_robot in members)
 
     def _comments(self, rows, lines, travel, dt) -> dict[int, str]:
         """A comment line at the first row of each section (one motion of the plan) of the job: layer, kind
@@ -456,13 +402,13 @@ class _JobBuilder:
         for row, segment in rows:
             if segment is None:
                 continue
-            key = _section(segment)
+            key = (segment.layer, segment.kind)
             if not sections or sections[-1][0] != key:
                 sections.append((key, [], segment.linear))
             sections[-1][1].append(row)
         out = {}
         for (layer, kind), section_rows, robot in sections:
-            head = f"L{layer} {kind.upper()}" if layer is not None else kind.upper()
+            head = f"L{layer} {kind.value.upper()}"
             if robot is not None:
                 speed = np.array([travel["R", robot][r - 1] / dt[r] for r in section_rows])
                 lo, hi = f"{np.nanmin(speed):.1f}", f"{np.nanmax(speed):.1f}"
@@ -475,13 +421,6 @@ class _JobBuilder:
                 text = f"{head} VJ={vj:.2f}"
             out[section_rows[0]] = "'" + text[:COMMENT_TEXT]
         return out
-
-
-def _section(segment) -> tuple[Optional[int], str]:
-    """(layer, kind) of the plan motion a segment belongs to, read from its `where` ("layer 3 weld, sample
-    12"); (None, the text before the comma) for anything else."""
-    m = SECTION.match(segment.where)
-    return (int(m.group(1)), m.group(2)) if m else (None, segment.where.split(",")[0])
 
 
 def _step(key: str) -> tuple[int, float]:
@@ -558,7 +497,7 @@ def _checked(job: InformJob, cell) -> InformJob:
 class _Exporter:
     def __init__(self, cell, settings: ExportSettings, arc_condition: Optional[int]):
         self.cell, self.settings = cell, settings
-        self.units = _Units(cell, settings)
+        self.units = CellUnits(cell, settings.tool_frames)
         self.builder = _JobBuilder(self.units, settings, _date(settings), arc_condition)
 
     def jobs(self, name: str, draft: _Draft, comment: str) -> list[InformJob]:
@@ -657,7 +596,7 @@ def trajectory_jobs(name: str, trajectories: Sequence, cell, settings: ExportSet
     return jobs
 
 
-def plan_jobs(plan, settings: ExportSettings = ExportSettings()) -> list[InformJob]:
+def plan_jobs(plan: Plan, settings: ExportSettings = ExportSettings()) -> list[InformJob]:
     """Every job of a plan, the parent first: <PREFIX>_MAIN calls the layer jobs (<PREFIX>_L000_WELD,
     <PREFIX>_L000_SCAN, ...; sub-jobs _01, _02 ... when split) in execution order."""
     cell = plan.cell
@@ -670,25 +609,23 @@ def plan_jobs(plan, settings: ExportSettings = ExportSettings()) -> list[InformJ
         labels[key] = labels.get(key, 0) + 1
         names.append(f"L{d.layer:0{width}d}_{d.label}" + (str(labels[key]) if labels[key] > 1 else ""))
     longest = max(len(n) for n in names) + 1 + 3  # "_" + a sub-job suffix "_NN"
-    prefix = _job_prefix(settings, plan.problem.name, longest)
+    prefix = _job_prefix(settings, plan.name, longest)
     jobs, job_layers = [], []
     for d, n in zip(drafts, names):
         made = exporter.jobs(f"{prefix}_{n}", d, f"LAYER {d.layer} {d.label}")
         jobs += made
         job_layers += [d.layer] * len(made)
-    exporter.warn(f"plan {plan.problem.name}")
+    exporter.warn(f"plan {plan.name}")
     layers = len({d.layer for d in drafts})
     welded = frozenset(d.layer for d in drafts if d.label == "WELD")
-    main = exporter.parent(f"{prefix}_MAIN", jobs, f"{plan.problem.name} {layers} LAYERS".upper(), job_layers, welded)
+    main = exporter.parent(f"{prefix}_MAIN", jobs, f"{plan.name} {layers} LAYERS".upper(), job_layers, welded)
     return [main] + jobs
 
 
-def write_jobs(plan, folder, settings: ExportSettings = ExportSettings(), force: bool = False) -> list[Path]:
+def write_jobs(plan: Plan, folder, settings: ExportSettings = ExportSettings(), force: bool = False) -> list[Path]:
     """Write every job of a plan as folder/<NAME>.JBI (parent first in the returned list). All files are
     written into a temporary folder beside `folder`, each read back and validated against the cell, and
     only then renamed into place: a failure leaves nothing (ExportError / InvalidInput)."""
-    from ..files import atomic_directory
-
     jobs = plan_jobs(plan, settings)
     folder = Path(folder)
     with atomic_directory(folder, force) as tmp:

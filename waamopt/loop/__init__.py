@@ -5,7 +5,8 @@ loop; the runtime update step for a real cell."""
 from .adaptation import AdaptationSettings, ModelEstimate
 from .heights import segment_heights, segments_of
 from .metrics import LayerMetrics, RunFigures, improvement
-from .run import DEFAULT_STRATEGIES, STRATEGIES, LoopResult, StopRun, simulate
+from .result import LoopResult, StopRun
+from .run import DEFAULT_STRATEGIES, STRATEGIES, simulate
 from .settings import LoopSettings
 from .strategies import CONTINUOUS, Strategy, TickLaw, make_strategy, make_tick_law
 

@@ -55,11 +55,16 @@ from typing import Callable, Optional
 import numpy as np
 
 from ..errors import InvalidInput
+from ..files import atomic_directory
+from ..paths import SpeedProfile
+from ..plan import Plan
 from ..scanning import chunk_heights, write_scan
 from ..scanning.stream import STREAM_SETTINGS
 from ..sim import HelixPlant, JointSamples, LocalSurface, PartSurface, SimulatedScanner
 from ..units import MM
-from .metrics import LayerMetrics, deviation_metrics, truth_metrics
+from .metrics import LayerMetrics, binned, deviation_metrics, truth_metrics
+from .result import LoopResult, cad_distance, loop_context, run_meta, speed_caps
+from .settings import LoopSettings
 from .store import RunStore, optional
 from .strategies import make_tick_law, tick_law
 
@@ -69,35 +74,28 @@ STRIP_MARGIN = 5e-3  # m of surface meshed beyond the stretch a chunk looks at
 CREST = 0.3  # the chunks' top is taken within +-CREST bead widths of the path (the crest; see stream.py)
 
 
-def simulate_continuous(problem, plan, strategy: str, seed: int, out: Optional[Path], progress, *, resume: bool = False,
+def simulate_continuous(problem, plan: Plan, strategy: str, seed: int, out: Optional[Path], progress, *, resume: bool = False,
                         replay_from: Optional[Path] = None, settings=None, faults: Optional[Callable] = None):
     """Continuous-mode run (module docstring); returns a LoopResult with one metrics entry per base layer and
     per helix turn. `faults(scan, layer, chunk) -> Scan` alters simulated scan chunks (tests of bad input);
     `progress(done, total)` after every base layer and helix turn (raise StopRun in it to stop)."""
-    from .settings import LoopSettings
-
     return _Continuous(problem, plan, strategy, int(seed), out, progress, resume, replay_from,
                        settings if settings is not None else LoopSettings(), faults).run()
 
 
 class _Continuous:
     def __init__(self, problem, plan, strategy, seed, out, progress, resume, replay_from, settings, faults):
-        from .run import loop_context, speed_caps
-
         law = tick_law(strategy)  # an unknown name is refused before anything is built
         self.problem, self.plan, self.name, self.seed = problem, plan, strategy, seed
         self.progress, self.resume, self.settings, self.faults = progress, resume, settings, faults
         self.replay_from = None if replay_from is None else Path(replay_from)
         self.scenario, self.model, self.plant = loop_context(problem, plan, seed)
-        self.welds = {s.layer: s for s in plan.steps if s.kind == "weld"}
+        self.welds = {s.layer: s for s in plan.welds()}
         self.helix = next((layer for layer in plan.layers if layer.helical), None)
         if self.helix is None or self.helix.index not in self.welds:
             raise InvalidInput(f"simulate {problem.name}: the plan has no weld of a helix")
-        self.path = getattr(self.welds[self.helix.index], "path", None)
+        self.path = self.welds[self.helix.index].path
         self.scans = law.scans and plan.scanning  # a weld-only plan welds blind (open loop)
-        if self.scans and (self.path is None or getattr(plan, "cell", None) is None):
-            raise InvalidInput(f"simulate {problem.name}: continuous mode needs the plan's cell and helix JointPath "
-                               "(the scanner rides on its R2 + S1 motion)")
         self.base_layers = [layer for layer in plan.layers if not layer.helical and layer.index in self.welds]
         self.dh = float(np.mean(self.helix.thickness))
         self.turns = max(1.0, (self.helix.points[-1, 2] - self.helix.points[0, 2]) / self.dh)
@@ -110,9 +108,7 @@ class _Continuous:
                                                  cross_window=CREST * self.plant.width)
 
     # ----- the run ---------------------------------------------------------------------------------------
-    def run(self):
-        from .run import LoopResult, cad_distance, run_meta
-
+    def run(self) -> LoopResult:
         t_start = time.perf_counter()
         helix = self.helix
         done_layers: list[int] = []
@@ -147,8 +143,6 @@ class _Continuous:
         notes = list(self.notes) + self.law.notes()
         if self.store is not None:
             self._write_summary(log, metrics)
-        from ..paths import SpeedProfile
-
         profile = SpeedProfile(np.append(log[:, 1], hp.length), log[:, 2])
         return LoopResult(self.problem.name, self.name, self.seed, "continuous", tuple(metrics), (profile,),
                           (hp.deposited_layer(),), cad, elapsed, 0.0, None if self.store is None else self.store.out,
@@ -274,8 +268,6 @@ class _Continuous:
 
     # ----- per-turn metrics ------------------------------------------------------------------------------
     def _turn_metrics(self, reference: float) -> list[LayerMetrics]:
-        from .metrics import binned
-
         hp = self.hp
         s_meas = np.concatenate(self.chunk_s) if self.chunk_s else np.zeros(0)
         e_meas = np.concatenate(self.chunk_e) if self.chunk_e else np.zeros(0)
@@ -399,8 +391,6 @@ class _Continuous:
 
     def _write_summary(self, log, metrics) -> None:
         """The whole run at the end: continuous/ (commands.csv, helix_truth.csv, metrics.json)."""
-        from ..files import atomic_directory
-
         hp = self.hp
         with atomic_directory(self.store.out / "continuous", force=True) as tmp:
             _write_commands_csv(tmp / "commands.csv", self.rows)

@@ -27,9 +27,14 @@ import numpy as np
 from ..errors import InvalidInput, ScanError
 from ..paths import SpeedProfile
 from ..process import DepositionModel, IdentificationSchedule, fit_from_schedule, identification_schedule
+from ..plan import Plan, plan_part
+from ..problem import Problem, load_problem
+from ..retiming import retime
 from ..scanning import ScanSettings, height_profile
+from ..sim import SimulatedScanner
 from ..slicing.layer import Layer
 from ..units import MM
+from .result import loop_context
 
 
 @dataclass(frozen=True, eq=False)
@@ -62,25 +67,19 @@ def _moved(layer: Layer, z: float, index: int, base: bool) -> Layer:
     return Layer(index, points, layer.normals, layer.thickness, layer.closed, layer.helical, base)
 
 
-def identify_in_loop(problem, plan=None, seed: int = 0, schedule: Optional[IdentificationSchedule] = None,
+def identify_in_loop(problem, plan: Optional[Plan] = None, seed: int = 0, schedule: Optional[IdentificationSchedule] = None,
                      base_speed_mm_s: Optional[float] = None) -> Identification:
     """Print the identification schedule on the simulated process of `problem` (a planar step-wise part; layer
     j is welded and scanned along the motions of planned layer j, or of the last planned layer beyond the
     plan) and fit the deposition model from the scans."""
-    from ..pipeline import plan_part
-    from ..problem import Problem, load_problem
-    from ..retiming import retime
-    from ..sim import SimulatedScanner
-    from .run import loop_context
-
     if not isinstance(problem, Problem):
         problem = load_problem(problem)
     if plan is None:
         plan = plan_part(problem)
     base_speed = base_speed_mm_s or plan.nominal_speed / MM
     schedule = schedule or identification_schedule(base_layers=2, base_speed_mm_s=base_speed)
-    welds = {s.layer: s for s in plan.steps if s.kind == "weld"}
-    scans = {s.layer: s for s in plan.steps if s.kind == "scan"}
+    welds = {s.layer: s for s in plan.welds()}
+    scans = {s.layer: s for s in plan.scans()}
     layers = [plan.layers[i] for i in sorted(welds)]
     if not layers or any(layer.closed or layer.helical for layer in layers) or set(scans) < set(welds):
         raise InvalidInput(f"identification of {problem.name}: needs a plan of open step-wise layers, each welded "

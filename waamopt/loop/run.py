@@ -16,7 +16,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Callable, Optional, Sequence, Union
 
@@ -25,101 +25,28 @@ import numpy as np
 from ..cell import load_cell
 from ..errors import InvalidInput, ScanError
 from ..paths import SpeedProfile
+from ..plan import Plan, plan_part
+from ..plan.folder import write_trajectory_csv
 from ..problem import Problem, load_problem
+from ..retiming import retime
 from ..scanning import ScanSettings, height_profile, write_scan
-from ..speed import SpeedCaps
+from ..scanning.profile import PathFrame
+from ..sim import DepositedLayer, PartSurface, SimulatedScanner
 from ..units import MM
-from .metrics import LayerMetrics, RunFigures, truth_metrics
-from .store import (
-    FORMAT,
-    VERSION,
-    RunStore,
-    plan_fingerprint,
-    update_json,
-    versions,
-    write_command_csv,
-    write_profile_csv,
-)
+from .continuous import simulate_continuous
 from .heights import expected_offset, segment_heights, top_offset
+from .metrics import LayerMetrics, deviation_metrics, truth_metrics
+from .result import LoopResult, cad_distance, loop_context, run_meta, speed_caps
 from .settings import LoopSettings
+from .store import RunStore, update_json, write_command_csv, write_profile_csv
 from .strategies import STEPWISE, Strategy, achieved_speeds, for_pass, make_strategy, require_scanner
 
 STRATEGIES = STEPWISE
 DEFAULT_STRATEGIES = ("open_loop", "inversion", "qp", "edge_learning")
-DRIFT_TOLERANCE = 1e-3  # m: a layer whose interior mean is farther from its planned top is reported
 
 
-class StopRun(Exception):
-    """Raised by a progress callback to stop a run after a layer (the stored layers stay resumable)."""
-
-
-@dataclass(frozen=True, eq=False)
-class LoopResult:
-    """A finished run: per-layer metrics (truth), the commands each layer was welded with, the plant's
-    deposited layers, the distance of the final part to CAD, times (s) and notes (rescans, gaps)."""
-
-    problem: str
-    strategy: str
-    seed: int
-    mode: str
-    metrics: tuple[LayerMetrics, ...]
-    commands: tuple[SpeedProfile, ...]
-    deposited: tuple = ()
-    cad: object = None  # scanning.CadDistance
-    time_s: float = 0.0
-    plan_time_s: float = 0.0
-    out: Optional[Path] = None
-    notes: tuple[str, ...] = ()
-    extra: dict = field(default_factory=dict)
-
-    @property
-    def figures(self) -> RunFigures:
-        return RunFigures.of(self.metrics)
-
-    @property
-    def refused_scans(self) -> list[str]:
-        """The notes of refused scan attempts (step-wise) and lost chunks (continuous)."""
-        return [n for n in self.notes if "refused" in n or "a gap" in n]
-
-    @property
-    def blind_layers(self) -> list[str]:
-        """The notes of layers whose next layer is welded without feedback (nominal speeds)."""
-        return [n for n in self.notes if n.endswith("keeps nominal speeds")]
-
-    def warnings(self, drift_tolerance: float = DRIFT_TOLERANCE) -> list[str]:
-        """What a process engineer must hear about this run: scans refused (or chunks lost), layers welded
-        without feedback, layers farther than `drift_tolerance` (m) from their planned top."""
-        out = []
-        refused, blind = self.refused_scans, self.blind_layers
-        if refused:
-            out.append(f"{len(refused)} scan(s) refused or lost (first: {refused[0]})")
-        if blind:
-            out.append(f"{len(blind)} layer(s) welded without feedback (first: {blind[0]})")
-        off = [m for m in self.metrics if not m.base and math.isfinite(m.mean) and abs(m.mean) > drift_tolerance]
-        if off:
-            worst = max(off, key=lambda m: abs(m.mean))
-            out.append(f"{len(off)} layer(s) more than {drift_tolerance / MM:g} mm from their planned top (from layer "
-                       f"{off[0].index}; worst layer {worst.index}: {worst.mean / MM:+.2f} mm)")
-        return out
-
-    def summary(self) -> dict:
-        f = self.figures
-
-        def mm(v):
-            return None if v is None or not math.isfinite(v) else round(v / MM, 4)
-
-        return {"problem": self.problem, "strategy": self.strategy, "seed": self.seed, "mode": self.mode,
-                "height_std_mm": mm(f.std), "height_std_no_edges_mm": mm(f.std_core), "rmse_mm": mm(f.rmse),
-                "final_mean_deviation_mm": mm(f.final_mean),
-                "plan_error_mean_mm": mm(f.plan_mean), "plan_error_rmse_mm": mm(f.plan_rmse),
-                "cad_mean_mm": mm(self.cad.mean) if self.cad is not None else None,
-                "cad_max_mm": mm(self.cad.max) if self.cad is not None else None,
-                "layers": f.layers, "time_s": round(self.time_s, 3), "plan_time_s": round(self.plan_time_s, 3),
-                "scans_refused": len(self.refused_scans), "layers_without_feedback": len(self.blind_layers),
-                "warnings": self.warnings(), "notes": list(self.notes), **self.extra}
-
-
-def simulate(problem: Union[Problem, str, Path], strategy: str, seed: int = 0, out: Optional[Path] = None, plan=None,
+def simulate(problem: Union[Problem, str, Path], strategy: str, seed: int = 0, out: Optional[Path] = None,
+             plan: Optional[Plan] = None,
              progress: Optional[Callable[[int, int], None]] = None, *, resume: bool = False,
              replay_from: Optional[Path] = None, settings: LoopSettings = LoopSettings(),
              faults: Optional[Callable] = None) -> LoopResult:
@@ -135,14 +62,10 @@ def simulate(problem: Union[Problem, str, Path], strategy: str, seed: int = 0, o
     require_scanner(plan.cell if plan is not None else load_cell(problem.cell_path), [strategy], "simulate")
     plan_time = 0.0
     if plan is None:
-        from ..pipeline import plan_part
-
         t0 = time.perf_counter()
         plan = plan_part(problem)
         plan_time = time.perf_counter() - t0
     if any(layer.helical for layer in plan.layers):
-        from .continuous import simulate_continuous
-
         if settings.tracking != "relative":
             raise InvalidInput(f"simulate {problem.name}: tracking {settings.tracking!r} is step-wise only; the "
                                "continuous look-ahead keeps its own carry (use tracking 'relative')")
@@ -157,39 +80,14 @@ def simulate(problem: Union[Problem, str, Path], strategy: str, seed: int = 0, o
     return replace(result, plan_time_s=plan_time)
 
 
-def loop_context(problem: Problem, plan, seed: int):
-    """(scenario with the run's seed, library model, plant) of a run."""
-    from ..process import deposition_model
-    from ..sim import SimulatedPlant, problem_scenario
-
-    scenario = problem_scenario(problem)
-    scenario = scenario.model_copy(update={"seed": scenario.seed + int(seed)})
-    model = deposition_model(plan.part.material, plan.part.feed_ipm)
-    plant = SimulatedPlant.from_scenario(scenario, model, plan.part.bead_width)
-    return scenario, model, plant
-
-
-def speed_caps(plan, settings: LoopSettings) -> SpeedCaps:
-    return SpeedCaps(plan.speed_range[0], plan.speed_range[1], settings.acceleration)
-
-
-def run_meta(problem: Problem, plan, strategy: str, seed: int, scenario, settings: LoopSettings, layers,
-             replay_from) -> dict:
-    return {"format": FORMAT, "version": VERSION, "problem": problem.name, "problem_file": str(problem.source),
-            "strategy": strategy, "seed": int(seed), "scenario": json.loads(scenario.model_dump_json()),
-            "settings": settings.as_json(), "plan": plan_fingerprint(plan, layers),
-            "replay_from": None if replay_from is None else str(Path(replay_from).resolve()),
-            "versions": versions()}
-
-
 class _Stepwise:
     def __init__(self, problem, plan, strategy, seed, out, progress, resume, replay_from, settings, faults):
         self.problem, self.plan, self.name, self.seed = problem, plan, strategy, int(seed)
         self.progress, self.settings, self.faults = progress, settings, faults
         self.replay_from = None if replay_from is None else Path(replay_from)
         self.cell = plan.cell
-        self.welds = {s.layer: s for s in plan.steps if s.kind == "weld"}
-        self.scans = {s.layer: s for s in plan.steps if s.kind == "scan"}
+        self.welds = {s.layer: s for s in plan.welds()}
+        self.scans = {s.layer: s for s in plan.scans()}
         self.measures = plan.scanning  # a weld-only plan: open loop without measuring (nothing to scan with)
         self.layers = [plan.layers[i] for i in sorted(self.welds)]
         if not self.layers:
@@ -223,8 +121,6 @@ class _Stepwise:
         if done_layers != expected[: len(done_layers)]:
             raise InvalidInput(f"{self.store.out}: stored layers {done_layers} are not a prefix of the plan's {expected}")
         if done_layers:  # resume: rebuild the plant, the strategy and the records from the stored layers
-            from ..sim import PartSurface
-
             deposited = []
             for index in done_layers:
                 state = self.store.state(index)
@@ -267,8 +163,6 @@ class _Stepwise:
 
     # ----- one layer -----------------------------------------------------------------------------------
     def _layer(self, layer, top, reference):
-        from ..retiming import retime
-
         weld = self.welds[layer.index]
         length = float(weld.path.s[-1] - weld.path.s[0])
         strategy = self.strategy(layer)
@@ -291,8 +185,6 @@ class _Stepwise:
         self.offsets[layer.region] = expected if measured is None else measured
         m = truth_metrics(done, reference)
         if profile is not None:
-            from .metrics import deviation_metrics
-
             mp = deviation_metrics(layer.index, layer.base, profile.s[profile.valid], profile.deviation[profile.valid],
                                    float(done.frame.length), math.nan)
             m = replace(m, measured_std=mp.std, measured_std_core=mp.std_core)
@@ -302,8 +194,6 @@ class _Stepwise:
     def _measure(self, layer, expected: float):
         """Scan the layer (rescanning a refused scan up to scan_attempts times), looking for its top `expected`
         (m) off its planned top: (HeightProfile or None, notes)."""
-        from ..sim import SimulatedScanner
-
         step = self.scans.get(layer.index)
         if step is None:
             return None, [f"layer {layer.index}: the plan has no scan; the next layer keeps nominal speeds"]
@@ -327,8 +217,6 @@ class _Stepwise:
 
     # ----- storage -------------------------------------------------------------------------------------
     def _write(self, layer, command, top, m, notes, elapsed):
-        from ..output import write_trajectory_csv
-
         last, settings = self._last, self.settings
         done, trajectory, profile = last["done"], last["trajectory"], last["profile"]
         achieved = last["achieved"]
@@ -354,9 +242,6 @@ class _Stepwise:
         self.store.write_layer(layer.index, write)
 
     def _deposited_from(self, truth: dict, layer):
-        from ..scanning.profile import PathFrame
-        from ..sim import DepositedLayer
-
         frame = PathFrame(layer, self.plant.spec.grid_spacing_mm * MM)
         arrays = [np.array(truth[k]) for k in ("s_m", "deviation_m", "deposited_m", "speed_m_s")]
         for a in arrays:
@@ -365,23 +250,6 @@ class _Stepwise:
 
     def _cad(self):
         return cad_distance(self.plan, self.plant.surface, self.layers[-1])
-
-
-def cad_distance(plan, surface, last_layer):
-    """Distance to CAD after ICP of the final part (the plant's surface) against the part's mesh, cut at the
-    top of the last welded layer when the plan stops below the part's top (planning.max_layers)."""
-    from ..scanning import distance_to_cad
-
-    mesh = plan.part.mesh
-    top = float(np.max(last_layer.points[:, 2]))
-    if len(plan.layers) > last_layer.index + 1:
-        import trimesh.intersections
-
-        mesh = trimesh.intersections.slice_mesh_plane(mesh, plane_normal=[0, 0, -1], plane_origin=[0, 0, top], cap=True)
-    try:
-        return distance_to_cad(surface.part_cloud(), mesh)
-    except (ScanError, ValueError) as exc:  # pragma: no cover - a degenerate final part
-        raise InvalidInput(f"distance to CAD of {plan.problem.name}: {exc}") from exc
 
 
 def strategies_for(mode: str, names: Optional[Sequence[str]] = None) -> tuple[str, ...]:

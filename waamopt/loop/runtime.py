@@ -19,10 +19,17 @@ import numpy as np
 
 from ..errors import InvalidInput, NoScanner, ScanError
 from ..files import atomic_directory, write_atomically
-from ..output import PlanFolder, write_trajectory_csv
+from ..plan.folder import PlanFolder, write_trajectory_csv
 from ..paths import SpeedProfile
 from ..units import MM
 from .store import update_json, write_command_csv
+from ..process import deposition_model
+from ..retiming import retime
+from ..scanning import ScanSettings, height_profile, read_scan
+from ..speed import SegmentedLayer, SpeedCaps
+from .heights import expected_offset, segment_heights, top_offset
+from .settings import LoopSettings
+from .strategies import CLOSED_LOOP, Command, achieved_speeds, for_pass, make_strategy
 
 NEEDS = "`waamopt update` (the runtime step reads the last layer's scan)"
 LAYER_FIT = 0.5  # a scan whose top is farther than this many layer thicknesses (at least 1 mm) from where its
@@ -37,14 +44,6 @@ def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: f
     planned top); adapt: the law uses the online model estimate (the adaptive strategy always does). The law's
     state (carry, learned error, model estimate), the command and the measured top are kept per region in
     DIR/updates/state.json, so each update continues the last. NoScanner for the plan of a weld-only cell."""
-    from ..process import deposition_model
-    from ..retiming import retime
-    from ..scanning import ScanSettings, height_profile, read_scan
-    from ..speed import SegmentedLayer, SpeedCaps
-    from .heights import expected_offset, segment_heights, top_offset
-    from .settings import LoopSettings
-    from .strategies import CLOSED_LOOP, Command, achieved_speeds, for_pass, make_strategy
-
     if strategy not in CLOSED_LOOP:
         raise InvalidInput(f"update: strategy {strategy!r} is not a closed-loop law; one of {', '.join(CLOSED_LOOP)}")
     folder = PlanFolder.open(plan_dir)

@@ -27,10 +27,15 @@ from pathlib import Path
 from typing import Optional
 
 import numpy as np
+import scipy
 
 from ..errors import InvalidInput
 from ..files import atomic_directory
 from ..units import MM
+from .. import __version__
+from ..paths import SpeedProfile
+from ..plan import Plan
+import hashlib
 
 FORMAT = "waamopt-loop"
 VERSION = 1
@@ -38,12 +43,7 @@ _NUMBERED = re.compile(r"^([LT])(\d{3,})$")  # L### layer folders, T### helix-tu
 
 
 def versions() -> dict:
-    import numpy
-    import scipy
-
-    from .. import __version__
-
-    return {"waamopt": __version__, "numpy": numpy.__version__, "scipy": scipy.__version__}
+    return {"waamopt": __version__, "numpy": np.__version__, "scipy": scipy.__version__}
 
 
 def recorded_run(folder) -> Path:
@@ -116,8 +116,6 @@ class RunStore:
 
 def recorded_command(run_folder: Path, index: int):
     """The SpeedProfile a recorded run welded layer `index` with (full precision, from its state.json)."""
-    from ..paths import SpeedProfile
-
     path = Path(run_folder) / "layers" / f"L{index:03d}" / "state.json"
     if not path.is_file():
         raise InvalidInput(f"replay: {path} does not exist (the recorded run has no complete layer {index})")
@@ -171,16 +169,14 @@ def _short(value) -> str:
     return text if len(text) < 80 else text[:77] + "..."
 
 
-def plan_fingerprint(plan, layers) -> dict:
+def plan_fingerprint(plan: Plan, layers) -> dict:
     """What identifies the motions a run is welded and scanned along (a resumed run must use the same)."""
-    import hashlib
-
     h = hashlib.sha256()
     for step in plan.steps:
-        if step.kind in ("weld", "scan") and step.layer in layers:
-            h.update(step.kind.encode())
+        if step.kind.main and step.layer in layers:
+            h.update(step.kind.value.encode())
             h.update(np.ascontiguousarray(np.round(step.path.q, 9)).tobytes())
-    return {"problem": plan.problem.name, "layers": sorted(layers), "motions_sha256": h.hexdigest()[:16]}
+    return {"problem": plan.name, "layers": sorted(layers), "motions_sha256": h.hexdigest()[:16]}
 
 
 def optional(value: Optional[float]) -> Optional[float]:

@@ -59,6 +59,10 @@ from ..units import MM
 from .adaptation import ModelEstimate
 from .heights import deposited, layer_height_of, planned_thickness, segment_heights, segments_of
 from .settings import LoopSettings
+from .store import recorded_command
+from .store import recorded_run
+from ..speed import ContinuousSettings, ContinuousSpeedController
+from .store import RunStore
 
 LEARN_GRID = 0.5e-3  # m: resolution of the learned edge error
 LEARN_ZONE = 15e-3  # m: the error is learned point by point this close to arc on / off, as one mean elsewhere
@@ -340,8 +344,6 @@ class Replay(Strategy):
         _require_recording(self.replay_from)
 
     def command(self, layer, length, top_points):
-        from .store import recorded_command
-
         recorded = recorded_command(self.replay_from, layer.index)
         if abs(recorded.length - length) > 1e-6 * length:
             raise InvalidInput(f"replay: layer {layer.index}: the recorded profile is {recorded.length / MM:.4f} mm "
@@ -350,8 +352,6 @@ class Replay(Strategy):
 
 
 def _require_recording(folder: Optional[Path]) -> None:
-    from .store import recorded_run
-
     if folder is None:
         raise InvalidInput("strategy 'replay' needs the folder of a recorded closed-loop run (replay_from)")
     recorded_run(folder)
@@ -428,8 +428,6 @@ class LookAhead(TickLaw):
     name = "inversion"
 
     def __init__(self, *args, **kwargs):
-        from ..speed import ContinuousSettings, ContinuousSpeedController
-
         super().__init__(*args, **kwargs)
         self.controller = ContinuousSpeedController(self.model, self.caps, self.layer_height, self.turn,
                                                     settings=ContinuousSettings(window=self.tick),
@@ -505,7 +503,6 @@ class TickReplay(TickLaw):
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         _require_recording(self.replay_from)
-        from .store import RunStore
 
         store = RunStore(self.replay_from)
         turns = store.complete_turns()

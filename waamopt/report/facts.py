@@ -1,12 +1,13 @@
 """What the plots and the view read off a plan: the plan clock (when each motion starts, the joints at any
-plan time), the layers deposited before each motion (what the planner checked it against), and the cell's
-tool and part frames."""
+plan time) and the layers deposited before each motion (what the planner checked it against). `plan`: a
+plan.Plan or plan.PlanScene (both have `name`, `cell` and `steps`)."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from ..errors import InvalidInput
+from ..paths import MotionKind
 
 
 def step_starts(plan) -> np.ndarray:
@@ -18,7 +19,7 @@ def joints_at(plan, times) -> tuple[np.ndarray, np.ndarray]:
     """Joint values (k, n_joints) rad at plan times (k,) s (clipped to the plan), and the index (k,) of the
     step each time falls in (a time on a boundary belongs to the step that starts there)."""
     if not plan.steps:
-        raise InvalidInput(f"plan of {plan.problem.name!r} has no motions")
+        raise InvalidInput(f"plan of {plan.name!r} has no motions")
     times = np.clip(np.asarray(times, dtype=float), 0.0, None)
     starts = step_starts(plan)
     index = np.clip(np.searchsorted(starts, times, side="right") - 1, 0, len(plan.steps) - 1)
@@ -36,22 +37,7 @@ def layers_before(plan) -> list[tuple[int, ...]]:
     before = []
     for step in plan.steps:
         before.append(tuple(done))
-        if step.kind == "weld":
+        if step.kind is MotionKind.WELD:
             done.append(step.layer)
     return before
 
-
-def tool_frame(cell, role: str):
-    """The tool frame of the group with this role ('weld': '<group>.torch', 'scan': '<group>.scanner'), or
-    None if the cell has no such group or frame."""
-    group = next((g.name for g in cell.groups if g.role == role), None)
-    frame = f"{group}.{ {'weld': 'torch', 'scan': 'scanner'}[role]}" if group else None
-    return frame if frame in cell.frame_specs else None
-
-
-def part_frame(cell) -> str:
-    """The frame the part is built in: the positioner's TCP."""
-    group = next((g.name for g in cell.groups if g.role == "positioner"), None)
-    if group is None or f"{group}.tcp" not in cell.frame_specs:
-        raise InvalidInput(f"cell {cell.name!r}: needs a positioner group with a 'tcp' tool frame")
-    return f"{group}.tcp"

@@ -14,13 +14,18 @@ from pathlib import Path
 
 import numpy as np
 
+from ..cell.collision import CLEARANCE_KINDS, CollisionChecker
 from ..errors import InvalidInput
-from ..units import MM
-from .facts import layers_before, part_frame, step_starts, tool_frame
 from ..files import write_atomically
+from ..paths import MotionKind
+from ..plan import Plan
+from ..retiming import relative_speed
+from ..slicing.deposited import deposited_geometry
+from ..units import MM
+from .facts import layers_before, step_starts
 
-KIND_COLOURS = {"move": "0.55", "approach": "tab:purple", "weld": "tab:orange", "retract": "tab:green",
-                "scan": "tab:blue"}
+KIND_COLOURS = {MotionKind.MOVE: "0.55", MotionKind.APPROACH: "tab:purple", MotionKind.WELD: "tab:orange",
+                MotionKind.RETRACT: "tab:green", MotionKind.SCAN: "tab:blue"}
 DPI = 110
 MESH_MAX_FACES = 5000  # the part's mesh is drawn under the layers only up to this size
 CLEARANCE_WINDOW = 0.1  # m: clearances are measured up to this far (the torch stands off the part by ~15-25 mm)
@@ -78,14 +83,14 @@ class Margin:
     closest_by_kind: dict = None
 
 
-def layer_curves(plan) -> LayerCurves:
-    planned = {s.layer for s in plan.steps if s.kind == "weld"}
+def layer_curves(plan: Plan) -> LayerCurves:
+    planned = plan.planned_layers()
     return LayerCurves(tuple(layer.index for layer in plan.layers),
                        tuple(np.asarray(layer.points) for layer in plan.layers),
                        tuple(layer.index in planned for layer in plan.layers))
 
 
-def joint_series(plan, max_points: int = 20000) -> JointSeries:
+def joint_series(plan: Plan, max_points: int = 20000) -> JointSeries:
     """The trajectories' own samples on the plan clock (each step thinned by a stride to keep at most about
     max_points in all; every step keeps its first and last sample)."""
     starts = step_starts(plan)
@@ -100,17 +105,15 @@ def joint_series(plan, max_points: int = 20000) -> JointSeries:
     return JointSeries(np.concatenate(t), np.concatenate(q), np.asarray(plan.cell.lower), np.asarray(plan.cell.upper), spans)
 
 
-def torch_speeds(plan) -> list[TorchSpeed]:
+def torch_speeds(plan: Plan) -> list[TorchSpeed]:
     """Per weld step, the torch's speed relative to the part (forward kinematics and Jacobians at the
     trajectory's dense samples) and the commanded speed at the same path positions."""
-    from ..retiming import relative_speed
-
     cell = plan.cell
-    torch, table = tool_frame(cell, "weld"), part_frame(cell)
+    torch, table = cell.tool_frame("weld"), cell.require_part_frame()
     if torch is None:
         raise InvalidInput(f"cell {cell.name!r}: no welding group with a 'torch' frame to plot the torch speed of")
     out = []
-    for step in (s for s in plan.steps if s.kind == "weld"):
+    for step in plan.welds():
         tr = step.trajectory
         speeds = tr.speeds or step.path.speeds
         command = speeds.at(tr.s) if speeds is not None else np.full(len(tr.s), plan.nominal_speed)
@@ -143,13 +146,10 @@ def speed_map(data: list[TorchSpeed], bin_width: float = 0.5e-3) -> SpeedMap:
     return SpeedMap(tuple(d.layer for d in data), s, speed, ratio)
 
 
-def collision_margins(plan, period: float = 0.25, min_samples: int = 5, max_samples: int = 200, checker=None) -> list[Margin]:
+def collision_margins(plan: Plan, period: float = 0.25, min_samples: int = 5, max_samples: int = 200, checker=None) -> list[Margin]:
     """Per motion, the minimum signed distance recomputed at trajectory samples about `period` s apart
     (min_samples to max_samples per motion) plus the configuration the plan's own dense check
     found closest, with the part as deposited before the motion (boxes as the planner built them)."""
-    from ..cell.collision import CLEARANCE_KINDS, CollisionChecker
-    from ..slicing.deposited import deposited_geometry
-
     if not plan.steps:
         return []
     window = max(max(s.collision.max_distance for s in plan.steps), CLEARANCE_WINDOW)
@@ -160,7 +160,7 @@ def collision_margins(plan, period: float = 0.25, min_samples: int = 5, max_samp
     out = []
     for i, (step, before) in enumerate(zip(plan.steps, layers_before(plan))):
         if before not in parts:
-            parts[before] = deposited_geometry([layers[k] for k in before], plan.part.bead_width, frame=part_frame(plan.cell))
+            parts[before] = deposited_geometry([layers[k] for k in before], plan.part.bead_width, frame=plan.cell.require_part_frame())
         tr = step.trajectory
         n = int(np.clip(math.ceil(tr.duration / period) + 1, min_samples, max_samples))
         rows = np.unique(np.linspace(0, len(tr.t) - 1, n).round().astype(int))
@@ -248,7 +248,7 @@ def plot_layers(data: LayerCurves, mesh=None, title: str = "") -> bytes:
 
 def _shade_steps(ax, spans) -> None:
     for a, b, kind in spans:
-        if kind in ("weld", "scan"):
+        if kind.main:
             ax.axvspan(a, b, color=KIND_COLOURS[kind], alpha=0.12, lw=0)
 
 
@@ -362,7 +362,7 @@ def plot_collision_margin(data: list[Margin], title: str = "") -> bytes:
         pair = next((m.closest_by_kind.get(kind, "") for m in data if m.by_kind[kind].min() <= d[k]), "")
         ax.plot(t, d / MM, color=colour, lw=1.1, marker=".", ms=2.5, label=f"{kind}: min {d[k] / MM:.1f} mm ({pair})")
     for m in data:
-        if m.kind in ("weld", "scan"):
+        if m.kind.main:
             ax.axvspan(m.t[0], m.t[-1], color=KIND_COLOURS[m.kind], alpha=0.08, lw=0)
     if data:
         ax.axhline(window / MM, color="0.5", lw=0.8, ls=":")
@@ -377,14 +377,14 @@ def plot_collision_margin(data: list[Margin], title: str = "") -> bytes:
     return _png(fig)
 
 
-def write_plots(plan, folder) -> list[Path]:
+def write_plots(plan: Plan, folder) -> list[Path]:
     """Write layers.png, joints.png, torch_speed.png and collision_margin.png into `folder` (made if
     missing; all four are rendered before any is written, and each is written atomically). Returns the paths."""
     if not plan.steps:
-        raise InvalidInput(f"plots: the plan of {plan.problem.name!r} has no motions")
-    name = f"{plan.problem.name}: {len(plan.layers)} layers sliced, {len({s.layer for s in plan.steps if s.kind == 'weld'})} planned"
+        raise InvalidInput(f"plots: the plan of {plan.name!r} has no motions")
+    name = f"{plan.name}: {len(plan.layers)} layers sliced, {len(plan.planned_layers())} planned"
     images = {
-        "layers.png": plot_layers(layer_curves(plan), getattr(plan.part, "mesh", None), name),
+        "layers.png": plot_layers(layer_curves(plan), plan.part.mesh, name),
         "joints.png": plot_joints(joint_series(plan), plan.cell, name),
         "torch_speed.png": plot_torch_speed(torch_speeds(plan), plan.speed_range, name),
         "collision_margin.png": plot_collision_margin(collision_margins(plan), name),

@@ -10,6 +10,8 @@ Meshcat's static HTML inlines its JavaScript and carries the scene as data: URLs
 
 from __future__ import annotations
 
+import html as escape
+import json
 import logging
 import math
 import time
@@ -18,10 +20,14 @@ from pathlib import Path
 
 import numpy as np
 
+from ..cell.drake_plant import drake_shape
 from ..errors import InvalidInput
-from .facts import joints_at, part_frame, step_starts, tool_frame
 from ..files import write_atomically
-from ..units import MM
+from ..paths import MotionKind
+from ..plan import PlanScene
+from ..slicing.deposited import deposited_geometry
+from ..slicing.layer import Layer
+from .facts import joints_at, step_starts
 
 ROOT = "/waamopt"
 COLOURS = {  # role or kind -> (r, g, b, a)
@@ -51,16 +57,16 @@ class ViewInfo:
     seconds: float
 
 
-def write_view(plan, path, fps: float = 10.0, piece_length: float = 5e-3) -> ViewInfo:
+def write_view(plan: PlanScene, path, fps: float = 10.0, piece_length: float = 5e-3) -> ViewInfo:
     """Write the plan's animation (weld, scan and every move of all robots, the part growing) to one HTML
-    file at `path`, atomically. fps: animation samples per second of plan time; piece_length (m): how finely
+    file at `path`, atomically. plan: what to draw (`Plan.scene()`, or a job replay's `replayed_scene`). fps: animation samples per second of plan time; piece_length (m): how finely
     a layer grows along its weld."""
     if not (isinstance(fps, (int, float)) and math.isfinite(fps) and 0 < fps <= 120):
         raise InvalidInput(f"view: fps must be a number in (0, 120], got {fps!r}")
     if not piece_length > 0:
         raise InvalidInput(f"view: piece_length must be > 0 m, got {piece_length!r}")
     if not plan.steps:
-        raise InvalidInput(f"view: the plan of {plan.problem.name!r} has no motions")
+        raise InvalidInput(f"view: the plan of {plan.name!r} has no motions")
     path = Path(path)
     t0 = time.perf_counter()
     html, frames = view_html(plan, fps, piece_length)
@@ -69,9 +75,9 @@ def write_view(plan, path, fps: float = 10.0, piece_length: float = 5e-3) -> Vie
     return ViewInfo(path, len(data), frames, float(fps), time.perf_counter() - t0)
 
 
-def view_html(plan, fps: float = 10.0, piece_length: float = 5e-3) -> tuple[str, int]:
+def view_html(plan: PlanScene, fps: float = 10.0, piece_length: float = 5e-3) -> tuple[str, int]:
     """The static HTML of the recorded animation and its number of frames."""
-    from pydrake.geometry import Meshcat, MeshcatParams
+    from pydrake.geometry import Meshcat, MeshcatParams  # pydrake's imports are deferred to where they draw
 
     drake_log = logging.getLogger("drake")
     level = drake_log.level
@@ -86,20 +92,17 @@ def view_html(plan, fps: float = 10.0, piece_length: float = 5e-3) -> tuple[str,
     return _titled(meshcat.StaticHtml(), plan), frames
 
 
-def _titled(html: str, plan) -> str:
+def _titled(html: str, plan: PlanScene) -> str:
     """The page with the plan's name as its title and a status line over the view: plan time, the layer, and
     what is moving (weld with the arc on, scan, move), read from the animation's clock."""
-    import html as escape
-    import json
-
-    name = escape.escape(plan.problem.name)
+    name = escape.escape(plan.name)
     starts = step_starts(plan)
     steps = [[round(float(a), 3), round(float(b), 3), s.kind, f"layer {s.layer}"] for a, b, s in zip(starts, starts[1:], plan.steps)]
     status = (
         '<div id="waamopt-status" style="position:fixed;left:12px;top:10px;z-index:10;font:14px sans-serif;'
         'color:#111;background:rgba(255,255,255,0.85);padding:4px 8px;border-radius:4px">' + name + '</div>\n'
         "<script>(function () {\n"
-        f"  const steps = {json.dumps(steps)}, total = {float(starts[-1]):.3f}, name = {json.dumps(plan.problem.name)};\n"
+        f"  const steps = {json.dumps(steps)}, total = {float(starts[-1]):.3f}, name = {json.dumps(plan.name)};\n"
         "  const what = {weld: 'weld, arc on', scan: 'scan, laser on', approach: 'approach', retract: 'retract', move: 'move'};\n"
         "  function show() {\n"
         "    const t = (typeof viewer !== 'undefined' && viewer.animator) ? viewer.animator.time : 0;\n"
@@ -114,10 +117,10 @@ def _titled(html: str, plan) -> str:
 
 
 class _Scene:
-    def __init__(self, plan, meshcat):
+    def __init__(self, plan: PlanScene, meshcat):
         self.plan, self.cell, self.meshcat = plan, plan.cell, meshcat
         self.role = {g.name: g.role for g in self.cell.groups}
-        self.part_frame = part_frame(self.cell)
+        self.part_frame = self.cell.require_part_frame()
 
     # ----- drawing -----
     def colour(self, shape) -> tuple:
@@ -133,8 +136,6 @@ class _Scene:
         from pydrake.geometry import Rgba, Sphere
         from pydrake.math import RigidTransform
 
-        from ..cell.drake_plant import drake_shape
-
         m = self.meshcat
         m.SetProperty("/Grid", "visible", False)
         m.SetProperty("/Axes", "visible", False)
@@ -142,11 +143,11 @@ class _Scene:
             path = f"{ROOT}/cell/{shape.frame}/{shape.name}"
             m.SetObject(path, drake_shape(shape), Rgba(*self.colour(shape)))
             m.SetTransform(path, RigidTransform(np.asarray(shape.X_FG)))
-        torch, scanner = tool_frame(self.cell, "weld"), tool_frame(self.cell, "scan")
+        torch, scanner = self.cell.tool_frame("weld"), self.cell.tool_frame("scan")
         if torch:
             m.SetObject(f"{ROOT}/cell/{torch}/spark", Sphere(0.006), Rgba(*COLOURS["spark"]))
         if scanner:
-            standoff = self.plan.problem.spec.process.scan_standoff_mm * MM
+            standoff = self.plan.scan_standoff
             m.SetLine(f"{ROOT}/cell/{scanner}/laser", np.array([[0.0, 0.0], [0.0, 0.0], [0.0, standoff]]), 2.0,
                       Rgba(*COLOURS["laser"]))
         self.draw_ghost()
@@ -155,7 +156,7 @@ class _Scene:
             m.SetTransform(f"{ROOT}/cell/{frame}", RigidTransform(self.cell.pose(q0, frame)))
         # frame the part: looking at its middle from the robots' side, far enough to show it and the torch
         table = self.cell.pose(q0, self.part_frame)
-        mesh = getattr(self.plan.part, "mesh", None)
+        mesh = self.plan.mesh
         extent = float(np.max(mesh.extents)) if mesh is not None else 0.1
         centre = mesh.bounds.mean(axis=0) if mesh is not None else np.zeros(3)
         target = table[:3, :3] @ centre + table[:3, 3]
@@ -165,7 +166,7 @@ class _Scene:
     def draw_ghost(self) -> None:
         from pydrake.geometry import Rgba
 
-        mesh = getattr(self.plan.part, "mesh", None)
+        mesh = self.plan.mesh
         if mesh is None or len(mesh.faces) > GHOST_MAX_FACES:
             return
         self.meshcat.SetTriangleMesh(f"{ROOT}/cell/{self.part_frame}/ghost", np.asarray(mesh.vertices, float).T,
@@ -174,7 +175,7 @@ class _Scene:
     def shape_frames(self) -> list[str]:
         """Frames that carry something drawn, in cell order."""
         used = {s.frame for s in self.cell.shapes} | {self.part_frame}
-        used |= {f for f in (tool_frame(self.cell, "weld"), tool_frame(self.cell, "scan")) if f}
+        used |= {f for f in (self.cell.tool_frame("weld"), self.cell.tool_frame("scan")) if f}
         return [f for f in self.cell.frames if f in used]
 
     def moving(self, frame: str) -> bool:
@@ -194,11 +195,11 @@ class _Scene:
             X = self.cell.pose(q, frame)
             for k in _keyframes(X):
                 m.SetTransform(f"{ROOT}/cell/{frame}", RigidTransform(X[k]), time_in_recording=float(times[k]))
-        kinds = np.array([plan.steps[i].kind for i in index])
-        for role, name in (("weld", "spark"), ("scan", "laser")):
-            frame = tool_frame(self.cell, role)
+        kinds = [plan.steps[i].kind for i in index]
+        for kind, name in ((MotionKind.WELD, "spark"), (MotionKind.SCAN, "laser")):
+            frame = self.cell.tool_frame(kind.tool_role)
             if frame:
-                on = kinds == role
+                on = np.array([k is kind for k in kinds])
                 for k in _switches(on):
                     m.SetProperty(f"{ROOT}/cell/{frame}/{name}", "visible", bool(on[k]), float(times[k]))
         self.record_part(starts, fps, piece_length)
@@ -214,13 +215,11 @@ class _Scene:
         from pydrake.geometry import Box, Rgba
         from pydrake.math import RigidTransform, RotationMatrix
 
-        from ..slicing.deposited import deposited_geometry
-
         m, plan = self.meshcat, self.plan
         layers = {layer.index: layer for layer in plan.layers}
-        bead = plan.part.bead_width
+        bead = plan.bead_width
         for i, step in enumerate(plan.steps):
-            if step.kind != "weld" or step.layer not in layers:
+            if step.kind is not MotionKind.WELD or step.layer not in layers:
                 continue
             trajectory = step.trajectory
             for j, (piece, s_end) in enumerate(_pieces(layers[step.layer], piece_length)):
@@ -239,8 +238,6 @@ class _Scene:
 
 def _pieces(layer, piece_length: float):
     """The layer cut by arclength into pieces of about piece_length (m): (Layer, arclength at its end)."""
-    from ..slicing.layer import Layer
-
     s = layer.arclength
     points, normals, thickness = np.asarray(layer.points), np.asarray(layer.normals), np.asarray(layer.thickness)
     if layer.closed:  # the last segment returns to the first point

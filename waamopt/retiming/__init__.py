@@ -5,8 +5,8 @@ toppra is imported lazily (its import costs ~1.4 s because it loads pyplot).
 
 from .retime import RetimingProblem, build_retiming, retime
 from .settings import RetimingSettings
-from .trajectory import PathGeometry, Trajectory
-from .verify import RetimingReport, relative_speed, verify
+from .trajectory import PathGeometry, RetimingReport, Trajectory
+from .verify import relative_speed, verify
 
 __all__ = [
     "PathGeometry",

@@ -26,13 +26,12 @@ import numpy as np
 
 from ..cell.model import Cell
 from ..errors import InvalidInput, WaamError
-from ..paths import JointPath, SpeedProfile
+from ..paths import JointPath, MotionKind, SpeedProfile
 from ..units import frozen_array
 from .settings import RetimingSettings
 from .trajectory import PathGeometry, Trajectory, joint_state, parametrization_at, parametrization_times
-from .verify import SPEED_KINDS, joint_label, path_acceleration_capability, transition_distances, verify
+from .verify import joint_label, path_acceleration_capability, transition_distances, verify
 
-MOVE_KINDS = ("move",)  # joint-space moves, s a 0..1 parameter
 FIXED_JOINT_TOL = 1e-6  # rad: joints of groups that do not move must not vary more than this
 LENGTH_TOL = 1e-6  # relative mismatch allowed between the speed profile and the path length
 UNBOUNDED = 1e9  # bound on the augmented coordinate's acceleration (it is not limited)
@@ -135,8 +134,7 @@ def _limit_constraint(kind: str, limits: tuple[float, ...]):
 def _check_path(path, cell: Cell) -> tuple[int, ...]:
     """Validate a (possibly duck-typed) path against the cell; return the indices of the moving joints."""
     where = f"{getattr(path, 'kind', '?')} path (layer {getattr(path, 'layer', '?')})"
-    if path.kind not in SPEED_KINDS + MOVE_KINDS:
-        raise InvalidInput(f"retiming {where}: unknown kind {path.kind!r} (one of {SPEED_KINDS + MOVE_KINDS})")
+    MotionKind.of(path.kind, f"retiming {where}")
     s = np.asarray(path.s, dtype=float)
     q = np.asarray(path.q, dtype=float)
     if s.ndim != 1 or len(s) < 2 or q.shape != (len(s), cell.n_joints):
@@ -163,7 +161,7 @@ def _check_path(path, cell: Cell) -> tuple[int, ...]:
 def _check_speeds(path, speeds: Optional[SpeedProfile]) -> Optional[SpeedProfile]:
     where = f"{path.kind} path (layer {path.layer})"
     speeds = getattr(path, "speeds", None) if speeds is None else speeds
-    if path.kind in MOVE_KINDS:
+    if not MotionKind.of(path.kind).linear:  # a joint-space move, s a 0..1 parameter
         if speeds is not None:
             raise InvalidInput(f"retiming {where}: moves take no speed profile (their s is a 0..1 parameter)")
         return None

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Optional
+from typing import Optional
 
 import numpy as np
 from scipy.interpolate import CubicSpline
@@ -11,8 +11,30 @@ from scipy.interpolate import CubicSpline
 from ..paths import JointPath, SpeedProfile
 from ..units import frozen_array
 
-if TYPE_CHECKING:  # pragma: no cover
-    from .verify import RetimingReport
+
+@dataclass(frozen=True)
+class RetimingReport:
+    """What a dense sampling of a trajectory shows (ratios are of the cell's full joint limits).
+
+    velocity_ratio, acceleration_ratio: max |qd|/vmax and |qdd|/amax over the moving joints and samples,
+    reached on joints `velocity_joint`, `acceleration_joint` ("R1.S"); speed_error: max |sd - v|/v away
+    from transitions (0 for moves); overspeed: max (sd - v)/v anywhere, >= 0; rest_velocity (rad/s):
+    max |qd| at the first and last sample; samples: how many samples were checked.
+    """
+
+    velocity_ratio: float
+    velocity_joint: str
+    acceleration_ratio: float
+    acceleration_joint: str
+    speed_error: float
+    overspeed: float
+    rest_velocity: float
+    samples: int
+
+    def within(self, velocity: float = 1.0, acceleration: float = 1.0, tolerance: float = 0.01) -> bool:
+        """True if the ratios stay below the given fractions of the limits times (1 + tolerance)."""
+        return (self.velocity_ratio <= velocity * (1 + tolerance)
+                and self.acceleration_ratio <= acceleration * (1 + tolerance))
 
 
 @dataclass(frozen=True, eq=False)
@@ -70,7 +92,7 @@ class Trajectory:
     acceleration_scale: float
     attempts: int
     geometry: PathGeometry = field(repr=False)
-    report: Optional["RetimingReport"] = None
+    report: Optional[RetimingReport] = None
 
     @property
     def duration(self) -> float:

@@ -2,43 +2,15 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
 
 from ..cell.model import Cell
 from ..errors import InvalidInput
-from ..paths import SpeedProfile
+from ..paths import MotionKind, SpeedProfile
 from .settings import RetimingSettings
-from .trajectory import PathGeometry, Trajectory
-
-SPEED_KINDS = ("weld", "scan", "approach", "retract")  # tool paths with a speed relative to the part
-
-
-@dataclass(frozen=True)
-class RetimingReport:
-    """What a dense sampling of a trajectory shows (ratios are of the cell's full joint limits).
-
-    velocity_ratio, acceleration_ratio: max |qd|/vmax and |qdd|/amax over the moving joints and samples,
-    reached on joints `velocity_joint`, `acceleration_joint` ("R1.S"); speed_error: max |sd - v|/v away
-    from transitions (0 for moves); overspeed: max (sd - v)/v anywhere, >= 0; rest_velocity (rad/s):
-    max |qd| at the first and last sample; samples: how many samples were checked.
-    """
-
-    velocity_ratio: float
-    velocity_joint: str
-    acceleration_ratio: float
-    acceleration_joint: str
-    speed_error: float
-    overspeed: float
-    rest_velocity: float
-    samples: int
-
-    def within(self, velocity: float = 1.0, acceleration: float = 1.0, tolerance: float = 0.01) -> bool:
-        """True if the ratios stay below the given fractions of the limits times (1 + tolerance)."""
-        return (self.velocity_ratio <= velocity * (1 + tolerance)
-                and self.acceleration_ratio <= acceleration * (1 + tolerance))
+from .trajectory import PathGeometry, RetimingReport, Trajectory
 
 
 def joint_label(cell: Cell, index: int) -> str:
@@ -85,7 +57,7 @@ def _speeds_for(trajectory: Trajectory, speeds: Optional[SpeedProfile]) -> Optio
     speeds = trajectory.speeds if speeds is None else speeds
     if speeds is None:
         return None
-    if trajectory.kind not in SPEED_KINDS:
+    if not MotionKind.of(trajectory.kind).linear:  # a move: no speed relative to the part
         raise InvalidInput(f"verify: a {trajectory.kind} path has no speed command (its s is a 0..1 parameter)")
     length = float(trajectory.path.s[-1] - trajectory.path.s[0])
     if abs(speeds.length - length) > 1e-6 * length:

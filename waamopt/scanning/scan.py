@@ -26,6 +26,7 @@ import numpy as np
 from ..errors import ScanError
 from ..files import atomic_file
 from ..units import frozen_array
+from ..deps import open3d
 
 PathLike = Union[str, os.PathLike]
 
@@ -250,8 +251,6 @@ def read_scan(path: PathLike) -> Scan:
 
 def write_ply(points: np.ndarray, path: PathLike, normals: Optional[np.ndarray] = None) -> Path:
     """Write a point cloud (N, 3) m as binary PLY (open3d), atomically."""
-    from ..deps import open3d
-
     o3d = open3d()
     path = Path(path)
     points = np.asarray(points, dtype=float)
@@ -268,8 +267,6 @@ def write_ply(points: np.ndarray, path: PathLike, normals: Optional[np.ndarray] 
 
 def read_ply(path: PathLike) -> np.ndarray:
     """Points (N, 3) m of a PLY point cloud."""
-    from ..deps import open3d
-
     path = Path(path)
     if not path.is_file():
         raise ScanError(f"{path}: no such point cloud file")

@@ -31,6 +31,7 @@ from ..scanning.profile import HeightProfile, PathFrame
 from ..slicing.layer import Layer
 from ..units import MM, frozen_array
 from .scenario import EDGE_SHAPES, PlantSpec, ScenarioSpec
+from ..deps import open3d
 
 
 @dataclass(frozen=True, eq=False)
@@ -158,8 +159,6 @@ class PartSurface:
     @cached_property
     def raycasting_scene(self):
         """open3d RaycastingScene of `mesh()` (built once per surface)."""
-        from ..deps import open3d
-
         o3d = open3d()
         vertices, triangles = self.mesh()
         scene = o3d.t.geometry.RaycastingScene()

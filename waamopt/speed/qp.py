@@ -33,6 +33,7 @@ from .values import (
     SpeedUpdate,
     SpeedUpdateInput,
 )
+from .direct import direct_inversion
 
 METHODS = ("fast", QP_SOLVER, FAST_QP_SOLVER, "direct")  # "fast": OSQP's own API; the others through cvxpy
 _ACTIVE_TOL = 1e-6  # rows within this of their bound (log-speed units) count as active
@@ -201,8 +202,6 @@ def solve_speed_update(inp: SpeedUpdateInput, model: DepositionModel, settings: 
                        method: str = "fast") -> SpeedUpdate:
     """One speed update from scratch (a fresh build). Layer after layer, use a SpeedUpdater (re-solves)."""
     if method == "direct":
-        from .direct import direct_inversion
-
         return direct_inversion(inp, model, settings)
     return SpeedQP(inp.layer, inp.caps, model, settings).solve(inp, method)
 
@@ -231,7 +230,5 @@ class SpeedUpdater:
 
     def update(self, inp: SpeedUpdateInput) -> SpeedUpdate:
         if self.method == "direct":
-            from .direct import direct_inversion
-
             return direct_inversion(inp, self.model, self.settings)
         return self.qp(inp).solve(inp, self.method)

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..cell.model import Cell
-from ..paths import JointPath, SpeedProfile
+from waamopt.cell.model import Cell
+from waamopt.paths import JointPath, SpeedProfile
 
 WELD_POSE_R1_DEG = (-20.8, 50.5, 28.7, 23.8, -67.7, -93.1)  # torch over the positioner (reference cell)
 

@@ -3,7 +3,7 @@
 
 They stand on z = 0 with their footprint roughly centred at the origin and are closed solids (`is_volume`).
 `write_bundled_meshes(directory)` writes the bundled parts/*.stl (in millimetres, as the part specs say);
-``python -m waamopt.part_meshes parts`` regenerates them.
+``python tests/meshes.py parts`` regenerates them.
 """
 
 from __future__ import annotations
@@ -172,11 +172,6 @@ def write_bundled_meshes(directory) -> list[Path]:
     return written
 
 
-if __name__ == "__main__":
-    for written_path in write_bundled_meshes(sys.argv[1] if len(sys.argv) > 1 else "parts"):
-        print(written_path)
-
-
 def funnel_mesh(radius: float = 0.025, wall: float = 0.004, height: float = 0.030, overhang_deg: float = 30.0,
                 sections: int = 256) -> trimesh.Trimesh:
     """A thin conical tube (m) whose wall leans outwards by `overhang_deg` from vertical: `radius` is the
@@ -192,3 +187,8 @@ def funnel_mesh(radius: float = 0.025, wall: float = 0.004, height: float = 0.03
 
 
 BUNDLED["funnel"] = funnel_mesh  # parts/funnel.yaml: 30 mm tall, 30 deg overhang (the planning-scale benchmark)
+
+
+if __name__ == "__main__":
+    for written_path in write_bundled_meshes(sys.argv[1] if len(sys.argv) > 1 else "parts"):
+        print(written_path)
