@@ -11,6 +11,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from .errors import InvalidInput, WaamError
+from .units import MM
 
 # the control laws' names (waamopt.loop.strategies builds them; kept here so that --help imports nothing heavy;
 # tests/test_loop.py checks the two agree)
@@ -42,7 +43,7 @@ def cell_summary(cell, report) -> dict:
     tools = {
         name: {
             "tool_number": spec.tool_number,
-            "home_position_mm": (cell.pose(cell.home, name)[:3, 3] * 1e3).round(3).tolist(),
+            "home_position_mm": (cell.pose(cell.home, name)[:3, 3] / MM).round(3).tolist(),
             "home_z_axis": cell.pose(cell.home, name)[:3, 2].round(6).tolist(),
         }
         for name, spec in cell.frame_specs.items()
@@ -50,7 +51,7 @@ def cell_summary(cell, report) -> dict:
     }
 
     def pair(p):
-        return {"a": p.a, "b": p.b, "distance_mm": round(p.distance * 1e3, 3)}
+        return {"a": p.a, "b": p.b, "distance_mm": round(p.distance / MM, 3)}
 
     return {
         "name": cell.name,
@@ -61,7 +62,7 @@ def cell_summary(cell, report) -> dict:
         "tools": tools,
         "home_check": {
             "collides": report.collides,
-            "min_distance_mm": round(report.min_distance * 1e3, 3),
+            "min_distance_mm": round(report.min_distance / MM, 3),
             "closest": pair(report.closest) if report.closest else None,
             "collisions": [pair(p) for p in report.collisions],
         },
@@ -115,8 +116,8 @@ def _value(mm: Optional[float]) -> str:
 def cmd_plan(args) -> int:
     from .files import check_output_folder
     from .output import write_plan
-    from .plan.folder import check_sample_period
     from .plan import plan_part
+    from .plan.folder import check_sample_period
     from .problem import load_problem
 
     check_output_folder(args.out, force=args.force)  # before any planning

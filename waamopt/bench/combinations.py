@@ -18,12 +18,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Optional, Sequence
 
+from .. import __version__
 from ..cell import load_cell
 from ..errors import InvalidInput
 from ..loop.strategies import CLOSED_LOOP, require_scanner
 from ..problem import PlanningSpec, Problem, load_problem
 from ..specfile import read_mapping
-from .. import __version__
 
 # planner name -> the planning keys it sets
 PLANNERS: dict[str, dict] = {

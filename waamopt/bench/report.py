@@ -16,8 +16,7 @@ import numpy as np
 
 from ..files import atomic_file, write_atomically
 from .combinations import PLAN_ONLY, PLANNERS
-from .metrics import COLUMN_NAMES, number, shifted_geometric_mean
-from .metrics import STAGES
+from .metrics import COLUMN_NAMES, STAGES, number, shifted_geometric_mean
 
 SGM_SHIFT_S = 1.0  # shift of the shifted geometric means of times (s)
 BASELINE = "baseline"

@@ -17,11 +17,11 @@ from typing import Callable, Optional, Sequence
 
 from ..errors import InvalidInput
 from ..files import write_atomically
-from .combinations import Combination, combinations, with_planner
-from .metrics import loop_metrics, plan_metrics
 from ..loop import simulate
 from ..plan import plan_part
 from ..problem import load_problem
+from .combinations import Combination, combinations, with_planner
+from .metrics import loop_metrics, plan_metrics
 from .report import write_outputs
 
 RUNS = "runs"

@@ -13,7 +13,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from ..errors import CollisionFound, InvalidInput
-from ..units import frozen_array
+from ..units import MM, frozen_array
 from .drake_plant import build_drake_cell
 from .model import Cell
 
@@ -90,7 +90,7 @@ class Proximity:
     q: np.ndarray
 
     def __str__(self) -> str:
-        return f"{self.a} vs {self.b} at sample {self.sample} ({self.distance * 1e3:+.1f} mm)"
+        return f"{self.a} vs {self.b} at sample {self.sample} ({self.distance / MM:+.1f} mm)"
 
 
 @dataclass(frozen=True)
@@ -122,7 +122,7 @@ class CollisionReport:
             pairs = "; ".join(str(p) for p in sorted(self.collisions, key=lambda p: p.sample))
             return f"collision in {self.n_samples} samples: {pairs}"
         if self.closest is None:
-            return f"collision-free in {self.n_samples} samples (nothing within {self.max_distance * 1e3:.0f} mm)"
+            return f"collision-free in {self.n_samples} samples (nothing within {self.max_distance / MM:.0f} mm)"
         return f"collision-free in {self.n_samples} samples; closest {self.closest}"
 
     def raise_if_colliding(self, where: str = "", hint: str = "") -> "CollisionReport":

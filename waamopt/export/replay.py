@@ -27,7 +27,7 @@ import math
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Optional, Sequence, Union
 
 import numpy as np
 
@@ -242,6 +242,9 @@ class PlanReference:
         bead = folder.summary.get("bead_width_mm")
         return cls(tuple(steps), folder.layers(), None if bead is None else bead * MM,
                    float(folder.summary.get("scan_standoff_mm", 95.0)) * MM)
+
+
+PlanSource = Union[Plan, PlanFolder, PlanReference, Path, str, None]  # what a replay is compared with
 
 
 # ----- the replayed motion -----
@@ -495,9 +498,9 @@ class ReplayReport:
         }
 
 
-def replay_jobs(jobs_dir, cell, plan=None, settings: ReplaySettings = ReplaySettings(), checker=None) -> ReplayReport:
+def replay_jobs(jobs_dir, cell, plan: PlanSource = None, settings: ReplaySettings = ReplaySettings(), checker=None) -> ReplayReport:
     """Replay the jobs of a folder on a cell; compare with `plan` (a Plan, a plan folder path or
-    `output.PlanFolder`, or a PlanReference; None: no comparison, only limits, collisions without the part
+    `plan.folder.PlanFolder`, or a PlanReference; None: no comparison, only limits, collisions without the part
     and times). checker: a CollisionChecker of the cell to reuse. InvalidInput (naming file and line) for
     jobs that cannot be read or belong to another cell."""
     t0 = time.perf_counter()
@@ -551,7 +554,7 @@ def _worst_weld(checks: Sequence[LineCheck]) -> tuple[float, float]:
     return (max(deviations) if deviations else math.nan), _worst(np.array([c.speed_error for c in welds]))
 
 
-def _reference(plan, cell) -> Optional[PlanReference]:
+def _reference(plan: PlanSource, cell) -> Optional[PlanReference]:
     if plan is None or isinstance(plan, PlanReference):
         return plan
     if isinstance(plan, Plan):
@@ -788,6 +791,6 @@ def replayed_scene(report: ReplayReport, cell, reference: Optional[PlanReference
     return PlanScene(report.folder.name, cell, tuple(steps), layer_list, bead, standoff)
 
 
-def write_replay_view(report: ReplayReport, cell, path, plan=None):
+def write_replay_view(report: ReplayReport, cell, path, plan: PlanSource = None):
     """The report's 3D view (`waamopt.report.write_view`) of the replayed motion, written atomically."""
     return write_view(replayed_scene(report, cell, _reference(plan, cell)), path)

@@ -30,8 +30,18 @@ from ..retiming.trajectory import times_at
 from .cell_units import CellUnits
 from .fitting import FitSettings, fit_points
 from .interpolation import Controller, UnitMove
-from .job import (ARC_CONTINUED, ARC_CONTINUES, NAME_RULE, InformJob, Motion, Move, Position, controller_unit,
-                  position_kind, position_name)
+from .job import (
+    ARC_CONTINUED,
+    ARC_CONTINUES,
+    NAME_RULE,
+    InformJob,
+    Motion,
+    Move,
+    Position,
+    controller_unit,
+    position_kind,
+    position_name,
+)
 from .pulses import from_pulses, pulse_ratios, to_pulses
 from .reader import validate, validate_file
 from .timing import joint_travel, linear_travel

@@ -58,6 +58,7 @@ from ..errors import InvalidInput
 from ..files import atomic_directory
 from ..paths import SpeedProfile
 from ..plan import Plan
+from ..problem import Problem
 from ..scanning import chunk_heights, write_scan
 from ..scanning.stream import STREAM_SETTINGS
 from ..sim import HelixPlant, JointSamples, LocalSurface, PartSurface, SimulatedScanner
@@ -84,7 +85,7 @@ def simulate_continuous(problem, plan: Plan, strategy: str, seed: int, out: Opti
 
 
 class _Continuous:
-    def __init__(self, problem, plan, strategy, seed, out, progress, resume, replay_from, settings, faults):
+    def __init__(self, problem: Problem, plan: Plan, strategy, seed, out, progress, resume, replay_from, settings, faults):
         law = tick_law(strategy)  # an unknown name is refused before anything is built
         self.problem, self.plan, self.name, self.seed = problem, plan, strategy, seed
         self.progress, self.resume, self.settings, self.faults = progress, resume, settings, faults

@@ -26,9 +26,9 @@ import numpy as np
 
 from ..errors import InvalidInput, ScanError
 from ..paths import SpeedProfile
-from ..process import DepositionModel, IdentificationSchedule, fit_from_schedule, identification_schedule
 from ..plan import Plan, plan_part
 from ..problem import Problem, load_problem
+from ..process import DepositionModel, IdentificationSchedule, fit_from_schedule, identification_schedule
 from ..retiming import retime
 from ..scanning import ScanSettings, height_profile
 from ..sim import SimulatedScanner

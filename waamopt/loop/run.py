@@ -81,7 +81,7 @@ def simulate(problem: Union[Problem, str, Path], strategy: str, seed: int = 0, o
 
 
 class _Stepwise:
-    def __init__(self, problem, plan, strategy, seed, out, progress, resume, replay_from, settings, faults):
+    def __init__(self, problem: Problem, plan: Plan, strategy, seed, out, progress, resume, replay_from, settings, faults):
         self.problem, self.plan, self.name, self.seed = problem, plan, strategy, int(seed)
         self.progress, self.settings, self.faults = progress, settings, faults
         self.replay_from = None if replay_from is None else Path(replay_from)

@@ -19,16 +19,16 @@ import numpy as np
 
 from ..errors import InvalidInput, NoScanner, ScanError
 from ..files import atomic_directory, write_atomically
-from ..plan.folder import PlanFolder, write_trajectory_csv
 from ..paths import SpeedProfile
-from ..units import MM
-from .store import update_json, write_command_csv
+from ..plan.folder import PlanFolder, write_trajectory_csv
 from ..process import deposition_model
 from ..retiming import retime
 from ..scanning import ScanSettings, height_profile, read_scan
 from ..speed import SegmentedLayer, SpeedCaps
+from ..units import MM
 from .heights import expected_offset, segment_heights, top_offset
 from .settings import LoopSettings
+from .store import update_json, write_command_csv
 from .strategies import CLOSED_LOOP, Command, achieved_speeds, for_pass, make_strategy
 
 NEEDS = "`waamopt update` (the runtime step reads the last layer's scan)"

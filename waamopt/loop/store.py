@@ -20,6 +20,7 @@ The plant's noise and the scanner are seeded per (seed, layer), so no random-gen
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import re
 import shutil
@@ -29,13 +30,12 @@ from typing import Optional
 import numpy as np
 import scipy
 
+from .. import __version__
 from ..errors import InvalidInput
 from ..files import atomic_directory
-from ..units import MM
-from .. import __version__
 from ..paths import SpeedProfile
 from ..plan import Plan
-import hashlib
+from ..units import MM
 
 FORMAT = "waamopt-loop"
 VERSION = 1

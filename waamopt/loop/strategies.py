@@ -53,16 +53,21 @@ from ..errors import InvalidInput
 from ..paths import SpeedProfile
 from ..process import DepositionModel
 from ..slicing.layer import Layer
-from ..speed import SegmentedLayer, SpeedCaps, SpeedUpdate, SpeedUpdateInput, solve_speed_update
+from ..speed import (
+    ContinuousSettings,
+    ContinuousSpeedController,
+    SegmentedLayer,
+    SpeedCaps,
+    SpeedUpdate,
+    SpeedUpdateInput,
+    solve_speed_update,
+)
 from ..speed.targets import interior_mean
 from ..units import MM
 from .adaptation import ModelEstimate
 from .heights import deposited, layer_height_of, planned_thickness, segment_heights, segments_of
 from .settings import LoopSettings
-from .store import recorded_command
-from .store import recorded_run
-from ..speed import ContinuousSettings, ContinuousSpeedController
-from .store import RunStore
+from .store import RunStore, recorded_command, recorded_run
 
 LEARN_GRID = 0.5e-3  # m: resolution of the learned edge error
 LEARN_ZONE = 15e-3  # m: the error is learned point by point this close to arc on / off, as one mean elsewhere

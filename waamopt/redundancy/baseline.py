@@ -42,6 +42,7 @@ from ..cell.model import Cell
 from ..errors import InvalidInput, Unreachable
 from ..paths import JointPath
 from ..slicing.layer import Layer
+from ..units import MM
 
 TILT_OFFSET = np.radians(15.0)  # rad: the nominal base tilt folded into the published closed form
 VERTICAL_TOL = 1e-4  # |m_xy| of a unit normal (~ tilt, rad) below which it counts as vertical: q2 free
@@ -248,7 +249,7 @@ def resolve_weld_baseline(
         if not ok:
             raise Unreachable(
                 f"layer {layer.index}, point {i}: R1 IK failed for the torch at "
-                f"({p_WT[0] * 1e3:.1f}, {p_WT[1] * 1e3:.1f}, {p_WT[2] * 1e3:.1f}) mm in world, roll {roll_deg:g} deg"
+                f"({p_WT[0] / MM:.1f}, {p_WT[1] / MM:.1f}, {p_WT[2] / MM:.1f}) mm in world, roll {roll_deg:g} deg"
             )
         out[i] = q_sol
         q_prev = q_sol

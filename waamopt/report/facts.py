@@ -4,18 +4,21 @@ plan.Plan or plan.PlanScene (both have `name`, `cell` and `steps`)."""
 
 from __future__ import annotations
 
+from typing import Union
+
 import numpy as np
 
 from ..errors import InvalidInput
 from ..paths import MotionKind
+from ..plan import Plan, PlanScene
 
 
-def step_starts(plan) -> np.ndarray:
+def step_starts(plan: Union[Plan, PlanScene]) -> np.ndarray:
     """Start time (s) of every step on the plan clock, plus the end of the plan: (len(steps) + 1,)."""
     return np.concatenate([[0.0], np.cumsum([step.trajectory.duration for step in plan.steps])])
 
 
-def joints_at(plan, times) -> tuple[np.ndarray, np.ndarray]:
+def joints_at(plan: Union[Plan, PlanScene], times) -> tuple[np.ndarray, np.ndarray]:
     """Joint values (k, n_joints) rad at plan times (k,) s (clipped to the plan), and the index (k,) of the
     step each time falls in (a time on a boundary belongs to the step that starts there)."""
     if not plan.steps:
@@ -30,7 +33,7 @@ def joints_at(plan, times) -> tuple[np.ndarray, np.ndarray]:
     return q, index
 
 
-def layers_before(plan) -> list[tuple[int, ...]]:
+def layers_before(plan: Union[Plan, PlanScene]) -> list[tuple[int, ...]]:
     """For every step, the layer indices deposited before it starts: a layer counts once its weld step is
     over (so a layer's approach and weld see the layers below it; its retract and scan see it too)."""
     done: list[int] = []

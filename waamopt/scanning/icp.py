@@ -10,6 +10,7 @@ import numpy as np
 
 from ..deps import open3d
 from ..errors import ScanError
+from ..units import MM
 
 
 @dataclass(frozen=True, eq=False)
@@ -25,7 +26,7 @@ class CadDistance:
     points: int
 
     def as_mm(self) -> dict:
-        return {"mean_mm": round(self.mean * 1e3, 4), "max_mm": round(self.max * 1e3, 4),
+        return {"mean_mm": round(self.mean / MM, 4), "max_mm": round(self.max / MM, 4),
                 "fitness": round(self.fitness, 4), "points": self.points}
 
 

@@ -15,6 +15,7 @@ import numpy as np
 
 from ..cell.model import Cell
 from ..errors import ScanError
+from ..units import MM
 from .scan import LaserSensor, Scan
 
 
@@ -84,11 +85,11 @@ def register(scan: Scan, cell: Cell, latency: Optional[float] = None, sensor: La
     if not valid.any():
         finite = np.isfinite(scan.x) & np.isfinite(scan.z)
         reason = ("every sample is NaN" if not finite.any() else
-                  f"every sample lies outside the sensor's window ({sensor.standoff_min * 1e3:g}-"
-                  f"{sensor.standoff_max * 1e3:g} mm standoff)")
+                  f"every sample lies outside the sensor's window ({sensor.standoff_min / MM:g}-"
+                  f"{sensor.standoff_max / MM:g} mm standoff)")
         raise ScanError(f"{where}: no valid sample: {reason}")
     if np.ptp(scan.z[valid]) < DEGENERATE_SPREAD:
-        raise ScanError(f"{where}: every valid sample reads the same range (Z = {scan.z[valid][0] * 1e3:.3f} mm): "
+        raise ScanError(f"{where}: every valid sample reads the same range (Z = {scan.z[valid][0] / MM:.3f} mm): "
                         "a degenerate scan (a laser line across a bead never reads one range)")
     lag = scan.latency if latency is None else float(latency)
     captured = scan.t - lag

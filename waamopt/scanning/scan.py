@@ -23,10 +23,10 @@ from typing import Mapping, Optional, Sequence, Union
 
 import numpy as np
 
+from ..deps import open3d
 from ..errors import ScanError
 from ..files import atomic_file
 from ..units import frozen_array
-from ..deps import open3d
 
 PathLike = Union[str, os.PathLike]
 

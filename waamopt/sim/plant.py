@@ -25,13 +25,13 @@ from typing import Optional
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
 
+from ..deps import open3d
 from ..errors import InvalidInput
 from ..process.deposition import DepositionModel
 from ..scanning.profile import HeightProfile, PathFrame
 from ..slicing.layer import Layer
 from ..units import MM, frozen_array
 from .scenario import EDGE_SHAPES, PlantSpec, ScenarioSpec
-from ..deps import open3d
 
 
 @dataclass(frozen=True, eq=False)

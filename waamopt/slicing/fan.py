@@ -17,6 +17,7 @@ import trimesh
 
 from ..errors import InvalidInput
 from ..part import Part
+from ..units import MM
 from .layer import Layer
 from .planar import base_tops, with_last_cut_inside
 from .section import HeightPlane
@@ -55,12 +56,12 @@ def fan_layers(part: Part, thickness_range) -> list[Layer]:
     z_base = base[-1].z0 if base else 0.0
     top, residual, up = fit_top_plane(part.mesh, part.slicing.top_face_max_angle, z_base, where)
     if residual > part.layer_height / 2:
-        warnings.warn(f"{where}: the top face is not planar (up to {residual * 1e3:.2f} mm off the fitted plane); "
+        warnings.warn(f"{where}: the top face is not planar (up to {residual / MM:.2f} mm off the fitted plane); "
                       "the last non-planar layer follows the plane", stacklevel=3)
     span = top.height(part.mesh.vertices) - z_base
     if span.min() <= 0:
         raise InvalidInput(f"{where}: the fitted top ({top.describe()}) dips to the base top "
-                           f"({z_base * 1e3:.2f} mm) within the footprint")
+                           f"({z_base / MM:.2f} mm) within the footprint")
     mean_span = float(np.average(top.height(part.mesh.triangles_center[up]) - z_base, weights=part.mesh.area_faces[up]))
     count = fan_count(float(span.min()), float(span.max()), mean_span, part.layer_height, thickness_range)
     layers = _fan(part, base, top, count)

@@ -21,6 +21,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import Voronoi, cKDTree
 
 from ..errors import InvalidInput
+from ..units import MM
 from .curves import resample
 
 END_WINDOW = 3.0  # spurs into a corner are shorter than END_WINDOW inscribed radii (corners down to ~40 deg)
@@ -62,8 +63,8 @@ def medial_curve(polygon: shapely.Polygon, sample_spacing: float, where: str = "
     curves, arms = _open_curves(graph, vertices, samples, polygon, sample_spacing)
     if arms:
         length, at = arms[0]
-        raise InvalidInput(f"{where}: the section branches (an arm of {length * 1e3:.1f} mm at ({at[0] * 1e3:.1f}, "
-                           f"{at[1] * 1e3:.1f}) mm in the section plane); one bead cannot follow a T or Y shape")
+        raise InvalidInput(f"{where}: the section branches (an arm of {length / MM:.1f} mm at ({at[0] / MM:.1f}, "
+                           f"{at[1] / MM:.1f}) mm in the section plane); one bead cannot follow a T or Y shape")
     return curves[0]
 
 
@@ -92,8 +93,8 @@ def medial_curves(polygon: shapely.Polygon, sample_spacing: float, where: str = 
                 return followed
     if arms:
         length, at = arms[0]
-        raise InvalidInput(f"{where}: an arm of the section branches again (a branch of {length * 1e3:.1f} mm at "
-                           f"({at[0] * 1e3:.1f}, {at[1] * 1e3:.1f}) mm in the section plane); one bead per arm "
+        raise InvalidInput(f"{where}: an arm of the section branches again (a branch of {length / MM:.1f} mm at "
+                           f"({at[0] / MM:.1f}, {at[1] / MM:.1f}) mm in the section plane); one bead per arm "
                            "follows a T, Y, cross or comb, not a tree")
     return curves
 

@@ -10,6 +10,7 @@ import numpy as np
 
 from ..errors import InvalidInput
 from ..part import Part
+from ..units import MM
 from .layer import Layer
 from .section import HeightPlane
 from .stack import section_beads, stack_layers
@@ -27,8 +28,8 @@ def layers_above_base(part: Part, height: float) -> int:
     count = math.ceil((part.height - base) / height - 0.5)
     if count < 1:
         raise InvalidInput(
-            f"part {part.name!r}: {part.height * 1e3:.2f} mm tall, no room for a layer of {height * 1e3:.2f} mm "
-            f"above its {part.base_layers} base layers ({base * 1e3:.2f} mm)"
+            f"part {part.name!r}: {part.height / MM:.2f} mm tall, no room for a layer of {height / MM:.2f} mm "
+            f"above its {part.base_layers} base layers ({base / MM:.2f} mm)"
         )
     return count
 

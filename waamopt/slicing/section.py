@@ -8,6 +8,7 @@ import numpy as np
 import trimesh
 
 from ..errors import InvalidInput
+from ..units import MM
 
 
 @dataclass(frozen=True)
@@ -49,7 +50,7 @@ class HeightPlane:
         return HeightPlane(*((1 - t) * np.array([self.z0, self.gx, self.gy]) + t * np.array([other.z0, other.gx, other.gy])))
 
     def describe(self) -> str:
-        text = f"z = {self.z0 * 1e3:.3f} mm"
+        text = f"z = {self.z0 / MM:.3f} mm"
         if self.gx or self.gy:
             text += f" {self.gx:+.4f} x {self.gy:+.4f} y"
         return text

@@ -6,9 +6,10 @@ import numpy as np
 
 from ..errors import InvalidInput
 from ..part import HelicalSlicing, NonplanarSlicing, Part, PlanarSlicing
+from ..units import MM
+from .curves import closest_points
 from .fan import fan_layers
 from .helical import helical_layers
-from .curves import closest_points
 from .layer import Layer
 from .planar import planar_layers
 
@@ -35,8 +36,8 @@ def slice_part(part: Part, thickness_range: tuple[float, float]) -> tuple[Layer,
         checks.append(("base_layer_height_mm", part.base_layer_height, f"layers 0..{part.base_layers - 1}"))
     for key, value, layers in checks:
         if not lo - _TOL <= value <= hi + _TOL:
-            raise InvalidInput(f"{where}: {key} = {value * 1e3:.3f} ({layers}) is outside the depositable "
-                               f"thickness range [{lo * 1e3:.3f}, {hi * 1e3:.3f}] mm")
+            raise InvalidInput(f"{where}: {key} = {value / MM:.3f} ({layers}) is outside the depositable "
+                               f"thickness range [{lo / MM:.3f}, {hi / MM:.3f}] mm")
     if isinstance(part.slicing, PlanarSlicing):
         layers = planar_layers(part)
     elif isinstance(part.slicing, NonplanarSlicing):
@@ -50,9 +51,9 @@ def slice_part(part: Part, thickness_range: tuple[float, float]) -> tuple[Layer,
         bad = np.flatnonzero((bead < lo - _TOL) | (bead > hi + _TOL))
         if len(bad):
             i = int(bad[np.argmax(np.abs(bead[bad] - (lo + hi) / 2))])
-            p = layer.points[i] * 1e3
+            p = layer.points[i] / MM
             overlap = (f" (a bead of a multi-bead layer lays thickness x stepover_ratio {layer.stepover:g} = "
-                       f"{bead[i] * 1e3:.3f} mm)" if layer.stepover < 1 else "")
+                       f"{bead[i] / MM:.3f} mm)" if layer.stepover < 1 else "")
             hint = ("; another layer_height_mm (base_layer_height_mm for a base layer) in the part file or other "
                     "speed caps (process.speed_min_mm_s / speed_max_mm_s) would change it")
             if layer.level == part.base_layers and not np.allclose(part.build_axis, [0.0, 0.0, 1.0], atol=1e-9):
@@ -60,8 +61,8 @@ def slice_part(part: Part, thickness_range: tuple[float, float]) -> tuple[Layer,
                         "horizontal base and them: a smaller tilt of planar.build_axis would change it")
             raise InvalidInput(
                 f"{where}: {layer.name} point {i} at ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) mm: thickness "
-                f"{layer.thickness[i] * 1e3:.3f} mm{overlap} is outside the depositable range [{lo * 1e3:.3f}, "
-                f"{hi * 1e3:.3f}] mm ({len(bad)} points of the layer are){hint}"
+                f"{layer.thickness[i] / MM:.3f} mm{overlap} is outside the depositable range [{lo / MM:.3f}, "
+                f"{hi / MM:.3f}] mm ({len(bad)} points of the layer are){hint}"
             )
     check_support(part, layers)
     return tuple(layers)
@@ -82,9 +83,9 @@ def check_support(part: Part, layers) -> None:
         offset = np.min([np.linalg.norm(foot - closest_points(foot, b.points, b.closed), axis=1) for b in below], axis=0)
         i = int(np.argmax(offset))
         if offset[i] > limit:
-            p = layer.points[i] * 1e3
+            p = layer.points[i] / MM
             raise InvalidInput(
                 f"part {part.name!r}: {layer.name} point {i} at ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) mm sits "
-                f"{offset[i] * 1e3:.2f} mm off the beads below, more than max_bead_offset_ratio = "
-                f"{part.max_bead_offset_ratio:g} bead widths ({limit * 1e3:.2f} mm): an overhang with nothing "
+                f"{offset[i] / MM:.2f} mm off the beads below, more than max_bead_offset_ratio = "
+                f"{part.max_bead_offset_ratio:g} bead widths ({limit / MM:.2f} mm): an overhang with nothing "
                 "under it (a larger max_bead_offset_ratio in the part file accepts it)")

@@ -12,10 +12,11 @@ import numpy as np
 
 from ..errors import InvalidInput
 from ..part import Part
+from ..units import MM
 from .corners import blend_corners, stop_corners
 from .curves import arclength, closest_points, orient_loop, start_at_angle, tangents
-from .layer import Layer
 from .fill import contour_beads
+from .layer import Layer
 from .medial import medial_curves
 from .section import HeightPlane, section_regions
 
@@ -213,7 +214,7 @@ def section_beads(part: Part, cut: HeightPlane, where: str, below: Sequence[tupl
                 continue
         fill = contour_beads(region, bead, part.stepover_ratio, f"{where} ({at})")
         if not fill:  # (a wall about one bead wide that widens past 1.5 beads only locally: a fold, a bulge)
-            c = np.asarray(region.representative_point().coords[0]) * 1e3
+            c = np.asarray(region.representative_point().coords[0]) / MM
             raise InvalidInput(f"{where} ({at}): no bead fits the region around ({c[0]:.1f}, {c[1]:.1f}) mm in the "
                                f"section plane: it is wider than {MAX_WIDTH_BEADS:g} bead widths only in places, too "
                                "thin for a bead inside its outline; another bead_width_mm would change it")

@@ -22,6 +22,7 @@ import scipy.sparse as sp
 from ..deps import FAST_QP_SOLVER, QP_SOLVER
 from ..errors import InfeasibleSpeed, InvalidInput
 from ..process import DepositionModel
+from .direct import direct_inversion
 from .targets import Targets, cap_bounds, cap_flags, layer_targets, speed_update_result
 from .terms import AccelerationCap, HeightTracking, SpeedCap, speed_terms
 from .values import (
@@ -33,7 +34,6 @@ from .values import (
     SpeedUpdate,
     SpeedUpdateInput,
 )
-from .direct import direct_inversion
 
 METHODS = ("fast", QP_SOLVER, FAST_QP_SOLVER, "direct")  # "fast": OSQP's own API; the others through cvxpy
 _ACTIVE_TOL = 1e-6  # rows within this of their bound (log-speed units) count as active

@@ -10,7 +10,7 @@ from ..errors import InvalidInput
 from ..paths import SpeedProfile
 from ..slicing.curves import arclength, tangents
 from ..slicing.layer import Layer
-from ..units import frozen_array
+from ..units import MM, frozen_array
 
 
 @dataclass(frozen=True, eq=False)
@@ -128,7 +128,7 @@ def scan_path(layer: Layer, speed: float, standoff: float = 0.095, extension: fl
     (m/s), lowered at corners so that the travel direction (and the laser line across it) turns at most
     `turn_rate` (rad/s)."""
     if not 0.065 <= standoff <= 0.125:
-        raise InvalidInput(f"scan standoff {standoff * 1e3:.1f} mm is outside the scanner's 65-125 mm window")
+        raise InvalidInput(f"scan standoff {standoff / MM:.1f} mm is outside the scanner's 65-125 mm window")
     points, normals = _polyline(layer)
     if not layer.closed and extension > 0:
         t = tangents_of(points)
