@@ -363,6 +363,53 @@ def cmd_update(args) -> int:
     return EXIT_OK
 
 
+def cmd_scan(args) -> int:
+    """`waamopt scan import`: what a scanner and a controller recorded -> a waamopt-scan file; `waamopt scan
+    export`: a scan file -> the CSV files the import reads."""
+    from .cell import load_cell
+    from .scanning import LaserSensor, read_scan, write_scan
+    from .scanning.exporter import export_scan
+    from .scanning.importer import import_csv, import_published
+    from .units import MM
+
+    cell = load_cell(args.cell)
+    if args.scan_command == "export":
+        scan = read_scan(args.scan_file)
+        files = export_scan(scan, cell, args.out, layout=args.layout, units=args.units or "deg", force=args.force)
+        print(f"wrote {scan.n_profiles} profiles of layer {scan.layer} (one row per {args.layout[:-1]}, mm) and the joint "
+              f"feedback of {', '.join(log.group for log in scan.joint_logs)} ({args.units or 'deg'}) -> "
+              f"{', '.join(str(f) for f in files)}")
+        print(f"import back with: waamopt scan import --profiles {files[0]} --joints {' '.join(str(f) for f in files[1:])} "
+              f"--layer {scan.layer} --latency-ms {scan.latency / MM:g} --out SCAN.npz")
+        return EXIT_OK
+    out = Path(args.out)
+    if out.suffix.lower() != ".npz":
+        raise InvalidInput(f"--out {out}: a waamopt-scan file ends in .npz")
+    if out.exists() and not args.force:
+        raise InvalidInput(f"{out}: exists (use --force to replace it)")
+    latency = args.latency_ms * MM
+    if args.published is not None:
+        if args.joints:
+            raise InvalidInput(f"--published reads the joints from {args.published}/scan_js_exe.csv: give --joints "
+                               "only without --published")
+        imported = import_published(args.published, cell, args.layer, latency, profiles=args.profiles,
+                                    units=args.units or "rad")
+    elif args.profiles is None or not args.joints:
+        raise InvalidInput("give --profiles FILE and --joints FILE (or --published DIR): see `waamopt scan import --help`")
+    else:
+        imported = import_csv(args.profiles, args.joints, cell, args.layer, latency, units=args.units)
+    write_scan(imported.scan, out)
+    s = imported.scan
+    inside = float(np.mean(LaserSensor().in_window(s.x, s.z)))
+    print(f"imported layer {s.layer}: {s.n_profiles} profiles ({s.n_samples} samples, {100 * inside:.0f} % inside the "
+          f"sensor's window) stamped {s.t[0]:.3f}..{s.t[-1]:.3f} s, joint feedback of "
+          f"{', '.join(f'{log.group} ({len(log.t)} samples)' for log in s.joint_logs)} read in {imported.joint_unit}, "
+          f"latency {s.latency / MM:g} ms, cell {s.cell} -> {out}")
+    for note in imported.notes:
+        print(f"note: {note}")
+    return EXIT_OK
+
+
 class _Progress:
     """A tqdm bar on stderr fed by plan_part's (done, total) callback; (0, 0) restarts it."""
 
@@ -463,6 +510,48 @@ def build_parser() -> argparse.ArgumentParser:
                              "model estimate, kept with the plan's updates)")
     update.add_argument("--adapt", action="store_true", help="the law uses the online model estimate")
     update.set_defaults(run=cmd_update)
+
+    scan = sub.add_parser("scan", help="convert recorded scans: import a scanner's and a controller's logs, export CSV",
+                          description="Convert between what a real cell records and the waamopt-scan format "
+                                      "(docs/scan_format.md, \"Importing a recorded scan\").")
+    scan_actions = scan.add_subparsers(dest="scan_command", required=True, metavar="ACTION")
+    scan_import = scan_actions.add_parser(
+        "import", help="laser profiles + joint feedback (CSV, or the published cell's folder) -> a scan file (.npz)",
+        description="Make a waamopt-scan file (what `waamopt update` reads) from a laser line scanner's profiles and "
+                    "the controller's joint feedback, on one clock: --profiles CSV (t_s,x_mm,z_mm: one row per sample; "
+                    "or t_s,x0_mm..,z0_mm..: one row per profile) with --joints CSV (t_s and the cell's axes, e.g. "
+                    "R2.S .. S1.rotate, optionally suffixed _deg, _rad or _pulses); or --published DIR, the folder the "
+                    "published cell saves (scan_js_exe.csv, scan_robot_stamps.csv and the profiles as .npy / .npz; a "
+                    "pickle is never loaded). Rows are sorted, exact repeats dropped, joint samples sharing a stamp "
+                    "merged; a gap of the joint feedback over 50 ms where a profile was captured, or a malformed row, "
+                    "is refused naming the file and the line or time (exit 2), and nothing is written.")
+    scan_import.add_argument("--profiles", type=Path, default=None, metavar="FILE",
+                             help="the profiles: CSV; with --published, the .npy / .npz file (default: the one in DIR)")
+    scan_import.add_argument("--joints", type=Path, nargs="+", default=None, metavar="FILE",
+                             help="the joint feedback: CSV, one file or one per group")
+    scan_import.add_argument("--published", type=Path, default=None, metavar="DIR",
+                             help="the published cell's scan folder instead of --joints")
+    scan_import.add_argument("--layer", type=int, required=True, metavar="N", help="the index of the layer scanned (the plan's)")
+    scan_import.add_argument("--latency-ms", type=float, default=0.0, metavar="MS",
+                             help="how much the profile stamps lag the moment of capture, ms (default 0)")
+    scan_import.add_argument("--units", choices=("deg", "rad", "pulses"), default=None,
+                             help="the joint values' unit where the columns do not say (default deg; --published: rad); "
+                                  "pulses are converted with the cell's pulses per degree")
+    scan_import.add_argument("--cell", default=None, help="cell YAML file (default: the bundled reference cell)")
+    scan_import.add_argument("--out", required=True, type=Path, metavar="SCAN.npz", help="the scan file to write")
+    scan_import.add_argument("--force", action="store_true", help="replace an existing scan file")
+    scan_export = scan_actions.add_parser(
+        "export", help="a scan file (.npz) -> the CSV files `waamopt scan import` reads",
+        description="Write a waamopt-scan file as DIR/profiles.csv (mm) and DIR/joints.csv (or joints_<G>.csv per "
+                    "group when their stamps differ), as recorded; `waamopt scan import` reads them back.")
+    scan_export.add_argument("scan_file", type=Path, metavar="SCAN.npz", help="the scan file")
+    scan_export.add_argument("--out", required=True, type=Path, metavar="DIR", help="output folder (refused if not empty)")
+    scan_export.add_argument("--layout", choices=("samples", "profiles"), default="samples",
+                             help="one row per sample (default) or one per profile (profiles of one width only)")
+    scan_export.add_argument("--units", choices=("deg", "rad", "pulses"), default=None, help="the joint values' unit (default deg)")
+    scan_export.add_argument("--cell", default=None, help="cell YAML file (default: the bundled reference cell)")
+    scan_export.add_argument("--force", action="store_true", help="replace a non-empty output folder")
+    scan.set_defaults(run=cmd_scan)
 
     bench = sub.add_parser("bench", help="benchmark planners and loop strategies on a suite of problems",
                            description="Run every combination of problems x planners x strategies x seeds in parallel "
