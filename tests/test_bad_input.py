@@ -118,8 +118,24 @@ CASES.update({
 })
 
 
-def _plan_folder(folder: Path, layers: bool = False) -> Path:
-    """A plan folder cut short: its summary.json (and, with `layers`, a layers.csv of two straight layers)."""
+CASES.update({  # issue 25
+    # 1. bundled names wherever a file is taken; an unknown name lists the bundled ones
+    "cell: unknown bundled name": (lambda f: ["cell", "rpi_tesbed"], r"rpi_tesbed: .*no bundled cell .*rpi_testbed, "),
+    "plan: unknown bundled problem": (lambda f: ["plan", "nosuch", "--out", str(f / "out")],
+                                      r"nosuch: .*no bundled problem .*wall_er4043"),
+    "plan: problem names an unknown part": (lambda f: ["plan", str(_problem(f, problem_changes={"part": "wal"})), "--out",
+                                                       str(f / "out"), "--quiet"],
+                                            r"problem\.yaml: part: .*'wal'.*bundled parts: .*wall"),
+    "validate: --cell an unknown name": (lambda f: ["validate", str(f), "--cell", "rpi"], r"rpi: .*bundled cells: rpi_testbed"),
+    "replay: --cell an unknown name": (lambda f: ["replay", str(f), "--cell", "rpi"], r"rpi: .*bundled cells: rpi_testbed"),
+})
+
+
+def _plan_folder(folder: Path, layers: bool = False, drop: str = "") -> Path:
+    """A plan folder cut short: its summary.json without key `drop` (and, with `layers`, a layers.csv of two
+    straight layers)."""
+    import json
+
     import numpy as np
 
     from waamopt.output import write_layers_csv
@@ -127,12 +143,27 @@ def _plan_folder(folder: Path, layers: bool = False) -> Path:
 
     plan = folder / "plan"
     plan.mkdir()
-    (plan / "summary.json").write_text('{"problem": "wall_er4043", "mode": "stepwise", "scanning": true, "steps": []}')
+    summary = {"problem": "wall_er4043", "mode": "stepwise", "scanning": True, "steps": [], "material": "ER4043",
+               "feed_ipm": 160, "nominal_speed_mm_s": 6.0, "speed_caps_mm_s": [4.0, 12.0]}
+    summary.pop(drop, None)
+    (plan / "summary.json").write_text(json.dumps(summary))
     if layers:
         x = np.linspace(-0.03, 0.03, 31)
         write_layers_csv(plan / "layers.csv", [Layer(k, np.c_[x, 0 * x, 0 * x + 0.002 * (k + 1)], np.tile([0.0, 0.0, 1.0], (31, 1)),
                                                      np.full(31, 0.002)) for k in range(2)])
     return plan
+
+
+def _jobs(folder: Path) -> Path:
+    """A folder of one job file."""
+    jobs = folder / "jobs"
+    jobs.mkdir()
+    _file(jobs, "A.JBI", "/JOB\r\n")
+    return jobs
+
+
+def _export_cell(folder: Path, export: dict) -> Path:
+    return _cell(folder, lambda d: d.update(export=export))
 
 
 def _file(folder: Path, name: str = "a_file", text: str = "not what was asked for") -> Path:

@@ -149,3 +149,26 @@ def test_the_readme_front_page_is_short_and_has_what_ci_runs():
         assert page in readme and (root / page).is_file(), page
     for text in (readme, (root / "parts" / "README.md").read_text()):
         assert not re.search(r"(/work/|/home/\w+|/root/|C:\\\\Users)", text)
+
+
+# ----- issue 25: first contact -----
+
+def test_bundled_names_wherever_a_file_is_taken(capsys):
+    """`waamopt cell rpi_testbed` read a file of that name in the working folder; every kind of file is
+    resolved the same way (resources.resolve_file), and an unknown name lists the bundled ones."""
+    from waamopt.part import load_part
+    from waamopt.problem import load_problem
+    from waamopt.resources import bundled_names
+    from waamopt.sim.scenario import load_scenario
+
+    assert main(["cell", "rpi_testbed_weld_only"]) == 0
+    assert capsys.readouterr().out.startswith("cell rpi_testbed_weld_only  (")
+    assert load_problem("wall_er4043").source == data_path("problems", "wall_er4043.yaml")
+    assert load_part("wall").name == load_part(data_path("parts", "wall.yaml")).name
+    assert load_scenario("steel").name == "steel"
+    assert bundled_names("cell") == ["rpi_testbed", "rpi_testbed_multiturn", "rpi_testbed_weld_only"]
+    assert "aluminium" in bundled_names("scenario") and "wall" in bundled_names("part")
+    assert main(["plan", "nosuch", "--out", "nowhere"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("waamopt: error: nosuch: ") and ", ".join(bundled_names("problem")) in err
+

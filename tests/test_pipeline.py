@@ -119,7 +119,7 @@ def test_bad_problem_files(tmp_path):
     data["planning"]["path_spacing_mm"] = 2
     data["part"] = "no_such_part.yaml"
     path.write_text(yaml.safe_dump(data))
-    with pytest.raises(InvalidInput, match="part: no file 'no_such_part.yaml'"):
+    with pytest.raises(InvalidInput, match=r"part: cannot read: no such file 'no_such_part.yaml' in .*bundled parts: .*wall"):
         load_problem(path)
 
 

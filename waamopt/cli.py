@@ -404,7 +404,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     cell = sub.add_parser("cell", help="summarise a cell file and collision-check its home pose",
                           description="Summarise a cell (groups, axes, limits, frames, tools) and check its home pose for collisions.")
-    cell.add_argument("cell_file", nargs="?", default=None, help="cell YAML file (default: the bundled reference cell)")
+    cell.add_argument("cell_file", nargs="?", default=None,
+                      help="cell YAML file, or the name of a bundled cell (default: the bundled reference cell)")
     cell.add_argument("--json", action="store_true", help="print the summary as JSON")
     cell.set_defaults(run=cmd_cell)
 
@@ -455,13 +456,15 @@ def build_parser() -> argparse.ArgumentParser:
                                         "re-timed weld trajectory to DIR/updates/L###/.")
     update.add_argument("scan_file", type=Path, help="the last layer's scan (.npz)")
     update.add_argument("--plan", required=True, type=Path, help="plan folder written by `waamopt plan`")
-    update.add_argument("--cell", default=None, help="cell YAML file (default: the plan's problem's cell, else the bundled one)")
+    update.add_argument("--cell", default=None, help="cell YAML file or bundled cell name (default: the plan's cell, else the "
+                                                     "bundled one)")
     update.add_argument("--tracking", choices=("relative", "absolute"), default="relative",
                         help="target: relative (the paper's) or absolute (the planned top)")
     update.add_argument("--strategy", choices=CLOSED_LOOP_NAMES, default="qp",
                         help="the control law (default qp; adaptive: the QP tracking the planned top on the online "
                              "model estimate, kept with the plan's updates)")
     update.add_argument("--adapt", action="store_true", help="the law uses the online model estimate")
+    update.add_argument("--json", action="store_true", help="print the update (update.json's figures) as JSON on stdout")
     update.set_defaults(run=cmd_update)
 
     bench = sub.add_parser("bench", help="benchmark planners and loop strategies on a suite of problems",

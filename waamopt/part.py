@@ -22,6 +22,7 @@ from shapely.geometry.polygon import orient
 
 from .specfile import StrictModel, read_mapping, validate
 from .errors import InvalidInput
+from .resources import resolve_file
 from .units import MM, frozen_array
 
 MESH_UNITS = {"mm": 1e-3, "m": 1.0, "in": 0.0254}
@@ -252,8 +253,9 @@ class PartSpec(StrictModel):
 
 
 def load_part(path: Union[str, Path]) -> Part:
-    """Read a part spec (YAML) and its mesh; repairs are warned about and listed in `Part.notes`."""
-    path = Path(path)
+    """Read a part spec (YAML), or a bundled part by name (e.g. 'wall'), and its mesh; repairs are warned
+    about and listed in `Part.notes`."""
+    path = resolve_file(path, "part")
     spec = _read_spec(path)
     mesh_path = (path.parent / spec.mesh).resolve()
     mesh, notes = load_mesh(mesh_path, spec.mesh_units, where=f"{path}: mesh ({spec.mesh})")

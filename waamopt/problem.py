@@ -8,12 +8,9 @@ from typing import Literal, Optional, Union
 
 from pydantic import Field
 
-from .errors import InvalidInput
 from .redundancy.settings import ResolutionSettings
-from .resources import data_path
+from .resources import resolve_file
 from .specfile import StrictModel, read_mapping, validate
-
-
 
 
 class ProcessSpec(StrictModel):
@@ -80,20 +77,11 @@ class Problem:
                                   positioner_mode=p.positioner_mode)
 
 
-def _resolve_file(base: Path, name: str, folder: str, key: str, source: Path) -> Path:
-    for candidate in (base / name, data_path(folder, name), data_path(folder, f"{name}.yaml")):
-        if candidate.is_file():
-            return candidate
-    raise InvalidInput(f"{source}: {key}: no file {name!r} (looked beside the problem file and in the bundled {folder}/)")
-
-
 def load_problem(path: Union[str, Path]) -> Problem:
     """Load a problem file, or a bundled problem by name (e.g. 'wall_er4043')."""
-    path = Path(path)
-    if not path.is_file() and data_path("problems", f"{path.name}.yaml").is_file():
-        path = data_path("problems", f"{path.name}.yaml")
+    path = resolve_file(path, "problem")
     spec = validate(ProblemSpec, read_mapping(path), path)
     base = path.parent
-    part = _resolve_file(base, spec.part, "parts", "part", path)
-    cell = _resolve_file(base, spec.cell, "cell", "cell", path) if spec.cell else None
+    part = resolve_file(spec.part, "part", base, where=(path, "part"))
+    cell = resolve_file(spec.cell, "cell", base, where=(path, "cell")) if spec.cell else None
     return Problem(spec.name, path, part, cell, spec)

@@ -10,7 +10,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..errors import CellFileError
-from ..resources import data_path
+from ..resources import data_path, resolve_file
 from ..specfile import read_mapping, validate
 from ..units import MM, frozen_array
 from .model import WORLD, Cell, Frame, Group, Joint, JobIO, Shape
@@ -20,13 +20,14 @@ REFERENCE_CELL = "rpi_testbed.yaml"
 
 
 def load_cell(path: Union[str, Path, None] = None) -> Cell:
-    """Load a cell file; None loads the bundled reference cell (R1 MA2010, R2 MA1440, S1 D500B).
+    """Load a cell file, or a bundled cell by name (e.g. 'rpi_testbed_weld_only'); None loads the bundled
+    reference cell (R1 MA2010, R2 MA1440, S1 D500B).
 
     A file may start with `extends: OTHER.yaml` (relative to it) and give only what differs: mappings merge
     key by key, lists of named entries (groups, joints, links, obstacles) merge by `name` (an entry
     `{name: X, remove: true}` drops X), anything else replaces. E.g. a calibrated base pose, the positioner's
     multi-turn rotate axis, or the cell without its scanning robot (`groups: [{name: R2, remove: true}]`)."""
-    path = Path(path) if path is not None else data_path("cell", REFERENCE_CELL)
+    path = resolve_file(path, "cell", error=CellFileError) if path is not None else data_path("cell", REFERENCE_CELL)
     data = _read_with_extends(path, seen=())
     return _CellBuilder(path, validate(CellSpec, data, path, CellFileError)).build()
 

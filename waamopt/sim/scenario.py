@@ -15,7 +15,7 @@ from typing import ClassVar, Literal, Optional, Union
 from pydantic import Field, field_validator, model_serializer
 
 from ..errors import InvalidInput
-from ..resources import data_path
+from ..resources import resolve_file
 from ..specfile import StrictModel, read_mapping, validate
 
 BUNDLED = {"ER4043": "aluminium", "ER70S-6": "steel"}
@@ -122,17 +122,6 @@ def _merge(base: dict, over: dict) -> dict:
     return out
 
 
-def _scenario_file(name: str, base: Optional[Path]) -> Path:
-    candidates = [Path(name)] if Path(name).is_absolute() else []
-    if base is not None:
-        candidates.append(base / name)
-    candidates += [data_path("problems", "scenarios", name), data_path("problems", "scenarios", f"{name}.yaml")]
-    for candidate in candidates:
-        if candidate.is_file():
-            return candidate
-    raise InvalidInput(f"simulation scenario {name!r}: no such file (looked beside the problem and in problems/scenarios/)")
-
-
 def load_scenario(source: Union[str, Path, dict, None] = None, material: Optional[str] = None,
                   base: Optional[Path] = None, where: str = "simulation") -> ScenarioSpec:
     """A scenario from a file (path or bundled name), a mapping (a problem's `simulation:` block), or
@@ -143,13 +132,13 @@ def load_scenario(source: Union[str, Path, dict, None] = None, material: Optiona
                                f"(bundled: {', '.join(f'{k} -> {v}' for k, v in BUNDLED.items())})")
         source = next(v for k, v in BUNDLED.items() if k.upper() == material.upper())
     if isinstance(source, (str, Path)):
-        path = _scenario_file(str(source), base)
+        path = resolve_file(str(source), "scenario", base)
         return validate(ScenarioSpec, read_mapping(path), path)
     if not isinstance(source, dict):
         raise InvalidInput(f"{where}: expected a mapping, got {type(source).__name__}")
     data, origin = dict(source), where
     if "scenario" in data:
-        path = _scenario_file(str(data.pop("scenario")), base)
+        path = resolve_file(str(data.pop("scenario")), "scenario", base, where=(where, "scenario"))
         data, origin = _merge(read_mapping(path), data), f"{where} (over {path})"
     return validate(ScenarioSpec, data, Path(origin))
 
