@@ -128,6 +128,19 @@ CASES.update({  # issue 25
                                             r"problem\.yaml: part: .*'wal'.*bundled parts: .*wall"),
     "validate: --cell an unknown name": (lambda f: ["validate", str(f), "--cell", "rpi"], r"rpi: .*bundled cells: rpi_testbed"),
     "replay: --cell an unknown name": (lambda f: ["replay", str(f), "--cell", "rpi"], r"rpi: .*bundled cells: rpi_testbed"),
+    # 2. a misspelt key names itself and the closest known one, in every kind of file
+    "part: misspelt required key": (lambda f: _plan_args(f, bead_widht_mm=4.0),
+                                    r"part\.yaml: bead_widht_mm: unknown key 'bead_widht_mm' \(did you mean 'bead_width_mm'\?\)$"),
+    "problem: misspelt key": (lambda f: ["plan", str(_problem(f, problem_changes={"planning": {"max_layer": 2}})), "--out",
+                                         str(f / "out"), "--quiet"],
+                              r"problem\.yaml: planning\.max_layer: unknown key 'max_layer' \(did you mean 'max_layers'\?\)"),
+    "scenario: misspelt key": (lambda f: ["simulate", str(_problem(f, problem_changes={"simulation": {
+                                   "scenario": "aluminium", "plant": {"noise_mmm": 0.1}}})), "--out", str(f / "sim"), "--quiet"],
+                               r"plant\.noise_mmm: unknown key 'noise_mmm' \(did you mean 'noise_mm'\?\)"),
+    "cell: misspelt nested key": (lambda f: ["cell", str(_cell(f, lambda d: _joint(d, "R1", 0).update(max_vel_deg=1.0)))],
+                                  r"groups\[0\]\.joints\[0\]\.max_vel_deg: unknown key 'max_vel_deg' \(did you mean 'max_vel_deg_s'\?\)"),
+    "part: footprint just off the plate": (lambda f: _plan_args(f, placement={"yaw_deg": 0.0, "offset_mm": [117.5, 0.0]}),
+                                           r"reaches 150\.01 mm from the plate centre, 0\.01 mm beyond"),
 })
 
 

@@ -71,7 +71,35 @@ def test_unknown_obstacle_frame(tmp_path):
 def test_misspelt_key_is_not_ignored(tmp_path):
     data = reference_data()
     group(data, "R1")["joints"][0]["max_vel_deg"] = 1.0
-    expect_error(tmp_path, data, r"groups\[0\]\.joints\[0\]\.max_vel_deg", "[Ee]xtra")
+    expect_error(tmp_path, data, r"groups\[0\]\.joints\[0\]\.max_vel_deg",
+                 r"^unknown key 'max_vel_deg' \(did you mean 'max_vel_deg_s'\?\)$")
+
+
+def test_a_misspelt_key_is_named_with_the_closest_known_one(tmp_path):
+    """A misspelt required key was reported as the missing one ("Field required (and 1 more problems)"), the
+    typo itself unnamed (issue 25); a key like no other lists the keys allowed there."""
+    data = reference_data()
+    joint = group(data, "S1")["joints"][1]
+    joint["pulses_per_dge"] = joint.pop("pulses_per_deg")
+    expect_error(tmp_path, data, r"groups\[2\]\.joints\[1\]\.pulses_per_dge",
+                 r"^unknown key 'pulses_per_dge' \(did you mean 'pulses_per_deg'\?\)$")  # the missing key: not counted
+    data = reference_data()
+    data["obstacles"][0]["box"]["colour"] = "red"
+    data["export"] = {"interpas": {"timer_s": 5.0}}
+    expect_error(tmp_path, data, r"export\.interpas",
+                 r"^unknown key 'interpas' \(did you mean 'interpass'\?\) \(and 1 more problem\)$")
+    data = reference_data()
+    data["obstacles"][0]["box"]["colour"] = "red"
+    expect_error(tmp_path, data, r"obstacles\[0\]\.box\.colour",
+                 r"^unknown key 'colour' \(the keys here: center_mm, max_mm, min_mm, size_mm\)$")
+
+
+def test_a_bundled_cell_by_name(tmp_path):
+    assert load_cell("rpi_testbed_weld_only").source == str(data_path("cell", "rpi_testbed_weld_only.yaml"))
+    assert load_cell("rpi_testbed.yaml").name == load_cell().name
+    with pytest.raises(CellFileError, match=r"rpi: <file>: cannot read: no such file, and no bundled cell of that name "
+                                            r"\(bundled cells: rpi_testbed, rpi_testbed_multiturn, rpi_testbed_weld_only\)"):
+        load_cell("rpi")
 
 
 def test_not_a_rotation(tmp_path):

@@ -303,7 +303,7 @@ MALFORMED = {
     "increasing": (HEAD + "  - {feed_ipm: 100, a: -0.5, b: 1}\n  - {feed_ipm: 110, a: 0.3, b: 1}\n", "feed_rates[1].a", "< 0"),
     "flat": (HEAD + "  - {feed_ipm: 100, a: 0.0, b: 1}\n", "feed_rates[0].a", "< 0"),
     "nan_a": (HEAD + "  - {feed_ipm: 100, a: .nan, b: 1}\n", "feed_rates[0].a", "finite"),
-    "typo": (HEAD + "  - {feed_ipm: 100, a: -0.5, b: 1, rmse: 0.1}\n", "feed_rates[0].rmse", "not permitted"),
+    "typo": (HEAD + "  - {feed_ipm: 100, a: -0.5, b: 1, rmse: 0.1}\n", "feed_rates[0].rmse", "unknown key 'rmse'"),
     "duplicate": (HEAD + "  - {feed_ipm: 100, a: -0.5, b: 1}\n  - {feed_ipm: 100.0, a: -0.4, b: 1}\n", "feed_rates[1].feed_ipm", "twice"),
     "no_range": ("material: X1\nfeed_rates:\n  - {feed_ipm: 100, a: -0.5, b: 1}\n", "feed_rates[0].speed_range_mm_s", "speed range"),
     "reversed_range": ("material: X1\nspeed_range_mm_s: [20, 2]\nfeed_rates:\n  - {feed_ipm: 100, a: -0.5, b: 1}\n", "speed_range_mm_s", "v_min < v_max"),

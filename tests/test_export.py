@@ -951,7 +951,7 @@ def test_the_cell_file_sets_the_io(tmp_path):
     ({"scanner_output": 2.5}, "export.scanner_output", "valid integer"),
     ({"scanner_output": True}, "export.scanner_output", "valid integer"),
     ({"section_comments": "yes"}, "export.section_comments", "valid boolean"),
-    ({"scaner_output": 3}, "export.scaner_output", "Extra inputs are not permitted"),
+    ({"scaner_output": 3}, "export.scaner_output", r"unknown key 'scaner_output' \(did you mean 'scanner_output'\?\)"),
 ])
 def test_a_bad_io_setting_is_refused_naming_the_key(tmp_path, export, key, problem):
     from waamopt.cell import load_cell

@@ -416,12 +416,18 @@ def place(part: Part, yaw_deg: Optional[float] = None, offset_mm=(0.0, 0.0), pla
     if reach > plate_radius:
         units = (f"; the part is {np.max(mesh.extents) / MM:.0f} mm across: is the part file's mesh_units "
                  "right?") if reach > 10 * plate_radius else ""
+        d = _decimals((reach - plate_radius) / MM)  # enough to show by how much (0.04 mm, not 0.0)
         raise InvalidInput(
-            f"part {part.name!r}: the footprint reaches {reach / MM:.1f} mm from the plate centre, "
-            f"{(reach - plate_radius) / MM:.1f} mm beyond the plate radius {plate_radius / MM:.1f} mm "
+            f"part {part.name!r}: the footprint reaches {reach / MM:.{d}f} mm from the plate centre, "
+            f"{(reach - plate_radius) / MM:.{d}f} mm beyond the plate radius {plate_radius / MM:.1f} mm "
             f"(yaw {math.degrees(yaw):.1f} deg, offset [{offset[0] / MM:.3f}, {offset[1] / MM:.3f}] mm){units}"
         )
     return dataclasses.replace(part, mesh=placed, X_S_part=X)
+
+
+def _decimals(value: float, least: int = 1, most: int = 6) -> int:
+    """Decimals that show the first significant digit of a positive value: 12.3 -> 1, 0.04 -> 2, 0.004 -> 3."""
+    return least if value <= 0 else min(most, max(least, -math.floor(math.log10(value))))
 
 
 def place_as_specified(part: Part, plate_radius: float = 0.15) -> Part:
