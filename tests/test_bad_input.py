@@ -141,6 +141,13 @@ CASES.update({  # issue 25
                                   r"groups\[0\]\.joints\[0\]\.max_vel_deg: unknown key 'max_vel_deg' \(did you mean 'max_vel_deg_s'\?\)"),
     "part: footprint just off the plate": (lambda f: _plan_args(f, placement={"yaw_deg": 0.0, "offset_mm": [117.5, 0.0]}),
                                            r"reaches 150\.01 mm from the plate centre, 0\.01 mm beyond"),
+    # 4. the cell file's export block: what a DX200 takes
+    "cell: export TIMER true": (lambda f: ["cell", str(_export_cell(f, {"interpass": {"timer_s": True}}))],
+                                r"export\.interpass\.timer_s: Input should be a valid number"),
+    "cell: export output 100000000": (lambda f: ["cell", str(_export_cell(f, {"scanner_output": 100000000}))],
+                                      r"export\.scanner_output: Input should be less than or equal to 4096"),
+    "cell: export input 5000": (lambda f: ["cell", str(_export_cell(f, {"interpass": {"wait_input": 5000}}))],
+                                r"export\.interpass\.wait_input: Input should be less than or equal to 4096"),
 })
 
 

@@ -902,7 +902,8 @@ def test_a_split_scan_turns_the_scanner_off_and_on_at_the_cut(plan):
 
 
 @pytest.mark.parametrize("line", ["TIMER T=0.00", "TIMER T=655.35", "TIMER T=12.50", "DOUT OT#(12) ON",
-                                  "DOUT OT#(1) OFF", "WAIT IN#(5)=ON", "WAIT IN#(5)=OFF", "'L12 APPROACH 1.0-9.9 MM/S"])
+                                  "DOUT OT#(1) OFF", "WAIT IN#(5)=ON", "WAIT IN#(5)=OFF", "'L12 APPROACH 1.0-9.9 MM/S",
+                                  "DOUT OT#(4096) ON", "WAIT IN#(4096)=ON"])
 def test_the_validator_accepts_the_io_lines(good, cell, line):
     data = good.replace(b"\r\nARCOF\r\n", f"\r\nARCOF\r\n{line}\r\n".encode())
     assert issues_of(data, cell) == []
@@ -915,6 +916,7 @@ def test_the_validator_accepts_the_io_lines(good, cell, line):
     ("DOUT OT#(0) ON", "malformed DOUT 'DOUT OT#(0) ON': expected DOUT OT#(<n>) ON or OFF with n a positive integer"),
     ("DOUT OT#(3) MAYBE", "malformed DOUT"), ("DOUT OT#(-3) ON", "malformed DOUT"), ("DOUT OT#(03) ON", "malformed DOUT"),
     ("WAIT IN#(x)=ON", "malformed WAIT"), ("WAIT IN#(2)", "malformed WAIT"), ("WAIT IN#(0)=ON", "malformed WAIT"),
+    ("DOUT OT#(4097) ON", "malformed DOUT"), ("WAIT IN#(100000000)=ON", "malformed WAIT"),  # (the DX200 has 4096)
     ("DOUTS OT#(1) ON", "unknown or malformed instruction 'DOUTS OT#(1) ON'"),
     ("PULSE OT#(1) T=0.50", "unknown or malformed instruction"),
     ("'" + "X" * 33, "comment longer than 32 characters"),
@@ -952,6 +954,12 @@ def test_the_cell_file_sets_the_io(tmp_path):
     ({"scanner_output": True}, "export.scanner_output", "valid integer"),
     ({"section_comments": "yes"}, "export.section_comments", "valid boolean"),
     ({"scaner_output": 3}, "export.scaner_output", r"unknown key 'scaner_output' \(did you mean 'scanner_output'\?\)"),
+    # issue 25: what a DX200 takes (a boolean is not a number; signals 1-4096)
+    ({"interpass": {"timer_s": True}}, "export.interpass.timer_s", "valid number"),
+    ({"interpass": {"timer_s": "60"}}, "export.interpass.timer_s", "valid number"),
+    ({"interpass": {"wait_input": 4097}}, "export.interpass.wait_input", "less than or equal to 4096"),
+    ({"interpass": {"wait_input": True}}, "export.interpass.wait_input", "valid integer"),
+    ({"scanner_output": 100000000}, "export.scanner_output", "less than or equal to 4096"),
 ])
 def test_a_bad_io_setting_is_refused_naming_the_key(tmp_path, export, key, problem):
     from waamopt.cell import load_cell

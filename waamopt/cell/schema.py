@@ -175,12 +175,21 @@ class GroupSpec(StrictModel):
         return self
 
 
+# What a DX200 job takes (docs/usage.md, the cell file): TIMER T= 0-655.35 s in 0.01 s steps
+# (shared/reference/inform.md); general-purpose signal numbers IN#(n) / OT#(n) 1-4096 (the DX200's I/O map:
+# general inputs at addresses 00010-05127 and outputs at 10010-15127, 512 bytes of 8 signals each, as
+# Yaskawa's MotoROS2 lists them; a controller has only as many as its I/O boards carry). Strict: `true`
+# is not the number 1.
+TIMER_MAX_S = 655.35
+IO_SIGNAL_MAX = 4096
+
+
 class InterpassSpec(StrictModel):
     """The wait between layers, in the parent job before the first job of every layer after the first:
     `TIMER T=<timer_s>` and/or `WAIT IN#(<wait_input>)=ON` (timer first)."""
 
-    timer_s: Optional[float] = Field(default=None, ge=0, le=655.35)
-    wait_input: Optional[int] = Field(default=None, ge=1, strict=True)
+    timer_s: Optional[float] = Field(default=None, ge=0, le=TIMER_MAX_S, strict=True)
+    wait_input: Optional[int] = Field(default=None, ge=1, le=IO_SIGNAL_MAX, strict=True)
 
     @field_validator("timer_s")
     @classmethod
@@ -205,7 +214,7 @@ class ExportSpec(StrictModel):
 
     section_comments: bool = Field(default=False, strict=True)
     interpass: Optional[InterpassSpec] = None
-    scanner_output: Optional[int] = Field(default=None, ge=1, strict=True)
+    scanner_output: Optional[int] = Field(default=None, ge=1, le=IO_SIGNAL_MAX, strict=True)
 
 
 class CellSpec(StrictModel):

@@ -5,7 +5,7 @@ Checks (shared/reference/inform.md): CRLF after every line including END, ASCII,
 counts equal the lines, positions listed C then BC then EC, each defined once and used by exactly one
 motion instruction in the order of their numbers, motion syntax per group (V > 0 one decimal, VJ
 0.01-100 two decimals, PL 0-8), balanced ARCON/ARCOF, the cell-side I/O lines (TIMER T= 0-655.35 s with two
-decimals, DOUT OT#(n) ON|OFF, WAIT IN#(n)=ON|OFF, n a positive integer), comments of at most 32 characters,
+decimals, DOUT OT#(n) ON|OFF, WAIT IN#(n)=ON|OFF, n 1-4096), comments of at most 32 characters,
 job names `[A-Z][A-Z0-9_]{0,31}`; an unknown instruction is an error; with a cell also
 the number of axes of each unit, the tool numbers and the soft limits in pulses.
 """
@@ -19,6 +19,7 @@ from typing import Optional, Union
 
 import numpy as np
 
+from ..cell.schema import IO_SIGNAL_MAX, TIMER_MAX_S
 from ..errors import ExportError, InvalidInput
 from .job import (ARC_CONTINUED, ARC_CONTINUES, NAME_RULE, POSITION_KINDS as POSITION_ORDER, UNIT_RULE, InformJob,
                   Motion, Move, Position, cell_group_name, position_kind)
@@ -35,14 +36,14 @@ OTHER_INSTRUCTIONS = [
     re.compile(r"ARCOF( AEF#\([1-9][0-9]*\))?\Z"),
     re.compile(r"CALL JOB:\S+\Z"),
 ]
-TIMER_MAX_S = 655.35
-CELL_IO = {  # instruction word -> (its form, what a malformed one is told)
+CELL_IO = {  # instruction word -> (its form, what a malformed one is told; the number's range: cell/schema.py)
     "TIMER": (re.compile(r"TIMER T=(\d{1,3}\.\d\d)\Z"), f"expected TIMER T=<s> with 0-{TIMER_MAX_S} s and two decimals"),
     "DOUT": (re.compile(r"DOUT OT#\(([1-9][0-9]*)\) (?:ON|OFF)\Z"),
-             "expected DOUT OT#(<n>) ON or OFF with n a positive integer"),
+             f"expected DOUT OT#(<n>) ON or OFF with n a positive integer up to {IO_SIGNAL_MAX}"),
     "WAIT": (re.compile(r"WAIT IN#\(([1-9][0-9]*)\)=(?:ON|OFF)\Z"),
-             "expected WAIT IN#(<n>)=ON or =OFF with n a positive integer"),
+             f"expected WAIT IN#(<n>)=ON or =OFF with n a positive integer up to {IO_SIGNAL_MAX}"),
 }
+CELL_IO_MAX = {"TIMER": TIMER_MAX_S, "DOUT": IO_SIGNAL_MAX, "WAIT": IO_SIGNAL_MAX}
 HEADER_KEYS = {"DATE", "COMM", "ATTR", "LVARS", "FRAME"}
 
 
@@ -323,7 +324,7 @@ def _check_other(line: str, number: int, issues: list[Issue], arc: list) -> None
     if word in CELL_IO:
         form, expected = CELL_IO[word]
         m = form.match(line)
-        if m is None or (word == "TIMER" and float(m.group(1)) > TIMER_MAX_S):
+        if m is None or float(m.group(1)) > CELL_IO_MAX[word]:
             issues.append(Issue(number, f"malformed {word} {line!r}: {expected}"))
         return
     if not any(p.match(line) for p in OTHER_INSTRUCTIONS):
