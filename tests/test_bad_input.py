@@ -128,6 +128,8 @@ CASES.update({  # issue 25
                                             r"problem\.yaml: part: .*'wal'.*bundled parts: .*wall"),
     "validate: --cell an unknown name": (lambda f: ["validate", str(f), "--cell", "rpi"], r"rpi: .*bundled cells: rpi_testbed"),
     "replay: --cell an unknown name": (lambda f: ["replay", str(f), "--cell", "rpi"], r"rpi: .*bundled cells: rpi_testbed"),
+    "replay: neither --cell nor --plan": (lambda f: ["replay", str(f)], r"--cell CELL.*--plan PLAN_DIR"),
+    "validate: an empty folder": (lambda f: ["validate", str(f)], r"no job files \(\*\.JBI\)"),
     # 2. a misspelt key names itself and the closest known one, in every kind of file
     "part: misspelt required key": (lambda f: _plan_args(f, bead_widht_mm=4.0),
                                     r"part\.yaml: bead_widht_mm: unknown key 'bead_widht_mm' \(did you mean 'bead_width_mm'\?\)$"),
@@ -141,6 +143,11 @@ CASES.update({  # issue 25
                                   r"groups\[0\]\.joints\[0\]\.max_vel_deg: unknown key 'max_vel_deg' \(did you mean 'max_vel_deg_s'\?\)"),
     "part: footprint just off the plate": (lambda f: _plan_args(f, placement={"yaw_deg": 0.0, "offset_mm": [117.5, 0.0]}),
                                            r"reaches 150\.01 mm from the plate centre, 0\.01 mm beyond"),
+    # 3. no traceback from any input
+    "replay: --view a folder": (lambda f: ["replay", str(_jobs(f)), "--cell", "rpi_testbed", "--view", str(f)],
+                                r"is a folder, not a file"),
+    "replay: a million samples a line": (lambda f: ["replay", str(_jobs(f)), "--cell", "rpi_testbed", "--samples", "1000000"],
+                                         r"samples_per_line must be an integer from 1 to 100"),
     # 4. the cell file's export block: what a DX200 takes
     "cell: export TIMER true": (lambda f: ["cell", str(_export_cell(f, {"interpass": {"timer_s": True}}))],
                                 r"export\.interpass\.timer_s: Input should be a valid number"),

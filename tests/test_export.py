@@ -2,6 +2,7 @@
 every kind of bad input."""
 
 import dataclasses
+import json
 import os
 import re
 import warnings
@@ -678,7 +679,7 @@ def test_validate_command(good, cell, tmp_path, capsys):
     bad = tmp_path / "BAD.JBI"
     bad.write_bytes(good.replace(b"///NPOS 7,0,7,0,0,0", b"///NPOS 7,0,6,0,0,0").replace(b"\r\n", b"\n", 1))
     assert main(["validate", str(ok)]) == 0  # against the bundled cell by default
-    assert capsys.readouterr().out == f"{ok}: ok (limits of cell {cell.name})\n"
+    assert capsys.readouterr().out == f"{ok}: ok (limits of cell {cell.name})\n1 jobs: 1 ok, 0 with problems\n"
     # a point past R1.T's limit: refused by default (it said "ok" without --cell: issue 15, item 5)
     c_line = next(line for line in good.split(b"\r\n") if line.startswith(b"C0000"))
     name, values = c_line.split(b"=")
@@ -696,10 +697,21 @@ def test_validate_command(good, cell, tmp_path, capsys):
     assert main(["validate", str(ok), str(bad)]) == 1
     out = capsys.readouterr().out.splitlines()
     assert out == [f"{ok}: ok (limits of cell {cell.name})", f"{bad}:1: line ends with LF only (CRLF required)",
-                   f"{bad}:4: NPOS gives 6 EC positions but 7 EC lines follow"]
+                   f"{bad}:4: NPOS gives 6 EC positions but 7 EC lines follow", "2 jobs: 1 ok, 1 with problems"]
     assert main(["validate", str(tmp_path / "MISSING.JBI"), str(ok)]) == 2
-    assert "cannot read" in capsys.readouterr().err
+    captured = capsys.readouterr()
+    assert "cannot read" in captured.err and captured.out.endswith("2 jobs: 1 ok, 0 with problems, 1 unreadable\n")
     assert main(["validate", str(ok), "--cell", str(tmp_path / "nope.yaml")]) == 2
+    # issue 25: a folder is every job in it, a bundled cell by name, the results as JSON for a script
+    capsys.readouterr()
+    assert main(["validate", str(tmp_path), "--cell", "rpi_testbed"]) == 1
+    assert capsys.readouterr().out.splitlines()[-1] == "3 jobs: 1 ok, 2 with problems"
+    assert main(["validate", str(tmp_path), str(ok), "--json"]) == 1
+    printed = json.loads(capsys.readouterr().out)
+    assert (printed["jobs"], printed["ok"], printed["with_problems"], printed["cell"]) == (4, 2, 2, cell.name)
+    assert [(Path(f["file"]).name, f["ok"]) for f in printed["files"]] == [("BAD.JBI", False), ("FAR.JBI", False),
+                                                                          ("OK.JBI", True), ("OK.JBI", True)]
+    assert printed["files"][0]["issues"][0] == {"line": 1, "message": "line ends with LF only (CRLF required)"}
 
 
 # ===== issue 14, requirements 2 and 4: timing from the written pulses; cell-side I/O and readability =====

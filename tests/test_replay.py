@@ -339,6 +339,9 @@ def test_replay_against_the_plan_folder_and_the_command(wall_plan, tmp_path, cap
     assert main(["replay", str(out / "jobs"), "--cell", cell_file, "--json", "--no-collisions"]) == 0
     alone = json.loads(capsys.readouterr().out)  # without a plan: times, limits, no comparison
     assert not alone["compared_with_plan"] and alone["by_kind"] == {} and alone["lines"] == replayed["lines"]
+    # issue 25: with --plan and no --cell, the plan's cell (summary.json cell_file)
+    assert main(["replay", str(out / "jobs"), "--plan", str(out), "--json", "--no-collisions"]) == 0
+    assert json.loads(capsys.readouterr().out)["compared_with_plan"]
 
 
 def test_bad_input_is_a_clear_error_naming_the_file(wall_plan, wall_jobs, tmp_path, capsys):
@@ -361,6 +364,13 @@ def test_bad_input_is_a_clear_error_naming_the_file(wall_plan, wall_jobs, tmp_pa
     assert code == 2 and f"WALL_ER4043_L000_SCAN.JBI:{k + 1}: V=x" in err and "Traceback" not in err
     code, err = replay(wall_jobs, data_path("cell", "rpi_testbed_weld_only.yaml"))
     assert code == 2 and "WALL_ER4043_L000_SCAN.JBI:" in err and "RB2 is not in cell" in err
+    code, err = replay(wall_jobs, "rpi_testbed_weld_only")  # a bundled cell by name (issue 25)
+    assert code == 2 and "RB2 is not in cell" in err
+    # --view naming a folder ended, after the whole replay, in an IsADirectoryError traceback (issue 25)
+    assert main(["replay", str(wall_jobs), "--cell", cell_file, "--no-collisions", "--view", str(tmp_path)]) == 2
+    assert capsys.readouterr().err == f"waamopt: error: {tmp_path}: is a folder, not a file\n"
+    with pytest.raises(InvalidInput, match="from 1 to 100"):
+        ReplaySettings(samples_per_line=101)
     orphan = copy_jobs(wall_jobs, tmp_path / "orphan")
     (orphan / "WALL_ER4043_L001_SCAN.JBI").unlink()
     code, err = replay(orphan)

@@ -181,30 +181,44 @@ def cmd_bench(args) -> int:
 
 
 def cmd_validate(args) -> int:
-    """Check INFORM job files: print FILE:LINE: message per problem; 0 all valid, 1 problems, 2 unreadable."""
+    """Check INFORM job files (a folder: every *.JBI in it): print FILE:LINE: message per problem and a total;
+    0 all valid, 1 problems, 2 unreadable."""
     from .export import validate_file
+    from .export.reader import job_files
 
     cell = None
     if not args.structure_only:
         from .cell import load_cell
 
         cell = load_cell(args.cell)  # (None: the bundled reference cell)
-    status = EXIT_OK
-    for name in args.files:
+    files = [path for name in args.files for path in (job_files(name) if Path(name).is_dir() else [name])]
+    results = []
+    for name in files:
         try:
             issues = validate_file(name, cell)
         except InvalidInput as exc:
             print(f"waamopt: error: {exc}", file=sys.stderr)
-            status = EXIT_BAD_INPUT
+            results.append({"file": str(name), "ok": False, "error": str(exc), "issues": []})
+            continue
+        results.append({"file": str(name), "ok": not issues,
+                        "issues": [{"line": issue.line, "message": issue.message} for issue in issues]})
+        if args.json:
             continue
         for issue in issues:
             print(f"{name}:{issue.line}: {issue.message}")
-        if issues and status == EXIT_OK:
-            status = EXIT_CHECK_FAILED
-        elif not issues:
+        if not issues:
             print(f"{name}: ok" + (f" (limits of cell {cell.name})" if cell is not None else
                                    " (structure only: axes, tools and limits not checked)"))
-    return status
+    ok = sum(r["ok"] for r in results)
+    unreadable = sum("error" in r for r in results)
+    total = {"jobs": len(results), "ok": ok, "with_problems": len(results) - ok - unreadable, "unreadable": unreadable,
+             "cell": None if cell is None else cell.name}
+    if args.json:
+        print(json.dumps(dict(total, files=results)))
+    else:
+        print(f"{len(results)} jobs: {ok} ok, {total['with_problems']} with problems"
+              + (f", {unreadable} unreadable" if unreadable else ""))
+    return EXIT_BAD_INPUT if unreadable else EXIT_CHECK_FAILED if ok < len(results) else EXIT_OK
 
 
 def _replay_line(s: dict) -> str:
@@ -253,14 +267,17 @@ def cmd_replay(args) -> int:
     """Replay INFORM jobs as the controller interpolates them; 0 within tolerances, 1 problems, 2 bad input."""
     from .cell import load_cell
     from .export.replay import ReplaySettings, replay_jobs, write_replay_view
+    from .files import check_output_file
+    from .output import PlanFolder
 
-    cell = load_cell(args.cell)
-    plan = None
-    if args.plan is not None:
-        from .output import PlanFolder
-
-        plan = PlanFolder.open(args.plan)
+    if args.cell is None and args.plan is None:
+        raise InvalidInput("replay: give the cell the jobs are for (--cell CELL) or the plan they were exported from "
+                           "(--plan PLAN_DIR: its cell)")
     settings = ReplaySettings(samples_per_line=args.samples, collisions=not args.no_collisions, timing=args.timing)
+    if args.view is not None:
+        check_output_file(args.view)  # before the replay
+    plan = None if args.plan is None else PlanFolder.open(args.plan)
+    cell = load_cell(args.cell) if plan is None else plan.cell(args.cell)
     report = replay_jobs(args.jobs_dir, cell, plan, settings)
     if args.view is not None:
         write_replay_view(report, cell, args.view, plan)
@@ -491,10 +508,11 @@ def build_parser() -> argparse.ArgumentParser:
                                        "counts, position use, instruction syntax and ranges, arc on/off balance; "
                                        "and the cell's axes, tool numbers and soft limits in pulses (--cell, by "
                                        "default the bundled reference cell). Prints FILE:LINE: message for each "
-                                       "problem; exit 0 valid, 1 problems, 2 unreadable.")
-    check.add_argument("files", nargs="+", metavar="FILE.JBI", help="job files")
-    check.add_argument("--cell", default=None, help="cell YAML file whose limits and tools the jobs must respect "
-                                                    "(default: the bundled reference cell)")
+                                       "problem and a total line; exit 0 valid, 1 problems, 2 unreadable.")
+    check.add_argument("files", nargs="+", metavar="FILE.JBI", help="job files, or folders (every *.JBI in them)")
+    check.add_argument("--cell", default=None, help="cell YAML file or bundled cell name whose limits and tools the jobs "
+                                                    "must respect (default: the bundled reference cell)")
+    check.add_argument("--json", action="store_true", help="print the results (per file and in total) as JSON")
     check.add_argument("--structure-only", action="store_true",
                        help="check the file's structure only, against no cell (no axes, tools or limits)")
     check.set_defaults(run=cmd_validate)
@@ -507,10 +525,12 @@ def build_parser() -> argparse.ArgumentParser:
                                         "cycle time; with --plan also the tool's distance from the planned path and its "
                                         "speed relative to the part. Exit 0 within tolerances, 1 problems, 2 bad input.")
     replay.add_argument("jobs_dir", type=Path, metavar="JOBS_DIR", help="folder of .JBI files (a plan's jobs/)")
-    replay.add_argument("--cell", required=True, help="cell YAML file the jobs are for")
+    replay.add_argument("--cell", default=None, help="cell YAML file or bundled cell name the jobs are for (default "
+                                                     "with --plan: the plan's cell)")
     replay.add_argument("--plan", type=Path, default=None, metavar="PLAN_DIR", help="plan folder written by `waamopt plan` to compare with")
     replay.add_argument("--view", type=Path, default=None, metavar="FILE", help="write the replayed motion as the 3D web view (HTML)")
-    replay.add_argument("--samples", type=int, default=4, help="instants reconstructed per motion line (default 4)")
+    replay.add_argument("--samples", type=int, default=4, help="instants reconstructed per motion line, 1 to "
+                                                               "100 (default 4)")
     replay.add_argument("--timing", choices=("written", "planned"), default="written",
                         help="line times from the written speeds (default) or from the plan (the interpolation alone)")
     replay.add_argument("--no-collisions", action="store_true", help="do not check collisions (faster)")

@@ -51,7 +51,10 @@ def atomic_file(path: Union[str, Path], mode: Optional[int] = None) -> Iterator[
     try:
         yield tmp
         os.chmod(tmp, default_mode() if mode is None else mode)
-        os.replace(tmp, path)
+        try:
+            os.replace(tmp, path)
+        except OSError as exc:  # e.g. a folder of that name appeared meanwhile
+            raise InvalidInput(f"{path}: cannot write: {exc.strerror or exc}") from None
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
@@ -78,10 +81,25 @@ def check_output_folder(out: Union[str, Path], force: bool = False, keep: bool =
         raise InvalidInput(f"{out}: exists and is not a folder")
     if out.is_dir() and any(out.iterdir()) and not (force or keep):
         raise InvalidInput(f"{out}: folder exists and is not empty (use --force to replace it)")
-    existing = next(p for p in [out, *out.absolute().parents] if p.exists())
-    if not existing.is_dir() or not os.access(existing, os.W_OK | os.X_OK):
-        raise InvalidInput(f"{out}: cannot write here ({existing} is not a writable folder)")
+    _check_writable_place(out, out)
     return out
+
+
+def check_output_file(path: Union[str, Path]) -> Path:
+    """Refuse, before any work, a file that cannot be written (InvalidInput naming it): a folder in its place,
+    or a place where it cannot be made."""
+    path = Path(path)
+    if path.is_dir():
+        raise InvalidInput(f"{path}: is a folder, not a file")
+    _check_writable_place(path.parent, path)  # (the file is written beside itself and moved into place)
+    return path
+
+
+def _check_writable_place(folder: Path, named: Path) -> None:
+    """InvalidInput naming `named` unless `folder` is, or can be made in, a writable folder."""
+    existing = next(p for p in [folder, *folder.absolute().parents] if p.exists())
+    if not existing.is_dir() or not os.access(existing, os.W_OK | os.X_OK):
+        raise InvalidInput(f"{named}: cannot write here ({existing} is not a writable folder)")
 
 
 @contextmanager

@@ -452,6 +452,18 @@ def validate_file(path: Union[str, Path], cell=None) -> list[Issue]:
     return validate(_read_bytes(path), cell)
 
 
+def job_files(folder: Union[str, Path]) -> list[Path]:
+    """The job files (*.JBI, any case) directly inside a folder, sorted; InvalidInput naming the folder if it
+    is missing or holds none."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InvalidInput(f"{folder}: no such folder of jobs")
+    paths = sorted(p for p in folder.iterdir() if p.suffix.upper() == ".JBI" and p.is_file())
+    if not paths:
+        raise InvalidInput(f"{folder}: no job files (*.JBI)")
+    return paths
+
+
 def _read_bytes(path) -> bytes:
     try:
         return Path(path).read_bytes()

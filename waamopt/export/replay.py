@@ -42,7 +42,7 @@ from ..slicing.deposited import Deposits
 from ..units import MM
 from .interpolation import CARTESIAN, IK_ANGLE_TOL, IK_POSITION_TOL, Controller, PlannedPath, UnitMove, follow, project
 from .job import ARC_CONTINUED, Motion, cell_group_name
-from .reader import ReadJob, parse_job
+from .reader import ReadJob, job_files, parse_job
 from .timing import job_line_times, job_rows, tool_frame_of, tool_points
 from .writer import WELD_FORMS, ExportSettings, _Units
 
@@ -50,6 +50,8 @@ LINEAR_KINDS = ("approach", "weld", "retract", "scan")
 CIRCULAR = ("MOVC", "SMOVC")
 MATCH_DEG = 0.01  # a written point farther than this (every axis) from the planned motion is reported
 REFINE = 4  # planned rows per path sample interval (a Plan's reference)
+MAX_SAMPLES_PER_LINE = 100  # instants per line at most: the reconstruction (IK, collision checks) grows with them,
+# and max_step_mm (2 mm) already samples long lines finer; a million per line ran out of memory instead of refusing
 
 
 @dataclass(frozen=True)
@@ -90,8 +92,9 @@ class ReplaySettings:
     clearance_mm: float = 25.0
 
     def __post_init__(self):
-        if not (isinstance(self.samples_per_line, int) and self.samples_per_line >= 1):
-            raise InvalidInput(f"replay settings: samples_per_line must be an integer >= 1, got {self.samples_per_line!r}")
+        if not (isinstance(self.samples_per_line, int) and 1 <= self.samples_per_line <= MAX_SAMPLES_PER_LINE):
+            raise InvalidInput(f"replay settings: samples_per_line must be an integer from 1 to {MAX_SAMPLES_PER_LINE}, "
+                               f"got {self.samples_per_line!r}")
         for name in ("max_step_mm", "path_mm", "speed", "line_time", "collision_step_deg", "clearance_mm"):
             if not getattr(self, name) > 0:
                 raise InvalidInput(f"replay settings: {name} must be > 0, got {getattr(self, name)!r}")
@@ -125,12 +128,7 @@ def read_jobs(folder, cell) -> list[JobFile]:
     job (the one no other calls) first, every job where it is called. InvalidInput naming the file and line
     for a missing folder, no jobs, a malformed job or one of another cell, a called job that is missing, a
     cycle of calls, or no single parent."""
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise InvalidInput(f"{folder}: no such folder of jobs")
-    paths = sorted(p for p in folder.iterdir() if p.suffix.upper() == ".JBI" and p.is_file())
-    if not paths:
-        raise InvalidInput(f"{folder}: no job files (*.JBI)")
+    paths = job_files(folder)
     jobs: dict[str, JobFile] = {}
     for path in paths:
         try:
