@@ -144,6 +144,12 @@ CASES.update({  # issue 25
     "part: footprint just off the plate": (lambda f: _plan_args(f, placement={"yaw_deg": 0.0, "offset_mm": [117.5, 0.0]}),
                                            r"reaches 150\.01 mm from the plate centre, 0\.01 mm beyond"),
     # 3. no traceback from any input
+    "update: a scan that starts as a zip": (lambda f: ["update", str(_file(f, "scan.npz", "PK\x03\x04 and then not a zip")),
+                                                      "--plan", str(_plan_folder(f, layers=True))],
+                                            r"scan\.npz: not a readable scan file"),
+    "update: a plan summary without speed caps": (lambda f: ["update", str(_file(f, "scan.npz")), "--plan",
+                                                             str(_plan_folder(f, layers=True, drop="speed_caps_mm_s"))],
+                                                  r"summary\.json: no 'speed_caps_mm_s'"),
     "replay: --view a folder": (lambda f: ["replay", str(_jobs(f)), "--cell", "rpi_testbed", "--view", str(f)],
                                 r"is a folder, not a file"),
     "replay: a million samples a line": (lambda f: ["replay", str(_jobs(f)), "--cell", "rpi_testbed", "--samples", "1000000"],

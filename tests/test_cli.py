@@ -172,3 +172,30 @@ def test_bundled_names_wherever_a_file_is_taken(capsys):
     err = capsys.readouterr().err
     assert err.startswith("waamopt: error: nosuch: ") and ", ".join(bundled_names("problem")) in err
 
+
+def test_a_closed_pipe_ends_quietly():
+    """`waamopt cell --json | head -1` ended in a BrokenPipeError traceback."""
+    process = subprocess.Popen([sys.executable, "-m", "waamopt.cli", "cell", "--json"], stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE)
+    process.stdout.close()  # the reader goes away before anything is written
+    err = process.stderr.read().decode()
+    assert process.wait(timeout=120) == 141 and err == ""  # 128 + SIGPIPE, as a shell reports it
+
+
+def test_progress_bars_only_on_a_terminal(capsys, monkeypatch):
+    """A progress bar written into a log file or a pipe is noise (tqdm redraws it at every step)."""
+    from waamopt.bench.runner import progress_bar
+    from waamopt.cli import _Progress
+
+    bar = _Progress("planning layers", quiet=False)
+    bar.update_to(1, 3)
+    bar.close()
+    update, close = progress_bar(quiet=False)
+    update(1, 3, {"key": "a", "status": "ok"})
+    close()
+    assert capsys.readouterr().err == ""  # (stderr is captured here: not a terminal)
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
+    bar = _Progress("planning layers", quiet=False)
+    bar.update_to(1, 3)
+    bar.close()
+    assert "planning layers" in capsys.readouterr().err

@@ -238,10 +238,12 @@ def test_simulate_command_writes_summary_and_plots(short, tmp_path, monkeypatch,
     assert (out / "qp" / "layers" / "L002" / "state.json").is_file()
     assert main(["simulate", str(problem), "--out", str(out), "--quiet"]) == 2  # not empty, no --resume
     # resumed: qp is complete (nothing re-run), replay runs from it
+    capsys.readouterr()
     assert main(["simulate", str(problem), "--out", str(out), "--quiet", "--resume", "--strategy", "qp",
-                 "--strategy", "replay"]) == 0
+                 "--strategy", "replay", "--json"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary["strategies"]) == {"qp", "replay"}
+    assert json.loads(capsys.readouterr().out) == dict(summary, out=str(out))  # --json: the summary on stdout
 
 
 def test_update_command_on_a_plan_folder(short, runs, tmp_path, capsys):
@@ -260,6 +262,10 @@ def test_update_command_on_a_plan_folder(short, runs, tmp_path, capsys):
     rows = (target / "weld_trajectory.csv").read_text().splitlines()
     assert rows[0].startswith("t_s,s_mm,speed_mm_s") and len(rows) > 100
     assert json.loads((folder / "updates" / "state.json").read_text())["regions"]["0"]["layer"] == 2
+    capsys.readouterr()
+    assert main(["update", str(scan), "--plan", str(folder), "--json"]) == 0  # update.json's figures, for a script
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["out"] == str(target) and printed["layer"] == 3 and printed["speeds_mm_s"] == update["speeds_mm_s"]
     last = run.out / "layers" / "L005" / "scan.npz"
     assert main(["update", str(last), "--plan", str(folder)]) == 2  # the last planned layer: nothing to update
     # absolute tracking: the target is the planned top (0 from it), nothing carried; the relative one differs

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Optional, Sequence
@@ -19,6 +20,7 @@ CLOSED_LOOP_NAMES = ("inversion", "qp", "edge_learning", "adaptive")
 
 EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a Ctrl-C
+EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE, as a shell reports a command whose reader went away (`... | head`)
 
 
 def cell_summary(cell, report) -> dict:
@@ -342,6 +344,8 @@ def cmd_simulate(args) -> int:
         summary["strategies"][name] = entry
     write_atomically(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     for name, entry in summary["strategies"].items():
+        if args.json:
+            break
         print(f"{name:>14}: height STD {entry['height_std_mm']:.3f} mm (without edges {entry['height_std_no_edges_mm']:.3f}), "
               f"RMSE {entry['rmse_mm']:.3f} mm over {entry['layers']} layers in {entry['time_s']:.1f} s; against "
               f"the plan: last layer {_signed(entry['final_mean_deviation_mm'])} mm, RMSE {_value(entry['plan_error_rmse_mm'])} mm")
@@ -350,7 +354,7 @@ def cmd_simulate(args) -> int:
         for warning in entry["warnings"]:
             warned = True
             print(f"warning: {name}: {warning}", file=sys.stderr)
-    print(f"-> {out}")
+    print(json.dumps(dict(summary, out=str(out))) if args.json else f"-> {out}")
     return 1 if warned and args.strict else EXIT_OK
 
 
@@ -369,6 +373,9 @@ def cmd_update(args) -> int:
     target = update_from_scan(args.scan_file, args.plan, cell=PlanFolder.open(args.plan).cell(args.cell), tracking=args.tracking,
                               strategy=args.strategy, adapt=args.adapt)
     update = json.loads((target / "update.json").read_text())
+    if args.json:  # update.json's figures on stdout, for a script
+        print(json.dumps(dict(update, out=str(target))))
+        return EXIT_OK
     speeds = update["speeds_mm_s"]
     measured = update["measured_offset_mm"]
     estimate = update.get("model_estimate")
@@ -381,7 +388,7 @@ def cmd_update(args) -> int:
 
 
 class _Progress:
-    """A tqdm bar on stderr fed by plan_part's (done, total) callback; (0, 0) restarts it."""
+    """A tqdm bar on stderr fed by plan_part's (done, total) callback, only on a terminal; (0, 0) restarts it."""
 
     def __init__(self, label: str, quiet: bool):
         self.label, self.quiet, self.bar = label, quiet, None
@@ -395,7 +402,7 @@ class _Progress:
             self.close()
             if total == 0:
                 return
-            self.bar = tqdm(total=total, desc=self.label, unit=unit, file=sys.stderr)
+            self.bar = tqdm(total=total, desc=self.label, unit=unit, file=sys.stderr, disable=None)  # (None: a terminal only)
         self.bar.n = done
         if postfix:
             self.bar.set_postfix_str(postfix, refresh=False)
@@ -438,7 +445,7 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--no-jobs", action="store_true", help="do not write the INFORM jobs (jobs/*.JBI)")
     plan.add_argument("--no-plots", action="store_true", help="do not write the plots (plots/*.png)")
     plan.add_argument("--no-view", action="store_true", help="do not write the 3D web view (view.html)")
-    plan.add_argument("--quiet", action="store_true", help="no progress bar")
+    plan.add_argument("--quiet", action="store_true", help="no progress bar (there is none unless stderr is a terminal)")
     plan.set_defaults(run=cmd_plan)
 
     simulate = sub.add_parser("simulate", help="closed loop (scan-n-print) on the simulated process, per strategy",
@@ -463,7 +470,8 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--strict", action="store_true",
                           help="exit 1 if a run refused a scan, welded a layer without feedback or drifted more "
                                "than 1 mm from the plan (the warnings on stderr and in summary.json say which)")
-    simulate.add_argument("--quiet", action="store_true", help="no progress bars")
+    simulate.add_argument("--json", action="store_true", help="print the run's summary (summary.json's figures) as JSON on stdout")
+    simulate.add_argument("--quiet", action="store_true", help="no progress bars (there are none unless stderr is a terminal)")
     simulate.set_defaults(run=cmd_simulate)
 
     update = sub.add_parser("update", help="runtime step: last layer's scan -> next layer's speeds and re-timed weld",
@@ -500,7 +508,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="run on this Dask scheduler's workers")
     bench.add_argument("--max-layers", type=int, default=None, help="plan only the first N layers (fast suites)")
     bench.add_argument("--retry-failed", action="store_true", help="run failed combinations again")
-    bench.add_argument("--quiet", action="store_true", help="no progress bar")
+    bench.add_argument("--quiet", action="store_true", help="no progress bar (there is none unless stderr is a terminal)")
     bench.set_defaults(run=cmd_bench)
 
     check = sub.add_parser("validate", help="check INFORM job files (.JBI): structure, counts, line endings, limits",
@@ -555,7 +563,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGINT, on_interrupt) if main_thread else None
     try:
-        return args.run(args)
+        status = args.run(args)
+        sys.stdout.flush()  # here, so that a closed pipe is seen below and not at exit
+        return status
+    except BrokenPipeError:  # stdout closed early (`waamopt cell --json | head`): stop quietly, as Python's
+        _silence_stdout()  # documentation recommends for SIGPIPE (the signal module's note)
+        return EXIT_BROKEN_PIPE
     except KeyboardInterrupt:
         print("waamopt: interrupted (nothing half-written is left)", file=sys.stderr)
         return EXIT_INTERRUPTED
@@ -573,6 +586,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     finally:
         if main_thread:
             signal.signal(signal.SIGINT, previous)
+
+
+def _silence_stdout() -> None:
+    """Point stdout at devnull, so that the interpreter's last flush at exit does not fail again."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (AttributeError, OSError, ValueError):  # (a stdout without a file descriptor: a test's capture)
+        pass
 
 
 if __name__ == "__main__":

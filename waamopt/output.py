@@ -144,6 +144,13 @@ class PlanFolder:
             raise InvalidInput(f"{summary_path}: not a plan summary (no list of steps)")
         return cls(path, summary)
 
+    def value(self, key: str):
+        """summary.json's `key`; InvalidInput naming the key and the file if it has none."""
+        if key not in self.summary:
+            raise InvalidInput(f"{self.path / 'summary.json'}: no {key!r} (not a summary `waamopt plan` writes, or "
+                               "one of an older version: plan again)")
+        return self.summary[key]
+
     def layers(self) -> dict[int, Layer]:
         """layers.csv -> {index: Layer} (part frame, m)."""
         return read_layers_csv(self.path / "layers.csv")

@@ -228,7 +228,7 @@ def run_bench(problems: Sequence[str], out, planners: Optional[Sequence[str]] = 
 
 
 def progress_bar(quiet: bool = False):
-    """A tqdm progress callback for run_bench (stderr), and a function that closes the bar."""
+    """A tqdm progress callback for run_bench (stderr, only on a terminal), and a function that closes the bar."""
     state = {}
 
     def update(done: int, total: int, record: Optional[dict]):
@@ -238,7 +238,8 @@ def progress_bar(quiet: bool = False):
 
         bar = state.get("bar")
         if bar is None:
-            bar = state["bar"] = tqdm(total=total, desc="benchmark runs", unit="run", file=sys.stderr)
+            bar = state["bar"] = tqdm(total=total, desc="benchmark runs", unit="run", file=sys.stderr,
+                                      disable=None)  # (None: on a terminal only)
         if record is None:
             return
         state["failed"] = state.get("failed", 0) + (record["status"] != "ok")

@@ -55,6 +55,8 @@ def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: f
     cell.scanner_group(NEEDS)
     if summary.get("mode") != "stepwise":
         raise InvalidInput(f"{plan_dir}: update is the step-wise runtime step; this plan is {summary.get('mode')!r}")
+    caps_mm_s, material, feed_ipm, nominal_mm_s = (folder.value(key) for key in (
+        "speed_caps_mm_s", "material", "feed_ipm", "nominal_speed_mm_s"))  # (before any work)
     layers = folder.layers()
     scan = read_scan(scan_file)
     if scan.layer not in layers:
@@ -68,9 +70,9 @@ def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: f
         raise InvalidInput(f"{scan_file}: recorded on cell {scan.cell!r}, not {cell.name!r} (pass the right cell)")
     layer = layers[nxt]
     settings = LoopSettings(acceleration=acceleration, tracking=tracking, adapt=adapt)
-    v_min, v_max = (v * MM for v in summary["speed_caps_mm_s"])
-    model, nominal, plan_caps = for_pass(deposition_model(summary["material"], summary["feed_ipm"]), layer,
-                                         summary["nominal_speed_mm_s"] * MM, SpeedCaps(v_min, v_max, acceleration))
+    v_min, v_max = (v * MM for v in caps_mm_s)
+    model, nominal, plan_caps = for_pass(deposition_model(material, feed_ipm), layer, nominal_mm_s * MM,
+                                         SpeedCaps(v_min, v_max, acceleration))
     law = make_strategy(strategy, model, nominal, plan_caps, settings)
     state_path = plan_dir / "updates" / "state.json"
     stored = json.loads(state_path.read_text()) if state_path.is_file() else {}

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import os
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
@@ -211,7 +212,7 @@ def read_scan(path: PathLike) -> Scan:
     try:
         with np.load(path, allow_pickle=False) as data:
             entries = {key: data[key] for key in data.files}
-    except (OSError, ValueError, EOFError) as exc:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:  # (a file that starts as a zip and is not one)
         raise ScanError(f"{path}: not a readable scan file ({exc})") from None
     if "header" not in entries:
         raise ScanError(f"{path}: no 'header' entry (not a {FORMAT_NAME} file)")
