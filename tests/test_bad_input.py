@@ -118,8 +118,57 @@ CASES.update({
 })
 
 
-def _plan_folder(folder: Path, layers: bool = False) -> Path:
-    """A plan folder cut short: its summary.json (and, with `layers`, a layers.csv of two straight layers)."""
+CASES.update({  # issue 25
+    # 1. bundled names wherever a file is taken; an unknown name lists the bundled ones
+    "cell: unknown bundled name": (lambda f: ["cell", "rpi_tesbed"], r"rpi_tesbed: .*no bundled cell .*rpi_testbed, "),
+    "plan: unknown bundled problem": (lambda f: ["plan", "nosuch", "--out", str(f / "out")],
+                                      r"nosuch: .*no bundled problem .*wall_er4043"),
+    "plan: problem names an unknown part": (lambda f: ["plan", str(_problem(f, problem_changes={"part": "wal"})), "--out",
+                                                       str(f / "out"), "--quiet"],
+                                            r"problem\.yaml: part: .*'wal'.*bundled parts: .*wall"),
+    "validate: --cell an unknown name": (lambda f: ["validate", str(f), "--cell", "rpi"], r"rpi: .*bundled cells: rpi_testbed"),
+    "replay: --cell an unknown name": (lambda f: ["replay", str(f), "--cell", "rpi"], r"rpi: .*bundled cells: rpi_testbed"),
+    "replay: neither --cell nor --plan": (lambda f: ["replay", str(f)], r"--cell CELL.*--plan PLAN_DIR"),
+    "validate: an empty folder": (lambda f: ["validate", str(f)], r"no job files \(\*\.JBI\)"),
+    # 2. a misspelt key names itself and the closest known one, in every kind of file
+    "part: misspelt required key": (lambda f: _plan_args(f, bead_widht_mm=4.0),
+                                    r"part\.yaml: bead_widht_mm: unknown key 'bead_widht_mm' \(did you mean 'bead_width_mm'\?\)$"),
+    "problem: misspelt key": (lambda f: ["plan", str(_problem(f, problem_changes={"planning": {"max_layer": 2}})), "--out",
+                                         str(f / "out"), "--quiet"],
+                              r"problem\.yaml: planning\.max_layer: unknown key 'max_layer' \(did you mean 'max_layers'\?\)"),
+    "scenario: misspelt key": (lambda f: ["simulate", str(_problem(f, problem_changes={"simulation": {
+                                   "scenario": "aluminium", "plant": {"noise_mmm": 0.1}}})), "--out", str(f / "sim"), "--quiet"],
+                               r"plant\.noise_mmm: unknown key 'noise_mmm' \(did you mean 'noise_mm'\?\)"),
+    "cell: misspelt nested key": (lambda f: ["cell", str(_cell(f, lambda d: _joint(d, "R1", 0).update(max_vel_deg=1.0)))],
+                                  r"groups\[0\]\.joints\[0\]\.max_vel_deg: unknown key 'max_vel_deg' \(did you mean 'max_vel_deg_s'\?\)"),
+    "part: footprint just off the plate": (lambda f: _plan_args(f, placement={"yaw_deg": 0.0, "offset_mm": [117.5, 0.0]}),
+                                           r"reaches 150\.01 mm from the plate centre, 0\.01 mm beyond"),
+    # 3. no traceback from any input
+    "update: a scan that starts as a zip": (lambda f: ["update", str(_file(f, "scan.npz", "PK\x03\x04 and then not a zip")),
+                                                      "--plan", str(_plan_folder(f, layers=True))],
+                                            r"scan\.npz: not a readable scan file"),
+    "update: a plan summary without speed caps": (lambda f: ["update", str(_file(f, "scan.npz")), "--plan",
+                                                             str(_plan_folder(f, layers=True, drop="speed_caps_mm_s"))],
+                                                  r"summary\.json: no 'speed_caps_mm_s'"),
+    "replay: --view a folder": (lambda f: ["replay", str(_jobs(f)), "--cell", "rpi_testbed", "--view", str(f)],
+                                r"is a folder, not a file"),
+    "replay: a million samples a line": (lambda f: ["replay", str(_jobs(f)), "--cell", "rpi_testbed", "--samples", "1000000"],
+                                         r"samples_per_line must be an integer from 1 to 100"),
+    # 4. the cell file's export block: what a DX200 takes
+    "cell: export TIMER true": (lambda f: ["cell", str(_export_cell(f, {"interpass": {"timer_s": True}}))],
+                                r"export\.interpass\.timer_s: Input should be a valid number"),
+    "cell: export output 100000000": (lambda f: ["cell", str(_export_cell(f, {"scanner_output": 100000000}))],
+                                      r"export\.scanner_output: Input should be less than or equal to 4096"),
+    "cell: export input 5000": (lambda f: ["cell", str(_export_cell(f, {"interpass": {"wait_input": 5000}}))],
+                                r"export\.interpass\.wait_input: Input should be less than or equal to 4096"),
+})
+
+
+def _plan_folder(folder: Path, layers: bool = False, drop: str = "") -> Path:
+    """A plan folder cut short: its summary.json without key `drop` (and, with `layers`, a layers.csv of two
+    straight layers)."""
+    import json
+
     import numpy as np
 
     from waamopt.plan.folder import write_layers_csv
@@ -127,12 +176,27 @@ def _plan_folder(folder: Path, layers: bool = False) -> Path:
 
     plan = folder / "plan"
     plan.mkdir()
-    (plan / "summary.json").write_text('{"problem": "wall_er4043", "mode": "stepwise", "scanning": true, "steps": []}')
+    summary = {"problem": "wall_er4043", "mode": "stepwise", "scanning": True, "steps": [], "material": "ER4043",
+               "feed_ipm": 160, "nominal_speed_mm_s": 6.0, "speed_caps_mm_s": [4.0, 12.0]}
+    summary.pop(drop, None)
+    (plan / "summary.json").write_text(json.dumps(summary))
     if layers:
         x = np.linspace(-0.03, 0.03, 31)
         write_layers_csv(plan / "layers.csv", [Layer(k, np.c_[x, 0 * x, 0 * x + 0.002 * (k + 1)], np.tile([0.0, 0.0, 1.0], (31, 1)),
                                                      np.full(31, 0.002)) for k in range(2)])
     return plan
+
+
+def _jobs(folder: Path) -> Path:
+    """A folder of one job file."""
+    jobs = folder / "jobs"
+    jobs.mkdir()
+    _file(jobs, "A.JBI", "/JOB\r\n")
+    return jobs
+
+
+def _export_cell(folder: Path, export: dict) -> Path:
+    return _cell(folder, lambda d: d.update(export=export))
 
 
 def _file(folder: Path, name: str = "a_file", text: str = "not what was asked for") -> Path:

@@ -149,3 +149,53 @@ def test_the_readme_front_page_is_short_and_has_what_ci_runs():
         assert page in readme and (root / page).is_file(), page
     for text in (readme, (root / "parts" / "README.md").read_text()):
         assert not re.search(r"(/work/|/home/\w+|/root/|C:\\\\Users)", text)
+
+
+# ----- issue 25: first contact -----
+
+def test_bundled_names_wherever_a_file_is_taken(capsys):
+    """`waamopt cell rpi_testbed` read a file of that name in the working folder; every kind of file is
+    resolved the same way (resources.resolve_file), and an unknown name lists the bundled ones."""
+    from waamopt.part import load_part
+    from waamopt.problem import load_problem
+    from waamopt.resources import bundled_names
+    from waamopt.sim.scenario import load_scenario
+
+    assert main(["cell", "rpi_testbed_weld_only"]) == 0
+    assert capsys.readouterr().out.startswith("cell rpi_testbed_weld_only  (")
+    assert load_problem("wall_er4043").source == data_path("problems", "wall_er4043.yaml")
+    assert load_part("wall").name == load_part(data_path("parts", "wall.yaml")).name
+    assert load_scenario("steel").name == "steel"
+    assert bundled_names("cell") == ["rpi_testbed", "rpi_testbed_multiturn", "rpi_testbed_weld_only"]
+    assert "aluminium" in bundled_names("scenario") and "wall" in bundled_names("part")
+    assert main(["plan", "nosuch", "--out", "nowhere"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("waamopt: error: nosuch: ") and ", ".join(bundled_names("problem")) in err
+
+
+def test_a_closed_pipe_ends_quietly():
+    """`waamopt cell --json | head -1` ended in a BrokenPipeError traceback."""
+    process = subprocess.Popen([sys.executable, "-m", "waamopt.cli", "cell", "--json"], stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE)
+    process.stdout.close()  # the reader goes away before anything is written
+    err = process.stderr.read().decode()
+    assert process.wait(timeout=120) == 141 and err == ""  # 128 + SIGPIPE, as a shell reports it
+
+
+def test_progress_bars_only_on_a_terminal(capsys, monkeypatch):
+    """A progress bar written into a log file or a pipe is noise (tqdm redraws it at every step)."""
+    from waamopt.bench.runner import progress_bar
+    from waamopt.cli import _Progress
+
+    bar = _Progress("planning layers", quiet=False)
+    bar.update_to(1, 3)
+    bar.close()
+    update, close = progress_bar(quiet=False)
+    update(1, 3, {"key": "a", "status": "ok"})
+    close()
+    assert capsys.readouterr().err == ""  # (stderr is captured here: not a terminal)
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
+    bar = _Progress("planning layers", quiet=False)
+    bar.update_to(1, 3)
+    bar.close()
+    assert "planning layers" in capsys.readouterr().err

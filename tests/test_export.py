@@ -2,6 +2,7 @@
 every kind of bad input."""
 
 import dataclasses
+import json
 import os
 import re
 import warnings
@@ -678,7 +679,7 @@ def test_validate_command(good, cell, tmp_path, capsys):
     bad = tmp_path / "BAD.JBI"
     bad.write_bytes(good.replace(b"///NPOS 7,0,7,0,0,0", b"///NPOS 7,0,6,0,0,0").replace(b"\r\n", b"\n", 1))
     assert main(["validate", str(ok)]) == 0  # against the bundled cell by default
-    assert capsys.readouterr().out == f"{ok}: ok (limits of cell {cell.name})\n"
+    assert capsys.readouterr().out == f"{ok}: ok (limits of cell {cell.name})\n1 jobs: 1 ok, 0 with problems\n"
     # a point past R1.T's limit: refused by default (it said "ok" without --cell: issue 15, item 5)
     c_line = next(line for line in good.split(b"\r\n") if line.startswith(b"C0000"))
     name, values = c_line.split(b"=")
@@ -696,10 +697,21 @@ def test_validate_command(good, cell, tmp_path, capsys):
     assert main(["validate", str(ok), str(bad)]) == 1
     out = capsys.readouterr().out.splitlines()
     assert out == [f"{ok}: ok (limits of cell {cell.name})", f"{bad}:1: line ends with LF only (CRLF required)",
-                   f"{bad}:4: NPOS gives 6 EC positions but 7 EC lines follow"]
+                   f"{bad}:4: NPOS gives 6 EC positions but 7 EC lines follow", "2 jobs: 1 ok, 1 with problems"]
     assert main(["validate", str(tmp_path / "MISSING.JBI"), str(ok)]) == 2
-    assert "cannot read" in capsys.readouterr().err
+    captured = capsys.readouterr()
+    assert "cannot read" in captured.err and captured.out.endswith("2 jobs: 1 ok, 0 with problems, 1 unreadable\n")
     assert main(["validate", str(ok), "--cell", str(tmp_path / "nope.yaml")]) == 2
+    # issue 25: a folder is every job in it, a bundled cell by name, the results as JSON for a script
+    capsys.readouterr()
+    assert main(["validate", str(tmp_path), "--cell", "rpi_testbed"]) == 1
+    assert capsys.readouterr().out.splitlines()[-1] == "3 jobs: 1 ok, 2 with problems"
+    assert main(["validate", str(tmp_path), str(ok), "--json"]) == 1
+    printed = json.loads(capsys.readouterr().out)
+    assert (printed["jobs"], printed["ok"], printed["with_problems"], printed["cell"]) == (4, 2, 2, cell.name)
+    assert [(Path(f["file"]).name, f["ok"]) for f in printed["files"]] == [("BAD.JBI", False), ("FAR.JBI", False),
+                                                                          ("OK.JBI", True), ("OK.JBI", True)]
+    assert printed["files"][0]["issues"][0] == {"line": 1, "message": "line ends with LF only (CRLF required)"}
 
 
 # ===== issue 14, requirements 2 and 4: timing from the written pulses; cell-side I/O and readability =====
@@ -902,7 +914,8 @@ def test_a_split_scan_turns_the_scanner_off_and_on_at_the_cut(plan):
 
 
 @pytest.mark.parametrize("line", ["TIMER T=0.00", "TIMER T=655.35", "TIMER T=12.50", "DOUT OT#(12) ON",
-                                  "DOUT OT#(1) OFF", "WAIT IN#(5)=ON", "WAIT IN#(5)=OFF", "'L12 APPROACH 1.0-9.9 MM/S"])
+                                  "DOUT OT#(1) OFF", "WAIT IN#(5)=ON", "WAIT IN#(5)=OFF", "'L12 APPROACH 1.0-9.9 MM/S",
+                                  "DOUT OT#(4096) ON", "WAIT IN#(4096)=ON"])
 def test_the_validator_accepts_the_io_lines(good, cell, line):
     data = good.replace(b"\r\nARCOF\r\n", f"\r\nARCOF\r\n{line}\r\n".encode())
     assert issues_of(data, cell) == []
@@ -915,6 +928,7 @@ def test_the_validator_accepts_the_io_lines(good, cell, line):
     ("DOUT OT#(0) ON", "malformed DOUT 'DOUT OT#(0) ON': expected DOUT OT#(<n>) ON or OFF with n a positive integer"),
     ("DOUT OT#(3) MAYBE", "malformed DOUT"), ("DOUT OT#(-3) ON", "malformed DOUT"), ("DOUT OT#(03) ON", "malformed DOUT"),
     ("WAIT IN#(x)=ON", "malformed WAIT"), ("WAIT IN#(2)", "malformed WAIT"), ("WAIT IN#(0)=ON", "malformed WAIT"),
+    ("DOUT OT#(4097) ON", "malformed DOUT"), ("WAIT IN#(100000000)=ON", "malformed WAIT"),  # (the DX200 has 4096)
     ("DOUTS OT#(1) ON", "unknown or malformed instruction 'DOUTS OT#(1) ON'"),
     ("PULSE OT#(1) T=0.50", "unknown or malformed instruction"),
     ("'" + "X" * 33, "comment longer than 32 characters"),
@@ -951,7 +965,13 @@ def test_the_cell_file_sets_the_io(tmp_path):
     ({"scanner_output": 2.5}, "export.scanner_output", "valid integer"),
     ({"scanner_output": True}, "export.scanner_output", "valid integer"),
     ({"section_comments": "yes"}, "export.section_comments", "valid boolean"),
-    ({"scaner_output": 3}, "export.scaner_output", "Extra inputs are not permitted"),
+    ({"scaner_output": 3}, "export.scaner_output", r"unknown key 'scaner_output' \(did you mean 'scanner_output'\?\)"),
+    # issue 25: what a DX200 takes (a boolean is not a number; signals 1-4096)
+    ({"interpass": {"timer_s": True}}, "export.interpass.timer_s", "valid number"),
+    ({"interpass": {"timer_s": "60"}}, "export.interpass.timer_s", "valid number"),
+    ({"interpass": {"wait_input": 4097}}, "export.interpass.wait_input", "less than or equal to 4096"),
+    ({"interpass": {"wait_input": True}}, "export.interpass.wait_input", "valid integer"),
+    ({"scanner_output": 100000000}, "export.scanner_output", "less than or equal to 4096"),
 ])
 def test_a_bad_io_setting_is_refused_naming_the_key(tmp_path, export, key, problem):
     from waamopt.cell import load_cell

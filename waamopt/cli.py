@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Optional, Sequence
@@ -20,6 +21,7 @@ CLOSED_LOOP_NAMES = ("inversion", "qp", "edge_learning", "adaptive")
 
 EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a Ctrl-C
+EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE, as a shell reports a command whose reader went away (`... | head`)
 
 
 def cell_summary(cell, report) -> dict:
@@ -183,30 +185,44 @@ def cmd_bench(args) -> int:
 
 
 def cmd_validate(args) -> int:
-    """Check INFORM job files: print FILE:LINE: message per problem; 0 all valid, 1 problems, 2 unreadable."""
+    """Check INFORM job files (a folder: every *.JBI in it): print FILE:LINE: message per problem and a total;
+    0 all valid, 1 problems, 2 unreadable."""
     from .export import validate_file
+    from .export.reader import job_files
 
     cell = None
     if not args.structure_only:
         from .cell import load_cell
 
         cell = load_cell(args.cell)  # (None: the bundled reference cell)
-    status = EXIT_OK
-    for name in args.files:
+    files = [path for name in args.files for path in (job_files(name) if Path(name).is_dir() else [name])]
+    results = []
+    for name in files:
         try:
             issues = validate_file(name, cell)
         except InvalidInput as exc:
             print(f"waamopt: error: {exc}", file=sys.stderr)
-            status = EXIT_BAD_INPUT
+            results.append({"file": str(name), "ok": False, "error": str(exc), "issues": []})
+            continue
+        results.append({"file": str(name), "ok": not issues,
+                        "issues": [{"line": issue.line, "message": issue.message} for issue in issues]})
+        if args.json:
             continue
         for issue in issues:
             print(f"{name}:{issue.line}: {issue.message}")
-        if issues and status == EXIT_OK:
-            status = EXIT_CHECK_FAILED
-        elif not issues:
+        if not issues:
             print(f"{name}: ok" + (f" (limits of cell {cell.name})" if cell is not None else
                                    " (structure only: axes, tools and limits not checked)"))
-    return status
+    ok = sum(r["ok"] for r in results)
+    unreadable = sum("error" in r for r in results)
+    total = {"jobs": len(results), "ok": ok, "with_problems": len(results) - ok - unreadable, "unreadable": unreadable,
+             "cell": None if cell is None else cell.name}
+    if args.json:
+        print(json.dumps(dict(total, files=results)))
+    else:
+        print(f"{len(results)} jobs: {ok} ok, {total['with_problems']} with problems"
+              + (f", {unreadable} unreadable" if unreadable else ""))
+    return EXIT_BAD_INPUT if unreadable else EXIT_CHECK_FAILED if ok < len(results) else EXIT_OK
 
 
 def _replay_line(s: dict) -> str:
@@ -255,14 +271,17 @@ def cmd_replay(args) -> int:
     """Replay INFORM jobs as the controller interpolates them; 0 within tolerances, 1 problems, 2 bad input."""
     from .cell import load_cell
     from .export.replay import ReplaySettings, replay_jobs, write_replay_view
+    from .files import check_output_file
+    from .plan.folder import PlanFolder
 
-    cell = load_cell(args.cell)
-    plan = None
-    if args.plan is not None:
-        from .plan.folder import PlanFolder
-
-        plan = PlanFolder.open(args.plan)
+    if args.cell is None and args.plan is None:
+        raise InvalidInput("replay: give the cell the jobs are for (--cell CELL) or the plan they were exported from "
+                           "(--plan PLAN_DIR: its cell)")
     settings = ReplaySettings(samples_per_line=args.samples, collisions=not args.no_collisions, timing=args.timing)
+    if args.view is not None:
+        check_output_file(args.view)  # before the replay
+    plan = None if args.plan is None else PlanFolder.open(args.plan)
+    cell = load_cell(args.cell) if plan is None else plan.cell(args.cell)
     report = replay_jobs(args.jobs_dir, cell, plan, settings)
     if args.view is not None:
         write_replay_view(report, cell, args.view, plan)
@@ -327,6 +346,8 @@ def cmd_simulate(args) -> int:
         summary["strategies"][name] = entry
     write_atomically(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     for name, entry in summary["strategies"].items():
+        if args.json:
+            break
         print(f"{name:>14}: height STD {entry['height_std_mm']:.3f} mm (without edges {entry['height_std_no_edges_mm']:.3f}), "
               f"RMSE {entry['rmse_mm']:.3f} mm over {entry['layers']} layers in {entry['time_s']:.1f} s; against "
               f"the plan: last layer {_signed(entry['final_mean_deviation_mm'])} mm, RMSE {_value(entry['plan_error_rmse_mm'])} mm")
@@ -335,7 +356,7 @@ def cmd_simulate(args) -> int:
         for warning in entry["warnings"]:
             warned = True
             print(f"warning: {name}: {warning}", file=sys.stderr)
-    print(f"-> {out}")
+    print(json.dumps(dict(summary, out=str(out))) if args.json else f"-> {out}")
     return 1 if warned and args.strict else EXIT_OK
 
 
@@ -354,6 +375,9 @@ def cmd_update(args) -> int:
     target = update_from_scan(args.scan_file, args.plan, cell=PlanFolder.open(args.plan).cell(args.cell), tracking=args.tracking,
                               strategy=args.strategy, adapt=args.adapt)
     update = json.loads((target / "update.json").read_text())
+    if args.json:  # update.json's figures on stdout, for a script
+        print(json.dumps(dict(update, out=str(target))))
+        return EXIT_OK
     speeds = update["speeds_mm_s"]
     measured = update["measured_offset_mm"]
     estimate = update.get("model_estimate")
@@ -413,7 +437,7 @@ def cmd_scan(args) -> int:
 
 
 class _Progress:
-    """A tqdm bar on stderr fed by plan_part's (done, total) callback; (0, 0) restarts it."""
+    """A tqdm bar on stderr fed by plan_part's (done, total) callback, only on a terminal; (0, 0) restarts it."""
 
     def __init__(self, label: str, quiet: bool):
         self.label, self.quiet, self.bar = label, quiet, None
@@ -427,7 +451,7 @@ class _Progress:
             self.close()
             if total == 0:
                 return
-            self.bar = tqdm(total=total, desc=self.label, unit=unit, file=sys.stderr)
+            self.bar = tqdm(total=total, desc=self.label, unit=unit, file=sys.stderr, disable=None)  # (None: a terminal only)
         self.bar.n = done
         if postfix:
             self.bar.set_postfix_str(postfix, refresh=False)
@@ -453,7 +477,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     cell = sub.add_parser("cell", help="summarise a cell file and collision-check its home pose",
                           description="Summarise a cell (groups, axes, limits, frames, tools) and check its home pose for collisions.")
-    cell.add_argument("cell_file", nargs="?", default=None, help="cell YAML file (default: the bundled reference cell)")
+    cell.add_argument("cell_file", nargs="?", default=None,
+                      help="cell YAML file, or the name of a bundled cell (default: the bundled reference cell)")
     cell.add_argument("--json", action="store_true", help="print the summary as JSON")
     cell.set_defaults(run=cmd_cell)
 
@@ -469,7 +494,7 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--no-jobs", action="store_true", help="do not write the INFORM jobs (jobs/*.JBI)")
     plan.add_argument("--no-plots", action="store_true", help="do not write the plots (plots/*.png)")
     plan.add_argument("--no-view", action="store_true", help="do not write the 3D web view (view.html)")
-    plan.add_argument("--quiet", action="store_true", help="no progress bar")
+    plan.add_argument("--quiet", action="store_true", help="no progress bar (there is none unless stderr is a terminal)")
     plan.set_defaults(run=cmd_plan)
 
     simulate = sub.add_parser("simulate", help="closed loop (scan-n-print) on the simulated process, per strategy",
@@ -494,7 +519,8 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--strict", action="store_true",
                           help="exit 1 if a run refused a scan, welded a layer without feedback or drifted more "
                                "than 1 mm from the plan (the warnings on stderr and in summary.json say which)")
-    simulate.add_argument("--quiet", action="store_true", help="no progress bars")
+    simulate.add_argument("--json", action="store_true", help="print the run's summary (summary.json's figures) as JSON on stdout")
+    simulate.add_argument("--quiet", action="store_true", help="no progress bars (there are none unless stderr is a terminal)")
     simulate.set_defaults(run=cmd_simulate)
 
     update = sub.add_parser("update", help="runtime step: last layer's scan -> next layer's speeds and re-timed weld",
@@ -504,13 +530,15 @@ def build_parser() -> argparse.ArgumentParser:
                                         "re-timed weld trajectory to DIR/updates/L###/.")
     update.add_argument("scan_file", type=Path, help="the last layer's scan (.npz)")
     update.add_argument("--plan", required=True, type=Path, help="plan folder written by `waamopt plan`")
-    update.add_argument("--cell", default=None, help="cell YAML file (default: the plan's problem's cell, else the bundled one)")
+    update.add_argument("--cell", default=None, help="cell YAML file or bundled cell name (default: the plan's cell, else the "
+                                                     "bundled one)")
     update.add_argument("--tracking", choices=("relative", "absolute"), default="relative",
                         help="target: relative (the paper's) or absolute (the planned top)")
     update.add_argument("--strategy", choices=CLOSED_LOOP_NAMES, default="qp",
                         help="the control law (default qp; adaptive: the QP tracking the planned top on the online "
                              "model estimate, kept with the plan's updates)")
     update.add_argument("--adapt", action="store_true", help="the law uses the online model estimate")
+    update.add_argument("--json", action="store_true", help="print the update (update.json's figures) as JSON on stdout")
     update.set_defaults(run=cmd_update)
 
     scan = sub.add_parser("scan", help="convert recorded scans: import a scanner's and a controller's logs, export CSV",
@@ -571,7 +599,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="run on this Dask scheduler's workers")
     bench.add_argument("--max-layers", type=int, default=None, help="plan only the first N layers (fast suites)")
     bench.add_argument("--retry-failed", action="store_true", help="run failed combinations again")
-    bench.add_argument("--quiet", action="store_true", help="no progress bar")
+    bench.add_argument("--quiet", action="store_true", help="no progress bar (there is none unless stderr is a terminal)")
     bench.set_defaults(run=cmd_bench)
 
     check = sub.add_parser("validate", help="check INFORM job files (.JBI): structure, counts, line endings, limits",
@@ -579,10 +607,11 @@ def build_parser() -> argparse.ArgumentParser:
                                        "counts, position use, instruction syntax and ranges, arc on/off balance; "
                                        "and the cell's axes, tool numbers and soft limits in pulses (--cell, by "
                                        "default the bundled reference cell). Prints FILE:LINE: message for each "
-                                       "problem; exit 0 valid, 1 problems, 2 unreadable.")
-    check.add_argument("files", nargs="+", metavar="FILE.JBI", help="job files")
-    check.add_argument("--cell", default=None, help="cell YAML file whose limits and tools the jobs must respect "
-                                                    "(default: the bundled reference cell)")
+                                       "problem and a total line; exit 0 valid, 1 problems, 2 unreadable.")
+    check.add_argument("files", nargs="+", metavar="FILE.JBI", help="job files, or folders (every *.JBI in them)")
+    check.add_argument("--cell", default=None, help="cell YAML file or bundled cell name whose limits and tools the jobs "
+                                                    "must respect (default: the bundled reference cell)")
+    check.add_argument("--json", action="store_true", help="print the results (per file and in total) as JSON")
     check.add_argument("--structure-only", action="store_true",
                        help="check the file's structure only, against no cell (no axes, tools or limits)")
     check.set_defaults(run=cmd_validate)
@@ -595,10 +624,12 @@ def build_parser() -> argparse.ArgumentParser:
                                         "cycle time; with --plan also the tool's distance from the planned path and its "
                                         "speed relative to the part. Exit 0 within tolerances, 1 problems, 2 bad input.")
     replay.add_argument("jobs_dir", type=Path, metavar="JOBS_DIR", help="folder of .JBI files (a plan's jobs/)")
-    replay.add_argument("--cell", required=True, help="cell YAML file the jobs are for")
+    replay.add_argument("--cell", default=None, help="cell YAML file or bundled cell name the jobs are for (default "
+                                                     "with --plan: the plan's cell)")
     replay.add_argument("--plan", type=Path, default=None, metavar="PLAN_DIR", help="plan folder written by `waamopt plan` to compare with")
     replay.add_argument("--view", type=Path, default=None, metavar="FILE", help="write the replayed motion as the 3D web view (HTML)")
-    replay.add_argument("--samples", type=int, default=4, help="instants reconstructed per motion line (default 4)")
+    replay.add_argument("--samples", type=int, default=4, help="instants reconstructed per motion line, 1 to "
+                                                               "100 (default 4)")
     replay.add_argument("--timing", choices=("written", "planned"), default="written",
                         help="line times from the written speeds (default) or from the plan (the interpolation alone)")
     replay.add_argument("--no-collisions", action="store_true", help="do not check collisions (faster)")
@@ -623,7 +654,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGINT, on_interrupt) if main_thread else None
     try:
-        return args.run(args)
+        status = args.run(args)
+        sys.stdout.flush()  # here, so that a closed pipe is seen below and not at exit
+        return status
+    except BrokenPipeError:  # stdout closed early (`waamopt cell --json | head`): stop quietly, as Python's
+        _silence_stdout()  # documentation recommends for SIGPIPE (the signal module's note)
+        return EXIT_BROKEN_PIPE
     except KeyboardInterrupt:
         print("waamopt: interrupted (nothing half-written is left)", file=sys.stderr)
         return EXIT_INTERRUPTED
@@ -641,6 +677,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     finally:
         if main_thread:
             signal.signal(signal.SIGINT, previous)
+
+
+def _silence_stdout() -> None:
+    """Point stdout at devnull, so that the interpreter's last flush at exit does not fail again."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (AttributeError, OSError, ValueError):  # (a stdout without a file descriptor: a test's capture)
+        pass
 
 
 if __name__ == "__main__":
