@@ -148,6 +148,14 @@ def test_a_blend_the_cell_cannot_turn_through_at_speed_is_reported_where_it_slow
     for entry in slow:
         assert entry["speed_mm_s"] < 0.97 * entry["command_mm_s"]
         assert np.linalg.norm(entry["at_mm"][:2]) > 0.8 * tip  # at a corner (the tips lie farthest out)
+        assert 100 < entry["turn_deg"] < 140  # a triangle's corner turns the travel direction by 120 deg
+        assert entry["stop_turn_deg"] < entry["turn_deg"]  # the stop_turn_deg offered welds it stop-turn-go
+        assert 0 <= entry["t_s"] <= max(s.trajectory.duration for s in plan.welds())
+    from waamopt.plan.checks import slowdown_text
+
+    text = slowdown_text(slow[0])
+    assert f"pass {slow[0]['layer']}" in text and f"stop_turn_deg: {slow[0]['stop_turn_deg']:g}" in text
+    assert f"turning {slow[0]['turn_deg']:.0f} deg" in text
 
 
 @pytest.mark.slow

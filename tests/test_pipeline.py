@@ -248,3 +248,57 @@ def test_the_scans_of_a_symmetric_tee_keep_the_part_still(tmp_path):
         assert np.degrees(np.ptp(q[:, 12:], axis=0)).max() < 5.0  # the positioner nearly still
         margin = np.minimum(q.min(axis=0) - cell.lower, cell.upper - q.max(axis=0))
         assert np.degrees(margin[6:12]).min() > 20.0  # R2 far from its limits
+
+
+# ----- a plan that does not hold fails (issue 24) -----
+
+def test_a_plan_under_its_joint_margin_floor_exits_1_and_is_written_saying_so(tmp_path, capsys):
+    problem = fast_problem(tmp_path, max_layers=1, acceptance__min_joint_margin_deg=85.0)
+    out = tmp_path / "plan"
+    assert main(["plan", str(problem), "--out", str(out), "--quiet", "--no-plots", "--no-view"]) == 1
+    err = capsys.readouterr().err
+    assert "the plan does not hold: joint_margin:" in err and "floor 85 deg" in err and "--accept joint_margin" in err
+    summary = json.loads((out / "summary.json").read_text())  # written, so that it can be looked at
+    assert summary["holds"] is False and summary["checks"]["joint_margin"]["held"] is False
+    assert summary["checks"]["replay"]["held"] is True and summary["checks"]["torch_slowdown"]["held"] is True
+    again = tmp_path / "accepted"
+    assert main(["plan", str(problem), "--out", str(again), "--quiet", "--no-plots", "--no-view",
+                 "--accept", "joint_margin"]) == 0
+    assert "warning: accepted: joint_margin" in capsys.readouterr().err
+    summary = json.loads((again / "summary.json").read_text())
+    assert summary["holds"] is True and summary["checks"]["joint_margin"] == dict(summary["checks"]["joint_margin"],
+                                                                                  held=False, accepted=True)
+
+
+def test_a_plan_whose_jobs_do_not_replay_clean_exits_1(tmp_path, monkeypatch, capsys):
+    import waamopt.output as output
+    from waamopt.export import FollowTolerance, ReplaySettings
+
+    # the same jobs judged to 1 nm: every linear line is off the plan (what a fitting that misses looks like)
+    monkeypatch.setattr(output, "ReplaySettings", lambda: ReplaySettings(tolerance=FollowTolerance(path_mm=1e-6)))
+    problem = fast_problem(tmp_path, max_layers=1)
+    out = tmp_path / "plan"
+    assert main(["plan", str(problem), "--out", str(out), "--quiet", "--no-plots", "--no-view"]) == 1
+    err = capsys.readouterr().err
+    assert "the plan does not hold: replay:" in err and "from the planned path (tolerance 1e-06 mm)" in err
+    assert json.loads((out / "summary.json").read_text())["checks"]["replay"]["held"] is False
+
+
+def test_the_plans_replay_is_the_replay_command_on_its_folder(tmp_path, capsys):
+    """One replay: the figures summary.json records are what `waamopt replay JOBS --plan DIR` prints."""
+    out = tmp_path / "plan"
+    assert main(["plan", str(fast_problem(tmp_path, max_layers=2)), "--out", str(out), "--quiet", "--no-plots",
+                 "--no-view"]) == 0
+    capsys.readouterr()
+    recorded = json.loads((out / "summary.json").read_text())["replay"]
+    status = main(["replay", str(out / "jobs"), "--plan", str(out), "--json"])
+    standalone = json.loads(capsys.readouterr().out)
+    assert status == (0 if recorded["ok"] else 1)
+    for figures in (recorded, standalone):
+        figures.pop("folder"), figures.pop("replay_time_s")
+    assert standalone == recorded
+
+
+def test_an_unknown_check_is_refused(tmp_path):
+    with pytest.raises(SystemExit):
+        main(["plan", "wall_er4043", "--out", str(tmp_path / "x"), "--accept", "nosuch"])

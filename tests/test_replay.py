@@ -19,7 +19,7 @@ from waamopt.cli import main
 from waamopt.errors import InvalidInput
 from waamopt.export import (ArcRestartWarning, ExportSettings, FitSettings, plan_jobs, read_job, replay_jobs,
                             trajectory_jobs, validate_file, write_jobs)
-from waamopt.export.interpolation import Controller, PlannedPath, UnitMove, follow
+from waamopt.export.interpolation import Controller, FollowTolerance, PlannedPath, UnitMove, follow
 from waamopt.export.pulses import from_pulses, to_pulses
 from waamopt.export.replay import PlanReference, ReplaySettings
 from waamopt.export.timing import job_line_times, tool_points
@@ -183,11 +183,13 @@ def test_fitted_points_keep_the_controllers_motion_on_the_plan(cell, tmp_path):
     assert n_fitted < n_every / 3 and fitted.ok, fitted.problems
     assert fitted_weld["max_path_deviation_mm"] <= 0.06 and fitted_weld["max_speed_error"] <= 0.01
     assert not any("from the planned motion" in p for p in fitted.problems)  # every written point is a planned one
-    tight = dataclasses.replace(FITTED, fitting=FitSettings(path_mm=0.01, speed=0.002))
+    tight = dataclasses.replace(FITTED, fitting=FitSettings(margin=0.1))
     n_tight, _, tight_weld = replayed_weld(cell, fine, tight, tmp_path / "tight")
     assert n_tight > n_fitted and tight_weld["max_path_deviation_mm"] < fitted_weld["max_path_deviation_mm"]
     with pytest.raises(InvalidInput, match="path_mm"):
-        FitSettings(path_mm=0.0)
+        FitSettings(FollowTolerance(path_mm=0.0))
+    with pytest.raises(InvalidInput, match="margin"):
+        FitSettings(margin=1.5)
 
 
 # ----- replay of a plan -----

@@ -119,6 +119,7 @@ def cmd_plan(args) -> int:
     from .files import check_output_folder
     from .output import write_plan
     from .plan import plan_part
+    from .plan.checks import Check, failures_text, slowdown_text
     from .plan.folder import check_sample_period
     from .problem import load_problem
 
@@ -137,33 +138,33 @@ def cmd_plan(args) -> int:
         writing.update_to(stages.index(name), len(stages), unit="part", postfix=name)
 
     write_plan(plan, args.out, force=args.force, sample_period=args.sample_period, jobs="jobs" in parts,
-               plots="plots" in parts, view="view" in parts, on_stage=on_stage)
+               plots="plots" in parts, view="view" in parts, on_stage=on_stage, accept=args.accept)
     writing.update_to(len(stages), len(stages), unit="part", postfix="done")
     writing.close()
-    s = plan.summary()
+    s = json.loads((Path(args.out) / "summary.json").read_text())  # what was written, checks included
     passes = f" ({s['passes']} passes)" if s["passes"] != s["layers"] else ""
-    replayed = json.loads((Path(args.out) / "summary.json").read_text()).get("replay") if "jobs" in parts else None
+    replayed = s.get("replay")
     if args.json:  # the summary on stdout, for a script; warnings stay on stderr
-        print(json.dumps(dict(s, out=str(args.out), **({"replay": replayed} if replayed else {}))))
+        print(json.dumps(dict(s, out=str(args.out))))
     else:
         print(f"planned {s['layers']} layers{passes} of {s['part']} ({s['mode']}) in {s['timings_s']['total']:.1f} s: "
               f"cycle {s['cycle_time_s']:.0f} s, min clearance {s['min_collision_distance_mm']:.1f} mm, "
               f"min joint margin {s['min_joint_limit_margin_deg']:.1f} deg -> {args.out}")
-        if replayed and "error" in replayed:
-            print(f"warning: the jobs could not be replayed: {replayed['error']}", file=sys.stderr)
-        elif replayed:
+        if replayed and "error" not in replayed:
             print(f"replayed the jobs: {_replay_line(replayed)}")
     for problem in (replayed or {}).get("problems", [])[:10]:
         print(f"warning: replay: {problem}", file=sys.stderr)
     if replayed and len(replayed.get("problems", [])) > 10:
         print(f"warning: replay: and {len(replayed['problems']) - 10} more (summary.json \"replay\")", file=sys.stderr)
     for slow in s["torch_slowdowns"]:
-        x, y, z = slow["at_mm"]
-        print(f"warning: layer {slow['level']} region {slow['region']}: the torch slows to {slow['speed_mm_s']:.2f} of "
-              f"{slow['command_mm_s']:.2f} mm/s near ({x:.1f}, {y:.1f}, {z:.1f}) mm (a corner the cell cannot turn "
-              "through at the weld speed: the bead grows there); the part file's stop_turn_deg below that "
-              "corner's turn welds it stop-turn-go", file=sys.stderr)
-    return EXIT_OK
+        print(f"warning: {slowdown_text(slow)}", file=sys.stderr)
+    failed = failures_text([Check(name, c["held"], c["accepted"], c["found"]) for name, c in s["checks"].items()])
+    for line in failed:
+        print(f"error: the plan does not hold: {line}", file=sys.stderr)
+    for name, c in s["checks"].items():
+        if c["held"] is False and c["accepted"]:
+            print(f"warning: accepted: {name}: {c['found']}", file=sys.stderr)
+    return EXIT_CHECK_FAILED if failed else EXIT_OK
 
 
 def cmd_bench(args) -> int:
@@ -495,6 +496,10 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--no-plots", action="store_true", help="do not write the plots (plots/*.png)")
     plan.add_argument("--no-view", action="store_true", help="do not write the 3D web view (view.html)")
     plan.add_argument("--quiet", action="store_true", help="no progress bar (there is none unless stderr is a terminal)")
+    plan.add_argument("--accept", action="append", default=[], metavar="CHECK", choices=("replay", "torch_slowdown", "joint_margin"),
+                      help="accept a plan that fails this check (replay: its jobs do not replay clean; torch_slowdown: "
+                           "the torch slows below its command; joint_margin: an axis comes closer to its limit than "
+                           "acceptance.min_joint_margin_deg); repeatable. Without it such a plan is written and exits 1")
     plan.set_defaults(run=cmd_plan)
 
     simulate = sub.add_parser("simulate", help="closed loop (scan-n-print) on the simulated process, per strategy",
@@ -646,11 +651,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
     from .errors import interrupted, on_interrupt
 
-    if args.verbose:
-        import logging
+    import logging
 
-        logging.basicConfig(level=logging.INFO if args.verbose == 1 else logging.DEBUG, stream=sys.stderr,
-                            format="waamopt: %(name)s: %(message)s", force=True)
+    root, handler = logging.getLogger(), None
+    level = root.level
+    if args.verbose:  # what is being done, on stderr, for this command only (not into a later caller's stream)
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("waamopt: %(name)s: %(message)s"))
+        root.addHandler(handler)
+        root.setLevel(logging.INFO if args.verbose == 1 else logging.DEBUG)
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGINT, on_interrupt) if main_thread else None
     try:
@@ -675,6 +684,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             return EXIT_INTERRUPTED
         raise
     finally:
+        if handler is not None:
+            root.removeHandler(handler)
+            root.setLevel(level)
         if main_thread:
             signal.signal(signal.SIGINT, previous)
 

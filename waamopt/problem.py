@@ -40,6 +40,16 @@ class PlanningSpec(StrictModel):
     resolver: Literal["nlp", "baseline"] = "nlp"
 
 
+CHECK_NAMES = ("replay", "torch_slowdown", "joint_margin")  # what a written plan must hold (plan/checks.py)
+
+
+class AcceptanceSpec(StrictModel):
+    # a plan that does not hold these is written and fails (`waamopt plan` exits 1), unless accepted by name
+    max_torch_slowdown: float = Field(default=0.03, gt=0.0, lt=1.0)  # relative, a weld's torch below its command
+    min_joint_margin_deg: float = Field(default=1.0, ge=0.0)  # every axis this far inside its limits
+    accept: list[Literal["replay", "torch_slowdown", "joint_margin"]] = []  # checks the user accepts failing
+
+
 class PlacementSpec(StrictModel):
     yaw_deg: Optional[float] = None
     offset_mm: tuple[float, float] = (0.0, 0.0)
@@ -53,6 +63,7 @@ class ProblemSpec(StrictModel):
     process: ProcessSpec = ProcessSpec()
     planning: PlanningSpec = PlanningSpec()
     placement: Optional[PlacementSpec] = None  # overrides the part's
+    acceptance: AcceptanceSpec = AcceptanceSpec()
     simulation: dict = {}  # the simulated plant and scanner scenario (see waamopt.sim)
 
 

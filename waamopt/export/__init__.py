@@ -8,6 +8,7 @@ from .pulses import from_pulses, pulse_ratios, soft_limits, to_pulses
 from .reader import Issue, job_angles, parse_job, read_job, validate, validate_file
 from .replay import ReplayReport, ReplaySettings, read_jobs, replay_jobs, write_replay_view
 from .fitting import FitSettings
+from .interpolation import FollowTolerance
 from .writer import (ArcRestartWarning, ExportSettings, SpeedRoundingWarning, arc_condition, plan_jobs, times_at,
                      trajectory_jobs, write_jobs)
 
@@ -15,6 +16,7 @@ __all__ = [
     "ArcRestartWarning",
     "ExportSettings",
     "FitSettings",
+    "FollowTolerance",
     "InformJob",
     "Issue",
     "Motion",

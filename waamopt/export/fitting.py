@@ -28,7 +28,7 @@ import numpy as np
 from ..errors import InvalidInput
 from ..retiming.trajectory import speeds_at, times_at
 from ..units import MM
-from .interpolation import Controller, PlannedPath, UnitMove, follow, project
+from .interpolation import Controller, FollowTolerance, PlannedPath, UnitMove, project
 from .timing import tool_points
 
 
@@ -36,12 +36,11 @@ from .timing import tool_points
 class FitSettings:
     """Tolerances of the point fitting.
 
-    path_mm: the interpolated tool point's largest distance from the planned path relative to the part.
-    speed: the largest relative error of its mean speed over every stretch of `speed_window_mm` of path
-      where the planned speed is steady (varies by less than this); 2 mm is the plan's own speed
-      resolution (40 speed segments over the 65 mm wall are 1.6 mm each).
-    Both are half the replay's 0.1 mm / 1 %, leaving room for the rounding of the written pulses (~0.01 mm
-    at the torch) and of V / VJ.
+    tolerance: the criterion the replay judges the jobs by (`interpolation.FollowTolerance`: the tool within
+      0.1 mm of its planned path, its mean speed within 1 % over every 5 mm of path where the planned speed
+      is steady to 1 %); the fitting measures the same windows where the same speed is steady, and holds
+      each within `margin` of it, leaving room for the rounding of the written pulses (~0.01 mm at the
+      torch) and of V / VJ.
     checks_per_interval: check points per interval between path samples (the samples and points between
       them on the planned path).
     rider_mm: the same distance for the tool of another robot moving in the motion (the scanner riding
@@ -54,9 +53,8 @@ class FitSettings:
       the default stays within a quarter turn).
     """
 
-    path_mm: float = 0.05
-    speed: float = 0.005
-    speed_window_mm: float = 2.0
+    tolerance: FollowTolerance = FollowTolerance()
+    margin: float = 0.5
     checks_per_interval: int = 2
     rider_mm: float = 0.5
     max_split: int = 3
@@ -64,11 +62,13 @@ class FitSettings:
     max_turn_deg: float = 90.0
 
     def __post_init__(self):
-        for name in ("path_mm", "speed", "rider_mm", "min_line_mm", "max_turn_deg"):
+        if not isinstance(self.tolerance, FollowTolerance):
+            raise InvalidInput(f"fit settings: tolerance must be a FollowTolerance, got {self.tolerance!r}")
+        if not 0 < self.margin <= 1:
+            raise InvalidInput(f"fit settings: margin must be in (0, 1], got {self.margin!r}")
+        for name in ("rider_mm", "min_line_mm", "max_turn_deg"):
             if not getattr(self, name) > 0:
                 raise InvalidInput(f"fit settings: {name} must be > 0, got {getattr(self, name)!r}")
-        if not self.speed_window_mm >= 0:
-            raise InvalidInput(f"fit settings: speed_window_mm must be >= 0, got {self.speed_window_mm!r}")
         for name, low in (("checks_per_interval", 1), ("max_split", 0)):
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= low):
@@ -97,7 +97,8 @@ class _Fit:
     def __init__(self, trajectory, controller: Controller, variants, tools, settings: FitSettings):
         self.trajectory, self.controller, self.variants, self.tools = trajectory, controller, variants, tools
         self.settings = settings
-        self.tolerance = [settings.path_mm * MM] + [settings.rider_mm * MM] * (len(tools) - 1)
+        self.tolerance = [settings.margin * settings.tolerance.path_mm * MM] + [settings.rider_mm * MM] * (len(tools) - 1)
+        self.speed_tolerance = settings.margin * settings.tolerance.speed
         self.turn = np.radians(settings.max_turn_deg)
 
     def rows(self, s: np.ndarray, q=None) -> _Rows:
@@ -128,20 +129,27 @@ class _Fit:
                 if k > 0:
                     score = max(score, project(p, planned.p)[0].max() / self.tolerance[k])
                     continue
-                record = record or (t, p, planned)
                 if before is not None:
                     t, p = np.concatenate([before[0], t[1:]]), np.concatenate([before[1], p[1:]])
                     planned = PlannedPath(*(np.concatenate([getattr(before[2], f), getattr(planned, f)[1:]])
                                             for f in ("t", "s", "sd", "p")))
-                skip = len(t) - len(tau)  # samples of the line before
-                following = follow(t, p, planned, steady=settings.speed, window=settings.speed_window_mm * MM)
+                skip = len(t) - len(tau)  # samples of the lines before
+                record = record or self.history(t, p, planned)
+                following = settings.tolerance.follow(t, p, planned)
                 windows = following.window_error[following.window_last >= skip]
                 if end:
                     windows = np.concatenate([windows, following.speed_error[skip:]])
                 score = max(score, following.deviation[skip:].max() / self.tolerance[0],
-                            np.abs(windows[np.isfinite(windows)]).max(initial=0.0) / settings.speed)
+                            np.abs(windows[np.isfinite(windows)]).max(initial=0.0) / self.speed_tolerance)
                 t = tau + t[skip]  # (this line's own times again for the next variant)
         return score, record
+
+    def history(self, t: np.ndarray, p: np.ndarray, planned: PlannedPath) -> tuple:
+        """What the next line is checked with as the lines before it: the trailing samples that cover one
+        speed window of planned path (every window the replay judges across their common points is seen)."""
+        reach = planned.s[-1] - self.settings.tolerance.speed_window_mm * MM
+        first = max(0, int(np.searchsorted(planned.s, reach, side="right")) - 1)
+        return t[first:], p[first:], planned.rows(first, len(planned.t))
 
     def split(self, s0: float, s1: float, before, depth: int) -> tuple[list[float], object]:
         """Positions after s0 up to s1 of the lines that cover one sample interval, and the last one's

@@ -30,7 +30,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..cell.ik import tool_ik
-from ..errors import ExportError
+from ..errors import ExportError, InvalidInput
+from ..units import MM
 from .timing import joint_travel, linear_travel
 
 CARTESIAN = ("MOVL", "SMOVL")
@@ -240,6 +241,30 @@ class Following:
         """The largest error of a window's mean speed (absolute value; 0 if none is compared)."""
         finite = self.window_error[np.isfinite(self.window_error)]
         return float(np.abs(finite).max(initial=0.0))
+
+
+@dataclass(frozen=True)
+class FollowTolerance:
+    """How closely the controller's motion must follow the plan along a linear motion: the one criterion that
+    the job fitting writes points for and the job replay judges by. The tool within `path_mm` of its planned
+    path relative to the part; its mean speed within `speed` (relative) of the plan's over every
+    `speed_window_mm` of path where the planned speed varies by no more than `speed` (5 mm: shorter than the
+    weld pool whose length the bead height responds over)."""
+
+    path_mm: float = 0.1
+    speed: float = 0.01
+    speed_window_mm: float = 5.0
+
+    def __post_init__(self):
+        for name in ("path_mm", "speed"):
+            if not getattr(self, name) > 0:
+                raise InvalidInput(f"follow tolerance: {name} must be > 0, got {getattr(self, name)!r}")
+        if not self.speed_window_mm >= 0:
+            raise InvalidInput(f"follow tolerance: speed_window_mm must be >= 0, got {self.speed_window_mm!r}")
+
+    def follow(self, tau: np.ndarray, p: np.ndarray, planned: PlannedPath) -> "Following":
+        """`follow` with this criterion's steadiness and window: what the fitting and the replay measure."""
+        return follow(tau, p, planned, steady=self.speed, window=self.speed_window_mm * MM)
 
 
 def follow(tau: np.ndarray, p: np.ndarray, planned: PlannedPath, steady: float = 0.01, window: float = 0.0) -> Following:

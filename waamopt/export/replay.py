@@ -42,7 +42,8 @@ from ..retiming.trajectory import speeds_at, times_at
 from ..slicing.deposited import Deposits
 from ..units import MM
 from .cell_units import CellUnits
-from .interpolation import CARTESIAN, IK_ANGLE_TOL, IK_POSITION_TOL, Controller, PlannedPath, UnitMove, follow, project
+from .interpolation import (CARTESIAN, IK_ANGLE_TOL, IK_POSITION_TOL, Controller, FollowTolerance, PlannedPath, UnitMove,
+                            project)
 from .job import ARC_CONTINUED, Motion, cell_group_name
 from .reader import ReadJob, job_files, parse_job
 from .timing import job_line_times, job_rows, tool_frame_of, tool_points
@@ -61,12 +62,11 @@ class ReplaySettings:
 
     samples_per_line: instants per motion line at which the motion is reconstructed (intervals), more where
       a robot's tool travels more than max_step_mm between them relative to the part.
-    path_mm, speed: tolerances of a linear motion's tool relative to the part: distance from the planned
-      path (mm) and relative error of its mean speed over every speed_window_mm of path where the plan's
-      speed is steady (5 mm: shorter than the weld pool whose length the bead height responds over; the
-      error of each line's own mean speed and between single reconstructed instants are reported, not
-      judged: the written pulses place the torch to ~0.01 mm, up to ~1 % of a 2 mm line); line_time:
-      relative error of a weld or scan line's time against the planned time between its points.
+    tolerance: how closely a linear motion's tool follows the plan relative to the part
+      (`interpolation.FollowTolerance`, the criterion the fitting writes the points for: 0.1 mm, 1 % over
+      5 mm; the error of each line's own mean speed and between single reconstructed instants are
+      reported, not judged: the written pulses place the torch to ~0.01 mm, up to ~1 % of a 2 mm line);
+      line_time: relative error of a weld or scan line's time against the planned time between its points.
     together: every unit list of a line spread over the whole line (True), or each at its own written speed
       (False; whether the DX200 synchronises the groups of a line is not known).
     timing: "written" (each line's time from its written pulses and speeds) or "planned" (the plan's time
@@ -80,9 +80,7 @@ class ReplaySettings:
 
     samples_per_line: int = 4
     max_step_mm: float = 2.0
-    path_mm: float = 0.1
-    speed: float = 0.01
-    speed_window_mm: float = 5.0
+    tolerance: FollowTolerance = FollowTolerance()
     line_time: float = 0.01
     together: bool = True
     timing: str = "written"
@@ -96,11 +94,11 @@ class ReplaySettings:
         if not (isinstance(self.samples_per_line, int) and 1 <= self.samples_per_line <= MAX_SAMPLES_PER_LINE):
             raise InvalidInput(f"replay settings: samples_per_line must be an integer from 1 to {MAX_SAMPLES_PER_LINE}, "
                                f"got {self.samples_per_line!r}")
-        for name in ("max_step_mm", "path_mm", "speed", "line_time", "collision_step_deg", "clearance_mm"):
+        if not isinstance(self.tolerance, FollowTolerance):
+            raise InvalidInput(f"replay settings: tolerance must be a FollowTolerance, got {self.tolerance!r}")
+        for name in ("max_step_mm", "line_time", "collision_step_deg", "clearance_mm"):
             if not getattr(self, name) > 0:
                 raise InvalidInput(f"replay settings: {name} must be > 0, got {getattr(self, name)!r}")
-        if not self.speed_window_mm >= 0:
-            raise InvalidInput(f"replay settings: speed_window_mm must be >= 0, got {self.speed_window_mm!r}")
         if self.timing not in ("written", "planned"):
             raise InvalidInput(f"replay settings: timing must be 'written' or 'planned', got {self.timing!r}")
         if self.weld_form not in WELD_FORMS:
@@ -488,8 +486,8 @@ class ReplayReport:
                          "weld_path_deviation_mm": None if math.isnan(j.weld_deviation) else round(j.weld_deviation / MM, 4),
                          "weld_speed_error": None if math.isnan(j.weld_speed_error) else round(j.weld_speed_error, 5)}
                         for j in self.jobs],
-            "tolerances": {"path_mm": s.path_mm, "speed": s.speed, "speed_window_mm": s.speed_window_mm,
-                           "line_time": s.line_time},
+            "tolerances": {"path_mm": s.tolerance.path_mm, "speed": s.tolerance.speed,
+                           "speed_window_mm": s.tolerance.speed_window_mm, "line_time": s.line_time},
             "model": {"samples_per_line": s.samples_per_line, "groups_finish_together": s.together, "timing": s.timing,
                       "weld_form": s.weld_form, "blending": "ignored (exact stops, no acceleration)"},
             "replay_time_s": round(self.seconds, 3),
@@ -611,13 +609,14 @@ def _compare(lines: list[Line], reference: PlanReference, matched, controller: C
         if step.kind.linear and tool is not None:
             _follow_run(range(k, j + 1), lines, checks, step, tool, controller, settings)
         k = j + 1
+    tolerance = settings.tolerance
     for line, check in zip(lines, checks):
-        if check.deviation > settings.path_mm * MM:
+        if check.deviation > tolerance.path_mm * MM:
             problems.append(f"{line.where}: the {check.kind}'s tool is {check.deviation / MM:.3f} mm from the planned "
-                            f"path (tolerance {settings.path_mm:g} mm)")
-        if math.isfinite(check.speed_error) and abs(check.speed_error) > settings.speed:
+                            f"path (tolerance {tolerance.path_mm:g} mm)")
+        if math.isfinite(check.speed_error) and abs(check.speed_error) > tolerance.speed:
             problems.append(f"{line.where}: the {check.kind}'s speed relative to the part is {check.speed_error:+.1%} off "
-                            f"the plan over {settings.speed_window_mm:g} mm (tolerance {settings.speed:.0%})")
+                            f"the plan over {tolerance.speed_window_mm:g} mm (tolerance {tolerance.speed:.0%})")
         if check.kind.main and math.isfinite(check.time_error) and abs(check.time_error) > settings.line_time:
             problems.append(f"{line.where}: the {check.kind} line takes {check.time:.3f} s, planned {check.planned_time:.3f} s "
                             f"({check.time_error:+.1%}, tolerance {settings.line_time:.0%})")
@@ -636,8 +635,7 @@ def _follow_run(members, lines: list[Line], checks: list, step: PlannedStep, too
     q = np.concatenate([lines[k].q if n == 0 else lines[k].q[1:] for n, k in enumerate(timed)])
     owner = np.concatenate([np.full(len(lines[k].tau) - (n > 0), k) for n, k in enumerate(timed)])
     planned = PlannedPath(step.t, step.s, step.sd, tool_points(cell, step.q, tool, controller.part_frame))
-    following = follow(tau, tool_points(cell, q, tool, controller.part_frame), planned, steady=settings.speed,
-                       window=settings.speed_window_mm * MM)
+    following = settings.tolerance.follow(tau, tool_points(cell, q, tool, controller.part_frame), planned)
     interval_owner = np.searchsorted(timed, owner[1:])  # position in `timed` of each interval's line
     windowed = np.full(len(timed), np.nan)  # the worst windowed error over each line
     for a, b, error in zip(following.window_first, following.window_last, following.window_error):

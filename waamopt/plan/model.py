@@ -18,7 +18,7 @@ from ..retiming import Trajectory
 from ..slicing.layer import Layer
 from ..units import MM
 
-SLOWDOWN_TOLERANCE = 0.03  # a weld whose torch runs more than this below its command is reported
+CORNER_TURN = 20.0  # deg: a slowdown where the travel direction turns more than this is at a corner
 
 
 @dataclass(frozen=True, eq=False)
@@ -134,11 +134,13 @@ class Plan:
             return {}
         return {"level": self.layers[index].level, "region": self.layers[index].region}
 
-    def torch_slowdowns(self, tolerance: float = SLOWDOWN_TOLERANCE, edge: float = 0.01) -> list[dict]:
-        """Per weld pass whose timed motion runs the torch more than `tolerance` (relative) below its command
-        somewhere away from its ends (`edge`, m): where (part frame, mm) and how slow, the worst point of each.
-        A blended corner the cell cannot turn through at the weld speed shows here (the bead grows taller
-        there): the part's `stop_turn_deg` below that corner's turn welds it stop-turn-go instead."""
+    def torch_slowdowns(self, tolerance: Optional[float] = None, edge: float = 0.01) -> list[dict]:
+        """Per weld pass whose timed motion runs the torch more than `tolerance` (relative; default the problem's
+        acceptance.max_torch_slowdown) below its command somewhere away from its ends (`edge`, m): where (part
+        frame, mm; the time into the weld, s) and how slow, the worst point of each. A blended corner the cell
+        cannot turn through at the weld speed shows here (the bead grows taller there): its turn (deg) and the
+        part's `stop_turn_deg` below it that welds it stop-turn-go instead."""
+        tolerance = self.problem.spec.acceptance.max_torch_slowdown if tolerance is None else tolerance
         out = []
         for step in self.welds():
             tr, layer = step.trajectory, self.layers[step.layer]
@@ -149,9 +151,13 @@ class Plan:
             if slow[i] > tolerance:
                 at = np.interp(tr.s[i] - tr.path.s[0], layer.arclength, np.arange(len(layer.points)))
                 point = layer.points[int(round(at)) % len(layer.points)]
-                out.append({"layer": step.layer, **self._where(step.layer),
+                turn = corner_turn(layer, float(tr.s[i] - tr.path.s[0]), 2 * self.part.bead_width)
+                corner = {} if turn < CORNER_TURN else {"turn_deg": round(turn, 1),
+                                                        "stop_turn_deg": max(1.0, math.floor(turn) - 5.0)}
+                out.append({"layer": step.layer, **self._where(step.layer), "t_s": round(float(tr.t[i]), 3),
                             "at_mm": [round(float(v) / MM, 2) for v in point],
-                            "speed_mm_s": round(float(tr.sd[i]) / MM, 3), "command_mm_s": round(float(command[i]) / MM, 3)})
+                            "speed_mm_s": round(float(tr.sd[i]) / MM, 3), "command_mm_s": round(float(command[i]) / MM, 3),
+                            **corner})
         return out
 
     def summary(self) -> dict:
@@ -195,3 +201,21 @@ class Plan:
             ],
         }
 
+
+def corner_turn(layer: Layer, s: float, span: float) -> float:
+    """How far (deg) the layer's travel direction turns between `span` (m) of arclength before and after
+    path position s (m): a blended corner's whole turn. A closed loop wraps around."""
+    points, arclength, length = np.asarray(layer.points), layer.arclength, layer.length
+
+    def direction(at: float) -> np.ndarray:
+        if layer.closed:
+            at %= length
+        at = float(np.clip(at, 0.0, arclength[-1]))
+        i = int(np.clip(np.searchsorted(arclength, at, side="right") - 1, 0, len(points) - 1))
+        j = (i + 1) % len(points) if layer.closed else min(i + 1, len(points) - 1)
+        i = i if i != j else max(i - 1, 0)
+        d = points[j] - points[i]
+        return d / max(np.linalg.norm(d), 1e-12)
+
+    cos = float(np.clip(direction(s - span) @ direction(s + span), -1.0, 1.0))
+    return math.degrees(math.acos(cos))
