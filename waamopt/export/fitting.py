@@ -13,8 +13,9 @@ halved on the planned path until its pieces pass (or `max_split` is reached); no
 from or stops to rest (no cut makes that constant-speed). Another robot moving in the same motion (the scanner riding ahead
 of the torch in continuous mode) has its tool kept within `rider_mm` of its own planned path (its speed is
 not held: a scan is registered from the recorded joints, and the scanner only has to look where planned).
-No axis turns more than `max_turn_deg` in one line. Greedy from the first sample: the farthest b that passes is found by
-doubling and bisection (a line that passes is assumed to pass when shortened).
+No axis turns more than `max_turn_deg` in one line. Every plateau of the planned speed starts and ends at a
+written point; between them, greedy from the first sample: the farthest b that passes is found by doubling
+and bisection (a line that passes is assumed to pass when shortened).
 """
 
 from __future__ import annotations
@@ -48,6 +49,9 @@ class FitSettings:
     max_split: how often an interval between two neighbouring samples that does not pass is halved on the
       planned path (3: into at most 8 lines), while the pieces stay at least min_line_mm long (the written
       pulses place the torch to ~0.01 mm, 2 % of a 0.5 mm line).
+    min_ramp_s: a start from or stop to rest quicker than this (s, a few of the controller's interpolation
+      periods; a weld's takes ~3 ms) is written as part of its plateau's first or last line, not as a line of
+      its own whose V could not be written closer than its own size.
     max_turn_deg: the most any axis turns in one line (a multi-turn rotate axis could turn the part several
       times in one joint-linear line; whether the controller takes such a line as written is not known, so
       the default stays within a quarter turn).
@@ -60,6 +64,7 @@ class FitSettings:
     max_split: int = 3
     min_line_mm: float = 0.5
     max_turn_deg: float = 90.0
+    min_ramp_s: float = 0.02
 
     def __post_init__(self):
         if not isinstance(self.tolerance, FollowTolerance):
@@ -104,14 +109,11 @@ class _Fit:
     def rows(self, s: np.ndarray, q=None) -> _Rows:
         return _Rows(self.trajectory, self.controller, [tool for _, tool in self.tools], s, q)
 
-    def check(self, q: np.ndarray, t: np.ndarray, paths: Sequence[PlannedPath], before=None,
-              end: bool = False) -> tuple[float, object]:
+    def check(self, q: np.ndarray, t: np.ndarray, paths: Sequence[PlannedPath], before=None) -> tuple[float, object]:
         """A line from q[0] to q[-1] over the planned time t[0]..t[-1], checked at the rows between: every
         tool's distance from its path, and the motion's own tool's speed over windows of path (the line
-        before it included, so that windows across their common point count); end: a line that starts or
-        ends the motion, whose speed is also held between single rows where the plan's is steady (a
-        window over its start from or stop to rest is not judged, its steady rest is). Returns its score, the worst
-        error over its tolerance (the line passes at <= 1; inf: it takes no time or turns an axis too far),
+        before it, one window's length of them, so that windows across their common points count).
+        Returns its score, the worst error over its tolerance (the line passes at <= 1; inf: it takes no time or turns an axis too far),
         and what the next line needs as `before` (the interpolated samples of the motion's tool and their
         planned rows)."""
         tau = t - t[0]
@@ -137,8 +139,6 @@ class _Fit:
                 record = record or self.history(t, p, planned)
                 following = settings.tolerance.follow(t, p, planned)
                 windows = following.window_error[following.window_last >= skip]
-                if end:
-                    windows = np.concatenate([windows, following.speed_error[skip:]])
                 score = max(score, following.deviation[skip:].max() / self.tolerance[0],
                             np.abs(windows[np.isfinite(windows)]).max(initial=0.0) / self.speed_tolerance)
                 t = tau + t[skip]  # (this line's own times again for the next variant)
@@ -173,69 +173,92 @@ def fit_points(trajectory, controller: Controller, variants: Sequence[Sequence[U
     frame) of `tools` (the motion's own first, then other robots moving with it) follows its planned path
     relative to the part within the settings' tolerances.
 
-    The last line is chosen first (its earliest start that passes), then lines greedily from the start up
-    to it, each to its farthest sample that passes. The first and last line hold the plan's start from and
-    stop to rest, which a constant-speed line cannot follow: its time spread over a longer line weighs
-    less, so where none passes the least bad one is taken. Elsewhere, where even two neighbouring samples
-    do not pass, their interval is halved on the planned path (`FitSettings.max_split`)."""
-    s = trajectory.path.s
+    Every plateau of the planned speed (`steady_plateaus`) starts and ends at a written point (a path sample
+    within a short line of it gives way): a line from a start from rest, a stop or a change of speed into a
+    plateau would run at the mean of both, which the replay judges inside the plateau. Between these points
+    lines are chosen greedily, each to its farthest sample that passes path and speed (windows over a change
+    of speed are not judged: the planned speed is not steady there); where even two neighbouring samples do
+    not pass, their interval is halved on the planned path (`FitSettings.max_split`)."""
+    samples = trajectory.path.s
+    if len(samples) < 3 or controller.part_frame is None:
+        return np.array(samples, dtype=float)
+    plateaus = steady_plateaus(trajectory, settings.tolerance.speed, settings.min_line_mm * MM)
+    ends = plateaus.ravel()
+    t_ends, t_last = times_at(trajectory, ends), times_at(trajectory, samples[-1:])[0]
+    ends = ends[(t_ends > settings.min_ramp_s) & (t_last - t_ends > settings.min_ramp_s)]  # a start or stop
+    short = settings.min_line_mm * MM  # quicker than min_ramp_s is written as part of the plateau's line
+    near = (np.abs(samples[:, None] - ends[None, :]) < short).any(axis=1)
+    near[[0, -1]] = False  # a path sample within a short line of a plateau's end gives way to it
+    s = np.unique(np.concatenate([samples[~near], ends]))  # the path samples and the plateaus' exact ends
     n = len(s)
-    if n < 3 or controller.part_frame is None:
-        return np.array(s, dtype=float)
     fit = _Fit(trajectory, controller, variants, tools, settings)
     k = settings.checks_per_interval
     u = np.arange(k) / k
     grid = np.append((s[:-1, None] + u[None, :] * np.diff(s)[:, None]).ravel(), s[-1])
     q = trajectory.geometry(grid)
-    q[::k] = trajectory.path.q  # the samples exactly (the spline passes through them)
+    sample = np.isin(s, samples)
+    q[::k][sample] = trajectory.path.q[np.searchsorted(samples, s[sample])]  # the samples exactly
     rows = fit.rows(grid, q)
+    breaks = np.unique(np.concatenate([[0, n - 1], np.searchsorted(s, ends)]))
 
     def line(a: int, b: int, before=None) -> tuple[float, object]:
-        return fit.check(*rows.window(a * k, b * k), before, end=a == 0 or b == n - 1)
+        return fit.check(*rows.window(a * k, b * k), before)
 
-    def reach(a: int, limit: int, before, backwards: bool = False) -> tuple[int, float, object]:
-        """The farthest end b <= limit of a passing line from a (backwards: the earliest start of a passing
-        line ending at `limit`), its score and record: the length doubled until a line fails (at an end of
-        the motion every doubling is tried: a start from or stop to rest makes short lines fail where
-        longer ones pass), then bisection past the longest that passed. If none passes: the single
-        interval, or at an end of the motion the least bad length."""
+    def reach(a: int, limit: int, before) -> tuple[int, float, object]:
+        """The farthest end b <= limit of a passing line from a, its score and record: the length doubled
+        until a line fails, then bisection past the longest that passed; the single interval if none passes."""
         span = limit - a
         lengths = sorted({min(2 ** j, span) for j in range(0, int(np.ceil(np.log2(span))) + 1)} | {span})
-        evaluate = (lambda d: line(limit - d, limit)) if backwards else (lambda d: line(a, a + d, before))
         tried = {}
         for d in lengths:
-            tried[d] = evaluate(d)
-            if d > 1 and tried[d][0] > 1.0 and not (backwards or a == 0):
+            tried[d] = line(a, a + d, before)
+            if d > 1 and tried[d][0] > 1.0:
                 break
         passed = [d for d, (score, _) in tried.items() if score <= 1.0]
-        if passed:
-            good = max(passed)
-            bad = min((d for d in tried if d > good), default=None)
-            while bad is not None and bad - good > 1:
-                mid = (good + bad) // 2
-                tried[mid] = evaluate(mid)
-                good, bad = (mid, bad) if tried[mid][0] <= 1.0 else (good, mid)
-        elif backwards or a == 0:
-            good = min(tried, key=lambda d: (tried[d][0], -d))
-        else:
-            good = 1
+        good = max(passed) if passed else 1
+        bad = min((d for d in tried if d > good), default=None)
+        while passed and bad is not None and bad - good > 1:
+            mid = (good + bad) // 2
+            tried[mid] = line(a, a + mid, before)
+            good, bad = (mid, bad) if tried[mid][0] <= 1.0 else (good, mid)
         score, record = tried[good]
-        return (limit - good if backwards else a + good), score, record
+        return a + good, score, record
 
-    if line(0, n - 1)[0] <= 1.0:
-        return np.array([s[0], s[-1]], dtype=float)
-    last = reach(0, n - 1, None, backwards=True)[0]
-    out, before, a = [float(s[0])], None, 0
-    while a < last:
-        b, score, record = reach(a, last, before)
-        if b == a + 1 and score > 1.0 and a > 0:
-            depth = min(settings.max_split, int(np.log2(max((s[b] - s[a]) / (settings.min_line_mm * MM), 1))))
-            pieces, before = fit.split(float(s[a]), float(s[b]), before, depth)
-            out += pieces
-        else:
-            out.append(float(s[b]))
-            before = record if a > 0 else None  # the start from rest's own slowness is not the next line's
-        a = b
-    if last < n - 1:
-        out.append(float(s[-1]))
+    def steady_lines(a: int, b: int) -> list[float]:
+        """Positions after sample a up to sample b of lines that keep path and speed, greedily."""
+        out, before = [], None
+        while a < b:
+            end, score, record = reach(a, b, before)
+            if end == a + 1 and score > 1.0:
+                depth = min(settings.max_split, int(np.log2(max((s[end] - s[a]) / (settings.min_line_mm * MM), 1))))
+                pieces, before = fit.split(float(s[a]), float(s[end]), before, depth)
+                out += pieces
+            else:
+                out.append(float(s[end]))
+                before = record
+            a = end
+        return out
+
+    out = [float(s[0])]
+    for a, b in zip(breaks, breaks[1:]):  # a plateau, or the change of speed between two
+        out += steady_lines(int(a), int(b))
     return np.asarray(out)
+
+
+def steady_plateaus(trajectory, steady: float, shortest: float) -> np.ndarray:
+    """The plateaus of the timed motion's speed, (m, 2) path positions (m) of their ends: stretches at least
+    `shortest` (m) long over which the planned speed (on the trajectory's dense samples) varies by no more
+    than `steady` (relative), each as long as it goes from where it starts. A line across a plateau's end
+    would run at the mean of the change of speed and the plateau, which the replay judges inside the plateau."""
+    s, sd = np.asarray(trajectory.s, dtype=float), np.asarray(trajectory.sd, dtype=float)
+    out, a = [], 0
+    while a < len(s) - 1:
+        lo = np.minimum.accumulate(sd[a:])
+        hi = np.maximum.accumulate(sd[a:])
+        ok = np.flatnonzero(~(lo >= (1.0 - steady) * hi))
+        b = a + (int(ok[0]) - 1 if len(ok) else len(s) - 1 - a)
+        if s[b] - s[a] >= shortest:
+            out.append((s[a], s[b]))
+        a = max(b, a + 1)
+    inside = (np.asarray(out) if out else np.zeros((0, 2))).clip(trajectory.path.s[0], trajectory.path.s[-1])
+    return inside

@@ -66,7 +66,11 @@ class ReplaySettings:
       (`interpolation.FollowTolerance`, the criterion the fitting writes the points for: 0.1 mm, 1 % over
       5 mm; the error of each line's own mean speed and between single reconstructed instants are
       reported, not judged: the written pulses place the torch to ~0.01 mm, up to ~1 % of a 2 mm line);
-      line_time: relative error of a weld or scan line's time against the planned time between its points.
+      line_time: relative error of a weld or scan line's time against the planned time between its points,
+      judged where the plan's speed is steady by the tolerance's criterion over most of the line
+      (`STEADY_SHARE` of its time; a line of a start from rest, a stop or a change of speed cannot run at the
+      plan's varying speed, and its V is written no closer than 0.1 of a low speed: its time is reported, not
+      judged, as its speed is).
     together: every unit list of a line spread over the whole line (True), or each at its own written speed
       (False; whether the DX200 synchronises the groups of a line is not known).
     timing: "written" (each line's time from its written pulses and speeds) or "planned" (the plan's time
@@ -240,6 +244,8 @@ class PlanReference:
                    float(folder.summary.get("scan_standoff_mm", 95.0)) * MM)
 
 
+STEADY_SHARE = 0.9  # a line whose plan is steady (FollowTolerance) over this share of its time has its time judged
+
 PlanSource = Union[Plan, PlanFolder, PlanReference, Path, str, None]  # what a replay is compared with
 
 
@@ -397,6 +403,7 @@ class LineCheck:
     speed_error: float = math.nan
     line_speed_error: float = math.nan
     within_error: float = math.nan
+    steady: bool = False  # the plan's speed is steady over most of the line (STEADY_SHARE of its time): judged
 
     @property
     def time_error(self) -> float:
@@ -617,7 +624,7 @@ def _compare(lines: list[Line], reference: PlanReference, matched, controller: C
         if math.isfinite(check.speed_error) and abs(check.speed_error) > tolerance.speed:
             problems.append(f"{line.where}: the {check.kind}'s speed relative to the part is {check.speed_error:+.1%} off "
                             f"the plan over {tolerance.speed_window_mm:g} mm (tolerance {tolerance.speed:.0%})")
-        if check.kind.main and math.isfinite(check.time_error) and abs(check.time_error) > settings.line_time:
+        if check.kind.main and check.steady and math.isfinite(check.time_error) and abs(check.time_error) > settings.line_time:
             problems.append(f"{line.where}: the {check.kind} line takes {check.time:.3f} s, planned {check.planned_time:.3f} s "
                             f"({check.time_error:+.1%}, tolerance {settings.line_time:.0%})")
     return checks, steps
@@ -647,11 +654,14 @@ def _follow_run(members, lines: list[Line], checks: list, step: PlannedStep, too
         mine = np.flatnonzero(owner == k)
         first = mine[0] - (1 if n > 0 else 0)  # the line starts at the sample the one before ends on
         covered = following.planned_t[mine[-1]] - following.planned_t[first]
-        steady = np.isfinite(following.speed_error[interval_owner == n]).all()
+        own = interval_owner == n
+        steady = np.isfinite(following.speed_error[own]).all()
+        spans = np.abs(np.diff(following.planned_t[first:mine[-1] + 1]))
+        share = spans[np.isfinite(following.speed_error[own])].sum() / max(spans.sum(), 1e-12)
         checks[k] = replace(checks[k], deviation=float(following.deviation[mine].max()),
                             speed_error=float(windowed[n]),
                             line_speed_error=covered / lines[k].time - 1.0 if steady else math.nan,
-                            within_error=_worst(following.speed_error[interval_owner == n]))
+                            within_error=_worst(following.speed_error[own]), steady=bool(share >= STEADY_SHARE))
 
 
 def _worst(errors: np.ndarray) -> float:
