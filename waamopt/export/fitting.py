@@ -104,6 +104,7 @@ class _Fit:
         self.settings = settings
         self.tolerance = [settings.margin * settings.tolerance.path_mm * MM] + [settings.rider_mm * MM] * (len(tools) - 1)
         self.speed_tolerance = settings.margin * settings.tolerance.speed
+        self.holds_speed = settings.tolerance.holds_speed(trajectory.path.kind)
         self.turn = np.radians(settings.max_turn_deg)
 
     def rows(self, s: np.ndarray, q=None) -> _Rows:
@@ -138,7 +139,7 @@ class _Fit:
                 skip = len(t) - len(tau)  # samples of the lines before
                 record = record or self.history(t, p, planned)
                 following = settings.tolerance.follow(t, p, planned)
-                windows = following.window_error[following.window_last >= skip]
+                windows = following.window_error[following.window_last >= skip] if self.holds_speed else np.zeros(0)
                 score = max(score, following.deviation[skip:].max() / self.tolerance[0],
                             np.abs(windows[np.isfinite(windows)]).max(initial=0.0) / self.speed_tolerance)
                 t = tau + t[skip]  # (this line's own times again for the next variant)
@@ -180,7 +181,7 @@ def fit_points(trajectory, controller: Controller, variants: Sequence[Sequence[U
     of speed are not judged: the planned speed is not steady there); where even two neighbouring samples do
     not pass, their interval is halved on the planned path (`FitSettings.max_split`)."""
     samples = trajectory.path.s
-    if len(samples) < 3 or controller.part_frame is None:
+    if controller.part_frame is None:
         return np.array(samples, dtype=float)
     plateaus = steady_plateaus(trajectory, settings.tolerance.speed, settings.min_line_mm * MM)
     ends = plateaus.ravel()
@@ -204,44 +205,53 @@ def fit_points(trajectory, controller: Controller, variants: Sequence[Sequence[U
     def line(a: int, b: int, before=None) -> tuple[float, object]:
         return fit.check(*rows.window(a * k, b * k), before)
 
-    def reach(a: int, limit: int, before) -> tuple[int, float, object]:
-        """The farthest end b <= limit of a passing line from a, its score and record: the length doubled
-        until a line fails, then bisection past the longest that passed; the single interval if none passes."""
+    def reach(a: int, limit: int, before, every: bool = False, backwards: bool = False) -> tuple[int, float, object]:
+        """The farthest end b <= limit of a passing line from a (backwards: the earliest start of a passing
+        line ending at `limit`), its score and record: the length doubled until a line fails, then bisection
+        past the longest that passed. every: every doubling is tried (a line that takes in a start from or
+        stop to rest passes only when long enough to spread it); if none passes, the least bad of them."""
         span = limit - a
         lengths = sorted({min(2 ** j, span) for j in range(0, int(np.ceil(np.log2(span))) + 1)} | {span})
+        evaluate = (lambda d: line(limit - d, limit)) if backwards else (lambda d: line(a, a + d, before))
         tried = {}
         for d in lengths:
-            tried[d] = line(a, a + d, before)
-            if d > 1 and tried[d][0] > 1.0:
+            tried[d] = evaluate(d)
+            if d > 1 and tried[d][0] > 1.0 and not every:
                 break
         passed = [d for d, (score, _) in tried.items() if score <= 1.0]
-        good = max(passed) if passed else 1
-        bad = min((d for d in tried if d > good), default=None)
-        while passed and bad is not None and bad - good > 1:
-            mid = (good + bad) // 2
-            tried[mid] = line(a, a + mid, before)
-            good, bad = (mid, bad) if tried[mid][0] <= 1.0 else (good, mid)
+        if passed:
+            good = max(passed)
+            bad = min((d for d in tried if d > good), default=None)
+            while bad is not None and bad - good > 1:
+                mid = (good + bad) // 2
+                tried[mid] = evaluate(mid)
+                good, bad = (mid, bad) if tried[mid][0] <= 1.0 else (good, mid)
+        else:
+            good = min(tried, key=lambda d: (tried[d][0], -d)) if every else 1
         score, record = tried[good]
-        return a + good, score, record
+        return (limit - good if backwards else a + good), score, record
 
-    def steady_lines(a: int, b: int) -> list[float]:
-        """Positions after sample a up to sample b of lines that keep path and speed, greedily."""
-        out, before = [], None
-        while a < b:
-            end, score, record = reach(a, b, before)
-            if end == a + 1 and score > 1.0:
+    def steady_lines(a: int, b: int, from_rest: bool, to_rest: bool) -> list[float]:
+        """Positions after sample a up to sample b of lines that keep path and speed, greedily; a stretch that
+        takes in the motion's start from rest (from_rest) or its stop to rest (to_rest, its last line chosen
+        first) tries every doubling of that line."""
+        out, before, first = [], None, from_rest
+        last = reach(a, b, None, every=True, backwards=True)[0] if to_rest and b - a > 1 else b
+        while a < last:
+            end, score, record = reach(a, last, before, every=first)
+            if end == a + 1 and score > 1.0 and not first:
                 depth = min(settings.max_split, int(np.log2(max((s[end] - s[a]) / (settings.min_line_mm * MM), 1))))
                 pieces, before = fit.split(float(s[a]), float(s[end]), before, depth)
                 out += pieces
             else:
                 out.append(float(s[end]))
-                before = record
-            a = end
-        return out
+                before = record if not first else None  # the start from rest's slowness is not the next line's
+            a, first = end, False
+        return out + ([float(s[b])] if last < b else [])
 
     out = [float(s[0])]
     for a, b in zip(breaks, breaks[1:]):  # a plateau, or the change of speed between two
-        out += steady_lines(int(a), int(b))
+        out += steady_lines(int(a), int(b), from_rest=bool(a == 0), to_rest=bool(b == n - 1))
     return np.asarray(out)
 
 

@@ -247,7 +247,7 @@ class Following:
 class FollowTolerance:
     """How closely the controller's motion must follow the plan along a linear motion: the one criterion that
     the job fitting writes points for and the job replay judges by. The tool within `path_mm` of its planned
-    path relative to the part; its mean speed within `speed` (relative) of the plan's over every
+    path relative to the part; for a weld or scan (`holds_speed`), its mean speed within `speed` (relative) of the plan's over every
     `speed_window_mm` of path where the planned speed varies by no more than `speed` (5 mm: shorter than the
     weld pool whose length the bead height responds over)."""
 
@@ -261,6 +261,12 @@ class FollowTolerance:
                 raise InvalidInput(f"follow tolerance: {name} must be > 0, got {getattr(self, name)!r}")
         if not self.speed_window_mm >= 0:
             raise InvalidInput(f"follow tolerance: speed_window_mm must be >= 0, got {self.speed_window_mm!r}")
+
+    @staticmethod
+    def holds_speed(kind) -> bool:
+        """Whether the speed of a motion of this kind (`paths.MotionKind`) is held: where the arc deposits or
+        the laser measures (weld, scan); an approach or retract only keeps its path."""
+        return kind.main
 
     def follow(self, tau: np.ndarray, p: np.ndarray, planned: PlannedPath) -> "Following":
         """`follow` with this criterion's steadiness and window: what the fitting and the replay measure."""

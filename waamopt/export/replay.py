@@ -621,7 +621,7 @@ def _compare(lines: list[Line], reference: PlanReference, matched, controller: C
         if check.deviation > tolerance.path_mm * MM:
             problems.append(f"{line.where}: the {check.kind}'s tool is {check.deviation / MM:.3f} mm from the planned "
                             f"path (tolerance {tolerance.path_mm:g} mm)")
-        if math.isfinite(check.speed_error) and abs(check.speed_error) > tolerance.speed:
+        if tolerance.holds_speed(check.kind) and math.isfinite(check.speed_error) and abs(check.speed_error) > tolerance.speed:
             problems.append(f"{line.where}: the {check.kind}'s speed relative to the part is {check.speed_error:+.1%} off "
                             f"the plan over {tolerance.speed_window_mm:g} mm (tolerance {tolerance.speed:.0%})")
         if check.kind.main and check.steady and math.isfinite(check.time_error) and abs(check.time_error) > settings.line_time:
