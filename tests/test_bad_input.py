@@ -164,6 +164,20 @@ CASES.update({  # issue 25
 })
 
 
+CASES.update({  # issue 25, item 3: checks before work (a plan refuses what a simulation would, before planning)
+    "plan: an unknown simulation.scenario": (lambda f: ["plan", str(_problem(f, problem_changes={"simulation": {
+                                                 "scenario": "aluminum"}})), "--out", str(f / "out"), "--quiet"],
+                                             r"problem\.yaml: simulation: scenario: .*'aluminum'.*bundled scenarios: aluminium"),
+    "plan: a misspelt scenario key": (lambda f: ["plan", str(_problem(f, problem_changes={"simulation": {
+                                          "scenario": "aluminium", "scanner": {"rate_hzz": 50}}})), "--out", str(f / "out"),
+                                          "--quiet"],
+                                      r"scanner\.rate_hzz: unknown key 'rate_hzz' \(did you mean 'rate_hz'\?\)"),
+    "plan: a scenario value out of range": (lambda f: ["plan", str(_problem(f, problem_changes={"simulation": {
+                                                "scenario": "aluminium", "plant": {"levelling": 2}}})), "--out",
+                                                str(f / "out"), "--quiet"], r"plant\.levelling"),
+})
+
+
 def _plan_folder(folder: Path, layers: bool = False, drop: str = "") -> Path:
     """A plan folder cut short: its summary.json without key `drop` (and, with `layers`, a layers.csv of two
     straight layers)."""

@@ -10,6 +10,7 @@ from pydantic import Field
 
 from .redundancy.settings import ResolutionSettings
 from .resources import resolve_file
+from .sim.scenario import problem_scenario
 from .specfile import StrictModel, read_mapping, validate
 
 
@@ -64,7 +65,7 @@ class ProblemSpec(StrictModel):
     planning: PlanningSpec = PlanningSpec()
     placement: Optional[PlacementSpec] = None  # overrides the part's
     acceptance: AcceptanceSpec = AcceptanceSpec()
-    simulation: dict = {}  # the simulated plant and scanner scenario (see waamopt.sim)
+    simulation: dict = {}  # the simulated plant and scanner scenario (see waamopt.sim; checked by load_problem)
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,10 +90,16 @@ class Problem:
 
 
 def load_problem(path: Union[str, Path]) -> Problem:
-    """Load a problem file, or a bundled problem by name (e.g. 'wall_er4043')."""
+    """Load a problem file, or a bundled problem by name (e.g. 'wall_er4043'). Everything the file says is
+    checked here, before any work: a `simulation:` block too (its scenario file, keys and values), so that
+    `plan` refuses what `simulate` would, instead of planning first. (An empty block stands for the bundled
+    scenario of the part's material, which only a simulation needs: `problem_scenario` checks it then.)"""
     path = resolve_file(path, "problem")
     spec = validate(ProblemSpec, read_mapping(path), path)
     base = path.parent
     part = resolve_file(spec.part, "part", base, where=(path, "part"))
     cell = resolve_file(spec.cell, "cell", base, where=(path, "cell")) if spec.cell else None
-    return Problem(spec.name, path, part, cell, spec)
+    problem = Problem(spec.name, path, part, cell, spec)
+    if spec.simulation:
+        problem_scenario(problem)
+    return problem
