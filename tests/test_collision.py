@@ -284,3 +284,56 @@ def test_part_geometry_refuses_flat_hulls_and_wrong_labels():
         PartGeometry("S1.tcp", [[0, 0, 0]], [[0.01, 0.01, 0.01]], hulls=(cube,), labels=("a", "a"))
     named = PartGeometry("S1.tcp", [[0, 0, 0]], [[0.01, 0.01, 0.01]], hulls=(cube,), labels=("layer0.box", "layers0-3.sector1of4"))
     assert named.names == ["part.layer0.box", "part.layers0-3.sector1of4"]
+
+
+# ----- issue 25, item 6: the clearance that matters, per kind, without pairs a motion does not move -----
+
+def test_pairs_are_kinds_torch_and_scanner_apart(cell, checker):
+    """The torch and the scanner against the part are kinds of their own (one 'tool-part' line hid which)."""
+    kind = checker.pair_kind
+    assert kind("R1.torch", "part.box_0") == kind("part.hull_2", "R1.torch") == "torch-part"
+    assert kind("part.box_0", "R2.scanner") == "scanner-part"
+    assert kind("S1.tilt", "part.box_0") == kind("R1.link_6", "part.box_0") == "robot-part"
+    assert kind("R1.torch", "S1.plate") == kind("R1.link_4", "R2.link_4") == "robot-robot"
+    assert kind("R1.link_1", "obstacle.wall") == "robot-cell"
+    assert kind("R2.link_4", "R2.scanner") == "self"
+
+
+def test_a_pair_the_motion_does_not_move_is_no_clearance_of_it(cell, checker):
+    """At home the positioner's table is 10 mm from its own base column. A motion of R1 alone cannot change
+    that distance: it is no clearance of that motion (the headline of every plan was such a pair, 'min
+    clearance 3.6 mm', R2.link_4 vs R2.scanner); a motion that tilts the table can, and reports it."""
+    arm = np.tile(cell.home, (5, 1))
+    arm[:, 0] += np.linspace(0.0, 0.3, 5)  # R1.S turns
+    report = checker.check_trajectory(arm)
+    assert report.closest.pair == "S1.base_column vs S1.table"  # (still the nearest pair of all)
+    assert "S1.base_column vs S1.table" not in {p.pair for p in report.by_kind.values()}
+    assert all(p.a.startswith("R1.") or p.b.startswith("R1.") for p in report.by_kind.values())  # what R1 moves
+    tilt = np.tile(cell.home, (5, 1))
+    tilt[:, 12] += np.linspace(0.0, 0.05, 5)  # S1.tilt moves the table relative to the column
+    report = checker.check_trajectory(tilt)
+    assert report.by_kind["self"].pair == "S1.base_column vs S1.table"
+    assert report.closest.kind == "self" and report.headline.kind != "self"  # a group against itself: no headline
+    assert report.clearance == report.headline.distance > report.min_distance
+    single = checker.check(cell.home)  # one configuration: every pair counts
+    assert single.by_kind["self"].distance == pytest.approx(single.min_distance)
+
+
+def test_the_closest_pair_of_each_kind_carries_its_points(cell, checker):
+    """Each kind's closest pair is the minimum over the samples, with its witness points in the world frame
+    (their distance is the pair's), its sample and configuration: where it is."""
+    part = PartGeometry.stacked_layers("S1.tcp", length=0.065, width=0.004, heights=[0.002] * 5)
+    q = cell.home.copy()
+    X_WS = cell.pose(q, "S1.tcp")
+    z = X_WS[:3, 2]
+    qs = np.array([solve_torch_pose(cell, q, X_WS[:3, 3] + (0.010 + 0.004 * k) * z + 0.02 * k * X_WS[:3, 0], -z)
+                   for k in range(4)])
+    report = checker.check_trajectory(qs, part=part, max_step=None)
+    torch = report.by_kind["torch-part"]
+    assert torch.kind == "torch-part" and torch.a == "R1.torch" and torch.b.startswith("part.")
+    assert np.linalg.norm(torch.points[1] - torch.points[0]) == pytest.approx(abs(torch.distance), abs=1e-6)
+    each = [checker.clearances(q_k, part=part)["torch-part"].distance for q_k in qs]
+    assert torch.distance == pytest.approx(min(each)) and torch.sample == int(np.argmin(each))
+    np.testing.assert_array_equal(torch.q, qs[torch.sample])
+    assert report.headline.kind in ("torch-part", "robot-part", "robot-robot")
+    assert report.clearance == min(p.distance for k, p in report.by_kind.items() if k != "self")

@@ -302,3 +302,64 @@ def test_the_plans_replay_is_the_replay_command_on_its_folder(tmp_path, capsys):
 def test_an_unknown_check_is_refused(tmp_path):
     with pytest.raises(SystemExit):
         main(["plan", "wall_er4043", "--out", str(tmp_path / "x"), "--accept", "nosuch"])
+
+
+# ----- issue 25, item 6: the headline clearance is the one that matters, per kind, and says where -----
+
+def _at_its_time(plan, entry):
+    """The step and the configuration at an entry's plan time."""
+    from waamopt.report.facts import joints_at
+
+    q, index = joints_at(plan, [entry["t_s"]])
+    return plan.steps[int(index[0])], q[0]
+
+
+def test_the_headline_clearance_is_not_a_robot_against_its_own_wrist(plan):
+    """'min clearance 3.6 mm' was R2.link_4 vs R2.scanner in every plan: the wrist's own parts. They are
+    reported per kind as a robot against itself, never as the headline; every clearance says where it is as
+    a user reads it (layer, motion, plan time; not 'sample 4339'), the time being the configuration's."""
+    import re
+
+    from waamopt.cell.collision import CLEARANCE_KINDS, HEADLINE_KINDS, CollisionChecker
+
+    s = plan.summary()
+    clearances = s["clearances"]
+    assert list(clearances) == list(CLEARANCE_KINDS)
+    own = clearances["self"]
+    assert own["pair"] in ("R1.link_4 vs R1.torch", "R2.link_4 vs R2.scanner") and own["distance_mm"] < 10
+    headline = [c["distance_mm"] for kind, c in clearances.items() if kind in HEADLINE_KINDS and c is not None]
+    assert s["min_collision_distance_mm"] == min(headline, default=s["clearance_window_mm"]) > own["distance_mm"]
+    assert s["clearance_window_mm"] == plan.problem.spec.planning.clearance_window_mm
+    assert s["closest_pair"] is None or "sample" not in s["closest_pair"]
+    checker = CollisionChecker(plan.cell, max_distance=0.05)
+    for kind, entry in clearances.items():
+        if entry is None:
+            continue
+        assert re.fullmatch(r"layer \d+, (move|approach|weld|retract|scan), t = \d+\.\d s", entry["where"]), entry
+        step, q = _at_its_time(plan, entry)
+        assert (step.layer, step.kind.value) == (entry["layer"], entry["motion"])
+        if kind == "self":  # (no part needed to measure it again)
+            assert checker.clearances(q)["self"].distance / 1e-3 == pytest.approx(entry["distance_mm"], abs=0.05)
+
+
+@pytest.mark.slow
+def test_plan_names_each_clearance_that_matters_with_where(tmp_path, capsys):
+    """With a window wide enough to measure them, the torch to the part and the torch to the positioner's
+    plate are the plan's clearances; the message and summary.json name each with its pair and where."""
+    import re
+
+    problem = fast_problem(tmp_path, max_layers=2, planning__clearance_window_mm=50.0)
+    out = tmp_path / "plan"
+    assert main(["plan", str(problem), "--out", str(out), "--quiet", "--no-view", "--no-plots", "--no-jobs"]) == 0
+    printed = capsys.readouterr().out
+    s = json.loads((out / "summary.json").read_text())
+    torch, plate = s["clearances"]["torch-part"], s["clearances"]["robot-robot"]
+    assert torch["pair"].startswith("R1.torch vs part.") and 20 < torch["distance_mm"] < 50
+    assert plate["pair"] == "R1.torch vs S1.plate" and 20 < plate["distance_mm"] < 50
+    headline = min((torch, plate), key=lambda c: c["distance_mm"])
+    assert s["min_collision_distance_mm"] == headline["distance_mm"]
+    assert s["closest_pair"].startswith(headline["pair"]) and headline["where"] in s["closest_pair"]
+    line = next(line for line in printed.splitlines() if line.startswith("clearances: "))
+    assert re.search(rf"torch to part {torch['distance_mm']:.1f} mm \(R1\.torch vs part\.\S+, layer \d, \w+, t = [\d.]+ s\)",
+                     line), line
+    assert "robot to robot" in line and "sample" not in line and "beyond 50 mm" in line  # (the scanner is farther)

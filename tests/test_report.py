@@ -251,15 +251,16 @@ def test_clearances_are_reported_by_kind(plan):
         np.testing.assert_allclose(m.distance, np.min(np.vstack(list(m.by_kind.values())), axis=0))
         for kind, pair in m.closest_by_kind.items():
             a, b = pair.split(" - ")
-            if kind == "tool-part":
-                assert {a.split(".")[0], b.split(".")[0]} & {"part"} and ({a, b} & {"R1.torch", "R2.scanner"})
+            if kind in ("torch-part", "scanner-part"):
+                assert {a.split(".")[0], b.split(".")[0]} & {"part"} and ({a, b} & {"torch-part": {"R1.torch"},
+                                                                                    "scanner-part": {"R2.scanner"}}[kind])
             elif kind == "self":
                 assert a.split(".")[0] == b.split(".")[0]
             elif kind == "robot-robot":
                 assert a.split(".")[0] != b.split(".")[0] and "part" not in (a.split(".")[0], b.split(".")[0])
     # while welding, the torch is the closest thing to the part, well under the search window
-    assert all(m.by_kind["tool-part"].min() < m.by_kind["robot-part"].min() for m in welds)
-    assert all(m.by_kind["tool-part"].min() < 0.5 * m.window for m in welds)
+    assert all(m.by_kind["torch-part"].min() < m.by_kind["robot-part"].min() for m in welds)
+    assert all(m.by_kind["torch-part"].min() < 0.5 * m.window for m in welds)
 
 
 def test_joints_are_drawn_in_degrees_against_their_limits(plan):

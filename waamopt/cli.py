@@ -121,6 +121,7 @@ def cmd_plan(args) -> int:
     from .plan import plan_part
     from .plan.checks import Check, failures_text, slowdown_text
     from .plan.folder import check_sample_period
+    from .plan.model import clearances_text
     from .problem import load_problem
 
     check_output_folder(args.out, force=args.force)  # before any planning
@@ -148,8 +149,8 @@ def cmd_plan(args) -> int:
         print(json.dumps(dict(s, out=str(args.out))))
     else:
         print(f"planned {s['layers']} layers{passes} of {s['part']} ({s['mode']}) in {s['timings_s']['total']:.1f} s: "
-              f"cycle {s['cycle_time_s']:.0f} s, min clearance {s['min_collision_distance_mm']:.1f} mm, "
-              f"min joint margin {s['min_joint_limit_margin_deg']:.1f} deg -> {args.out}")
+              f"cycle {s['cycle_time_s']:.0f} s, min joint margin {s['min_joint_limit_margin_deg']:.1f} deg -> {args.out}")
+        print(f"clearances: {clearances_text(s['clearances'], s['clearance_window_mm'])}")
         if replayed and "error" not in replayed:
             print(f"replayed the jobs: {_replay_line(replayed)}")
     for problem in (replayed or {}).get("problems", [])[:10]:

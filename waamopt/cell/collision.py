@@ -7,8 +7,8 @@ a penetration depth.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Optional, Sequence
+from dataclasses import dataclass, field
+from typing import Mapping, Optional, Sequence
 
 import numpy as np
 
@@ -18,7 +18,12 @@ from .drake_plant import build_drake_cell
 from .model import Cell
 
 PART = "part"
-CLEARANCE_KINDS = ("tool-part", "robot-part", "robot-robot", "robot-cell", "self")
+# what a pair of shapes is (`CollisionChecker.pair_kind`) -> how a message names it
+CLEARANCE_KINDS = {"torch-part": "torch to part", "scanner-part": "scanner to part", "robot-part": "robot to part",
+                   "robot-robot": "robot to robot", "robot-cell": "robot to cell", "self": "a robot to itself"}
+# the clearances that matter, the headline of a plan: not a robot against its own links (its wrist parts sit a
+# few millimetres apart in every posture; a self-collision is still found and refused)
+HEADLINE_KINDS = tuple(kind for kind in CLEARANCE_KINDS if kind != "self")
 
 
 @dataclass(frozen=True, eq=False)
@@ -81,29 +86,40 @@ class PartGeometry:
 
 @dataclass(frozen=True)
 class Proximity:
-    """Two named shapes at signed distance `distance` (m) at trajectory sample `sample` (configuration q)."""
+    """Two named shapes at signed distance `distance` (m) at trajectory sample `sample` (configuration q):
+    what kind of pair they are (CLEARANCE_KINDS) and their closest points (2, 3) in the world frame (m)."""
 
     a: str
     b: str
     distance: float
     sample: int
     q: np.ndarray
+    kind: str = ""
+    points: Optional[np.ndarray] = None
 
     def __str__(self) -> str:
         return f"{self.a} vs {self.b} at sample {self.sample} ({self.distance / MM:+.1f} mm)"
+
+    @property
+    def pair(self) -> str:
+        return f"{self.a} vs {self.b}"
 
 
 @dataclass(frozen=True)
 class CollisionReport:
     """Result of a check: every colliding pair (at its first sample) and the closest pair overall.
 
-    `min_distance` is exact below `max_distance`; farther than that it reads `max_distance`.
+    `min_distance` is exact below `max_distance`; farther than that it reads `max_distance`. `by_kind`: the
+    closest pair of each kind of pair (CLEARANCE_KINDS) within `max_distance`, leaving out pairs that the
+    checked motion cannot move relative to each other (no joint between them moves: their distance is
+    constant); `clearance` is the smallest of the HEADLINE_KINDS, the clearance that matters.
     """
 
     n_samples: int
     collisions: tuple[Proximity, ...]
     closest: Optional[Proximity]
     max_distance: float
+    by_kind: Mapping[str, Proximity] = field(default_factory=dict)
 
     @property
     def collides(self) -> bool:
@@ -112,6 +128,17 @@ class CollisionReport:
     @property
     def min_distance(self) -> float:
         return self.closest.distance if self.closest is not None else self.max_distance
+
+    @property
+    def headline(self) -> Optional[Proximity]:
+        """The closest pair of the kinds that matter (HEADLINE_KINDS), None if none is within max_distance."""
+        found = [self.by_kind[kind] for kind in HEADLINE_KINDS if kind in self.by_kind]
+        return min(found, key=lambda p: p.distance) if found else None
+
+    @property
+    def clearance(self) -> float:
+        """The headline pair's distance (m); `max_distance` if none is nearer."""
+        return self.headline.distance if self.headline is not None else self.max_distance
 
     @property
     def first_collision(self) -> Optional[Proximity]:
@@ -187,6 +214,9 @@ class CollisionChecker:
         self._sg_context = self.drake.scene_graph.GetMyMutableContextFromRoot(self._context)
         self._query_port = self.drake.scene_graph.get_query_output_port()
         self._names = dict(self.drake.geometry_names)
+        self._frames = {gid: _shape_frames(cell)[name] for gid, name in self._names.items()}  # GeometryId -> its frame
+        self._kinds: dict = {}  # (shape name, shape name) -> kind of pair
+        self._between: dict = {}  # (frame, frame) -> the joints whose motion moves one relative to the other
         self._part: Optional[PartGeometry] = None
         self._part_ids: list = []
 
@@ -200,7 +230,7 @@ class CollisionChecker:
         sg, source = self.drake.scene_graph, self.drake.plant.get_source_id()
         for gid in self._part_ids:
             sg.RemoveGeometry(self._sg_context, source, gid)
-            del self._names[gid]
+            del self._names[gid], self._frames[gid]
         self._part_ids = []
         self._part = part
         if part is None or part.n_shapes == 0:
@@ -219,7 +249,7 @@ class CollisionChecker:
             instance.set_proximity_properties(ProximityProperties())
             gid = sg.RegisterGeometry(self._sg_context, source, frame_id, instance)
             self._part_ids.append(gid)
-            self._names[gid] = name
+            self._names[gid], self._frames[gid] = name, part.frame
         # The part rests on the link that carries it: never a collision with that link's own shapes.
         link = self.cell.frame_specs[part.frame].link
         carrier = [g for g, l in self.drake.geometry_links.items() if l == link]
@@ -273,27 +303,37 @@ class CollisionChecker:
             dense, origin = qs, np.arange(len(qs))
         first: dict[tuple[str, str], Proximity] = {}
         closest: Optional[Proximity] = None
+        by_kind: dict[str, Proximity] = {}
+        # a pair that no joint moving in this motion moves relative to each other keeps its distance: it is not
+        # a clearance of the motion (a single configuration: every pair counts)
+        moving = np.ptp(qs, axis=0) > 1e-9 if len(qs) > 1 else np.ones(qs.shape[1], dtype=bool)
         last = len(dense) - 1
         for i, (q, sample) in enumerate(zip(dense, origin)):
             query = self._query(q)
             measured = distances and (i % distance_every == 0 or i == last)
             if not measured and not query.HasCollisions():
                 continue
-            # pairs farther apart than the closest found so far cannot change the report: a window that shrinks
-            # to it keeps the broadphase from handing every nearby part box to the narrowphase
-            window = min(self.max_distance, max(closest.distance, 0.0)) if closest is not None else self.max_distance
+            # pairs farther apart than the closest of every kind found so far cannot change the report: a window
+            # that shrinks to it keeps the broadphase from handing every nearby part box to the narrowphase
+            window = self.max_distance
+            if len(by_kind) == len(CLEARANCE_KINDS):
+                window = min(window, max(max(p.distance for p in by_kind.values()), 0.0))
             pairs = query.ComputeSignedDistancePairwiseClosestPoints(window if measured else 0.0)
             if not pairs:
                 continue
             nearest = min(pairs, key=lambda p: p.distance)
             if closest is None or nearest.distance < closest.distance:
-                closest = self._proximity(nearest, sample, q)
+                closest = self._proximity(nearest, sample, q, query)
             for pair in pairs:
+                ids = (pair.id_A, pair.id_B)
+                kind = self._kind(ids)
+                if (kind not in by_kind or pair.distance < by_kind[kind].distance) and moving[self._joints_between(ids)].any():
+                    by_kind[kind] = self._proximity(pair, sample, q, query)
                 if pair.distance < 0.0:
-                    key = tuple(sorted((self._names[pair.id_A], self._names[pair.id_B])))
-                    if key not in first:
-                        first[key] = self._proximity(pair, sample, q)
-        return CollisionReport(len(qs), tuple(first.values()), closest, self.max_distance)
+                    names = tuple(sorted((self._names[pair.id_A], self._names[pair.id_B])))
+                    if names not in first:
+                        first[names] = self._proximity(pair, sample, q, query)
+        return CollisionReport(len(qs), tuple(first.values()), closest, self.max_distance, by_kind)
 
     def clearances(self, q, part: Optional[PartGeometry] = None) -> dict[str, Proximity]:
         """The closest pair of each kind (CLEARANCE_KINDS, `pair_kind`) within max_distance at one
@@ -301,28 +341,53 @@ class CollisionChecker:
         q = self._configs(q)[0]
         self._set_part(part)
         out: dict[str, Proximity] = {}
-        for pair in self._query(q).ComputeSignedDistancePairwiseClosestPoints(self.max_distance):
-            kind = self.pair_kind(self._names[pair.id_A], self._names[pair.id_B])
+        query = self._query(q)
+        for pair in query.ComputeSignedDistancePairwiseClosestPoints(self.max_distance):
+            kind = self._kind((pair.id_A, pair.id_B))
             if kind not in out or pair.distance < out[kind].distance:
-                out[kind] = self._proximity(pair, 0, q)
+                out[kind] = self._proximity(pair, 0, q, query)
         return out
 
     def pair_kind(self, a: str, b: str) -> str:
-        """What a pair of named shapes is (CLEARANCE_KINDS): a tool (a shape named as a tool frame) or a robot
-        against the part, robots of different groups (or the positioner), a robot against the cell's
-        obstacles, or a group against itself."""
+        """What a pair of named shapes is (CLEARANCE_KINDS): the torch (the weld tool frame's shape) or the
+        scanner against the part, another shape of a robot against the part, robots of different groups (or
+        the positioner), a robot against the cell's obstacles, or a group against itself."""
         group_a, group_b = (name.split(".", 1)[0] for name in (a, b))
         if PART in (group_a, group_b):
             other = b if group_a == PART else a
-            return "tool-part" if other in self.cell.frame_specs and self.cell.frame_specs[other].tool_number is not None \
-                else "robot-part"
+            return {self.cell.tool_frame("weld"): "torch-part", self.cell.tool_frame("scan"): "scanner-part"}.get(
+                other, "robot-part")
         if "obstacle" in (group_a, group_b):
             return "robot-cell"
         return "self" if group_a == group_b else "robot-robot"
 
-    def _proximity(self, pair, sample, q) -> Proximity:
-        a, b = sorted((self._names[pair.id_A], self._names[pair.id_B]))
-        return Proximity(a, b, float(pair.distance), int(sample), frozen_array(q))
+    def _kind(self, ids) -> str:
+        """pair_kind of two geometries (GeometryIds), remembered by their names."""
+        key = (self._names[ids[0]], self._names[ids[1]])
+        if key not in self._kinds:
+            self._kinds[key] = self.pair_kind(*key)
+        return self._kinds[key]
+
+    def _joints_between(self, ids) -> list[int]:
+        """The joints on the kinematic chain between two geometries (GeometryIds): those whose motion moves one
+        relative to the other (remembered by their frames)."""
+        key = (self._frames[ids[0]], self._frames[ids[1]])
+        if key not in self._between:
+            a, b = ({s.joint for s in self.cell.chain(frame) if s.joint is not None} for frame in key)
+            self._between[key] = sorted(a ^ b)
+        return self._between[key]
+
+    def _proximity(self, pair, sample, q, query) -> Proximity:
+        ends = ((self._names[pair.id_A], query.GetPoseInWorld(pair.id_A) @ pair.p_ACa),
+                (self._names[pair.id_B], query.GetPoseInWorld(pair.id_B) @ pair.p_BCb))
+        (a, p_a), (b, p_b) = sorted(ends, key=lambda end: end[0])
+        return Proximity(a, b, float(pair.distance), int(sample), frozen_array(q), self._kind((pair.id_A, pair.id_B)),
+                         frozen_array(np.array([p_a, p_b])))
+
+
+def _shape_frames(cell: Cell) -> dict[str, str]:
+    """Shape name -> the frame it is on."""
+    return {shape.name: shape.frame for shape in cell.shapes}
 
 
 def _convex(vertices: np.ndarray, label: str):

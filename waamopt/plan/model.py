@@ -10,7 +10,7 @@ from typing import Optional
 import numpy as np
 
 from ..cell import Cell
-from ..cell.collision import CollisionReport
+from ..cell.collision import CLEARANCE_KINDS, HEADLINE_KINDS, CollisionReport
 from ..part import Part
 from ..paths import JointPath, MotionKind
 from ..problem import Problem
@@ -160,12 +160,37 @@ class Plan:
                             **corner})
         return out
 
+    def clearances(self) -> dict[str, Optional[dict]]:
+        """Per kind of pair (CLEARANCE_KINDS), the closest pair over the plan, leaving out pairs a motion does
+        not move relative to each other (CollisionReport.by_kind), and where: the pass (`layer`, as the
+        summary counts them), its level and region, the motion, the plan time (s) and all of it as text.
+        None: no pair of that kind within the clearance window (planning.clearance_window_mm)."""
+        starts = plan_clock(self.steps)
+        out = {}
+        for kind in CLEARANCE_KINDS:
+            found = [(step.collision.by_kind[kind], i) for i, step in enumerate(self.steps) if kind in step.collision.by_kind]
+            if not found:
+                out[kind] = None
+                continue
+            near, i = min(found, key=lambda f: f[0].distance)
+            step = self.steps[i]
+            t = float(starts[i] + step.trajectory.t[min(near.sample, len(step.trajectory.t) - 1)])
+            layer = self.layers[step.layer].label if 0 <= step.layer < len(self.layers) else f"layer {step.layer}"
+            out[kind] = {"distance_mm": round(near.distance / MM, 3), "pair": near.pair, "layer": step.layer,
+                         **self._where(step.layer), "motion": step.kind.value, "t_s": round(t, 3),
+                         "where": f"{layer}, {step.kind.value}, t = {t:.1f} s",
+                         "points_mm": (np.asarray(near.points) / MM).round(3).tolist() if near.points is not None else None}
+        return out
+
     def summary(self) -> dict:
         """Plain data for the plan summary JSON."""
         cell = self.cell
         q_all = np.concatenate([step.trajectory.q for step in self.steps])
         margin = np.minimum(q_all - cell.lower, cell.upper - q_all).min(axis=0)
-        closest = min((s.collision for s in self.steps), key=lambda r: r.min_distance)
+        window = max(step.collision.max_distance for step in self.steps)
+        clearances = self.clearances()
+        headline = [(kind, clearances[kind]) for kind in HEADLINE_KINDS if clearances[kind] is not None]
+        closest = min(headline, key=lambda entry: entry[1]["distance_mm"]) if headline else None
         welds = self.welds()
         return {
             "problem": self.problem.name,
@@ -189,8 +214,11 @@ class Plan:
             "weld_time_s": round(sum(s.trajectory.duration for s in welds), 3),
             "joint_limit_margin_deg": {j.group + "." + j.name: round(math.degrees(m), 3) for j, m in zip(cell.joints, margin)},
             "min_joint_limit_margin_deg": round(math.degrees(margin.min()), 3),
-            "min_collision_distance_mm": round(closest.min_distance / MM, 3),
-            "closest_pair": str(closest.closest) if closest.closest else None,
+            # the clearance that matters (HEADLINE_KINDS; the window's value if nothing is nearer) and where
+            "min_collision_distance_mm": round(closest[1]["distance_mm"] if closest else window / MM, 3),
+            "closest_pair": f"{closest[1]['pair']} ({CLEARANCE_KINDS[closest[0]]}) at {closest[1]['where']}" if closest else None,
+            "clearances": clearances,
+            "clearance_window_mm": round(window / MM, 3),
             "max_speed_shortfall_mm_s": round(max((float(np.max(s.trajectory.shortfall, initial=0)) for s in welds), default=0.0) / MM, 4),
             "torch_slowdowns": self.torch_slowdowns(),
             "solver": self.solver_stats,
@@ -200,6 +228,21 @@ class Plan:
                 for s in self.steps
             ],
         }
+
+
+def plan_clock(steps) -> np.ndarray:
+    """Start time (s) of every step on the plan clock, plus the end of the plan: (len(steps) + 1,)."""
+    return np.concatenate([[0.0], np.cumsum([step.trajectory.duration for step in steps])])
+
+
+def clearances_text(clearances: dict, window_mm: float) -> str:
+    """The summary's clearances (`Plan.clearances`) that matter as one line: each kind found within the
+    window with its distance, pair and where; the kinds beyond the window together."""
+    near = [f"{CLEARANCE_KINDS[kind]} {c['distance_mm']:.1f} mm ({c['pair']}, {c['where']})"
+            for kind in HEADLINE_KINDS if (c := clearances.get(kind)) is not None]
+    far = [CLEARANCE_KINDS[kind] for kind in HEADLINE_KINDS if clearances.get(kind) is None]
+    beyond = f"{', '.join(far)}: beyond {window_mm:g} mm (planning.clearance_window_mm)" if far else ""
+    return "; ".join(near + ([beyond] if beyond else []))
 
 
 def corner_turn(layer: Layer, s: float, span: float) -> float:

@@ -11,11 +11,12 @@ import numpy as np
 from ..errors import InvalidInput
 from ..paths import MotionKind
 from ..plan import Plan, PlanScene
+from ..plan.model import plan_clock
 
 
 def step_starts(plan: Union[Plan, PlanScene]) -> np.ndarray:
     """Start time (s) of every step on the plan clock, plus the end of the plan: (len(steps) + 1,)."""
-    return np.concatenate([[0.0], np.cumsum([step.trajectory.duration for step in plan.steps])])
+    return plan_clock(plan.steps)
 
 
 def joints_at(plan: Union[Plan, PlanScene], times) -> tuple[np.ndarray, np.ndarray]:

@@ -69,7 +69,7 @@ class TorchSpeed:
 class Margin:
     """One motion: plan times t (k,) s and the minimum signed distance (k,) m over all checked pairs with
     the part as deposited before it (distances beyond `window` read `window`); the same per kind of pair
-    (`by_kind`: CLEARANCE_KINDS -> (k,) m: tool-part, robot-part, robot-robot, robot-cell, self); the
+    (`by_kind`: CLEARANCE_KINDS -> (k,) m: torch-part, scanner-part, robot-part, robot-robot, robot-cell, self); the
     closest pair and, per kind, its closest pair."""
 
     step: int
@@ -340,8 +340,8 @@ def plot_torch_speed(data: list[TorchSpeed], caps=None, title: str = "") -> byte
     return _png(fig)
 
 
-KIND_STYLES = {"tool-part": "tab:red", "robot-part": "tab:orange", "robot-robot": "tab:purple", "robot-cell": "tab:brown",
-               "self": "0.5"}
+KIND_STYLES = {"torch-part": "tab:red", "scanner-part": "tab:blue", "robot-part": "tab:orange", "robot-robot": "tab:purple",
+               "robot-cell": "tab:brown", "self": "0.5"}
 
 
 def plot_collision_margin(data: list[Margin], title: str = "") -> bytes:

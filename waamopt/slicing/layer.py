@@ -68,6 +68,12 @@ class Layer:
         return f"layer {self.level}" + (f" region {self.region}" if self.region else "")
 
     @property
+    def label(self) -> str:
+        """How a location names it: its name, and its pass where the passes are not the levels ("layer 3
+        region 1 (pass 7)"; a part of one region: "layer 3")."""
+        return self.name + ("" if self.index == self.level else f" (pass {self.index})")
+
+    @property
     def segment_lengths(self) -> np.ndarray:
         """(n-1,) m, or (n,) for a closed curve (the last segment returns to the first point)."""
         pts = np.vstack([self.points, self.points[:1]]) if self.closed else self.points
