@@ -172,6 +172,12 @@ CASES.update({  # issue 25, item 3: checks before work (a plan refuses what a si
                                           "scenario": "aluminium", "scanner": {"rate_hzz": 50}}})), "--out", str(f / "out"),
                                           "--quiet"],
                                       r"scanner\.rate_hzz: unknown key 'rate_hzz' \(did you mean 'rate_hz'\?\)"),
+    "check: neither a problem nor a part": (lambda f: ["check", "wal"],
+                                            r"wal: <file>: .*no bundled problem or part .*problems: .*wall_er4043.*parts: .*wall"),
+    "check: a part with a misspelt key": (lambda f: ["check", str(_problem(f, {"stop_trun_deg": 100}).parent / "part.yaml")],
+                                          r"part\.yaml: stop_trun_deg: unknown key 'stop_trun_deg' \(did you mean 'stop_turn_deg'\?\)"),
+    "check: a problem naming a missing cell": (lambda f: ["check", str(_problem(f, problem_changes={"cell": "rpi"}))],
+                                               r"problem\.yaml: cell: .*'rpi'.*bundled cells: rpi_testbed"),
     "plan: a scenario value out of range": (lambda f: ["plan", str(_problem(f, problem_changes={"simulation": {
                                                 "scenario": "aluminium", "plant": {"levelling": 2}}})), "--out",
                                                 str(f / "out"), "--quiet"], r"plant\.levelling"),

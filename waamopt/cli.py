@@ -168,6 +168,16 @@ def cmd_plan(args) -> int:
     return EXIT_CHECK_FAILED if failed else EXIT_OK
 
 
+def cmd_check(args) -> int:
+    """The checks before work on a problem or a part (seconds, no planning); 0 all hold, 1 one failed, 2 bad input."""
+    from .plan.preflight import preflight, preflight_text
+    from .problem import load_problem_or_part
+
+    summary = preflight(load_problem_or_part(args.target)).summary()
+    print(json.dumps(summary, indent=2) if args.json else preflight_text(summary))
+    return EXIT_OK if summary["holds"] else EXIT_CHECK_FAILED
+
+
 def cmd_bench(args) -> int:
     """Run a benchmark suite; 0 when every combination ran (failed plans are results), 1 if a worker crashed."""
     from .bench.runner import progress_bar, run_bench
@@ -502,6 +512,18 @@ def build_parser() -> argparse.ArgumentParser:
                            "the torch slows below its command; joint_margin: an axis comes closer to its limit than "
                            "acceptance.min_joint_margin_deg); repeatable. Without it such a plan is written and exits 1")
     plan.set_defaults(run=cmd_plan)
+
+    check = sub.add_parser("check", help="check a problem or a part before planning it (seconds): speeds, layers, "
+                                         "corners, deposition model, reach",
+                           description="Check a problem file, or a part spec on its own (the reference cell, default "
+                                       "settings), without planning it: the deposition model of its material and wire "
+                                       "feed, the nominal torch speed, the speed caps and the layer thickness they allow, "
+                                       "the placement, the layers and the corners of the section with their turn and how "
+                                       "each is welded (blended or stop-turn-go), and the reach pre-check (the top layer "
+                                       "of each region planned alone). Exit 0 all checks hold, 1 one failed, 2 bad input.")
+    check.add_argument("target", metavar="PROBLEM|PART", help="problem or part YAML file, or a bundled name")
+    check.add_argument("--json", action="store_true", help="print what was checked and found as JSON")
+    check.set_defaults(run=cmd_check)
 
     simulate = sub.add_parser("simulate", help="closed loop (scan-n-print) on the simulated process, per strategy",
                               description="Plan a problem once, then weld, scan and update it layer by layer on the "

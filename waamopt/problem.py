@@ -9,7 +9,8 @@ from typing import Literal, Optional, Union
 from pydantic import Field
 
 from .redundancy.settings import ResolutionSettings
-from .resources import resolve_file
+from .errors import SpecFileError
+from .resources import bundled_names, resolve_file
 from .sim.scenario import problem_scenario
 from .specfile import StrictModel, read_mapping, validate
 
@@ -103,3 +104,25 @@ def load_problem(path: Union[str, Path]) -> Problem:
     if spec.simulation:
         problem_scenario(problem)
     return problem
+
+
+def part_problem(path: Union[str, Path]) -> Problem:
+    """The problem a part is planned in when it is given alone (`waamopt check PART`): the part spec file (or a
+    bundled part's name) on the reference cell, every setting at its default, named after the file."""
+    path = resolve_file(path, "part")
+    return Problem(path.stem, path, path, None, ProblemSpec(name=path.stem, part=str(path)))
+
+
+def load_problem_or_part(name: Union[str, Path]) -> Problem:
+    """A problem (file or bundled name, `load_problem`) or a part on its own (`part_problem`): a file with a
+    `mesh:` key is a part spec; a bundled name is a problem's if one has it, else a part's."""
+    try:
+        path = resolve_file(name, "problem")
+    except SpecFileError:
+        try:
+            path = resolve_file(name, "part")
+        except SpecFileError:
+            raise SpecFileError(name, "<file>", f"cannot read: no such file, and no bundled problem or part of that name "
+                                                f"(bundled problems: {', '.join(bundled_names('problem'))}; parts: "
+                                                f"{', '.join(bundled_names('part'))})") from None
+    return part_problem(path) if path.is_file() and "mesh" in read_mapping(path) else load_problem(path)

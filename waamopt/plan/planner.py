@@ -54,40 +54,78 @@ def plate_radius(cell: Cell) -> float:
     return min(plates[0].size[:2]) / 2 if plates else 0.15
 
 
-def plan_part(problem: Problem, progress: Optional[Callable[[int, int], None]] = None) -> Plan:
-    """Slice, place, resolve, check and retime every layer of a problem's part. Raises Unreachable or
-    CollisionFound (naming the layer, the motion and the point or pair) when no placement works."""
-    clock = Clock()
-    with clock.stage("load"):
-        cell = load_cell(problem.cell_path)
-        part = load_part(problem.part_path)
-        if problem.mode is not None and problem.mode != part.mode:
-            raise InvalidInput(f"{problem.source}: mode {problem.mode!r} does not fit part {part.name!r} (mode {part.mode!r})")
-        nominal, caps, thickness = speed_settings(problem, part)
-        if problem.spec.planning.resolver == "baseline" and part.mode == "continuous":
-            raise InvalidInput(f"{problem.source}: planning.resolver 'baseline' plans step-wise parts only "
-                               f"(the published point-by-point method has no continuous mode; part {part.name!r})")
+def load_inputs(problem: Problem) -> tuple[Cell, Part]:
+    """The problem's cell and part, checked against each other and the problem's settings."""
+    cell = load_cell(problem.cell_path)
+    part = load_part(problem.part_path)
+    if problem.mode is not None and problem.mode != part.mode:
+        raise InvalidInput(f"{problem.source}: mode {problem.mode!r} does not fit part {part.name!r} (mode {part.mode!r})")
+    if problem.spec.planning.resolver == "baseline" and part.mode == "continuous":
+        raise InvalidInput(f"{problem.source}: planning.resolver 'baseline' plans step-wise parts only "
+                           f"(the published point-by-point method has no continuous mode; part {part.name!r})")
+    return cell, part
+
+
+def placements(problem: Problem, part: Part) -> tuple[list[Optional[float]], tuple[float, float]]:
+    """The yaws (deg) to try, in order (the problem's, else the part's, else the candidates of the part's
+    footprint), and the offset (mm) of the part on the plate."""
     placement = problem.spec.placement
     yaw = placement.yaw_deg if placement is not None else (None if part.yaw is None else math.degrees(part.yaw))
     offset = placement.offset_mm if placement is not None else tuple(v / MM for v in part.offset)
-    candidates = [yaw] if yaw is not None else list(placement_candidates(part))
+    return ([yaw] if yaw is not None else list(placement_candidates(part))), offset
+
+
+def placed_layers(problem: Problem, cell: Cell, part: Part, thickness: tuple[float, float], clock: Clock):
+    """Each placement to try, in order (`placements`): (yaw, the placed part, its layers, None), or (yaw,
+    None, (), InvalidInput) where the part does not fit on the plate at that yaw. A part the slicer refuses
+    raises InvalidInput (at any yaw)."""
+    candidates, offset = placements(problem, part)
     radius = plate_radius(cell)
-    solvers = Solvers(problem, cell, clock)
-    failures = []
     for candidate in candidates:
         LOG.info("%s: placing part %r at yaw %s deg", problem.name, part.name, "PCA" if candidate is None else f"{candidate:.1f}")
         with clock.stage("place"):
             try:
                 placed = place(part, yaw_deg=candidate, offset_mm=offset, plate_radius=radius)
             except InvalidInput as exc:  # e.g. this yaw puts the part over the plate's edge: try the next
-                failures.append((candidate, exc))
+                yield candidate, None, (), exc
                 continue
         with clock.stage("slice"):
             layers = slice_part(placed, thickness)
-        max_layers = problem.spec.planning.max_layers
+        yield candidate, placed, layers, None
+
+
+def planned(problem: Problem, layers):
+    """The layers a plan plans (the first planning.max_layers)."""
+    max_layers = problem.spec.planning.max_layers
+    return layers[:max_layers] if max_layers else layers
+
+
+def no_placement(problem: Problem, part: Part, failures) -> Exception:
+    """The error when no placement works: the one failure, or every yaw's (the first that is not about the
+    plate's edge decides its type)."""
+    if len(failures) == 1:
+        return failures[0][1]
+    detail = "; ".join(f"yaw {c:.1f} deg: {e}" for c, e in failures)
+    kind = next((type(e) for _, e in failures if not isinstance(e, InvalidInput)), InvalidInput)
+    return kind(f"{problem.name}: no placement of part {part.name!r} works: {detail}")
+
+
+def plan_part(problem: Problem, progress: Optional[Callable[[int, int], None]] = None) -> Plan:
+    """Slice, place, resolve, check and retime every layer of a problem's part. Raises Unreachable or
+    CollisionFound (naming the layer, the motion and the point or pair) when no placement works."""
+    clock = Clock()
+    with clock.stage("load"):
+        cell, part = load_inputs(problem)
+        nominal, caps, thickness = speed_settings(problem, part)
+    solvers = Solvers(problem, cell, clock)
+    failures = []
+    for candidate, placed, layers, misfit in placed_layers(problem, cell, part, thickness, clock):
+        if misfit is not None:
+            failures.append((candidate, misfit))
+            continue
         try:
-            steps, stats = plan_layers(problem, cell, placed, layers[:max_layers] if max_layers else layers,
-                                       nominal, caps, clock, progress, solvers)
+            steps, stats = plan_layers(problem, cell, placed, planned(problem, layers), nominal, caps, clock, progress,
+                                       solvers)
         except (Unreachable, CollisionFound) as exc:
             LOG.info("yaw %s deg does not work: %s", candidate, exc)
             failures.append((candidate, exc))
@@ -96,11 +134,20 @@ def plan_part(problem: Problem, progress: Optional[Callable[[int, int], None]] =
             continue
         return Plan(problem, cell, placed, tuple(layers), tuple(steps), nominal, caps, thickness,
                     dict(clock.timings, total=sum(clock.timings.values())), stats)
-    if len(failures) == 1:
-        raise failures[0][1]
-    detail = "; ".join(f"yaw {c:.1f} deg: {e}" for c, e in failures)
-    kind = next((type(e) for _, e in failures if not isinstance(e, InvalidInput)), InvalidInput)
-    raise kind(f"{problem.name}: no placement of part {part.name!r} works: {detail}")
+    raise no_placement(problem, part, failures)
+
+
+def reach_check(check: Sequencer, part: Part, caps: tuple[float, float]) -> None:
+    """The reach pre-check of a placement's layers (`check.layers`): the top layer of each region (a continuous
+    part: the helix's last turn) planned alone, from home, the part below it an obstacle; Unreachable or
+    CollisionFound, prefixed "pre-check", where the cell cannot reach or clear it (a part of one step-wise
+    layer has nothing below its top: no pre-check)."""
+    helix = [layer for layer in check.layers if layer.helical]
+    stepwise = [layer for layer in check.layers if not layer.helical]
+    if helix:
+        ContinuousPlanner(check).check_top(helix[0])
+    elif len(stepwise) > 1:
+        StepwisePlanner(check, part, caps).check_top(stepwise)
 
 
 def plan_layers(problem: Problem, cell: Cell, part: Part, layers, nominal: float, caps: tuple[float, float],
@@ -112,10 +159,7 @@ def plan_layers(problem: Problem, cell: Cell, part: Part, layers, nominal: float
     check = Sequencer(problem, cell, layers, part.bead_width, nominal, clock, solvers)
     t0 = time.perf_counter()
     if problem.spec.planning.reach_check:  # its time is in the stages (resolve, collision, ...) and the stats
-        if helix:
-            ContinuousPlanner(check).check_top(helix[0])
-        elif len(stepwise) > 1:
-            StepwisePlanner(check, part, caps).check_top(stepwise)
+        reach_check(check, part, caps)
     reach_check_s = time.perf_counter() - t0
     motions = Sequencer(problem, cell, layers, part.bead_width, nominal, clock, solvers, progress, deposits=check.deposits)
     q = StepwisePlanner(motions, part, caps).plan(stepwise, cell.home.copy())

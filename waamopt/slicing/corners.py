@@ -49,16 +49,7 @@ def blend_corners(points: np.ndarray, closed: bool, deviation: float, spacing: f
     if vertices is None:  # the curve as it is, evenly resampled
         return resample(points, spacing, closed)
     ring, units, lengths, turn = _turns(vertices, closed)
-    kinked = (turn >= MIN_TURN) & (turn <= stop_turn)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        wanted = np.where(kinked, corner_radius(turn, (1 - SIMPLIFY) * deviation) * np.tan(turn / 2), 0.0)
-    # each arc's tangent length: what its deviation allows, within what its neighbours leave of each chord
-    # (a neighbour takes at most half of the chord they share; a vertex below MIN_TURN takes none)
-    claim = np.concatenate([[0.0], wanted, [0.0]])  # (the ends of an open curve claim nothing)
-    claim_before = np.minimum(claim[:-2], lengths[:-1] / 2)
-    claim_after = np.minimum(claim[2:], lengths[1:] / 2)
-    reach = np.minimum(wanted, np.minimum(lengths[:-1] - claim_before, lengths[1:] - claim_after))
-    reach = np.minimum(reach, np.maximum(lengths[:-1] / 2, lengths[1:] / 2))
+    kinked, reach = _arcs(lengths, turn, deviation, stop_turn)
     pieces = [] if closed else [ring[:1]]
     for i in range(1, len(ring) - 1):
         k = i - 1
@@ -76,17 +67,47 @@ def blend_corners(points: np.ndarray, closed: bool, deviation: float, spacing: f
     return blended
 
 
-def stop_corners(points: np.ndarray, closed: bool, deviation: float, stop_turn: float) -> np.ndarray:
-    """The corners (k, 3) m of the curve that turn its travel direction by more than `stop_turn` (rad),
-    found as `blend_corners` finds corners (at a deviation of at least a millimetre's tenth): where a
-    stop-turn-go ends one weld pass and starts the next."""
-    if stop_turn >= np.pi:
-        return np.zeros((0, 3))
+def corners(points: np.ndarray, closed: bool, deviation: float, stop_turn: float = np.pi):
+    """The sharp corners of a curve and how `blend_corners` welds them: vertices (k, 3) m, the turn of the
+    travel direction at each (k,) rad, the radius (k,) m of the arc that blends it (0: not blended), and whether
+    it is welded stop-turn-go (k,): turning by more than `stop_turn` (rad). A corner is a vertex of the curve
+    simplified to its corners (module docstring; at a deviation of at least a millimetre's tenth) that turns by
+    CORNER_TURN or more, or by more than stop_turn; a curve without a corner gives none. deviation <= 0: corners
+    stay sharp (radius 0)."""
+    none = (np.zeros((0, 3)), np.zeros(0), np.zeros(0), np.zeros(0, dtype=bool))
     vertices = _corner_vertices(np.asarray(points, dtype=float), closed, max(deviation, 1e-4))
     if vertices is None:
-        return np.zeros((0, 3))
-    ring, _, _, turn = _turns(vertices, closed)
-    return ring[1:-1][turn > stop_turn]
+        return none
+    ring, _, lengths, turn = _turns(vertices, closed)
+    radius = np.zeros(len(turn))
+    if deviation > 0:
+        kinked, reach = _arcs(lengths, turn, deviation, stop_turn)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            radius = np.where(kinked & (reach > 0), reach / np.tan(turn / 2), 0.0)
+    stop = turn > stop_turn
+    keep = (turn >= CORNER_TURN) | stop
+    return ring[1:-1][keep], turn[keep], radius[keep], stop[keep]
+
+
+def stop_corners(points: np.ndarray, closed: bool, deviation: float, stop_turn: float) -> np.ndarray:
+    """The corners (k, 3) m of the curve that turn its travel direction by more than `stop_turn` (rad)
+    (`corners`): where a stop-turn-go ends one weld pass and starts the next."""
+    vertices, _, _, stop = corners(points, closed, deviation, stop_turn)
+    return vertices[stop]
+
+
+def _arcs(lengths: np.ndarray, turn: np.ndarray, deviation: float, stop_turn: float):
+    """Which vertices get an arc (turning by MIN_TURN..stop_turn) and each arc's tangent length (m): what its
+    deviation allows, within what its neighbours leave of each chord (a neighbour takes at most half of the
+    chord they share; a vertex below MIN_TURN takes none)."""
+    kinked = (turn >= MIN_TURN) & (turn <= stop_turn)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        wanted = np.where(kinked, corner_radius(turn, (1 - SIMPLIFY) * deviation) * np.tan(turn / 2), 0.0)
+    claim = np.concatenate([[0.0], wanted, [0.0]])  # (the ends of an open curve claim nothing)
+    claim_before = np.minimum(claim[:-2], lengths[:-1] / 2)
+    claim_after = np.minimum(claim[2:], lengths[1:] / 2)
+    reach = np.minimum(wanted, np.minimum(lengths[:-1] - claim_before, lengths[1:] - claim_after))
+    return kinked, np.minimum(reach, np.maximum(lengths[:-1] / 2, lengths[1:] / 2))
 
 
 def _corner_vertices(points: np.ndarray, closed: bool, deviation: float):

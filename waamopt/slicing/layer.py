@@ -11,6 +11,24 @@ from ..errors import InvalidInput
 from ..units import frozen_array
 
 
+@dataclass(frozen=True)
+class Corner:
+    """A sharp corner of the section a weld pass follows, as the slicer welds it (slicing/corners.py): the
+    corner point (3,) m in the part frame (a blended corner is cut on an arc inside it), how far the travel
+    direction turns there (deg), the radius (m) of the arc that blends it (0: not blended) and whether it is
+    welded stop-turn-go (the pass ends at it and the next starts there)."""
+
+    point: tuple[float, float, float]
+    turn_deg: float
+    radius: float
+    stop_turn_go: bool
+
+    @property
+    def how(self) -> str:
+        """How it is welded: "blended", "stop-turn-go" or "sharp" (corner_deviation_ratio 0)."""
+        return "stop-turn-go" if self.stop_turn_go else "blended" if self.radius > 0 else "sharp"
+
+
 @dataclass(frozen=True, eq=False)
 class Layer:
     """One layer of a sliced part, in the part frame (= positioner TCP frame once placed), SI units.
@@ -25,7 +43,8 @@ class Layer:
     several walls or islands has several layers per level, each continuing its region of the level below;
     each bead of a section wider than a bead is a region of its own). `stepover` (0, 1]: the distance to the
     neighbouring bead of the same level in bead widths (1: a single bead): the bead's deposit spreads over it,
-    so the layer grows by the single-bead height over stepover (`DepositionModel.overlapped`).
+    so the layer grows by the single-bead height over stepover (`DepositionModel.overlapped`). `corners`: the
+    sharp corners of its section on this pass (a stop-turn-go corner at a pass's end belongs to both passes).
     """
 
     index: int
@@ -38,6 +57,7 @@ class Layer:
     level: Optional[int] = None
     region: int = 0
     stepover: float = 1.0
+    corners: tuple[Corner, ...] = ()
 
     def __post_init__(self):
         if self.level is None:

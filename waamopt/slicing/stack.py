@@ -13,10 +13,10 @@ import numpy as np
 from ..errors import InvalidInput
 from ..part import Part
 from ..units import MM
-from .corners import blend_corners, stop_corners
+from .corners import blend_corners, corners as curve_corners
 from .curves import arclength, closest_points, orient_loop, start_at_angle, tangents
 from .fill import contour_beads
-from .layer import Layer
+from .layer import Corner, Layer
 from .medial import medial_curves
 from .section import HeightPlane, section_regions
 
@@ -48,6 +48,7 @@ def stack_layers(part: Part, tops: Sequence[HeightPlane], cuts: Sequence[HeightP
     starts: list[Optional[np.ndarray]] = []  # per track: the canonical start of its open curve, for the next
     beads = {}  # (level, track) -> (group of the level, order in the group, stepover)
     corners = {}  # (level, track) -> indices of the curve's stop-turn-go corners
+    found = {}  # (level, track) -> the curve's sharp corners, each with the index of the point nearest it
     spacing, deviation = part.point_spacing, part.corner_deviation_ratio * part.bead_width
     for k, (top, cut) in enumerate(zip(tops, cuts)):
         taken = set()
@@ -69,11 +70,15 @@ def stack_layers(part: Part, tops: Sequence[HeightPlane], cuts: Sequence[HeightP
                 points, starts[r] = travel_order(points, closed, k, part.slicing.seam_angle, starts[r])
                 if closed:  # (the loop restarted at the seam: its first and last points may now crowd)
                     points = _without_crowding(points, spacing)
-                stops = _nearest(points, stop_corners(lifted, closed, deviation, part.stop_turn))
+                vertices, turns, radii, stop = curve_corners(lifted, closed, deviation, part.stop_turn)
+                stops = _nearest(points, vertices[stop])
                 if closed and len(stops):  # a loop welded stop-turn-go starts at the corner nearest its seam
                     points = np.roll(points, -stops[0], axis=0)
                     stops = np.sort((stops - stops[0]) % len(points))
                 corners[k, r] = stops
+                found[k, r] = [(int(np.argmin(np.linalg.norm(points - v, axis=1))),
+                                Corner(tuple(float(c) for c in v), round(float(np.degrees(t)), 3), float(radius), bool(at_stop)))
+                               for v, t, radius, at_stop in zip(vertices, turns, radii, stop)]
                 tracks[r].append((k, Curve(points, closed)))
                 beads[k, r] = (g, j, stepover)
     passes = {}  # (level, track) -> (curve, normals)
@@ -93,9 +98,10 @@ def stack_layers(part: Part, tops: Sequence[HeightPlane], cuts: Sequence[HeightP
                 curve, normals = passes[k, r]
                 thickness = below.distance_along(curve.points, normals)
                 for region, piece, closed in sides.passes(r, curve, corners[k, r]):  # one, or one per side
+                    on_it = set(np.arange(len(curve.points))[piece])
                     layers.append(Layer(len(layers), curve.points[piece], normals[piece], thickness[piece],
                                         closed=closed, base=k < part.base_layers, level=k, region=region,
-                                        stepover=beads[k, r][2]))
+                                        stepover=beads[k, r][2], corners=tuple(c for i, c in found[k, r] if i in on_it)))
                 end = curve.points[0] if curve.closed else curve.points[-1]
     return layers
 
