@@ -295,3 +295,85 @@ def test_joints_png_draws_the_panels_in_degrees(plan, monkeypatch):
         np.testing.assert_allclose(curve.get_ydata(), panel.degrees)
         limits = sorted(line.get_ydata()[0] for line in ax.get_lines() if line.get_linestyle() == "--")
         assert limits == pytest.approx([v for v in (panel.lower, panel.upper) if panel.view[0] <= v <= panel.view[1]])
+
+
+# ------------------------------------------------------------- issue 25, item 8: read at a glance
+
+
+def _drawn(monkeypatch, module=plots):
+    """The figures a plot function draws (instead of their PNG bytes)."""
+    figures = []
+    monkeypatch.setattr(module, "_png", lambda fig: figures.append(fig) or b"")
+    return figures
+
+
+def test_the_speed_scale_shows_a_stop_as_a_stop(plan, monkeypatch):
+    """torch_speed.png's colours were clipped at the speed caps: a torch standing still read as the lower cap
+    (4.3 mm/s). The scale spans every speed drawn and the caps, which are marked on it."""
+    caps = plan.speed_range
+    s = np.linspace(0.0, 0.06, 121)
+    v = np.full_like(s, plan.nominal_speed)
+    v[60:64] = 0.2e-3  # the torch all but stops for 2 mm
+    stopping = plots.TorchSpeed(5, s, v, np.full_like(s, plan.nominal_speed), "layer 5")
+    m = plots.speed_map([stopping], bin_width=0.5e-3)
+    scale = plots.speed_scale(m, caps)
+    assert scale.lo <= np.nanmin(m.speed) <= 0.3e-3 < caps[0] and scale.hi >= max(np.nanmax(m.speed), caps[1])
+    assert scale.caps == tuple(caps)
+    figures = _drawn(monkeypatch)
+    plots.plot_torch_speed([stopping], caps, "stop")
+    mesh = figures[0].axes[0].collections[0]
+    assert (mesh.norm.vmin, mesh.norm.vmax) == pytest.approx((scale.lo / 1e-3, scale.hi / 1e-3))
+    bar = next(ax for ax in figures[0].axes if ax.get_ylabel().startswith("torch speed"))
+    assert sorted(line.get_ydata()[0] for line in bar.get_lines()) == pytest.approx([c / 1e-3 for c in caps])
+    # the plan's own welds: every speed on the scale, each row named by its layer (and pass)
+    data = plots.torch_speeds(plan)
+    assert [d.label for d in data] == [plan.layers[d.layer].label for d in data]
+    drawn = plots.speed_map(data)
+    scale = plots.speed_scale(drawn, caps)
+    assert scale.lo <= np.nanmin(drawn.speed) and scale.hi >= np.nanmax(drawn.speed)
+
+
+def test_layers_png_labels_z_once_and_every_plot_names_the_problem(plan, monkeypatch, tmp_path):
+    """The 3D view's z label stood beside the side view's: 'z (mm)' twice; each title names the problem."""
+    figures = _drawn(monkeypatch)
+    write_plots(plan, tmp_path)
+    assert len(figures) == 4
+    layers = figures[0]
+    labels = [label for ax in layers.axes for label in (ax.get_xlabel(), ax.get_ylabel(), getattr(ax, "get_zlabel", str)())]
+    assert labels.count("z (mm)") == 1, labels
+    for fig in figures:
+        assert fig._suptitle.get_text().startswith(f"{plan.name}: 22 layers sliced, 2 planned")
+
+
+def _run(strategy, speeds_mm_s, problem="wall_er4043"):
+    from waamopt.loop.result import LoopResult
+    from waamopt.paths import SpeedProfile
+
+    commands = tuple(SpeedProfile(np.linspace(0.0, 0.065, len(v) + 1), np.asarray(v) * 1e-3) for v in speeds_mm_s)
+    return LoopResult(problem, strategy, 0, "stepwise", (), commands)
+
+
+def test_speeds_png_draws_every_layer_without_an_axis_offset(monkeypatch):
+    """speeds.png drew 4 layers of the run with a '+4.299' offset on its speed axis (commands a few thousandths
+    apart read as a flat line of thousandths); now every layer, coloured by layer, speeds in plain mm/s, the
+    problem in the title."""
+    from waamopt.loop import plots as loop_plots
+
+    layers = [[4.299 + 0.001 * k, 4.3, 4.301 - 0.0005 * k] for k in range(9)]
+    results = {"open_loop": _run("open_loop", layers[:1] * 9), "qp": _run("qp", layers)}
+    runs = loop_plots.speed_commands(results)
+    assert [(r.strategy, r.layers) for r in runs] == [("qp", tuple(range(9)))]
+    for profile, wanted in zip(runs[0].profiles, layers):
+        np.testing.assert_allclose(profile.speeds, np.asarray(wanted) * 1e-3)
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    fig = loop_plots.speeds_figure(results)
+    FigureCanvasAgg(fig).draw()
+    ax = fig.axes[0]
+    assert len(ax.get_lines()) == 9
+    assert ax.yaxis.get_major_formatter().get_offset() == ""
+    low, high = ax.get_ylim()
+    assert high - low >= 1.0  # thousandths of a mm/s are not blown up to fill the axis
+    assert fig._suptitle.get_text().startswith("wall_er4043: ")
+    for figure in (loop_plots.heights_figure, loop_plots.layer_std_figure):
+        assert figure({"qp": _run("qp", layers)})._suptitle.get_text().startswith("wall_er4043: ")

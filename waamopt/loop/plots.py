@@ -2,19 +2,23 @@
 
 - heights.png: every layer's true top (deviation from plan, mm) along the path, one panel per strategy;
 - layer_std.png: per-layer height STD (with and without edges) and tracking RMSE for each strategy;
-- speeds.png: the speed commands along the path of a few layers, per closed-loop strategy (the paper's figure
-  of the speed updates along a layer).
+- speeds.png: the speed commands along the path of every layer, coloured by layer, per closed-loop strategy
+  (the paper's figure of the speed updates along a layer; `speed_commands` is what it draws).
+
+Every figure's title names the problem.
 """
 
 from __future__ import annotations
 
 import io
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping
 
 import numpy as np
 
 from ..files import write_atomically
+from ..paths import SpeedProfile
 from ..units import MM
 from .metrics import binned
 
@@ -47,6 +51,7 @@ def heights_figure(results: Mapping[str, object]):
         ax.set_xlabel("path position from arc on (mm)")
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("true top - plan (mm), blue: first, red: last layer")
+    _problem_title(fig, results, "true top against the plan, every layer")
     return fig
 
 
@@ -66,27 +71,57 @@ def layer_std_figure(results: Mapping[str, object]):
         ax.set_ylabel("mm")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
+    _problem_title(fig, results, "height per layer")
     return fig
 
 
-def speeds_figure(results: Mapping[str, object], layers: int = 4):
+@dataclass(frozen=True)
+class SpeedCommands:
+    """What speeds.png draws of one closed-loop run: its strategy and mode, and every layer it welded (its
+    index in the run, k) with the speed command it was welded with."""
+
+    strategy: str
+    mode: str
+    layers: tuple[int, ...]
+    profiles: tuple[SpeedProfile, ...]
+
+
+def speed_commands(results: Mapping[str, object]) -> list[SpeedCommands]:
+    """Every layer's command of every run but open loop's (its commands are the plan's)."""
+    return [SpeedCommands(name, result.mode, tuple(range(len(result.commands))), tuple(result.commands))
+            for name, result in results.items() if name != "open_loop"]
+
+
+def _problem_title(fig, results: Mapping[str, object], what: str) -> None:
+    problems = sorted({result.problem for result in results.values()})
+    fig.suptitle(f"{', '.join(problems)}: {what}")
+
+
+def speeds_figure(results: Mapping[str, object]):
+    from matplotlib import colormaps
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import Normalize
     from matplotlib.figure import Figure
 
-    closed = {k: r for k, r in results.items() if k not in ("open_loop",)}
-    fig = Figure(figsize=(4.2 * max(1, len(closed)), 3.6), layout="constrained")
-    axes = fig.subplots(1, max(1, len(closed)), squeeze=False, sharey=True)[0]
-    for ax, (name, result) in zip(axes, closed.items()):
-        commands = list(result.commands)
-        picks = np.unique(np.linspace(len(commands) // 3, len(commands) - 1, min(layers, len(commands))).astype(int))
-        for k in picks:
-            p = commands[k]
-            ax.step(p.breaks / MM, np.r_[p.speeds, p.speeds[-1]] / MM, where="post", lw=0.9,
-                    label=f"layer {k}" if result.mode == "stepwise" else "helix")
-        ax.set_title(f"{name}: speed commands")
+    runs = speed_commands(results)
+    fig = Figure(figsize=(4.2 * max(1, len(runs)) + 1.0, 3.8), layout="constrained")
+    axes = fig.subplots(1, max(1, len(runs)), squeeze=False, sharey=True)[0]
+    speeds = np.concatenate([p.speeds for run in runs for p in run.profiles] or [np.zeros(1)]) / MM
+    pad = max(0.1 * float(np.ptp(speeds)), 0.5)  # a near-constant command is not blown up to its last digits
+    cmap = colormaps["viridis"]
+    norm = Normalize(0, max(1, max((len(run.layers) - 1 for run in runs), default=1)))
+    for ax, run in zip(axes, runs):
+        for k, p in zip(run.layers, run.profiles):
+            ax.step(p.breaks / MM, np.r_[p.speeds, p.speeds[-1]] / MM, where="post", lw=0.9, color=cmap(norm(k)))
+        ax.set_title(f"{run.strategy}: speed commands" + ("" if run.mode == "stepwise" else " (helix)"))
         ax.set_xlabel("path position from arc on (mm)")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        ax.ticklabel_format(axis="y", useOffset=False, style="plain")
+    axes[0].set_ylim(float(speeds.min()) - pad, float(speeds.max()) + pad)
     axes[0].set_ylabel("torch speed (mm/s)")
+    if runs:
+        fig.colorbar(ScalarMappable(norm, cmap), ax=list(axes), label="layer welded (in order)")
+    _problem_title(fig, results, "the speed command of every layer")
     return fig
 
 

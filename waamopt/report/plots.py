@@ -36,11 +36,13 @@ CLEARANCE_WINDOW = 0.1  # m: clearances are measured up to this far (the torch s
 
 @dataclass(frozen=True)
 class LayerCurves:
-    """The sliced layers in the part frame: index, points (n, 3) m, and whether the plan welds it."""
+    """The sliced passes in the part frame: index (the pass), points (n, 3) m, whether the plan welds it, and
+    the layer (level) it belongs to (what the colours show)."""
 
     index: tuple[int, ...]
     points: tuple[np.ndarray, ...]
     planned: tuple[bool, ...]
+    level: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -57,12 +59,15 @@ class JointSeries:
 
 @dataclass(frozen=True)
 class TorchSpeed:
-    """One weld layer: path position s (k,) m, torch speed relative to the part v (k,) m/s, command (k,) m/s."""
+    """One weld pass: its index (`layer`, as the plan counts passes) and label (`Layer.label`: the layer, and
+    the pass where passes are not layers), path position s (k,) m, torch speed relative to the part v (k,)
+    m/s, command (k,) m/s."""
 
     layer: int
     s: np.ndarray
     v: np.ndarray
     command: np.ndarray
+    label: str = ""
 
 
 @dataclass(frozen=True)
@@ -87,7 +92,8 @@ def layer_curves(plan: Plan) -> LayerCurves:
     planned = plan.planned_layers()
     return LayerCurves(tuple(layer.index for layer in plan.layers),
                        tuple(np.asarray(layer.points) for layer in plan.layers),
-                       tuple(layer.index in planned for layer in plan.layers))
+                       tuple(layer.index in planned for layer in plan.layers),
+                       tuple(layer.level for layer in plan.layers))
 
 
 def joint_series(plan: Plan, max_points: int = 20000) -> JointSeries:
@@ -117,7 +123,8 @@ def torch_speeds(plan: Plan) -> list[TorchSpeed]:
         tr = step.trajectory
         speeds = tr.speeds or step.path.speeds
         command = speeds.at(tr.s) if speeds is not None else np.full(len(tr.s), plan.nominal_speed)
-        out.append(TorchSpeed(step.layer, np.asarray(tr.s), relative_speed(tr, cell, torch, table), np.asarray(command)))
+        out.append(TorchSpeed(step.layer, np.asarray(tr.s), relative_speed(tr, cell, torch, table), np.asarray(command),
+                              plan.layers[step.layer].label))
     return out
 
 
@@ -144,6 +151,24 @@ def speed_map(data: list[TorchSpeed], bin_width: float = 0.5e-3) -> SpeedMap:
         speed[row, inside] = np.interp(s[inside], d.s, d.v)
         ratio[row, inside] = np.interp(s[inside], d.s, d.v / d.command)
     return SpeedMap(tuple(d.layer for d in data), s, speed, ratio)
+
+
+@dataclass(frozen=True)
+class SpeedScale:
+    """The colour scale of the torch speed map (m/s): from the slowest to the fastest of the speeds drawn and
+    the caps (a stop reads as a stop, not as the lower cap), and the caps, marked on it."""
+
+    lo: float
+    hi: float
+    caps: tuple[float, ...]
+
+
+def speed_scale(m: SpeedMap, caps=None) -> SpeedScale:
+    """The scale that shows every speed of the map as it is: it spans the map's speeds and the caps."""
+    values = m.speed[np.isfinite(m.speed)]
+    bounds = [float(v) for v in (*(caps or ()), *((values.min(), values.max()) if len(values) else ()))]
+    lo, hi = (min(bounds), max(bounds)) if bounds else (0.0, 1.0)
+    return SpeedScale(lo, hi if hi > lo else lo + 1e-3, tuple(caps or ()))
 
 
 def collision_margins(plan: Plan, period: float = 0.25, min_samples: int = 5, max_samples: int = 200, checker=None) -> list[Margin]:
@@ -221,13 +246,14 @@ def plot_layers(data: LayerCurves, mesh=None, title: str = "") -> bytes:
     fig = _figure(12, 5)
     ax3 = fig.add_subplot(1, 2, 1, projection="3d")
     side = fig.add_subplot(1, 2, 2)
-    cmap, norm = _layer_colours(data.index)
+    levels = data.level or data.index
+    cmap, norm = _layer_colours(levels)
     everything = np.concatenate(data.points) / MM
     xy = everything[:, :2] - everything[:, :2].mean(axis=0)
     u = np.linalg.eigh(xy.T @ xy)[1][:, -1]  # the long horizontal axis
-    for index, points, planned in zip(data.index, data.points, data.planned):
+    for level, points, planned in zip(levels, data.points, data.planned):
         p = points / MM
-        colour, width = (cmap(norm(index)), 1.6) if planned else ("0.75", 0.8)
+        colour, width = (cmap(norm(level)), 1.6) if planned else ("0.75", 0.8)
         ax3.plot(p[:, 0], p[:, 1], p[:, 2], color=colour, lw=width)
         side.plot(p[:, :2] @ u, p[:, 2], color=colour, lw=width)
     if mesh is not None and len(mesh.faces) <= MESH_MAX_FACES:
@@ -236,7 +262,8 @@ def plot_layers(data: LayerCurves, mesh=None, title: str = "") -> bytes:
     ax3.set_box_aspect(np.maximum(span, span.max() * 0.25))
     for axis in (ax3.xaxis, ax3.yaxis, ax3.zaxis):
         axis.set_major_locator(MaxNLocator(4))
-    ax3.set(xlabel="x (mm)", ylabel="y (mm)", zlabel="z (mm)", title="layers in the part frame")
+    # (the 3D view's z label would stand right beside the side view's: one z label, the side view's)
+    ax3.set(xlabel="x (mm)", ylabel="y (mm)", title="layers in the part frame (x, y, z in mm)")
     side.set(xlabel="along the part (mm)", ylabel="z (mm)", title="side view")
     side.set_aspect("equal", adjustable="datalim")
     side.grid(alpha=0.3)
@@ -325,16 +352,21 @@ def plot_torch_speed(data: list[TorchSpeed], caps=None, title: str = "") -> byte
         m = speed_map(data)
         rows = np.arange(len(m.layers) + 1) - 0.5
         edges = np.append(m.s - (m.s[1] - m.s[0] if len(m.s) > 1 else m.s[0]) / 2, m.s[-1] + (m.s[1] - m.s[0] if len(m.s) > 1 else m.s[0]) / 2)
-        lo, hi = (c / MM for c in caps) if caps is not None else (np.nanmin(m.speed) / MM, np.nanmax(m.speed) / MM)
-        image = left.pcolormesh(edges / MM, rows, m.speed / MM, cmap="viridis", vmin=lo, vmax=hi, shading="flat")
-        fig.colorbar(image, ax=left, label="torch speed rel. part (mm/s)" + ("; scale: the caps" if caps is not None else ""))
+        scale = speed_scale(m, caps)
+        image = left.pcolormesh(edges / MM, rows, m.speed / MM, cmap="viridis", vmin=scale.lo / MM, vmax=scale.hi / MM,
+                                shading="flat")
+        bar = fig.colorbar(image, ax=left, label="torch speed rel. part (mm/s)" + ("; white: the caps" if scale.caps else ""))
+        for cap in scale.caps:
+            bar.ax.axhline(cap / MM, color="white", lw=1.5)
         ratio = right.pcolormesh(edges / MM, rows, m.ratio, cmap="coolwarm_r", norm=TwoSlopeNorm(1.0, 0.9, 1.05),
                                  shading="flat")
         fig.colorbar(ratio, ax=right, label="achieved / commanded", extend="both")
         ticks = np.arange(len(m.layers)) if len(m.layers) <= 25 else np.linspace(0, len(m.layers) - 1, 12).round().astype(int)
-        left.set_yticks(ticks, [str(m.layers[k]) for k in ticks])
-    left.set(xlabel="path position along the layer (mm)", ylabel="weld layer (pass)", title="torch speed")
-    right.set(xlabel="path position along the layer (mm)", title="achieved / commanded (start and stop ramps: blue)")
+        names = [d.label or f"pass {d.layer}" for d in data]
+        left.set_yticks(ticks, [names[k].removeprefix("layer ") for k in ticks])
+    left.set(xlabel="path position along the pass (mm)", ylabel="layer (and pass, where a layer has several)",
+             title="torch speed")
+    right.set(xlabel="path position along the pass (mm)", title="achieved / commanded (start and stop ramps: blue)")
     if title:
         fig.suptitle(title)
     return _png(fig)
@@ -377,12 +409,20 @@ def plot_collision_margin(data: list[Margin], title: str = "") -> bytes:
     return _png(fig)
 
 
+def plot_title_counts(plan: Plan) -> str:
+    """What a plot's title says of the plan: its layers, and its passes where they are not its layers."""
+    levels = len({layer.level for layer in plan.layers})
+    planned = {plan.layers[i].level for i in plan.planned_layers()}
+    passes = f" ({len(plan.layers)} passes)" if len(plan.layers) != levels else ""
+    return f"{levels} layers sliced{passes}, {len(planned)} planned"
+
+
 def write_plots(plan: Plan, folder) -> list[Path]:
     """Write layers.png, joints.png, torch_speed.png and collision_margin.png into `folder` (made if
     missing; all four are rendered before any is written, and each is written atomically). Returns the paths."""
     if not plan.steps:
         raise InvalidInput(f"plots: the plan of {plan.name!r} has no motions")
-    name = f"{plan.name}: {len(plan.layers)} layers sliced, {len(plan.planned_layers())} planned"
+    name = f"{plan.name}: {plot_title_counts(plan)}"
     images = {
         "layers.png": plot_layers(layer_curves(plan), plan.part.mesh, name),
         "joints.png": plot_joints(joint_series(plan), plan.cell, name),
