@@ -2,9 +2,11 @@
 and shown by a real (headless) browser."""
 
 import base64
+import json
 import math
 import os
 import re
+from dataclasses import replace
 
 import headless_browser
 import numpy as np
@@ -14,7 +16,8 @@ from waamopt.errors import InvalidInput
 from waamopt.report import plots, write_plots, write_view
 from waamopt.report.facts import joints_at, layers_before, step_starts
 from waamopt.files import write_atomically
-from waamopt.report.view import _keyframes, _pieces
+from waamopt.report.view import (FIELD_OF_VIEW_DEG, FRAMING, _keyframes, _pieces, bead_pieces, camera_pose, speed_colour,
+                                  step_labels)
 
 
 @pytest.fixture(scope="module")
@@ -196,7 +199,7 @@ def test_pieces_cover_the_layer(plan):
 
 
 @pytest.mark.slow
-def test_browser_shows_the_cell_offline(view, tmp_path):
+def test_browser_shows_the_cell_offline(plan, view, tmp_path):
     """Headless Chromium, network blocked: no console error, no remote request, and a screenshot with the
     cell in it (the orange welding robot and the blue scanning robot, among many colours)."""
     if headless_browser.chromium() is None:
@@ -206,7 +209,7 @@ def test_browser_shows_the_cell_offline(view, tmp_path):
     shot = tmp_path / "view.png"
     status = "document.getElementById('waamopt-status').textContent"
     report = headless_browser.open_page(view.path.resolve().as_uri(), str(shot), settle=3.0,
-                                        expressions=("document.title", status))
+                                        expressions=("document.title", status, CAMERA))
     assert report.loaded
     # the tab says what it shows; the status line gives plan time, layer and what moves (issue 15, item 11)
     assert report.values["document.title"] == "wall_er4043 - waamopt"
@@ -223,9 +226,20 @@ def test_browser_shows_the_cell_offline(view, tmp_path):
     assert len(np.unique((pixels * 15).round(), axis=0)) > 100
     r, g, b = pixels.T
     orange = (r > 0.6) & (g > 0.25) & (g < 0.75) & (b < 0.3)
-    blue = (b > 0.5) & (r < 0.3) & (g < 0.6)
     assert orange.mean() > 0.005, "no welding robot (orange) in the screenshot"
-    assert blue.mean() > 0.005, "no scanning robot (blue) in the screenshot"
+    # the page opens framed on the part (issue 25, item 8: it showed the part a few pixels wide): its camera is
+    # the one camera_pose places (three.js is y-up: world (x, y, z) is (x, z, -y) there), at our field of view;
+    # the scanning robot is out of that frame
+    fov, camera, target = json.loads(report.values[CAMERA])
+    wanted_camera, wanted_target = camera_pose(plan.scene())
+    y_up = lambda p: [p[0], p[2], -p[1]]  # noqa: E731
+    assert fov == FIELD_OF_VIEW_DEG
+    np.testing.assert_allclose(target, y_up(wanted_target), atol=1e-6)
+    np.testing.assert_allclose(camera, y_up(wanted_camera), atol=1e-6)
+
+
+CAMERA = ("JSON.stringify([viewer.camera.fov, viewer.camera.matrixWorld.elements.slice(12, 15), "
+          "viewer.controls.target.toArray()])")  # the page's camera: field of view, position, target (three.js)
 
 
 def test_the_speed_map_is_every_layers_speed_along_its_path(plan):
@@ -377,3 +391,124 @@ def test_speeds_png_draws_every_layer_without_an_axis_offset(monkeypatch):
     assert fig._suptitle.get_text().startswith("wall_er4043: ")
     for figure in (loop_plots.heights_figure, loop_plots.layer_std_figure):
         assert figure({"qp": _run("qp", layers)})._suptitle.get_text().startswith("wall_er4043: ")
+
+
+def scene_messages(html: str) -> list[dict]:
+    """The scene commands of the static page, decoded (msgpack, as Meshcat sends them; dask's distributed,
+    a dependency, brings the reader)."""
+    import msgpack
+
+    return [msgpack.unpackb(p, raw=False, strict_map_key=False) for p in data_payloads(html)]
+
+
+def test_the_view_opens_framed_on_the_part(plan, view):
+    """It opened with the part a few pixels wide (0.8 m away at Meshcat's 75 deg). The camera looks at the
+    middle of the part from its side, away from the welding robot, close enough that the part's bounding
+    sphere fills FRAMING of the view's height; the page carries that camera."""
+    scene = plan.scene()
+    camera, target = camera_pose(scene)
+    X_WS = plan.cell.pose(plan.steps[0].trajectory.q[0], "S1.tcp")
+    bounds = plan.part.mesh.bounds
+    np.testing.assert_allclose(target, X_WS[:3, :3] @ bounds.mean(axis=0) + X_WS[:3, 3], atol=1e-12)
+    radius, distance = np.linalg.norm(bounds[1] - bounds[0]) / 2, np.linalg.norm(camera - target)
+    assert math.tan(FIELD_OF_VIEW_DEG * math.pi / 360) * FRAMING == pytest.approx(radius / distance, rel=1e-9)
+    assert 2 * math.atan(radius / distance) > 0.4 * math.radians(FIELD_OF_VIEW_DEG)
+    base = plan.cell.pose(plan.steps[0].trajectory.q[0], "R1.base")[:3, 3]
+    assert (camera - target)[:2] @ (target - base)[:2] > 0 and camera[2] > target[2]  # away from R1, above
+    y_up = lambda p: pytest.approx([p[0], p[2], -p[1]], abs=1e-9)  # noqa: E731  (three.js world)
+    messages = scene_messages(view.path.read_text())
+    lens = next(m for m in messages if m["type"] == "set_object" and m["path"] == "/Cameras/default/rotated")
+    assert lens["object"]["object"]["fov"] == FIELD_OF_VIEW_DEG
+    assert next(m for m in messages if m["type"] == "set_target")["value"] == y_up(target)
+    assert next(m["value"] for m in messages if m["type"] == "set_property" and m["property"] == "position"
+                and m["path"] == "/Cameras/default/rotated/<object>") == y_up(camera)
+
+
+def _channels(rgb: int) -> np.ndarray:
+    """The 0-255 channels of a three.js colour (0xRRGGBB)."""
+    return np.array([(rgb >> 16) & 255, (rgb >> 8) & 255, rgb & 255])
+
+
+def test_beads_are_coloured_by_their_planned_speed(plan, tmp_path):
+    """Beads were all one colour. Each piece takes the colour of the speed commanded at its middle, on the
+    scale of the speed caps; the page draws it so and its legend gives the scale."""
+    scene = plan.scene()
+    assert set(scene.bead_speeds) == {0, 1} and scene.speed_range == plan.speed_range
+    nominal = speed_colour(plan.nominal_speed, plan.speed_range)
+    for bead in bead_pieces(scene):
+        assert bead.speed == pytest.approx(plan.nominal_speed) and bead.colour == nominal
+    lo, hi = plan.speed_range
+    length = plan.weld_of(0).trajectory.s[-1]
+    from waamopt.paths import SpeedProfile
+
+    varied = replace(scene, bead_speeds={0: SpeedProfile(np.array([0.0, length / 2, length]), np.array([lo, hi]))},
+                     steps=tuple(s for s in scene.steps if s.layer == 0))
+    beads = bead_pieces(varied)
+    assert [b.speed for b in beads] == pytest.approx([lo if b.middle < length / 2 else hi for b in beads], rel=1e-9)
+    slow, fast = speed_colour(lo, plan.speed_range), speed_colour(hi, plan.speed_range)
+    assert beads[0].colour == slow and beads[-1].colour == fast and slow[2] > slow[0] and fast[0] > fast[2]  # blue, red
+    path = tmp_path / "varied.html"
+    write_view(varied, path)
+    html = path.read_text()
+    drawn = {m["path"]: m["object"]["materials"][0]["color"] for m in scene_messages(html)
+             if m["type"] == "set_object" and "/part/layer_0/piece_" in m["path"]}
+    for bead in beads:
+        colour = _channels(drawn[f"/waamopt/cell/S1.tcp/part/layer_0/piece_{bead.number}_0"])
+        assert np.abs(colour - 255 * np.asarray(bead.colour[:3])).max() <= 1  # (to the 8 bits a channel has)
+    assert f"beads: planned speed" in html and f"{lo * 1e3:.1f}-{hi * 1e3:.1f} mm/s" in html
+
+
+def test_the_closest_pair_is_marked_when_it_is_closest(plan, tmp_path):
+    """The clearances that matter are marked in the view: a red line between the pair's closest points,
+    shown for a while around the moment it is closest, and named in the legend."""
+    from waamopt.plan.model import ClearanceMark
+
+    points = np.array([[1.66, -0.81, -0.2146], [1.66, -0.81, -0.2421]])
+    mark = ClearanceMark("torch-part", "R1.torch vs part.box_0", 0.0275, 5.0, points)
+    path = tmp_path / "marked.html"
+    write_view(replace(plan.scene(), marks=(mark,)), path)
+    html = path.read_text()
+    messages = scene_messages(html)
+    line = next(m for m in messages if m["type"] == "set_object" and m["path"] == "/waamopt/marks/0_torch-part/line")
+    array = line["object"]["geometries"][0]["data"]["attributes"]["position"]["array"]  # (a little-endian Float32Array)
+    drawn = np.frombuffer(array.data, dtype="<f4").reshape(-1, 3)
+    np.testing.assert_allclose(drawn, points, atol=1e-6)
+    animation = next(m for m in messages if m["type"] == "set_animation")
+    track = next(a for a in animation["animations"] if a["path"] == "/waamopt/marks/0_torch-part")
+    keys = track["clip"]["tracks"][0]["keys"]
+    fps = track["clip"]["fps"]
+    assert [(k["time"] / fps, k["value"]) for k in keys] == [(0.0, False), (4.0, True), (6.0, False)]
+    assert "red: torch to part 27.5 mm (R1.torch vs part.box_0) at t = 5.0 s" in html
+
+
+def test_a_pass_is_not_called_a_layer(plan, tmp_path):
+    """The status line said 'layer 1' for the second pass of layer 0; it names the layer, and the pass where
+    passes are not layers."""
+    scene = plan.scene()
+    second = replace(plan.layers[1], level=0, region=1)  # as if layer 0 had two regions
+    relabelled = replace(scene, layers=(plan.layers[0], second) + tuple(plan.layers[2:]))
+    labels = step_labels(relabelled)
+    assert {label for label, step in zip(labels, scene.steps) if step.layer == 1} == {"layer 0 region 1 (pass 1)"}
+    assert {label for label, step in zip(labels, scene.steps) if step.layer == 0} == {"layer 0"}
+    path = tmp_path / "passes.html"
+    write_view(relabelled, path)
+    assert '"layer 0 region 1 (pass 1)"' in path.read_text()
+
+
+@pytest.mark.slow
+def test_a_plans_marks_are_its_clearances_that_matter(tmp_path):
+    """Plan.scene() marks each kind that matters the plan measured (a window wide enough for the torch to the
+    part and to the positioner's plate): the summary's pair, distance, time and points."""
+    from planning import fast_problem
+    from waamopt.cell.collision import HEADLINE_KINDS
+    from waamopt.plan import plan_part
+    from waamopt.problem import load_problem
+
+    near = plan_part(load_problem(fast_problem(tmp_path, max_layers=2, planning__clearance_window_mm=50.0)))
+    clearances, marks = near.clearances(), near.scene().marks
+    assert {m.kind for m in marks} == {k for k in HEADLINE_KINDS if clearances[k]} == {"torch-part", "robot-robot"}
+    for mark in marks:
+        entry = clearances[mark.kind]
+        assert (mark.pair, mark.distance / 1e-3, mark.t) == (entry["pair"], pytest.approx(entry["distance_mm"], abs=1e-3),
+                                                            pytest.approx(entry["t_s"], abs=1e-3))
+        np.testing.assert_allclose(mark.points / 1e-3, entry["points_mm"], atol=1e-3)

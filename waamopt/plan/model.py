@@ -5,14 +5,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import Mapping, Optional
 
 import numpy as np
 
 from ..cell import Cell
 from ..cell.collision import CLEARANCE_KINDS, HEADLINE_KINDS, CollisionReport
 from ..part import Part
-from ..paths import JointPath, MotionKind
+from ..paths import JointPath, MotionKind, SpeedProfile
 from ..problem import Problem
 from ..retiming import Trajectory
 from ..slicing.layer import Layer
@@ -48,10 +48,24 @@ class SceneStep:
         object.__setattr__(self, "kind", MotionKind.of(self.kind, f"scene step (layer {self.layer})"))
 
 
+@dataclass(frozen=True)
+class ClearanceMark:
+    """A clearance the view marks: its kind (CLEARANCE_KINDS), the pair, its distance (m), the plan time (s) at
+    which it is that close and the pair's closest points (2, 3) in the world frame (m)."""
+
+    kind: str
+    pair: str
+    distance: float
+    t: float
+    points: np.ndarray
+
+
 @dataclass(frozen=True, eq=False)
 class PlanScene:
     """What the 3D view draws: the cell, the motions in order, the layers (part frame) they deposit, the
-    bead width and scan standoff (m), the part's mesh if known. A Plan's (`Plan.scene`) or a job replay's."""
+    bead width and scan standoff (m), the part's mesh if known. A Plan's (`Plan.scene`) or a job replay's.
+    `bead_speeds`: per welded layer (pass index) its planned speed command (the beads are coloured by it, on
+    the scale of `speed_range`, m/s); `marks`: the clearances that matter, marked where and when they are."""
 
     name: str
     cell: Cell
@@ -60,6 +74,9 @@ class PlanScene:
     bead_width: float
     scan_standoff: float
     mesh: object = None  # trimesh.Trimesh in the part frame, or None
+    bead_speeds: Mapping[int, SpeedProfile] = field(default_factory=dict)
+    speed_range: Optional[tuple[float, float]] = None
+    marks: tuple[ClearanceMark, ...] = ()
 
 
 @dataclass(frozen=True, eq=False)
@@ -123,9 +140,15 @@ class Plan:
         return float(sum(step.trajectory.duration for step in self.steps))
 
     def scene(self) -> PlanScene:
-        """The plan as the 3D view draws it."""
+        """The plan as the 3D view draws it: with each weld's speed command and the clearances that matter."""
+        starts = plan_clock(self.steps)
+        speeds = {step.layer: step.trajectory.speeds or step.path.speeds for step in self.welds()}
+        marks = tuple(ClearanceMark(kind, near.pair, near.distance, self._time_of(i, near, starts), near.points)
+                      for kind, (near, i) in self._closest_by_kind().items()
+                      if kind in HEADLINE_KINDS and near.points is not None)
         return PlanScene(self.name, self.cell, tuple(SceneStep(s.layer, s.kind, s.trajectory) for s in self.steps),
-                         self.layers, self.part.bead_width, self.scan_standoff, self.part.mesh)
+                         self.layers, self.part.bead_width, self.scan_standoff, self.part.mesh,
+                         {layer: profile for layer, profile in speeds.items() if profile is not None}, self.speed_range, marks)
 
     # ----- the summary -----
     def _where(self, index: int) -> dict:
@@ -166,21 +189,35 @@ class Plan:
         summary counts them), its level and region, the motion, the plan time (s) and all of it as text.
         None: no pair of that kind within the clearance window (planning.clearance_window_mm)."""
         starts = plan_clock(self.steps)
+        closest = self._closest_by_kind()
         out = {}
         for kind in CLEARANCE_KINDS:
-            found = [(step.collision.by_kind[kind], i) for i, step in enumerate(self.steps) if kind in step.collision.by_kind]
-            if not found:
+            if kind not in closest:
                 out[kind] = None
                 continue
-            near, i = min(found, key=lambda f: f[0].distance)
+            near, i = closest[kind]
             step = self.steps[i]
-            t = float(starts[i] + step.trajectory.t[min(near.sample, len(step.trajectory.t) - 1)])
+            t = self._time_of(i, near, starts)
             layer = self.layers[step.layer].label if 0 <= step.layer < len(self.layers) else f"layer {step.layer}"
             out[kind] = {"distance_mm": round(near.distance / MM, 3), "pair": near.pair, "layer": step.layer,
                          **self._where(step.layer), "motion": step.kind.value, "t_s": round(t, 3),
                          "where": f"{layer}, {step.kind.value}, t = {t:.1f} s",
                          "points_mm": (np.asarray(near.points) / MM).round(3).tolist() if near.points is not None else None}
         return out
+
+    def _closest_by_kind(self) -> dict:
+        """Kind of pair -> (its closest Proximity over the plan, the index of its step), for the kinds found."""
+        out = {}
+        for i, step in enumerate(self.steps):
+            for kind, near in step.collision.by_kind.items():
+                if kind not in out or near.distance < out[kind][0].distance:
+                    out[kind] = (near, i)
+        return out
+
+    def _time_of(self, i: int, near, starts) -> float:
+        """The plan time (s) of a Proximity of step i."""
+        t = self.steps[i].trajectory.t
+        return float(starts[i] + t[min(near.sample, len(t) - 1)])
 
     def summary(self) -> dict:
         """Plain data for the plan summary JSON."""
