@@ -184,8 +184,8 @@ def preflight(problem: Problem) -> Preflight:
         return done()
     findings.append(Finding("placement", True, placement_text(values["yaw"], values["placed"], plate_radius(cell), failures)))
     layers = values["layers"]
-    findings.append(Finding("slicing", True, f"{len({layer.level for layer in layers})} layers ({len(layers)} passes, "
-                            f"{part.base_layers} of them base layers), {min(float(np.min(layer.thickness)) for layer in layers) / MM:.2f}-"
+    findings.append(Finding("slicing", True, f"{len({layer.level for layer in layers})} layers ({len(layers)} passes; the "
+                            f"first {part.base_layers} base layers), {min(float(np.min(layer.thickness)) for layer in layers) / MM:.2f}-"
                             f"{max(float(np.max(layer.thickness)) for layer in layers) / MM:.2f} mm thick"))
     if not passed:
         findings.append(Finding("reach", False, str(no_placement(problem, part, failures))))
