@@ -39,7 +39,10 @@ def test_the_materials_table_is_the_library():
 
 
 def test_the_scenarios_table_lists_every_bundled_scenario():
-    """docs/simulation.md's table of scenarios: each bundled scenario file once, with its material."""
+    """docs/simulation.md's table of scenarios: each bundled scenario file once, with its material; the worked
+    example a new user reads names each of them."""
+    example = (DOCS / "worked_example.md").read_text()
+    assert [name for name in bundled_names("scenario") if f"`{name}`" not in example] == []
     text = (DOCS / "simulation.md").read_text()
     section = text.split("Bundled scenarios (`problems/scenarios/`):", 1)[1].split("\n\n", 2)[1]
     listed = re.findall(r"^\| `([\w-]+)\.yaml` \| (.+) \|$", section, re.MULTILINE)
