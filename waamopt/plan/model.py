@@ -261,7 +261,7 @@ class Plan:
             "solver": self.solver_stats,
             "steps": [
                 {"layer": s.layer, **self._where(s.layer), "kind": s.kind.value, "samples": len(s.path.s),
-                 "duration_s": round(s.trajectory.duration, 4), "min_distance_mm": round(s.collision.min_distance / MM, 3)}
+                 "duration_s": round(s.trajectory.duration, 4), "clearance_mm": round(s.collision.clearance / MM, 3)}
                 for s in self.steps
             ],
         }
