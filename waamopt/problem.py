@@ -9,7 +9,9 @@ from typing import Literal, Optional, Union
 from pydantic import Field
 
 from .redundancy.settings import ResolutionSettings
-from .resources import resolve_file
+from .errors import SpecFileError
+from .resources import bundled_names, resolve_file
+from .sim.scenario import problem_scenario
 from .specfile import StrictModel, read_mapping, validate
 
 
@@ -64,7 +66,7 @@ class ProblemSpec(StrictModel):
     planning: PlanningSpec = PlanningSpec()
     placement: Optional[PlacementSpec] = None  # overrides the part's
     acceptance: AcceptanceSpec = AcceptanceSpec()
-    simulation: dict = {}  # the simulated plant and scanner scenario (see waamopt.sim)
+    simulation: dict = {}  # the simulated plant and scanner scenario (see waamopt.sim; checked by load_problem)
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,10 +91,38 @@ class Problem:
 
 
 def load_problem(path: Union[str, Path]) -> Problem:
-    """Load a problem file, or a bundled problem by name (e.g. 'wall_er4043')."""
+    """Load a problem file, or a bundled problem by name (e.g. 'wall_er4043'). Everything the file says is
+    checked here, before any work: a `simulation:` block too (its scenario file, keys and values), so that
+    `plan` refuses what `simulate` would, instead of planning first. (An empty block stands for the bundled
+    scenario of the part's material, which only a simulation needs: `problem_scenario` checks it then.)"""
     path = resolve_file(path, "problem")
     spec = validate(ProblemSpec, read_mapping(path), path)
     base = path.parent
     part = resolve_file(spec.part, "part", base, where=(path, "part"))
     cell = resolve_file(spec.cell, "cell", base, where=(path, "cell")) if spec.cell else None
-    return Problem(spec.name, path, part, cell, spec)
+    problem = Problem(spec.name, path, part, cell, spec)
+    if spec.simulation:
+        problem_scenario(problem)
+    return problem
+
+
+def part_problem(path: Union[str, Path]) -> Problem:
+    """The problem a part is planned in when it is given alone (`waamopt check PART`): the part spec file (or a
+    bundled part's name) on the reference cell, every setting at its default, named after the file."""
+    path = resolve_file(path, "part")
+    return Problem(path.stem, path, path, None, ProblemSpec(name=path.stem, part=str(path)))
+
+
+def load_problem_or_part(name: Union[str, Path]) -> Problem:
+    """A problem (file or bundled name, `load_problem`) or a part on its own (`part_problem`): a file with a
+    `mesh:` key is a part spec; a bundled name is a problem's if one has it, else a part's."""
+    try:
+        path = resolve_file(name, "problem")
+    except SpecFileError:
+        try:
+            path = resolve_file(name, "part")
+        except SpecFileError:
+            raise SpecFileError(name, "<file>", f"cannot read: no such file, and no bundled problem or part of that name "
+                                                f"(bundled problems: {', '.join(bundled_names('problem'))}; parts: "
+                                                f"{', '.join(bundled_names('part'))})") from None
+    return part_problem(path) if path.is_file() and "mesh" in read_mapping(path) else load_problem(path)

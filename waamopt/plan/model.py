@@ -5,14 +5,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Optional
+from typing import Mapping, Optional
 
 import numpy as np
 
 from ..cell import Cell
-from ..cell.collision import CollisionReport
+from ..cell.collision import CLEARANCE_KINDS, HEADLINE_KINDS, CollisionReport
 from ..part import Part
-from ..paths import JointPath, MotionKind
+from ..paths import JointPath, MotionKind, SpeedProfile
 from ..problem import Problem
 from ..retiming import Trajectory
 from ..slicing.layer import Layer
@@ -48,10 +48,24 @@ class SceneStep:
         object.__setattr__(self, "kind", MotionKind.of(self.kind, f"scene step (layer {self.layer})"))
 
 
+@dataclass(frozen=True)
+class ClearanceMark:
+    """A clearance the view marks: its kind (CLEARANCE_KINDS), the pair, its distance (m), the plan time (s) at
+    which it is that close and the pair's closest points (2, 3) in the world frame (m)."""
+
+    kind: str
+    pair: str
+    distance: float
+    t: float
+    points: np.ndarray
+
+
 @dataclass(frozen=True, eq=False)
 class PlanScene:
     """What the 3D view draws: the cell, the motions in order, the layers (part frame) they deposit, the
-    bead width and scan standoff (m), the part's mesh if known. A Plan's (`Plan.scene`) or a job replay's."""
+    bead width and scan standoff (m), the part's mesh if known. A Plan's (`Plan.scene`) or a job replay's.
+    `bead_speeds`: per welded layer (pass index) its planned speed command (the beads are coloured by it, on
+    the scale of `speed_range`, m/s); `marks`: the clearances that matter, marked where and when they are."""
 
     name: str
     cell: Cell
@@ -60,6 +74,9 @@ class PlanScene:
     bead_width: float
     scan_standoff: float
     mesh: object = None  # trimesh.Trimesh in the part frame, or None
+    bead_speeds: Mapping[int, SpeedProfile] = field(default_factory=dict)
+    speed_range: Optional[tuple[float, float]] = None
+    marks: tuple[ClearanceMark, ...] = ()
 
 
 @dataclass(frozen=True, eq=False)
@@ -123,9 +140,15 @@ class Plan:
         return float(sum(step.trajectory.duration for step in self.steps))
 
     def scene(self) -> PlanScene:
-        """The plan as the 3D view draws it."""
+        """The plan as the 3D view draws it: with each weld's speed command and the clearances that matter."""
+        starts = plan_clock(self.steps)
+        speeds = {step.layer: step.trajectory.speeds or step.path.speeds for step in self.welds()}
+        marks = tuple(ClearanceMark(kind, near.pair, near.distance, self._time_of(i, near, starts), near.points)
+                      for kind, (near, i) in self._closest_by_kind().items()
+                      if kind in HEADLINE_KINDS and near.points is not None)
         return PlanScene(self.name, self.cell, tuple(SceneStep(s.layer, s.kind, s.trajectory) for s in self.steps),
-                         self.layers, self.part.bead_width, self.scan_standoff, self.part.mesh)
+                         self.layers, self.part.bead_width, self.scan_standoff, self.part.mesh,
+                         {layer: profile for layer, profile in speeds.items() if profile is not None}, self.speed_range, marks)
 
     # ----- the summary -----
     def _where(self, index: int) -> dict:
@@ -160,12 +183,51 @@ class Plan:
                             **corner})
         return out
 
+    def clearances(self) -> dict[str, Optional[dict]]:
+        """Per kind of pair (CLEARANCE_KINDS), the closest pair over the plan, leaving out pairs a motion does
+        not move relative to each other (CollisionReport.by_kind), and where: the pass (`layer`, as the
+        summary counts them), its level and region, the motion, the plan time (s) and all of it as text.
+        None: no pair of that kind within the clearance window (planning.clearance_window_mm)."""
+        starts = plan_clock(self.steps)
+        closest = self._closest_by_kind()
+        out = {}
+        for kind in CLEARANCE_KINDS:
+            if kind not in closest:
+                out[kind] = None
+                continue
+            near, i = closest[kind]
+            step = self.steps[i]
+            t = self._time_of(i, near, starts)
+            layer = self.layers[step.layer].label if 0 <= step.layer < len(self.layers) else f"layer {step.layer}"
+            out[kind] = {"distance_mm": round(near.distance / MM, 3), "pair": near.pair, "layer": step.layer,
+                         **self._where(step.layer), "motion": step.kind.value, "t_s": round(t, 3),
+                         "where": f"{layer}, {step.kind.value}, t = {t:.1f} s",
+                         "points_mm": (np.asarray(near.points) / MM).round(3).tolist() if near.points is not None else None}
+        return out
+
+    def _closest_by_kind(self) -> dict:
+        """Kind of pair -> (its closest Proximity over the plan, the index of its step), for the kinds found."""
+        out = {}
+        for i, step in enumerate(self.steps):
+            for kind, near in step.collision.by_kind.items():
+                if kind not in out or near.distance < out[kind][0].distance:
+                    out[kind] = (near, i)
+        return out
+
+    def _time_of(self, i: int, near, starts) -> float:
+        """The plan time (s) of a Proximity of step i."""
+        t = self.steps[i].trajectory.t
+        return float(starts[i] + t[min(near.sample, len(t) - 1)])
+
     def summary(self) -> dict:
         """Plain data for the plan summary JSON."""
         cell = self.cell
         q_all = np.concatenate([step.trajectory.q for step in self.steps])
         margin = np.minimum(q_all - cell.lower, cell.upper - q_all).min(axis=0)
-        closest = min((s.collision for s in self.steps), key=lambda r: r.min_distance)
+        window = max(step.collision.max_distance for step in self.steps)
+        clearances = self.clearances()
+        headline = [(kind, clearances[kind]) for kind in HEADLINE_KINDS if clearances[kind] is not None]
+        closest = min(headline, key=lambda entry: entry[1]["distance_mm"]) if headline else None
         welds = self.welds()
         return {
             "problem": self.problem.name,
@@ -189,17 +251,35 @@ class Plan:
             "weld_time_s": round(sum(s.trajectory.duration for s in welds), 3),
             "joint_limit_margin_deg": {j.group + "." + j.name: round(math.degrees(m), 3) for j, m in zip(cell.joints, margin)},
             "min_joint_limit_margin_deg": round(math.degrees(margin.min()), 3),
-            "min_collision_distance_mm": round(closest.min_distance / MM, 3),
-            "closest_pair": str(closest.closest) if closest.closest else None,
+            # the clearance that matters (HEADLINE_KINDS; the window's value if nothing is nearer) and where
+            "min_collision_distance_mm": round(closest[1]["distance_mm"] if closest else window / MM, 3),
+            "closest_pair": f"{closest[1]['pair']} ({CLEARANCE_KINDS[closest[0]]}) at {closest[1]['where']}" if closest else None,
+            "clearances": clearances,
+            "clearance_window_mm": round(window / MM, 3),
             "max_speed_shortfall_mm_s": round(max((float(np.max(s.trajectory.shortfall, initial=0)) for s in welds), default=0.0) / MM, 4),
             "torch_slowdowns": self.torch_slowdowns(),
             "solver": self.solver_stats,
             "steps": [
                 {"layer": s.layer, **self._where(s.layer), "kind": s.kind.value, "samples": len(s.path.s),
-                 "duration_s": round(s.trajectory.duration, 4), "min_distance_mm": round(s.collision.min_distance / MM, 3)}
+                 "duration_s": round(s.trajectory.duration, 4), "clearance_mm": round(s.collision.clearance / MM, 3)}
                 for s in self.steps
             ],
         }
+
+
+def plan_clock(steps) -> np.ndarray:
+    """Start time (s) of every step on the plan clock, plus the end of the plan: (len(steps) + 1,)."""
+    return np.concatenate([[0.0], np.cumsum([step.trajectory.duration for step in steps])])
+
+
+def clearances_text(clearances: dict, window_mm: float) -> str:
+    """The summary's clearances (`Plan.clearances`) that matter as one line: each kind found within the
+    window with its distance, pair and where; the kinds beyond the window together."""
+    near = [f"{CLEARANCE_KINDS[kind]} {c['distance_mm']:.1f} mm ({c['pair']}, {c['where']})"
+            for kind in HEADLINE_KINDS if (c := clearances.get(kind)) is not None]
+    far = [CLEARANCE_KINDS[kind] for kind in HEADLINE_KINDS if clearances.get(kind) is None]
+    beyond = f"{', '.join(far)}: beyond {window_mm:g} mm (planning.clearance_window_mm)" if far else ""
+    return "; ".join(near + ([beyond] if beyond else []))
 
 
 def corner_turn(layer: Layer, s: float, span: float) -> float:
