@@ -141,9 +141,17 @@ class _Fit:
                 following = settings.tolerance.follow(t, p, planned)
                 windows = following.window_error[following.window_last >= skip] if self.holds_speed else np.zeros(0)
                 score = max(score, following.deviation[skip:].max() / self.tolerance[0],
-                            np.abs(windows[np.isfinite(windows)]).max(initial=0.0) / self.speed_tolerance)
+                            np.abs(windows[np.isfinite(windows)]).max(initial=0.0) / self.speed_tolerance,
+                            self.shortcut(p[skip:], planned.p[skip:]))
                 t = tau + t[skip]  # (this line's own times again for the next variant)
         return score, record
+
+    def shortcut(self, p: np.ndarray, planned: np.ndarray) -> float:
+        """How far (over the path tolerance) the line's tool path is shorter than the planned path it stands
+        for: a line across a closed loop's start and end stays on the path (every point of it is near the
+        loop) yet welds nothing; 0 where the lengths agree within twice the tolerance."""
+        length = lambda points: float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
+        return max(0.0, length(planned) - length(p) - self.tolerance[0]) / self.tolerance[0]
 
     def history(self, t: np.ndarray, p: np.ndarray, planned: PlannedPath) -> tuple:
         """What the next line is checked with as the lines before it: the trailing samples that cover one
@@ -226,8 +234,9 @@ def fit_points(trajectory, controller: Controller, variants: Sequence[Sequence[U
                 mid = (good + bad) // 2
                 tried[mid] = evaluate(mid)
                 good, bad = (mid, bad) if tried[mid][0] <= 1.0 else (good, mid)
-        else:
-            good = min(tried, key=lambda d: (tried[d][0], -d)) if every else 1
+        else:  # the least bad that takes no time or turns no axis too far (inf), else the single interval
+            finite = [d for d in tried if math.isfinite(tried[d][0])]
+            good = min(finite, key=lambda d: (tried[d][0], -d)) if every and finite else 1
         score, record = tried[good]
         return (limit - good if backwards else a + good), score, record
 
