@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planning import short_tube_problem
+from planning import fast_problem, short_tube_problem
 from waamopt.cell.ik import tool_ik
 from waamopt.cli import main
 from waamopt.errors import InvalidInput
@@ -468,3 +468,18 @@ def test_the_cylinders_helix_is_one_job_with_one_arc(bundled):
     assert len(jobs) == 1 and len(jobs[0].motions) < 900
     assert jobs[0].instructions.count(next(i for i in jobs[0].instructions if str(i).startswith("ARCON"))) == 1
     assert sum(1 for i in jobs[0].instructions if str(i).startswith("ARCOF")) == 1
+
+
+@pytest.mark.slow
+def test_a_closed_loop_is_not_written_as_one_line_across_its_seam(tmp_path):
+    """A closed bead starts and ends at one place: a line from its start to its end stays on the loop at every
+    point yet welds nothing. The fitting writes the loop, and its replay keeps path and speed."""
+    plan = plan_part(load_problem(fast_problem(tmp_path, "thick_wall_er4043", max_layers=1)))
+    weld = next(step for step in plan.welds() if plan.layers[step.layer].closed)
+    jobs = write_jobs(plan, tmp_path / "jobs")
+    text = next(p for p in jobs if f"L{weld.layer:03d}_WELD" in p.name).read_text()
+    arc = text[text.index("ARCON"):text.index("ARCOF")]
+    assert arc.count("MOVL") >= 8, arc  # the loop's straight sides and its rounded ends
+    report = replay_jobs(tmp_path / "jobs", plan.cell, plan, NO_COLLISIONS)
+    assert report.summary()["by_kind"]["weld"]["max_path_deviation_mm"] < 0.1
+    assert not any("from the planned motion" in p for p in report.problems), report.problems
