@@ -1,12 +1,20 @@
-"""The plan folder's format, written and read here only: summary.json, layers.csv and trajectories/*.csv
-(`write_plan_files`; `output.write_plan` adds the jobs, plots and view around them), read back by
-`PlanFolder` (`waamopt update` on a real cell, `waamopt replay --plan`)."""
+"""The plan folder's format, written and read here only: summary.json, layers.csv, trajectories/*.csv and
+motions.npz (`write_plan_files`; `output.write_plan` adds the jobs, plots and view around them), read back by
+`PlanFolder` (`waamopt update` on a real cell, `waamopt replay --plan`).
+
+The trajectory CSVs are the motions sampled for people and other tools (every sample period); motions.npz
+holds every motion exactly as planned (its path samples, the groups that move, its speed profile and its
+time parametrization), from which `PlanFolder.motion` rebuilds the step's `Trajectory`: the runtime update
+writes a layer's jobs from the same motions `waamopt plan` wrote its jobs from (a 20 ms sampling loses the
+few-millisecond ramps at the ends of a motion)."""
 
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import math
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
@@ -15,11 +23,15 @@ import numpy as np
 
 from ..cell import Cell, load_cell
 from ..errors import InvalidInput
-from ..paths import JointPath, MotionKind
+from ..paths import JointPath, MotionKind, SpeedProfile
 from ..problem import load_problem
+from ..retiming import RetimingSettings
+from ..retiming.trajectory import PathGeometry, Trajectory, parametrized
 from ..slicing.layer import Layer
 from ..units import MM
 from .model import Plan
+
+MOTIONS = "motions.npz"  # every step's exact motion (write_motions), beside the trajectory CSVs
 
 
 def joint_columns(cell) -> list[str]:
@@ -81,8 +93,24 @@ def write_plan_files(plan: Plan, folder: Path, sample_period: float) -> dict:
         row["file"] = f"trajectories/{name}"
         row["rows"] = write_trajectory_csv(folder / "trajectories" / name, step.trajectory, plan.cell, sample_period)
     write_layers_csv(folder / "layers.csv", plan.layers)
+    write_motions(folder / MOTIONS, [step.trajectory for step in plan.steps])
+    summary["motions"] = MOTIONS
     summary["sample_period_s"] = sample_period
     return summary
+
+
+def write_motions(path: Path, trajectories) -> None:
+    """motions.npz: per step i (key prefix `step<i>_`), its path samples `s` (m, or the 0..1 parameter of a
+    move) and `q` (rad), the moving `groups`, the speed profile `breaks` / `speeds` (weld and scan), the
+    parametrization `grid` / `grid_sd` and the per-segment `shortfall`. Plain arrays (no pickle)."""
+    arrays = {}
+    for i, tr in enumerate(trajectories):
+        key = f"step{i}_"
+        arrays.update({key + "s": tr.path.s, key + "q": tr.path.q, key + "groups": np.array(tr.path.groups, dtype=str),
+                       key + "grid": tr.grid, key + "grid_sd": tr.grid_sd, key + "shortfall": tr.shortfall})
+        if tr.speeds is not None:
+            arrays.update({key + "breaks": tr.speeds.breaks, key + "speeds": tr.speeds.speeds})
+    np.savez_compressed(path, **arrays)
 
 
 def write_summary(folder: Path, summary: dict) -> None:
@@ -129,11 +157,78 @@ class PlanFolder:
         return read_trajectory_csv(self.path / steps[index]["file"], cell)
 
     def weld_path(self, layer: int, cell) -> JointPath:
-        """The planned weld JointPath of `layer` from its trajectory CSV."""
-        path = self.weld_file(layer)
-        if path is None:
+        """The planned weld JointPath of `layer` (motions.npz)."""
+        index = next((i for i, r in enumerate(self.summary["steps"])
+                      if r.get("kind") == MotionKind.WELD and r.get("layer") == layer), None)
+        if index is None:
             raise InvalidInput(f"{self.path}: the plan has no weld of layer {layer}")
-        return read_weld_path(path, cell, layer)
+        return self.motion(index, cell).path
+
+    def layer_motions(self, layer: int, cell) -> list[Trajectory]:
+        """The motions of layer (pass) `layer` in execution order (`motion`)."""
+        return [self.motion(i, cell) for i, row in enumerate(self.summary["steps"]) if row.get("layer") == layer]
+
+    def welded_before(self, layer: int) -> list[int]:
+        """The layers (passes) the plan welds before layer `layer`, in order."""
+        welds = [row.get("layer") for row in self.summary["steps"] if row.get("kind") == MotionKind.WELD]
+        return welds[:welds.index(layer)] if layer in welds else welds
+
+    def motion(self, index: int, cell) -> Trajectory:
+        """The plan's step `index` as the Trajectory it was planned with (motions.npz: its path, parametrization,
+        speed profile and shortfall exactly; dense samples at the retiming's default period). InvalidInput
+        naming the file and the key if it is missing or does not fit the cell."""
+        steps = self.summary["steps"]
+        if not 0 <= index < len(steps):
+            raise InvalidInput(f"{self.path / 'summary.json'}: no step {index}")
+        file = self.path / MOTIONS
+        where = f"{file}: step{index}"
+        if not file.is_file():
+            raise InvalidInput(f"{self.path}: no {MOTIONS} (a plan folder written by an older waamopt, which kept only "
+                               "the sampled trajectories): plan it again to update it layer by layer")
+        row = steps[index]
+        kind = MotionKind.of(row.get("kind"), f"{self.path / 'summary.json'}: step {index}")
+        try:
+            with np.load(file, allow_pickle=False) as data:
+                key = f"step{index}_"
+                s, q, grid, grid_sd, shortfall = (np.array(data[key + k], dtype=float)
+                                                  for k in ("s", "q", "grid", "grid_sd", "shortfall"))
+                groups = tuple(str(g) for g in data[key + "groups"])
+                speeds = (SpeedProfile(data[key + "breaks"], data[key + "speeds"]) if key + "breaks" in data.files
+                          else None)
+        except KeyError as exc:
+            raise InvalidInput(f"{where}: no array {exc.args[0]!r} in {MOTIONS}") from None
+        except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+            raise InvalidInput(f"{file}: not a readable {MOTIONS} ({exc})") from None
+        if q.ndim != 2 or q.shape[1] != cell.n_joints:
+            raise InvalidInput(f"{where}_q: {q.shape} joint values, cell {cell.name!r} has {cell.n_joints} axes")
+        unknown = [g for g in groups if g not in {group.name for group in cell.groups}]
+        if unknown or not groups:
+            raise InvalidInput(f"{where}_groups: {list(groups)} are not groups of cell {cell.name!r}")
+        if not (grid.shape == grid_sd.shape and grid.ndim == 1 and len(grid) >= 2 and np.all(np.isfinite(grid_sd))):
+            raise InvalidInput(f"{where}_grid: {grid.shape} gridpoints with {grid_sd.shape} path speeds")
+        path = JointPath(kind, int(row.get("layer", -1)), s, q, groups, speeds)
+        moving = tuple(sorted(i for g in groups for i in cell.group(g).indices))
+        return parametrized(path, PathGeometry.from_path(path, moving), grid, grid_sd, RetimingSettings().sample_period,
+                            speeds, shortfall)
+
+    def fingerprint(self) -> str:
+        """What identifies the plan's motions (the update's state names the plan it belongs to): a hash of the
+        problem, the cell and every step's kind, layer, path and parametrization (motions.npz, rounded to
+        1e-9 so that it reads the same everywhere)."""
+        h = hashlib.sha256(json.dumps([self.summary.get("problem"), self.summary.get("cell")]).encode())
+        file = self.path / MOTIONS
+        try:
+            with np.load(file, allow_pickle=False) as data:
+                for i, row in enumerate(self.summary["steps"]):
+                    h.update(f"{row.get('kind')}:{row.get('layer')}".encode())
+                    for k in ("s", "q", "grid_sd"):
+                        h.update(np.ascontiguousarray(np.round(data[f"step{i}_{k}"], 9)).tobytes())
+        except FileNotFoundError:
+            raise InvalidInput(f"{self.path}: no {MOTIONS} (a plan folder written by an older waamopt): plan it "
+                               "again to update it layer by layer") from None
+        except (KeyError, OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+            raise InvalidInput(f"{file}: not a readable {MOTIONS} ({exc})") from None
+        return h.hexdigest()[:16]
 
     def cell(self, cell_file: Optional[str] = None) -> Cell:
         """The cell the plan was made for: `cell_file`, else the plan's (summary.json `cell_file`, else its
@@ -184,14 +279,3 @@ def read_trajectory_csv(path: Path, cell) -> tuple[np.ndarray, np.ndarray, np.nd
     if header[:3] != ["t_s", "s_mm", "speed_mm_s"] or header[3:] != joints or data.ndim != 2 or len(data) < 2:
         raise InvalidInput(f"{path}: columns do not match cell {cell.name!r} (expected t_s, s_mm, speed_mm_s, {joints[0]}...)")
     return data[:, 0], data[:, 1] * MM, data[:, 2] * MM, np.radians(data[:, 3:])
-
-
-def read_weld_path(path: Path, cell, layer: int) -> JointPath:
-    """The planned weld JointPath from its trajectory CSV: samples at increasing path position."""
-    _, s, _, q = read_trajectory_csv(path, cell)
-    keep = np.concatenate([[True], np.diff(s) > 1e-7])
-    s, q = s[keep], q[keep]
-    moving = tuple(g.name for g in cell.groups if np.ptp(q[:, g.start:g.stop], axis=0).max() > 1e-9)
-    q[:, [i for g in cell.groups if g.name not in moving for i in g.indices]] = q[0, [i for g in cell.groups
-                                                                                       if g.name not in moving for i in g.indices]]
-    return JointPath(MotionKind.WELD, layer, s - s[0], q, moving)

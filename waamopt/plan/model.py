@@ -105,6 +105,10 @@ class Plan:
         """The scan motions (none on a weld-only cell), in order."""
         return self.steps_of(MotionKind.SCAN)
 
+    def layer_steps(self, layer: int) -> tuple[PlanStep, ...]:
+        """The motions of layer (pass) `layer`, in execution order: the moves, weld and scan that make it."""
+        return tuple(step for step in self.steps if step.layer == layer)
+
     def weld_of(self, layer: int) -> Optional[PlanStep]:
         """The weld of layer (pass) `layer`, None if the plan does not weld it."""
         return next((step for step in self.welds() if step.layer == layer), None)

@@ -29,7 +29,7 @@ from ..errors import InvalidInput, WaamError
 from ..paths import JointPath, MotionKind, SpeedProfile
 from ..units import frozen_array
 from .settings import RetimingSettings
-from .trajectory import PathGeometry, Trajectory, joint_state, parametrization_at, parametrization_times
+from .trajectory import PathGeometry, Trajectory, parametrized
 from .verify import joint_label, path_acceleration_capability, transition_distances, verify
 
 FIXED_JOINT_TOL = 1e-6  # rad: joints of groups that do not move must not vary more than this
@@ -247,28 +247,11 @@ def build_retiming(path: JointPath, cell: Cell, speeds: Optional[SpeedProfile] =
 
 def _trajectory(problem: RetimingProblem, grid_sd: np.ndarray, velocity_scale: float, acceleration_scale: float,
                 attempts: int, cell: Cell) -> Trajectory:
-    settings = problem.settings
-    grid = problem.grid
-    grid_t = parametrization_times(grid, grid_sd)
-    t = dense_times(grid_t, settings.sample_period)
-    s, sd, sdd = parametrization_at(grid, grid_sd, grid_t, t)
-    q, qd, qdd = joint_state(problem.geometry, s, sd, sdd)
     shortfall = np.zeros(0)
     if problem.speeds is not None:
         shortfall = segment_shortfall(problem, grid_sd, cell, acceleration_scale)
-    return Trajectory(
-        path=problem.path, speeds=problem.speeds, t=frozen_array(t), q=frozen_array(q), qd=frozen_array(qd),
-        qdd=frozen_array(qdd), s=frozen_array(s), sd=frozen_array(sd), sdd=frozen_array(sdd),
-        shortfall=frozen_array(shortfall), grid=problem.grid, grid_sd=frozen_array(grid_sd),
-        grid_t=frozen_array(grid_t), velocity_scale=float(velocity_scale),
-        acceleration_scale=float(acceleration_scale), attempts=attempts, geometry=problem.geometry)
-
-
-def dense_times(grid_t: np.ndarray, period: float) -> np.ndarray:
-    """Sample times (s): every `period` from 0, plus every gridpoint time (so short speed changes between
-    close gridpoints are sampled too) and the end."""
-    t = np.union1d(np.arange(0.0, grid_t[-1], period), grid_t)
-    return t[np.concatenate([np.diff(t) > 1e-9, [True]])] if len(t) > 1 else t
+    return parametrized(problem.path, problem.geometry, problem.grid, grid_sd, problem.settings.sample_period,
+                        problem.speeds, shortfall, velocity_scale, acceleration_scale, attempts)
 
 
 def segment_shortfall(problem: RetimingProblem, grid_sd: np.ndarray, cell: Cell, acceleration_scale: float,

@@ -125,6 +125,30 @@ class Trajectory:
         return q[0] if np.ndim(t) == 0 else q
 
 
+def parametrized(path: JointPath, geometry: PathGeometry, grid: np.ndarray, grid_sd: np.ndarray, sample_period: float,
+                 speeds: Optional[SpeedProfile] = None, shortfall: np.ndarray = np.zeros(0), velocity_scale: float = 1.0,
+                 acceleration_scale: float = 1.0, attempts: int = 0) -> Trajectory:
+    """The Trajectory of a path under the parametrization (gridpoints `grid`, path speeds `grid_sd` at them):
+    its times and the dense samples every `sample_period` (`dense_times`). Retiming makes every trajectory
+    with it; a plan folder's exact motions (`plan.folder`) are rebuilt with it."""
+    grid_t = parametrization_times(grid, grid_sd)
+    t = dense_times(grid_t, sample_period)
+    s, sd, sdd = parametrization_at(grid, grid_sd, grid_t, t)
+    q, qd, qdd = joint_state(geometry, s, sd, sdd)
+    return Trajectory(path=path, speeds=speeds, t=frozen_array(t), q=frozen_array(q), qd=frozen_array(qd),
+                      qdd=frozen_array(qdd), s=frozen_array(s), sd=frozen_array(sd), sdd=frozen_array(sdd),
+                      shortfall=frozen_array(shortfall), grid=frozen_array(grid), grid_sd=frozen_array(grid_sd),
+                      grid_t=frozen_array(grid_t), velocity_scale=float(velocity_scale),
+                      acceleration_scale=float(acceleration_scale), attempts=attempts, geometry=geometry)
+
+
+def dense_times(grid_t: np.ndarray, period: float) -> np.ndarray:
+    """Sample times (s): every `period` from 0, plus every gridpoint time (so short speed changes between
+    close gridpoints are sampled too) and the end."""
+    t = np.union1d(np.arange(0.0, grid_t[-1], period), grid_t)
+    return t[np.concatenate([np.diff(t) > 1e-9, [True]])] if len(t) > 1 else t
+
+
 def parametrization_times(grid: np.ndarray, grid_sd: np.ndarray) -> np.ndarray:
     """Times (s) of the gridpoints when the path speed varies so that sd^2 is linear in s between them
     (constant path acceleration, as toppra's ParametrizeConstAccel)."""
