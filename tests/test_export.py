@@ -23,7 +23,7 @@ from waamopt.export import (ExportSettings, Issue, SpeedRoundingWarning, from_pu
 from waamopt.export import writer as writer_module
 from waamopt.paths import JointPath
 from weld_examples import WELD_POSE_R1_DEG, example_weld_path, relative_arclength, weld_joint_curve
-from waamopt.retiming.trajectory import PathGeometry, Trajectory, joint_state, parametrization_times
+from waamopt.retiming.trajectory import PathGeometry, Trajectory, joint_state, parametrization_times, speeds_at
 
 GOLDEN = Path(__file__).parent / "golden"
 DATE = datetime(2024, 1, 2, 3, 4)
@@ -217,9 +217,12 @@ def segment_times(job, cell, trajectory):
 
 
 def test_both_groups_finish_each_segment_together_at_the_planned_relative_speed(cell):
+    """Each line lasts the plan's time between where its points are written (the pulses' rounding moves a
+    point ~0.01 mm along the path, which the plan passes that much later), to half a step of V or VJ."""
     trajectory = timed(cell, example_weld_path(cell, n_samples=25), 0.006)
     (job,) = trajectory_jobs("WELD", [trajectory], cell, SETTINGS, arc_condition=210)
-    dt, robot_time, station_time, q = segment_times(job, cell, trajectory)
+    _, robot_time, station_time, q = segment_times(job, cell, trajectory)
+    dt = located_line_times(job, cell, trajectory)
     v = np.array([m.moves[0].v for m in job.motions[1:]])
     vj = np.array([m.moves[1].vj for m in job.motions[1:]])
     v_exact, vj_exact = v * robot_time / dt, vj * station_time / dt  # what would take exactly dt
@@ -721,6 +724,36 @@ def planned_line_times(job, cell, trajectory):
     return np.diff(t[matched])
 
 
+def located_line_times(job, cell, trajectory, dense: int = 200):
+    """Planned time (s) of every motion line after the positioning line between where its end points are
+    written, found here (not through the writer): each written torch point relative to the part projected on
+    the planned torch path (sampled `dense` times per sample interval), the plan's time there; a point
+    planned slower than half the top speed (the start from and stop to rest) keeps its sample's time."""
+    angles = job_angles(job, cell)
+    q = np.tile(cell.home, (len(angles["R1"]), 1))
+    q[:, 0:6], q[:, 12:14] = angles["R1"], angles["S1"]
+    s = trajectory.path.s
+    fine = np.append((s[:-1, None] + np.arange(dense)[None, :] / dense * np.diff(s)[:, None]).ravel(), s[-1])
+    planned = np.diff(relative_arclength(cell, trajectory.geometry(fine)))  # chords of the planned path
+
+    def part_points(rows):
+        X_WT, X_WP = cell.pose(rows, "R1.torch"), cell.pose(rows, "S1.tcp")
+        return np.einsum("kji,kj->ki", X_WP[:, :3, :3], X_WT[:, :3, 3] - X_WP[:, :3, 3])
+
+    path_points = part_points(trajectory.geometry(fine))
+    t_fine = times_at(trajectory, fine)
+    exact = np.concatenate([[0.0], np.cumsum(planned_line_times(job, cell, trajectory))])
+    out = []
+    for k, point in enumerate(part_points(q)):
+        d = path_points[1:] - path_points[:-1]
+        f = np.clip(np.einsum("ij,ij->i", point - path_points[:-1], d) / np.einsum("ij,ij->i", d, d), 0, 1)
+        i = int(np.argmin(np.linalg.norm(path_points[:-1] + f[:, None] * d - point, axis=1)))
+        at = fine[i] + f[i] * (fine[i + 1] - fine[i])
+        slow = speeds_at(trajectory, [at])[0] < 0.5 * np.max(trajectory.grid_sd)
+        out.append(exact[k] + t_fine[0] if slow else float(times_at(trajectory, [at])[0]))
+    return np.diff(out)
+
+
 def two_group_line_times(job, cell):
     """Time (s) of every line after the first of an R1 + S1 job, computed here from the written pulses and
     speeds (not through the writer): the torch's chord in the R1 base frame / V, the station's slowest axis
@@ -755,12 +788,12 @@ def turning_under_a_still_torch(cell, n=25, creep=1.0) -> JointPath:
 def test_a_tiny_torch_chord_runs_in_its_planned_time_from_the_written_pulses(cell, creep):
     """The case of the cylinder's base layers. Computed from the unrounded trajectory (before issue 14), V of
     such lines was rounded up from a chord the pulses do not have: with creep 1.2 and 1.6, 6 and 7 lines
-    ran more than 1 % long (the worst 17 %)."""
+    ran more than 1 % long (the worst 17 %). (Planned time: between where the points are written.)"""
     trajectory = timed(cell, turning_under_a_still_torch(cell, creep=creep), 0.006)
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # no SpeedRoundingWarning: every line can be timed
         (job,) = trajectory_jobs("TURN", [trajectory], cell, SETTINGS, arc_condition=210)
-    dt = planned_line_times(job, cell, trajectory)
+    dt = located_line_times(job, cell, trajectory)
     v = np.array([m.moves[0].v for m in job.motions[1:]])
     assert v.max() <= 1.0  # the torch barely moves: V is a few steps of 0.1 mm/s
     np.testing.assert_allclose(two_group_line_times(job, cell), dt, rtol=0.01)

@@ -8,8 +8,8 @@ from .pulses import from_pulses, pulse_ratios, soft_limits, to_pulses
 from .reader import Issue, job_angles, parse_job, read_job, validate, validate_file
 from .replay import ReplayReport, ReplaySettings, read_jobs, replay_jobs, write_replay_view
 from .fitting import FitSettings
-from .writer import (ArcRestartWarning, ExportSettings, SpeedRoundingWarning, arc_condition, plan_jobs, times_at,
-                     trajectory_jobs, write_jobs)
+from .writer import (ArcRestartWarning, ExportSettings, SpeedRoundingWarning, arc_condition, layer_jobs, plan_jobs,
+                     speed_step, times_at, trajectory_jobs, write_job_files, write_jobs)
 
 __all__ = [
     "ArcRestartWarning",
@@ -24,6 +24,7 @@ __all__ = [
     "arc_condition",
     "from_pulses",
     "job_angles",
+    "layer_jobs",
     "parse_job",
     "plan_jobs",
     "pulse_ratios",
@@ -33,11 +34,13 @@ __all__ = [
     "ReplayReport",
     "ReplaySettings",
     "soft_limits",
+    "speed_step",
     "times_at",
     "to_pulses",
     "trajectory_jobs",
     "validate",
     "validate_file",
+    "write_job_files",
     "write_jobs",
     "write_replay_view",
 ]

@@ -45,7 +45,7 @@ from .cell_units import CellUnits
 from .interpolation import CARTESIAN, IK_ANGLE_TOL, IK_POSITION_TOL, Controller, PlannedPath, UnitMove, follow, project
 from .job import ARC_CONTINUED, Motion, cell_group_name
 from .reader import ReadJob, parse_job
-from .timing import job_line_times, job_rows, tool_frame_of, tool_points
+from .timing import AT_SPEED, job_line_times, job_rows, tool_frame_of, tool_points
 from .writer import WELD_FORMS
 
 CIRCULAR = ("MOVC", "SMOVC")
@@ -193,13 +193,15 @@ class PlannedStep:
 @dataclass(frozen=True, eq=False)
 class PlanReference:
     """What the replay compares with: the planned motions in order, the layers (index -> Layer, part frame),
-    the bead width (m, None: unknown) and the scan standoff (m) for the part as deposited and the view."""
+    the bead width (m, None: unknown) and the scan standoff (m) for the part as deposited and the view;
+    `below`: the layers deposited before the first motion (motions of one layer of a part: the layers under it)."""
 
     steps: tuple[PlannedStep, ...]
     layers: dict
     bead_width: Optional[float]
     scan_standoff: float
     plan: object = None  # the Plan, when replayed against one (its part is drawn by the view)
+    below: tuple = ()
 
     @property
     def cycle_time(self) -> float:
@@ -207,9 +209,10 @@ class PlanReference:
 
     @classmethod
     def from_trajectories(cls, trajectories, layers=None, bead_width: Optional[float] = None,
-                          scan_standoff: float = 95 * MM, plan=None) -> "PlanReference":
+                          scan_standoff: float = 95 * MM, plan=None, below=()) -> "PlanReference":
         """Timed motions in order (one after the other): every path sample and REFINE - 1 points between
-        each pair, with the exact times and speeds of the parametrization."""
+        each pair, with the exact times and speeds of the parametrization; `below`: the layers deposited
+        before them."""
         steps, start = [], 0.0
         u = np.arange(REFINE) / REFINE
         for i, tr in enumerate(trajectories):
@@ -217,9 +220,12 @@ class PlanReference:
             s = np.append((path.s[:-1, None] + u[None, :] * np.diff(path.s)[:, None]).ravel(), path.s[-1])
             q = tr.geometry(s)
             q[::REFINE] = path.q
+            if tr.speeds is not None and len(tr.speeds.speeds) > 1:  # and where the planned speed changes
+                s = np.union1d(s, path.s[0] + tr.speeds.breaks[1:-1])
+                q = tr.geometry(s)
             steps.append(PlannedStep(i, path.kind, path.layer, start + times_at(tr, s), s, speeds_at(tr, s), q))
             start += tr.duration
-        return cls(tuple(steps), dict(layers or {}), bead_width, scan_standoff, plan)
+        return cls(tuple(steps), dict(layers or {}), bead_width, scan_standoff, plan, tuple(below))
 
     @classmethod
     def from_plan(cls, plan: Plan) -> "PlanReference":
@@ -641,6 +647,7 @@ def _follow_run(members, lines: list[Line], checks: list, step: PlannedStep, too
     following = follow(tau, tool_points(cell, q, tool, controller.part_frame), planned, steady=settings.speed,
                        window=settings.speed_window_mm * MM)
     interval_owner = np.searchsorted(timed, owner[1:])  # position in `timed` of each interval's line
+    top = float(np.max(step.sd))
     windowed = np.full(len(timed), np.nan)  # the worst windowed error over each line
     for a, b, error in zip(following.window_first, following.window_last, following.window_error):
         if math.isfinite(error):
@@ -652,9 +659,11 @@ def _follow_run(members, lines: list[Line], checks: list, step: PlannedStep, too
         first = mine[0] - (1 if n > 0 else 0)  # the line starts at the sample the one before ends on
         covered = following.planned_t[mine[-1]] - following.planned_t[first]
         steady = np.isfinite(following.speed_error[interval_owner == n]).all()
+        at_speed = np.interp(following.planned_t[[first, mine[-1]]], step.t, step.sd) >= AT_SPEED * top
         checks[k] = replace(checks[k], deviation=float(following.deviation[mine].max()),
                             speed_error=float(windowed[n]),
                             line_speed_error=covered / lines[k].time - 1.0 if steady else math.nan,
+                            planned_time=float(covered) if at_speed.all() else checks[k].planned_time,
                             within_error=_worst(following.speed_error[interval_owner == n]))
 
 
@@ -717,7 +726,7 @@ def _collisions(lines: list[Line], steps: list, reference: Optional[PlanReferenc
     deposits = None
     if reference is not None and reference.bead_width is not None and units.part_frame is not None:
         deposits = Deposits(reference.bead_width, units.part_frame)
-    done: list = []
+    done: list = [] if reference is None else list(reference.below)
     chunks, current, last_weld = [], [], None
     for k, line in enumerate(lines):
         step = None if steps[k] is None else reference.steps[steps[k]]

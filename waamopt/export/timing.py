@@ -23,6 +23,9 @@ from .job import InformJob, cell_group_name, position_kind
 from .pulses import from_pulses
 
 SPEED_UNITS = {"mm/s": 1e3, "cm/min": 6e3}  # cell setting speed_unit -> factor from m/s
+AT_SPEED = 0.5  # a point of a linear motion planned at this fraction of the motion's top speed or more is
+# timed where its written pulses put it along the path (writer) and found there (replay); slower (a start
+# from or stop to rest) it keeps its planned time: a shift of 0.01 mm there would read as milliseconds
 LINEAR_COMMANDS = ("MOVL", "SMOVL", "MOVC", "SMOVC")
 
 

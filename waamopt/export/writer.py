@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 import re
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import datetime
 from pathlib import Path
 from typing import Optional, Sequence
@@ -24,9 +24,9 @@ import numpy as np
 
 from ..errors import ExportError, InvalidInput
 from ..files import atomic_directory
-from ..paths import MotionKind
+from ..paths import JointPath, MotionKind
 from ..plan import Plan
-from ..retiming.trajectory import times_at
+from ..retiming.trajectory import speeds_at, times_at
 from .cell_units import CellUnits
 from .fitting import FitSettings, fit_points
 from .interpolation import Controller, UnitMove
@@ -44,7 +44,7 @@ from .job import (
 )
 from .pulses import from_pulses, pulse_ratios, to_pulses
 from .reader import validate, validate_file
-from .timing import joint_travel, linear_travel
+from .timing import AT_SPEED, joint_travel, linear_travel, speed_unit, tool_points
 
 WELD_FORMS = ("two_groups", "coordinated")
 STRAIGHT_TOL_PULSES = 0.5  # a move whose samples stay this close to the joint-space chord is one MOVJ
@@ -52,6 +52,12 @@ STILL_PULSES = 0.5  # a segment in which no axis moves this much does not move a
 V_MIN, VJ_MIN, VJ_MAX = 0.1, 0.01, 100.0
 V_STEP, VJ_STEP = 0.1, 0.01  # the written decimals
 COMMENT_TEXT = 30  # characters of a section comment after its quote (the validator allows 32)
+
+
+def speed_step(cell) -> float:
+    """m/s: the step of a written V for this cell (V_STEP in its speed unit, the cell setting speed_unit): the
+    finest difference between two torch speeds its controller runs."""
+    return V_STEP / speed_unit(cell)[1]
 
 
 class SpeedRoundingWarning(UserWarning):
@@ -117,7 +123,9 @@ class ExportSettings:
 class _Segment:
     """One motion line to configuration q (n_joints, rad) lasting dt (s): MOVL of `linear`'s tool, or
     MOVJ (linear None); arc: the arc burns along it; layer and kind: the plan motion it belongs to; where:
-    the motion and sample, for messages."""
+    the motion and sample, for messages. A linear motion's line also has, at its end point, the tool point
+    relative to the part `p` (m), the path's derivative there `tangent` (dp/ds) and the planned path speed
+    `sd` (m/s): where the written point lies on the plan (`_JobBuilder.at_written`)."""
 
     q: np.ndarray
     dt: float
@@ -127,6 +135,9 @@ class _Segment:
     layer: int
     kind: MotionKind
     where: str
+    p: Optional[np.ndarray] = None
+    tangent: Optional[np.ndarray] = None
+    sd: float = 0.0
 
 
 def _is_straight(cell, path) -> bool:
@@ -158,18 +169,48 @@ def _segments(trajectory, units: CellUnits, settings: ExportSettings, groups) ->
     index = np.interp(s, path.s, np.arange(len(path.s)))
     dt = np.diff(times_at(trajectory, s))
     last = len(s) - 1
+    p = tangent = sd = [None] * len(s)
+    if linear and units.part_frame is not None:
+        tool, frame, cell = units.tool_frame(robot), units.part_frame, units.cell
+        h = 1e-6 * (path.s[-1] - path.s[0])
+        ahead, behind = np.minimum(s + h, path.s[-1]), np.maximum(s - h, path.s[0])
+        p = tool_points(cell, q, tool, frame)
+        tangent = (tool_points(cell, trajectory.geometry(ahead), tool, frame)
+                   - tool_points(cell, trajectory.geometry(behind), tool, frame)) / (ahead - behind)[:, None]
+        sd = speeds_at(trajectory, s)
+        sd = np.where(sd >= AT_SPEED * np.max(trajectory.grid_sd), sd, 0.0)  # near rest: no correction
     return [_Segment(q[k], float(dt[k - 1]), robot, path.kind is MotionKind.WELD, settings.pl if k < last else 0,
-                     path.layer, path.kind, f"layer {path.layer} {path.kind}, sample {index[k]:.4g}")
+                     path.layer, path.kind, f"layer {path.layer} {path.kind}, sample {index[k]:.4g}", p[k], tangent[k],
+                     0.0 if sd[k] is None else float(sd[k]))
             for k in range(1, len(s))]
 
 
 def _fitted(trajectory, units: CellUnits, settings: ExportSettings, groups, robot: str) -> np.ndarray:
     """The path positions a linear motion is written at (`fitting.fit_points`), checked under every command
     its robot's unit list may be written with: MOVL (SMOVL in the coordinated form), and also MOVJ when the
-    robot shares its list with the station (the builder times such a line by VJ where V is too coarse)."""
+    robot shares its list with the station (the builder times such a line by VJ where V is too coarse). A
+    weld of several speeds (a layer re-timed with per-segment speeds) is fitted stretch by stretch, cut where
+    its speed profile changes speed: every line runs at one speed of the profile."""
     path = trajectory.path
     if settings.fitting is None:
         return path.s
+    speeds = trajectory.speeds
+    changes = [] if speeds is None else np.flatnonzero(np.diff(speeds.speeds)) + 1  # breaks where the speed changes
+    if path.kind is not MotionKind.WELD or not len(changes):
+        return _fit(trajectory, units, settings, groups, robot)
+    breaks = np.concatenate([[path.s[0]], path.s[0] + speeds.breaks[changes], [path.s[-1]]])
+    out = [path.s[:1]]
+    for a, b in zip(breaks, breaks[1:]):
+        s = np.concatenate([[a], path.s[(path.s > a + 1e-9) & (path.s < b - 1e-9)], [b]])
+        sample = np.minimum(np.searchsorted(path.s, s), len(path.s) - 1)
+        q = np.where((path.s[sample] == s)[:, None], path.q[sample], trajectory.geometry(s))
+        piece = replace(trajectory, path=JointPath(path.kind, path.layer, s, q, path.groups, path.speeds))
+        out.append(_fit(piece, units, settings, groups, robot)[1:])
+    return np.concatenate(out)
+
+
+def _fit(trajectory, units: CellUnits, settings: ExportSettings, groups, robot: str) -> np.ndarray:
+    path = trajectory.path
     tool = units.tool_frame(robot)
     part = next((p for p in groups if robot in p), (robot,))
     others = tuple(g for p in groups for g in p if g != robot) or tuple(g for g in path.groups if g != robot)
@@ -283,13 +324,14 @@ class _JobBuilder:
               arc_out: bool, comment: str) -> InformJob:
         units, cell = self.units, self.units.cell
         Q = np.vstack([q_start] + [s.q for s in segments])
-        dt = np.array([math.nan] + [s.dt for s in segments])
         members = [g for part in groups for g in part]
         pulses = {g: to_pulses(cell, g, Q[:, units.group(g).start:units.group(g).stop]) for g in members}
         exact = {g: np.degrees(Q[:, units.group(g).start:units.group(g).stop]) * pulse_ratios(cell, g) for g in members}
         written = Q.copy()  # the positions as the controller reads them back from the pulses
         for g in members:
             written[:, units.group(g).start:units.group(g).stop] = from_pulses(cell, g, pulses[g])
+        segments = self.at_written(segments, written)
+        dt = np.array([math.nan] + [s.dt for s in segments])
         travel = self._travel(Q, written, groups, segments)
         rows = ([] if arc_in else [(0, None)]) + [(i + 1, s) for i, s in enumerate(segments)]
         lines = {row: self._line(segment, row, groups, travel) for row, segment in rows}
@@ -350,6 +392,30 @@ class _JobBuilder:
             raise ExportError(f"job {name}: " + "; ".join(f"line {job.instruction_line(i)}: {m}" for i, m in errors))
         self.rounding += [(name, job.instruction_line(i), where, change) for i, where, change in late]
         return job
+
+    def at_written(self, segments: list[_Segment], written: np.ndarray) -> list[_Segment]:
+        """The lines timed between where their points are written (rows of `written`, the first the start):
+        the pulses' rounding moves a point of a linear motion along its path by d (~0.01 mm at the torch),
+        which the plan passes d / sd later (sd its planned speed there; a point near rest, `timing.AT_SPEED`,
+        keeps its time), so each line lasts the planned time between its written points and its tool keeps
+        the planned speed.
+        (Timed between the unrounded points instead, a 1.6 mm line of a re-timed weld ran up to 2 % off its
+        speed.)"""
+        late = np.zeros(len(segments) + 1)  # s: where each written point is on the plan, after its planned time
+        frame = self.units.part_frame
+        for robot in {s.linear for s in segments if s.linear and s.tangent is not None}:
+            rows = [k for k, s in enumerate(segments, start=1) if s.linear == robot and s.tangent is not None and s.sd > 0]
+            if not rows:
+                continue
+            moved = tool_points(self.units.cell, written[rows], self.units.tool_frame(robot), frame)
+            for k, m in zip(rows, moved):
+                s = segments[k - 1]
+                late[k] = float((m - s.p) @ s.tangent / (s.tangent @ s.tangent)) / s.sd
+        out = []
+        for k, s in enumerate(segments, start=1):
+            dt = s.dt + late[k] - late[k - 1]
+            out.append(replace(s, dt=dt) if dt > 0.5 * s.dt else s)
+        return out
 
     def _travel(self, Q: np.ndarray, written: np.ndarray, groups, segments) -> dict:
         """What each list's speed covers per line (index row - 1), from the written positions: ("J", k) the
@@ -535,11 +601,11 @@ class _Exporter:
         return jobs
 
     def parent(self, name: str, called: list[InformJob], comment: str, layers: Sequence[int] = (),
-               welded: frozenset = frozenset()) -> InformJob:
+               welded: frozenset = frozenset(), wait_first: bool = False) -> InformJob:
         """The job that calls `called` in order. layers: the layer of each called job; before the first job
-        of every welded layer after the first, the cell's interpass wait (TIMER and / or WAIT IN#), and with
-        section comments a comment line per layer."""
-        io, instructions, first = self.units.cell.job_io, [], True
+        of every welded layer after the first (and of the first too with wait_first), the cell's interpass
+        wait (TIMER and / or WAIT IN#), and with section comments a comment line per layer."""
+        io, instructions, first = self.units.cell.job_io, [], not wait_first
         for k, job in enumerate(called):
             if layers and (k == 0 or layers[k] != layers[k - 1]):
                 if io.section_comments:
@@ -609,34 +675,59 @@ def trajectory_jobs(name: str, trajectories: Sequence, cell, settings: ExportSet
 def plan_jobs(plan: Plan, settings: ExportSettings = ExportSettings()) -> list[InformJob]:
     """Every job of a plan, the parent first: <PREFIX>_MAIN calls the layer jobs (<PREFIX>_L000_WELD,
     <PREFIX>_L000_SCAN, ...; sub-jobs _01, _02 ... when split) in execution order."""
-    cell = plan.cell
-    exporter = _Exporter(cell, settings, arc_condition(cell, plan.part.feed_ipm, settings))
-    drafts = _drafts(exporter.units, [step.trajectory for step in plan.steps])
-    width = max(3, len(str(max(d.layer for d in drafts))))
+    return _program(plan.name, [step.trajectory for step in plan.steps], plan.cell, plan.part.feed_ipm, settings,
+                    "MAIN", lambda layers: f"{plan.name} {layers} LAYERS", f"plan {plan.name}")
+
+
+def layer_jobs(name: str, layer: int, trajectories: Sequence, cell, feed_ipm: float,
+               settings: ExportSettings = ExportSettings(), interpass: bool = True, digits: int = 3) -> list[InformJob]:
+    """The jobs of one layer's motions (the plan's steps of that pass, in order, e.g. with a re-timed weld), the
+    parent first: <PREFIX>_L###_MAIN calls <PREFIX>_L###_WELD, <PREFIX>_L###_SCAN ... named as `plan_jobs`
+    names them in a plan of `name` with layer numbers of `digits` digits, so they take the place of the plan's
+    jobs of that layer on the controller. interpass: the cell's interpass wait before the weld (every layer
+    after the part's first, as in the plan's parent job)."""
+    if any(tr.path.layer != layer for tr in trajectories):
+        raise ExportError(f"layer {layer} jobs: motions of layers {sorted({tr.path.layer for tr in trajectories})}")
+    width = max(3, digits, len(str(layer)))
+    return _program(name, trajectories, cell, feed_ipm, settings, f"L{layer:0{width}d}_MAIN",
+                    lambda layers: f"{name} LAYER {layer}", f"layer {layer} of {name}", interpass, digits)
+
+
+def _program(title: str, trajectories: Sequence, cell, feed_ipm: float, settings: ExportSettings, parent: str,
+             comment, where: str, wait_first: bool = False, digits: int = 3) -> list[InformJob]:
+    """Timed motions in order as jobs (one per weld / scan and the moves with them, `_drafts`), the parent job
+    <PREFIX>_<parent> that calls them first; comment(n_layers): the parent's comment."""
+    exporter = _Exporter(cell, settings, arc_condition(cell, feed_ipm, settings))
+    drafts = _drafts(exporter.units, trajectories)
+    width = max(3, digits, len(str(max(d.layer for d in drafts))))
     names, labels = [], {}
     for d in drafts:
         key = (d.layer, d.label)
         labels[key] = labels.get(key, 0) + 1
         names.append(f"L{d.layer:0{width}d}_{d.label}" + (str(labels[key]) if labels[key] > 1 else ""))
-    longest = max(len(n) for n in names) + 1 + 3  # "_" + a sub-job suffix "_NN"
-    prefix = _job_prefix(settings, plan.name, longest)
+    longest = max(len(n) for n in names + [parent]) + 1 + 3  # "_" + a sub-job suffix "_NN"
+    prefix = _job_prefix(settings, title, longest)
     jobs, job_layers = [], []
     for d, n in zip(drafts, names):
         made = exporter.jobs(f"{prefix}_{n}", d, f"LAYER {d.layer} {d.label}")
         jobs += made
         job_layers += [d.layer] * len(made)
-    exporter.warn(f"plan {plan.name}")
+    exporter.warn(where)
     layers = len({d.layer for d in drafts})
     welded = frozenset(d.layer for d in drafts if d.label == "WELD")
-    main = exporter.parent(f"{prefix}_MAIN", jobs, f"{plan.name} {layers} LAYERS".upper(), job_layers, welded)
+    main = exporter.parent(f"{prefix}_{parent}", jobs, comment(layers).upper(), job_layers, welded, wait_first)
     return [main] + jobs
 
 
 def write_jobs(plan: Plan, folder, settings: ExportSettings = ExportSettings(), force: bool = False) -> list[Path]:
-    """Write every job of a plan as folder/<NAME>.JBI (parent first in the returned list). All files are
-    written into a temporary folder beside `folder`, each read back and validated against the cell, and
-    only then renamed into place: a failure leaves nothing (ExportError / InvalidInput)."""
-    jobs = plan_jobs(plan, settings)
+    """Write every job of a plan as folder/<NAME>.JBI (parent first in the returned list): `write_job_files`."""
+    return write_job_files(plan_jobs(plan, settings), folder, plan.cell, force)
+
+
+def write_job_files(jobs: Sequence[InformJob], folder, cell, force: bool = False) -> list[Path]:
+    """Write jobs as folder/<NAME>.JBI (in the order given). All files are written into a temporary folder
+    beside `folder`, each read back and validated against the cell, and only then renamed into place: a
+    failure leaves nothing (ExportError / InvalidInput)."""
     folder = Path(folder)
     with atomic_directory(folder, force) as tmp:
         for job in jobs:
@@ -645,7 +736,7 @@ def write_jobs(plan: Plan, folder, settings: ExportSettings = ExportSettings(), 
                 path.write_bytes(job.data())
             except OSError as exc:
                 raise ExportError(f"job {job.name}: cannot write {folder / path.name}: {exc.strerror or exc}") from None
-            issues = validate_file(path, plan.cell)
+            issues = validate_file(path, cell)
             if issues:
                 raise ExportError(f"job {job.name} as written: " + "; ".join(str(i) for i in issues))
     return [folder / f"{job.name}.JBI" for job in jobs]
