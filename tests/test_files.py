@@ -5,6 +5,7 @@ import os
 import stat
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -61,3 +62,58 @@ def test_folders_and_files_get_the_users_permissions(tmp_path):
         os.umask(old)
     assert stat.S_IMODE((tmp_path / "plan").stat().st_mode) == 0o755  # (mkdtemp's 0o700 before)
     assert stat.S_IMODE((tmp_path / "plan" / "summary.json").stat().st_mode) == 0o644  # (mkstemp's 0o600)
+
+
+def _holder(lock, seconds: float) -> subprocess.Popen:
+    """Another process holding `exclusive(lock)` for `seconds`; returns once it holds it."""
+    process = subprocess.Popen([sys.executable, "-c", (
+        "import time; from waamopt.files import exclusive\n"
+        f"with exclusive({str(lock)!r}, 'busy'):\n"
+        f"    print('holding', flush=True); time.sleep({seconds})\n")],
+        stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    assert process.stdout.readline().strip() == "holding"
+    return process
+
+
+def test_an_exclusive_lock_refuses_or_waits_and_leaves_no_file(tmp_path):
+    from waamopt.files import exclusive
+
+    lock = tmp_path / ".lock"
+    holder = _holder(lock, 1.5)
+    try:
+        with pytest.raises(InvalidInput, match="^busy here$"):
+            with exclusive(lock, "busy here", wait=0.2):
+                pass
+        start = time.monotonic()
+        with exclusive(lock, "busy", wait=30):  # waits for the holder to let go
+            assert time.monotonic() - start > 0.8 and lock.exists()
+    finally:
+        holder.wait(timeout=30)
+    assert not lock.exists()
+
+
+def test_the_lock_of_a_killed_holder_is_taken_over(tmp_path):
+    from waamopt.files import exclusive
+
+    lock = tmp_path / ".lock"
+    killed = _holder(lock, 60)
+    killed.kill()
+    killed.wait(timeout=30)
+    assert lock.exists()  # what a kill -9 leaves: a file, no longer locked
+    with exclusive(lock, "busy"):
+        pass
+    assert not lock.exists()
+
+
+def test_an_interrupt_inside_interrupts_held_waits_for_the_block(monkeypatch):
+    from waamopt import errors
+
+    monkeypatch.setattr(errors, "_INTERRUPTED", 0)
+    done = []
+    with pytest.raises(KeyboardInterrupt):
+        with errors.interrupts_held():
+            errors.on_interrupt(15)  # SIGTERM, as the CLI's handler gets it
+            done.append("after the signal")
+    assert done == ["after the signal"] and errors.interrupt_signal() == 15
+    with pytest.raises(KeyboardInterrupt):  # outside a held block it raises at once
+        errors.on_interrupt(2)

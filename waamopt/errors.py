@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from contextlib import contextmanager
+from typing import Iterator
+
 
 class WaamError(Exception):
     """Base class of every error waamopt raises on purpose."""
@@ -69,27 +72,56 @@ class ScanError(InvalidInput):
     """A scan is empty, malformed or does not fit its layer; the message names the file or the profile."""
 
 
-# ----- Ctrl-C -------------------------------------------------------------------------------------------
-# CasADi catches SIGINT inside an IPOPT solve and returns a failed solve instead of raising, so the planner
-# would go on. `on_interrupt` (the CLI's SIGINT handler) remembers the signal; a solver call that comes back
-# failed after it raises KeyboardInterrupt (`raise_if_interrupted`).
+# ----- Ctrl-C and SIGTERM ------------------------------------------------------------------------------
+# The CLI handles SIGINT (Ctrl-C) and SIGTERM (what `kill`, CI and systemd send) alike with `on_interrupt`:
+# KeyboardInterrupt, so that every folder being written is removed on the way out. CasADi catches SIGINT inside
+# an IPOPT solve and returns a failed solve instead of raising, so the planner would go on: the handler
+# remembers the signal, and a solver call that comes back failed after it raises KeyboardInterrupt
+# (`raise_if_interrupted`). Inside `interrupts_held()` (a few renames that must not be cut in two) the
+# signal is remembered and raised when the block ends.
 
-_INTERRUPTED = False
+_INTERRUPTED = 0  # the signal number of the first SIGINT / SIGTERM since the handler was installed
+_HOLDING = 0  # depth of interrupts_held blocks
+_HELD = False  # a signal arrived inside one
 
 
-def on_interrupt(signum=None, frame=None) -> None:
-    """SIGINT handler: remember it and raise KeyboardInterrupt as Python's default handler does."""
-    global _INTERRUPTED
-    _INTERRUPTED = True
+def on_interrupt(signum: int = 2, frame=None) -> None:
+    """SIGINT / SIGTERM handler: remember the signal and raise KeyboardInterrupt as Python's default SIGINT
+    handler does (inside `interrupts_held`: when the block ends)."""
+    global _INTERRUPTED, _HELD
+    _INTERRUPTED = _INTERRUPTED or int(signum)
+    if _HOLDING:
+        _HELD = True
+        return
     raise KeyboardInterrupt
 
 
 def interrupted() -> bool:
-    """A SIGINT arrived since the handler was installed."""
+    """A SIGINT or SIGTERM arrived since the handler was installed."""
+    return bool(_INTERRUPTED)
+
+
+def interrupt_signal() -> int:
+    """The number of the signal that interrupted (0: none)."""
     return _INTERRUPTED
 
 
+@contextmanager
+def interrupts_held() -> Iterator[None]:
+    """Hold a SIGINT / SIGTERM (its KeyboardInterrupt) until the block is done: for steps that must finish
+    together once started (the renames that put a folder in place)."""
+    global _HOLDING, _HELD
+    _HOLDING += 1
+    try:
+        yield
+    finally:
+        _HOLDING -= 1
+    if not _HOLDING and _HELD:
+        _HELD = False
+        raise KeyboardInterrupt
+
+
 def raise_if_interrupted() -> None:
-    """KeyboardInterrupt if a SIGINT arrived (one a library swallowed)."""
+    """KeyboardInterrupt if a SIGINT or SIGTERM arrived (one a library swallowed)."""
     if _INTERRUPTED:
         raise KeyboardInterrupt

@@ -1,22 +1,26 @@
 """Files and folders that appear whole or not at all: everything waamopt writes goes through here.
 
 A folder is written into a hidden temporary one beside it and renamed into place, under an exclusive lock
-(`.NAME.lock` beside it, filelock) so that a second writer of the same folder is refused instead of replacing
-the first one's output; temporary folders that a killed writer left behind are removed by the next writer.
-Files and folders get the permissions of the user's umask (the temporary ones start private)."""
+(`.NAME.lock` beside it, `exclusive`) so that a second writer of the same folder is refused instead of
+replacing the first one's output; temporary folders that a killed writer left behind are removed by the next
+writer. A Ctrl-C or SIGTERM during the renames is held until they are done. Files and folders get the
+permissions of the user's umask (the temporary ones start private)."""
 
 from __future__ import annotations
 
+import errno
+import fcntl
 import os
 import shutil
 import tempfile
+import time
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator, Optional, Union
 
-from filelock import FileLock, Timeout
+from .errors import InvalidInput, interrupts_held
 
-from .errors import InvalidInput
+LOCK_POLL_S = 0.05  # how often a waiting `exclusive` tries again
 
 
 def _umask() -> int:
@@ -85,6 +89,44 @@ def check_output_folder(out: Union[str, Path], force: bool = False, keep: bool =
 
 
 @contextmanager
+def exclusive(lock_file: Union[str, Path], busy: str, wait: float = 0.0) -> Iterator[None]:
+    """Hold an exclusive lock on `lock_file` (created, and removed again when released) for the block:
+    waiting up to `wait` s for another process that holds it, then InvalidInput(busy). A lock of a killed
+    process is free (the system releases it with the process); a lock file left by one is taken over.
+    (The file is removed while still locked, and a lock taken on a file that is no longer in its place is
+    taken again, so that two processes never both hold it.)"""
+    lock_file = Path(lock_file)
+    deadline = time.monotonic() + wait
+    while True:
+        try:
+            fd = os.open(lock_file, os.O_RDWR | os.O_CREAT, default_mode())
+        except OSError as exc:
+            raise InvalidInput(f"{lock_file.parent}: cannot write here: {exc.strerror or exc}") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            os.close(fd)
+            if exc.errno not in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
+                raise InvalidInput(f"{lock_file}: cannot lock: {exc.strerror or exc}") from None
+            if time.monotonic() >= deadline:
+                raise InvalidInput(busy) from None
+            time.sleep(LOCK_POLL_S)
+            continue
+        try:
+            same = os.fstat(fd).st_ino == os.stat(lock_file).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)  # the holder before us removed it: lock the one in its place
+    try:
+        yield
+    finally:
+        lock_file.unlink(missing_ok=True)
+        os.close(fd)
+
+
+@contextmanager
 def atomic_directory(out: Union[str, Path], force: bool = False) -> Iterator[Path]:
     """Yield a temporary folder beside `out`; on success it replaces `out`, on failure it is removed.
 
@@ -94,32 +136,23 @@ def atomic_directory(out: Union[str, Path], force: bool = False) -> Iterator[Pat
     out = check_output_folder(out, force)
     parent = out.resolve().parent
     _temporary(parent, lambda: None, out)
-    lock = FileLock(str(parent / f".{out.name}.lock"), timeout=0)
-    try:
-        lock.acquire()
-    except Timeout:
-        raise InvalidInput(f"{out}: another waamopt is writing this folder now; wait for it to finish or choose "
-                           "another folder") from None
-    except OSError as exc:
-        raise InvalidInput(f"{out}: cannot write here: {exc.strerror or exc}") from None
-    try:
+    with exclusive(parent / f".{out.name}.lock", f"{out}: another waamopt is writing this folder now; wait for it to "
+                   "finish or choose another folder"):
         check_output_folder(out, force)  # again under the lock: another writer may have finished meanwhile
         for stale in [*parent.glob(f".{out.name}.partial-*"), *parent.glob(f".{out.name}.old-*")]:
             shutil.rmtree(stale, ignore_errors=True)  # we hold the lock: their writers are gone
         tmp = Path(_temporary(parent, lambda: tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=parent), out))
         try:
             yield tmp
-            os.chmod(tmp, default_mode(folder=True))  # (mkdtemp made it private)
-            if out.exists():
-                old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=parent))
-                os.replace(out, old / out.name)
-                os.replace(tmp, out)
-                shutil.rmtree(old, ignore_errors=True)
-            else:
-                os.replace(tmp, out)
+            with interrupts_held():  # the old folder is never gone without the new one in its place
+                os.chmod(tmp, default_mode(folder=True))  # (mkdtemp made it private)
+                if out.exists():
+                    old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=parent))
+                    os.replace(out, old / out.name)
+                    os.replace(tmp, out)
+                    shutil.rmtree(old, ignore_errors=True)
+                else:
+                    os.replace(tmp, out)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
-    finally:
-        lock.release()
-        Path(lock.lock_file).unlink(missing_ok=True)
