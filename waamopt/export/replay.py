@@ -45,7 +45,7 @@ from .cell_units import CellUnits
 from .interpolation import CARTESIAN, IK_ANGLE_TOL, IK_POSITION_TOL, Controller, PlannedPath, UnitMove, follow, project
 from .job import ARC_CONTINUED, Motion, cell_group_name
 from .reader import ReadJob, parse_job
-from .timing import AT_SPEED, job_line_times, job_rows, tool_frame_of, tool_points
+from .timing import job_line_times, job_rows, planned_line_time, tool_frame_of, tool_points
 from .writer import WELD_FORMS
 
 CIRCULAR = ("MOVC", "SMOVC")
@@ -188,6 +188,17 @@ class PlannedStep:
     s: np.ndarray
     sd: np.ndarray
     q: np.ndarray
+    trajectory: object = None  # the timed motion itself, when known (its speeds and times between the rows)
+
+    def speed_at(self, s) -> np.ndarray:
+        """Planned path speed at path positions s (m/s): exact from the trajectory, else between the rows."""
+        return speeds_at(self.trajectory, s) if self.trajectory is not None else np.interp(s, self.s, self.sd)
+
+    def time_at(self, s) -> np.ndarray:
+        """Planned time (s, on the plan clock) at path positions s: exact from the trajectory, else between the rows."""
+        if self.trajectory is None:
+            return np.interp(s, self.s, self.t)
+        return self.t[0] + times_at(self.trajectory, s) - times_at(self.trajectory, [self.s[0]])[0]
 
 
 @dataclass(frozen=True, eq=False)
@@ -223,7 +234,7 @@ class PlanReference:
             if tr.speeds is not None and len(tr.speeds.speeds) > 1:  # and where the planned speed changes
                 s = np.union1d(s, path.s[0] + tr.speeds.breaks[1:-1])
                 q = tr.geometry(s)
-            steps.append(PlannedStep(i, path.kind, path.layer, start + times_at(tr, s), s, speeds_at(tr, s), q))
+            steps.append(PlannedStep(i, path.kind, path.layer, start + times_at(tr, s), s, speeds_at(tr, s), q, tr))
             start += tr.duration
         return cls(tuple(steps), dict(layers or {}), bead_width, scan_standoff, plan, tuple(below))
 
@@ -647,7 +658,6 @@ def _follow_run(members, lines: list[Line], checks: list, step: PlannedStep, too
     following = follow(tau, tool_points(cell, q, tool, controller.part_frame), planned, steady=settings.speed,
                        window=settings.speed_window_mm * MM)
     interval_owner = np.searchsorted(timed, owner[1:])  # position in `timed` of each interval's line
-    top = float(np.max(step.sd))
     windowed = np.full(len(timed), np.nan)  # the worst windowed error over each line
     for a, b, error in zip(following.window_first, following.window_last, following.window_error):
         if math.isfinite(error):
@@ -659,12 +669,22 @@ def _follow_run(members, lines: list[Line], checks: list, step: PlannedStep, too
         first = mine[0] - (1 if n > 0 else 0)  # the line starts at the sample the one before ends on
         covered = following.planned_t[mine[-1]] - following.planned_t[first]
         steady = np.isfinite(following.speed_error[interval_owner == n]).all()
-        at_speed = np.interp(following.planned_t[[first, mine[-1]]], step.t, step.sd) >= AT_SPEED * top
         checks[k] = replace(checks[k], deviation=float(following.deviation[mine].max()),
                             speed_error=float(windowed[n]),
                             line_speed_error=covered / lines[k].time - 1.0 if steady else math.nan,
-                            planned_time=float(covered) if at_speed.all() else checks[k].planned_time,
+                            planned_time=_found_time(following.planned_t[[first, mine[-1]]], step,
+                                                     checks[k].planned_time),
                             within_error=_worst(following.speed_error[interval_owner == n]))
+
+
+def _found_time(ends_t: np.ndarray, step: PlannedStep, in_joint_space: float) -> float:
+    """The planned time of a linear motion's line whose tool was found on the planned path at planned times
+    `ends_t` (start, end), by the writer's rule (`timing.planned_line_time`); where that gives none, the time
+    between its points found in joint space."""
+    s = np.interp(ends_t, step.t, step.s)
+    time = planned_line_time(float(s[0]), float(s[1]), 0.0, 0.0, step.speed_at,
+                             lambda a, b: float(np.diff(step.time_at(np.array([a, b])))[0]))
+    return in_joint_space if time is None else time
 
 
 def _worst(errors: np.ndarray) -> float:

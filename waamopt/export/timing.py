@@ -23,9 +23,28 @@ from .job import InformJob, cell_group_name, position_kind
 from .pulses import from_pulses
 
 SPEED_UNITS = {"mm/s": 1e3, "cm/min": 6e3}  # cell setting speed_unit -> factor from m/s
-AT_SPEED = 0.5  # a point of a linear motion planned at this fraction of the motion's top speed or more is
-# timed where its written pulses put it along the path (writer) and found there (replay); slower (a start
-# from or stop to rest) it keeps its planned time: a shift of 0.01 mm there would read as milliseconds
+AT_SPEED = 0.25  # an end of a line planned slower than this fraction of the line's speed halfway along is in
+# a start from or stop to rest (`planned_line_time`)
+HELD = 0.01  # a plan "holds one speed" over a line when its speed a quarter, half and three quarters along
+# agrees to this (relative)
+
+
+def planned_line_time(s0: float, s1: float, d0: float, d1: float, speed_at, located) -> Optional[float]:
+    """The planned time of a line of a linear motion from path position s0 to s1 (m) whose written end
+    points lie d0 and d1 further along the path (the rounding of the pulses, ~0.01 mm at the torch): the one
+    rule of the writer (which times the line by it) and the replay (which judges the line against it).
+    Both ends at speed (`AT_SPEED`): located(s0 + d0, s1 + d1), the plan's time between where the points
+    are. Else, from or to rest, where the plan holds one speed v over the line (`HELD`):
+    (s1 + d1 - s0 - d0) / v (a line has no ramps in the controller model; the plan's ramp at a re-timed
+    weld's end takes 1.2 % of a 1.6 mm line, and near rest a point a pulse off would read as milliseconds).
+    Else None (the caller's own time). speed_at(s): the planned path speed (m/s) at path positions s."""
+    held = speed_at(s0 + np.array([0.25, 0.5, 0.75]) * (s1 - s0))
+    middle = float(held[1])
+    if np.all(speed_at(np.array([s0, s1])) >= AT_SPEED * middle):
+        return float(located(s0 + d0, s1 + d1))
+    if middle > 0 and np.ptp(held) <= HELD * middle:
+        return float((s1 + d1 - s0 - d0) / middle)
+    return None
 LINEAR_COMMANDS = ("MOVL", "SMOVL", "MOVC", "SMOVC")
 
 

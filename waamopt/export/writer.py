@@ -44,7 +44,7 @@ from .job import (
 )
 from .pulses import from_pulses, pulse_ratios, to_pulses
 from .reader import validate, validate_file
-from .timing import AT_SPEED, joint_travel, linear_travel, speed_unit, tool_points
+from .timing import joint_travel, linear_travel, planned_line_time, speed_unit, tool_points
 
 WELD_FORMS = ("two_groups", "coordinated")
 STRAIGHT_TOL_PULSES = 0.5  # a move whose samples stay this close to the joint-space chord is one MOVJ
@@ -123,9 +123,8 @@ class ExportSettings:
 class _Segment:
     """One motion line to configuration q (n_joints, rad) lasting dt (s): MOVL of `linear`'s tool, or
     MOVJ (linear None); arc: the arc burns along it; layer and kind: the plan motion it belongs to; where:
-    the motion and sample, for messages. A linear motion's line also has, at its end point, the tool point
-    relative to the part `p` (m), the path's derivative there `tangent` (dp/ds) and the planned path speed
-    `sd` (m/s): where the written point lies on the plan (`_JobBuilder.at_written`)."""
+    the motion and sample, for messages. A linear motion's line also has `on_path`: where it runs on its
+    planned motion, to time it between where its points are written (`_JobBuilder.at_written`)."""
 
     q: np.ndarray
     dt: float
@@ -135,9 +134,28 @@ class _Segment:
     layer: int
     kind: MotionKind
     where: str
-    p: Optional[np.ndarray] = None
-    tangent: Optional[np.ndarray] = None
-    sd: float = 0.0
+    on_path: Optional["_OnPath"] = None
+
+
+@dataclass(frozen=True, eq=False)
+class _OnPath:
+    """A line of a linear motion on its planned path: the path positions s0, s1 (m) of its ends, the tool
+    point relative to the part there p0, p1 (m) and the path's derivative dp/ds there tangent0, tangent1, and
+    its trajectory (planned speeds and times)."""
+
+    s0: float
+    s1: float
+    p0: np.ndarray
+    p1: np.ndarray
+    tangent0: np.ndarray
+    tangent1: np.ndarray
+    trajectory: object
+
+    def time(self, d0: float, d1: float) -> Optional[float]:
+        """`timing.planned_line_time` of the line with its ends d0, d1 further along the path."""
+        tr = self.trajectory
+        return planned_line_time(self.s0, self.s1, d0, d1, lambda s: speeds_at(tr, s),
+                                 lambda a, b: float(np.diff(times_at(tr, [a, b]))[0]))
 
 
 def _is_straight(cell, path) -> bool:
@@ -169,7 +187,7 @@ def _segments(trajectory, units: CellUnits, settings: ExportSettings, groups) ->
     index = np.interp(s, path.s, np.arange(len(path.s)))
     dt = np.diff(times_at(trajectory, s))
     last = len(s) - 1
-    p = tangent = sd = [None] * len(s)
+    on_path = [None] * len(s)
     if linear and units.part_frame is not None:
         tool, frame, cell = units.tool_frame(robot), units.part_frame, units.cell
         h = 1e-6 * (path.s[-1] - path.s[0])
@@ -177,11 +195,10 @@ def _segments(trajectory, units: CellUnits, settings: ExportSettings, groups) ->
         p = tool_points(cell, q, tool, frame)
         tangent = (tool_points(cell, trajectory.geometry(ahead), tool, frame)
                    - tool_points(cell, trajectory.geometry(behind), tool, frame)) / (ahead - behind)[:, None]
-        sd = speeds_at(trajectory, s)
-        sd = np.where(sd >= AT_SPEED * np.max(trajectory.grid_sd), sd, 0.0)  # near rest: no correction
+        on_path = [None] + [_OnPath(float(s[k - 1]), float(s[k]), p[k - 1], p[k], tangent[k - 1], tangent[k], trajectory)
+                            for k in range(1, len(s))]
     return [_Segment(q[k], float(dt[k - 1]), robot, path.kind is MotionKind.WELD, settings.pl if k < last else 0,
-                     path.layer, path.kind, f"layer {path.layer} {path.kind}, sample {index[k]:.4g}", p[k], tangent[k],
-                     0.0 if sd[k] is None else float(sd[k]))
+                     path.layer, path.kind, f"layer {path.layer} {path.kind}, sample {index[k]:.4g}", on_path[k])
             for k in range(1, len(s))]
 
 
@@ -394,27 +411,21 @@ class _JobBuilder:
         return job
 
     def at_written(self, segments: list[_Segment], written: np.ndarray) -> list[_Segment]:
-        """The lines timed between where their points are written (rows of `written`, the first the start):
-        the pulses' rounding moves a point of a linear motion along its path by d (~0.01 mm at the torch),
-        which the plan passes d / sd later (sd its planned speed there; a point near rest, `timing.AT_SPEED`,
-        keeps its time), so each line lasts the planned time between its written points and its tool keeps
-        the planned speed.
-        (Timed between the unrounded points instead, a 1.6 mm line of a re-timed weld ran up to 2 % off its
-        speed.)"""
-        late = np.zeros(len(segments) + 1)  # s: where each written point is on the plan, after its planned time
-        frame = self.units.part_frame
-        for robot in {s.linear for s in segments if s.linear and s.tangent is not None}:
-            rows = [k for k, s in enumerate(segments, start=1) if s.linear == robot and s.tangent is not None and s.sd > 0]
-            if not rows:
+        """The lines of linear motions timed between where their points are written (rows of `written`, the
+        first the start): the pulses' rounding moves a point along its path by d (~0.01 mm at the torch), and
+        each line lasts `timing.planned_line_time` with its ends moved so, the rule the replay judges by, so
+        that its tool keeps the planned speed. (Timed between the unrounded points instead, a 1.6 mm line of a
+        re-timed weld ran up to 2 % off its speed.)"""
+        frame, out = self.units.part_frame, []
+        for k, segment in enumerate(segments, start=1):
+            where = segment.on_path
+            if where is None:
+                out.append(segment)
                 continue
-            moved = tool_points(self.units.cell, written[rows], self.units.tool_frame(robot), frame)
-            for k, m in zip(rows, moved):
-                s = segments[k - 1]
-                late[k] = float((m - s.p) @ s.tangent / (s.tangent @ s.tangent)) / s.sd
-        out = []
-        for k, s in enumerate(segments, start=1):
-            dt = s.dt + late[k] - late[k - 1]
-            out.append(replace(s, dt=dt) if dt > 0.5 * s.dt else s)
+            moved = tool_points(self.units.cell, written[[k - 1, k]], self.units.tool_frame(segment.linear), frame)
+            d0, d1 = ((m - p) @ t / (t @ t) for m, p, t in zip(moved, (where.p0, where.p1), (where.tangent0, where.tangent1)))
+            dt = where.time(float(d0), float(d1))
+            out.append(replace(segment, dt=dt) if dt is not None and dt > 0.5 * segment.dt else segment)
         return out
 
     def _travel(self, Q: np.ndarray, written: np.ndarray, groups, segments) -> dict:
