@@ -255,19 +255,22 @@ def test_update_command_on_a_plan_folder(short, runs, tmp_path, capsys):
     target = folder / "updates" / "L003"
     update = json.loads((target / "update.json").read_text())
     assert update["layer"] == 3 and update["scanned_layer"] == 2
-    # the runtime step computes what the loop commanded for layer 3 (same scan, same law; bins of the CSV path)
-    np.testing.assert_allclose(np.array(update["speeds_mm_s"]) * 1e-3, run.commands[3].speeds, rtol=0.02)
+    # the runtime step computes what the loop commanded for layer 3 (same scan, same law, same step: on the
+    # controller's 0.1 mm/s steps; the update reads the plan's caps and nominal speed to 4 decimals, so a speed
+    # halfway between two steps may go to the other)
+    np.testing.assert_allclose(np.array(update["speeds_mm_s"]) * 1e-3, run.commands[3].speeds, rtol=0, atol=1.0001e-4)
+    assert np.mean(np.isclose(np.array(update["speeds_mm_s"]) * 1e-3, run.commands[3].speeds)) > 0.9
     rows = (target / "weld_trajectory.csv").read_text().splitlines()
     assert rows[0].startswith("t_s,s_mm,speed_mm_s") and len(rows) > 100
-    assert json.loads((folder / "updates" / "state.json").read_text())["regions"]["0"]["layer"] == 2
+    assert json.loads((target / "state.json").read_text())["state"]["layer"] == 2
     last = run.out / "layers" / "L005" / "scan.npz"
     assert main(["update", str(last), "--plan", str(folder)]) == 2  # the last planned layer: nothing to update
     # absolute tracking: the target is the planned top (0 from it), nothing carried; the relative one differs
-    assert main(["update", str(scan), "--plan", str(folder), "--tracking", "absolute"]) == 0
+    assert main(["update", str(scan), "--plan", str(folder), "--tracking", "absolute", "--redo"]) == 0
     absolute = json.loads((target / "update.json").read_text())
     assert absolute["target_height_mm"] == 0.0 and update["target_height_mm"] != 0.0
     assert absolute["speeds_mm_s"] != update["speeds_mm_s"]
-    state = json.loads((folder / "updates" / "state.json").read_text())["regions"]["0"]
+    state = json.loads((target / "state.json").read_text())["state"]
     assert state["tracking"] == "absolute" and state["law"]["carry_m"] == 0.0
 
 
@@ -323,8 +326,8 @@ def test_update_goes_to_the_next_pass_of_the_scanned_region(tmp_path):
     update = json.loads((folder / "updates" / f"L{above:03d}" / "update.json").read_text())
     assert update["layer"] == above and update["scanned_layer"] == 0
     np.testing.assert_allclose(np.array(update["speeds_mm_s"]) * 1e-3, run.commands[above].speeds, rtol=0.02)
-    state = json.loads((folder / "updates" / "state.json").read_text())
-    assert state["regions"][str(first.region)]["layer"] == 0
+    entry = json.loads((folder / "updates" / f"L{above:03d}" / "state.json").read_text())
+    assert entry["region"] == first.region and entry["state"]["layer"] == 0
 
 
 @pytest.mark.slow
@@ -424,7 +427,7 @@ def test_update_runs_any_closed_loop_law_and_keeps_its_state(short, runs, tmp_pa
     assert main(["update", str(scans / "L003" / "scan.npz"), "--plan", str(folder), "--strategy", "adaptive"]) == 0
     second = json.loads((folder / "updates" / "L004" / "update.json").read_text())
     assert second["model_estimate"]["layers"] == 1 and second["expected_offset_mm"] is not None
-    state = json.loads((folder / "updates" / "state.json").read_text())["regions"]["0"]
+    state = json.loads((folder / "updates" / "L004" / "state.json").read_text())["state"]
     assert state["strategy"] == "adaptive" and state["law"]["model_estimate"]["layers"] == 1
     assert state["command"]["layer"] == 4 and len(state["top_points_m"]) > 50
     from waamopt.loop.runtime import update_from_scan

@@ -19,7 +19,7 @@ STRATEGY_NAMES = ("open_loop", "inversion", "qp", "edge_learning", "adaptive", "
 CLOSED_LOOP_NAMES = ("inversion", "qp", "edge_learning", "adaptive")
 
 EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT = 0, 1, 2
-EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a Ctrl-C
+# interrupted: 128 + the signal, as a shell reports it (Ctrl-C: 130, SIGTERM: 143)
 
 
 def cell_summary(cell, report) -> dict:
@@ -347,21 +347,29 @@ def _is_simulation(summary: Path) -> bool:
 
 
 def cmd_update(args) -> int:
-    """The step-wise runtime step: the last layer's scan -> the next layer's speeds and re-timed weld."""
+    """The step-wise runtime step: the last layer's scan -> the next layer's speeds, re-timed weld and jobs."""
     from .loop.runtime import update_from_scan
     from .plan.folder import PlanFolder
 
-    target = update_from_scan(args.scan_file, args.plan, cell=PlanFolder.open(args.plan).cell(args.cell), tracking=args.tracking,
-                              strategy=args.strategy, adapt=args.adapt)
-    update = json.loads((target / "update.json").read_text())
-    speeds = update["speeds_mm_s"]
-    measured = update["measured_offset_mm"]
-    estimate = update.get("model_estimate")
-    print(f"layer {update['layer']}: {len(speeds)} segments, {min(speeds):.2f}..{max(speeds):.2f} mm/s "
-          f"({update['strategy']}, {update['tracking']}; carry {update['carry_mm']:+.3f} mm; layer {update['scanned_layer']} "
-          f"measured {_signed(measured)} mm from its planned top"
-          + ("" if estimate is None else f"; model a {estimate['a']:.4f} +- {estimate['std_a']:.4f}, "
-             f"b {estimate['b']:.4f} +- {estimate['std_b']:.4f} over {estimate['layers']} layers") + f") -> {target}")
+    done = update_from_scan(args.scan_file, args.plan, cell=PlanFolder.open(args.plan).cell(args.cell),
+                            tracking=args.tracking, strategy=args.strategy, adapt=args.adapt, redo=args.redo)
+    record = done.record
+    speeds = record["speeds_mm_s"]
+    measured = f"layer {done.scanned_layer} measured {_signed(record['measured_offset_mm'])} mm from its planned top"
+    if "carry_mm" not in record:  # a nominal command (a base layer)
+        law = f"{record['kind']}, {measured}"
+    else:
+        estimate = record.get("model_estimate")
+        law = (f"{record['strategy']}, {record['tracking']}; carry {record['carry_mm']:+.3f} mm; {measured}"
+               + ("" if estimate is None else f"; model a {estimate['a']:.4f} +- {estimate['std_a']:.4f}, "
+                  f"b {estimate['b']:.4f} +- {estimate['std_b']:.4f} over {estimate['layers']} layers"))
+    print(f"layer {done.layer}: {len(speeds)} segments, {min(speeds):.2f}..{max(speeds):.2f} mm/s ({law}) -> {done.folder}")
+    for note in record["notes"]:
+        print(f"note: {note}")
+    print(f"replayed the jobs: {_replay_line(done.replay)}")
+    print(f"load on the controller, then start {done.jobs[0].stem}:")
+    for path in done.jobs:
+        print(f"  {path}")
     return EXIT_OK
 
 
@@ -497,11 +505,14 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--quiet", action="store_true", help="no progress bars")
     simulate.set_defaults(run=cmd_simulate)
 
-    update = sub.add_parser("update", help="runtime step: last layer's scan -> next layer's speeds and re-timed weld",
-                            description="Step-wise scan-n-print on a real cell: read the scan of the last layer "
-                                        "(waamopt-scan .npz) and the plan folder DIR written by `waamopt plan`, "
-                                        "compute the next layer's torch speeds (a closed-loop law) and write them with the "
-                                        "re-timed weld trajectory to DIR/updates/L###/.")
+    update = sub.add_parser("update", help="runtime step: last layer's scan -> next layer's speeds, re-timed weld and jobs",
+                            description="Step-wise scan-n-print on a real cell (docs/runbook.md): read the scan of the "
+                                        "last layer (waamopt-scan .npz) and the plan folder DIR written by `waamopt "
+                                        "plan`, compute the next layer's torch speeds (a closed-loop law) and write "
+                                        "them with the re-timed weld and the layer's INFORM jobs (replayed; exit 1 and "
+                                        "nothing written if the replay is not clean) to DIR/updates/L###/. One update "
+                                        "at a time per plan folder; a layer updated already, an older layer and "
+                                        "another plan's or a damaged state are refused (exit 2).")
     update.add_argument("scan_file", type=Path, help="the last layer's scan (.npz)")
     update.add_argument("--plan", required=True, type=Path, help="plan folder written by `waamopt plan`")
     update.add_argument("--cell", default=None, help="cell YAML file (default: the plan's problem's cell, else the bundled one)")
@@ -511,6 +522,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="the control law (default qp; adaptive: the QP tracking the planned top on the online "
                              "model estimate, kept with the plan's updates)")
     update.add_argument("--adapt", action="store_true", help="the law uses the online model estimate")
+    update.add_argument("--redo", action="store_true",
+                        help="compute a layer that was updated already again, from the state before it (e.g. from a "
+                             "new scan of the layer below); refused without it")
     update.set_defaults(run=cmd_update)
 
     scan = sub.add_parser("scan", help="convert recorded scans: import a scanner's and a controller's logs, export CSV",
@@ -613,7 +627,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     import signal
     import threading
 
-    from .errors import interrupted, on_interrupt
+    from .errors import interrupt_signal, interrupted, on_interrupt
 
     if args.verbose:
         import logging
@@ -621,12 +635,18 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         logging.basicConfig(level=logging.INFO if args.verbose == 1 else logging.DEBUG, stream=sys.stderr,
                             format="waamopt: %(name)s: %(message)s", force=True)
     main_thread = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGINT, on_interrupt) if main_thread else None
+    handled = (signal.SIGINT, signal.SIGTERM)  # Ctrl-C, and what `kill`, CI and systemd send: handled alike
+    previous = {s: signal.signal(s, on_interrupt) for s in handled} if main_thread else {}
+
+    def stopped() -> int:
+        number = interrupt_signal() or signal.SIGINT
+        print(f"waamopt: interrupted by {signal.Signals(number).name} (nothing half-written is left)", file=sys.stderr)
+        return 128 + number
+
     try:
         return args.run(args)
     except KeyboardInterrupt:
-        print("waamopt: interrupted (nothing half-written is left)", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        return stopped()
     except InvalidInput as exc:
         print(f"waamopt: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -635,12 +655,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return EXIT_CHECK_FAILED
     except Exception:
         if interrupted():  # a Ctrl-C that surfaced as another error (e.g. an import cut short: ImportError)
-            print("waamopt: interrupted (nothing half-written is left)", file=sys.stderr)
-            return EXIT_INTERRUPTED
+            return stopped()
         raise
     finally:
-        if main_thread:
-            signal.signal(signal.SIGINT, previous)
+        for number, handler in previous.items():
+            signal.signal(number, handler)
 
 
 if __name__ == "__main__":

@@ -6,8 +6,10 @@ Step-wise, per layer of the plan (base layers at the nominal speed):
     along that retimed motion -> the simulated scanner follows the planned scan motion -> HeightProfile ->
     the strategy books the layer (carry with the speeds the robot reached; learned error) -> next layer
 
-The planned joint motion is never re-solved: only the weld timing changes. Every layer is stored as it
-completes (store.py) when `out` is given, and `resume=True` continues a stored run after its last complete
+The first two arrows are the runtime update's (`next_layer.py`, the same functions as `waamopt update`), and
+with `out` the layer's INFORM jobs are written (and replayed clean, else ExportError) beside it, as a real
+cell would get them. The planned joint motion is never re-solved: only the weld timing changes. Every layer
+is stored as it completes (store.py) when `out` is given, and `resume=True` continues a stored run after its last complete
 layer with the same result as an uninterrupted run. Continuous (helical) problems go to continuous.py.
 """
 
@@ -28,7 +30,6 @@ from ..paths import SpeedProfile
 from ..plan import Plan, plan_part
 from ..plan.folder import write_trajectory_csv
 from ..problem import Problem, load_problem
-from ..retiming import retime
 from ..scanning import ScanSettings, height_profile, write_scan
 from ..scanning.profile import PathFrame
 from ..sim import DepositedLayer, PartSurface, SimulatedScanner
@@ -36,10 +37,11 @@ from ..units import MM
 from .continuous import simulate_continuous
 from .heights import expected_offset, segment_heights, top_offset
 from .metrics import LayerMetrics, deviation_metrics, truth_metrics
+from .next_layer import LayerMotions, next_layer, write_layer_jobs
 from .result import LoopResult, cad_distance, loop_context, run_meta, speed_caps
 from .settings import LoopSettings
 from .store import RunStore, update_json, write_command_csv, write_profile_csv
-from .strategies import STEPWISE, Strategy, achieved_speeds, for_pass, make_strategy, require_scanner
+from .strategies import STEPWISE, Strategy, for_pass, make_strategy, require_scanner
 
 STRATEGIES = STEPWISE
 DEFAULT_STRATEGIES = ("open_loop", "inversion", "qp", "edge_learning")
@@ -163,17 +165,12 @@ class _Stepwise:
 
     # ----- one layer -----------------------------------------------------------------------------------
     def _layer(self, layer, top, reference):
-        weld = self.welds[layer.index]
-        length = float(weld.path.s[-1] - weld.path.s[0])
         strategy = self.strategy(layer)
-        command = strategy.command(layer, length, top)
-        if np.all(command.profile.speeds == self.plan.nominal_speed):
-            trajectory = weld.trajectory  # the plan's own timing at the nominal speed
-        else:
-            trajectory = retime(weld.path, self.cell, command.profile)
+        step = next_layer(strategy, LayerMotions.of_plan(self.plan, layer.index), top, self.cell)  # as `waamopt update`
+        command, trajectory, achieved = step.command, step.weld, step.achieved
         done = self.plant.deposit(layer, trajectory)
-        achieved = achieved_speeds(command, trajectory.shortfall)
-        self._last = {"trajectory": trajectory, "done": done, "scans": [], "profile": None, "achieved": achieved}
+        self._last = {"step": step, "trajectory": trajectory, "done": done, "scans": [], "profile": None,
+                      "achieved": achieved}
         notes, profile = [], None
         # where the scan should find the top: on what was measured below, plus what the speeds welded lay
         expected = expected_offset(strategy.model, layer, command.segments, achieved, self.offsets.get(layer.region, 0.0))
@@ -229,6 +226,8 @@ class _Stepwise:
                  "top_points_m": None if top is None else np.asarray(top).tolist()}
 
         def write(tmp: Path):
+            jobs = write_layer_jobs(last["step"], tmp / "jobs", self.cell)  # the jobs a real cell would run
+            (tmp / "replay.json").write_text(json.dumps(jobs.replay, indent=1) + "\n")
             write_command_csv(tmp / "command.csv", command, achieved)
             (tmp / "update.json").write_text(json.dumps(update_json(command), indent=1) + "\n")
             write_trajectory_csv(tmp / "weld_trajectory.csv", trajectory, self.cell, settings.sample_period)

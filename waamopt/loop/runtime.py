@@ -1,49 +1,70 @@
 """The step-wise runtime step on a real cell (`waamopt update SCAN_FILE --plan DIR`): ingest the last layer's
-scan, write the next layer's speed profile and its re-timed weld trajectory.
+scan, write the next layer's speeds, its re-timed weld and its INFORM jobs.
 
-Reads the plan folder `waamopt plan` writes (`output.PlanFolder`: summary.json with material, feed, nominal
-speed, caps, the steps and their trajectory files; layers.csv with every layer's points), the scan
-(waamopt-scan .npz). The scan's header names the layer; the next layer's weld trajectory CSV gives the planned
-joint motion along the path (its samples with increasing path position), which is re-timed with the new
-speeds. The control law's state is kept in DIR/updates/state.json between layers. Everything for layer
-N+1 appears at once in DIR/updates/L<N+1>/ (speeds.csv, update.json, weld_trajectory.csv).
+Reads the plan folder `waamopt plan` writes (`plan.folder.PlanFolder`: summary.json with material, feed,
+nominal speed, caps and the steps; layers.csv with every layer's points; motions.npz with every motion as
+planned) and the scan (waamopt-scan .npz), whose header names the layer. The step itself is the simulated
+loop's (`next_layer.py`): the law's command -> the next layer's planned weld re-timed with it -> that layer's
+jobs (its weld and scan with the moves between, as planned, and a parent job that calls them), replayed
+against its motions; jobs whose replay is not clean are refused (ExportError, exit 1) and nothing is written.
+Everything for layer N+1 appears at once in DIR/updates/L<N+1>/ (jobs/*.JBI, speeds.csv, update.json,
+weld_trajectory.csv, replay.json, state.json), an entry of the update journal (journal.py: the law's state
+per layer, the plan it belongs to, one update at a time, older layers and repeated ones refused).
 """
 
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
 import numpy as np
 
 from ..errors import InvalidInput, NoScanner, ScanError
-from ..files import atomic_directory, write_atomically
 from ..paths import SpeedProfile
 from ..plan.folder import PlanFolder, write_trajectory_csv
 from ..process import deposition_model
-from ..retiming import retime
 from ..scanning import ScanSettings, height_profile, read_scan
 from ..speed import SegmentedLayer, SpeedCaps
 from ..units import MM
 from .heights import expected_offset, segment_heights, top_offset
+from .journal import LOCK_WAIT_S, Journal, file_sha256
+from .next_layer import LayerMotions, next_layer, write_layer_jobs
 from .settings import LoopSettings
 from .store import update_json, write_command_csv
-from .strategies import CLOSED_LOOP, Command, achieved_speeds, for_pass, make_strategy
+from .strategies import CLOSED_LOOP, Command, for_pass, make_strategy
 
 NEEDS = "`waamopt update` (the runtime step reads the last layer's scan)"
 LAYER_FIT = 0.5  # a scan whose top is farther than this many layer thicknesses (at least 1 mm) from where its
 # layer's top is expected is refused: a scan labelled with the wrong layer
 
 
+@dataclass(frozen=True)
+class Update:
+    """An update written: its folder DIR/updates/L###, the layer it is for and the one scanned, update.json's
+    record, the jobs to load on the controller (the parent, the one to start, first) and their replay."""
+
+    folder: Path
+    layer: int
+    scanned_layer: int
+    record: dict
+    jobs: tuple[Path, ...]
+    replay: dict
+
+
 def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: float = 0.05,
-                     tracking: str = "relative", strategy: str = "qp", adapt: bool = False) -> Path:
-    """Compute and write the next layer's speeds from the scan of the last layer with the closed-loop
-    `strategy` (inversion, qp, edge_learning, adaptive; loop/strategies.py); returns the folder
-    DIR/updates/L###/ of the next layer. tracking: the target, "relative" (the paper's) or "absolute" (the
-    planned top); adapt: the law uses the online model estimate (the adaptive strategy always does). The law's
-    state (carry, learned error, model estimate), the command and the measured top are kept per region in
-    DIR/updates/state.json, so each update continues the last. NoScanner for the plan of a weld-only cell."""
+                     tracking: str = "relative", strategy: str = "qp", adapt: bool = False, redo: bool = False,
+                     wait: float = LOCK_WAIT_S) -> Update:
+    """Compute and write the next layer's speeds, re-timed weld and jobs from the scan of the last layer with
+    the closed-loop `strategy` (inversion, qp, edge_learning, adaptive; loop/strategies.py). tracking: the
+    target, "relative" (the paper's) or "absolute" (the planned top); adapt: the law uses the online model
+    estimate (the adaptive strategy always does); redo: compute a layer updated already again, from the
+    state before it; wait: s to wait for another update of the plan folder. The law's state (carry, learned
+    error, model estimate), the command and the measured top are kept per layer in the journal, so each
+    update continues the last of its region. NoScanner for the plan of a weld-only cell; InvalidInput
+    (nothing written) for a refused scan or state; ExportError (nothing written) for jobs whose replay is not
+    clean."""
     if strategy not in CLOSED_LOOP:
         raise InvalidInput(f"update: strategy {strategy!r} is not a closed-loop law; one of {', '.join(CLOSED_LOOP)}")
     folder = PlanFolder.open(plan_dir)
@@ -65,24 +86,37 @@ def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: f
                            f"{' of its region' if any(layer.region for layer in layers.values()) else ''}; nothing to update")
     if scan.cell and scan.cell != cell.name:
         raise InvalidInput(f"{scan_file}: recorded on cell {scan.cell!r}, not {cell.name!r} (pass the right cell)")
-    layer = layers[nxt]
-    settings = LoopSettings(acceleration=acceleration, tracking=tracking, adapt=adapt)
+    journal = Journal(folder, layers)
+    scan_sha256 = file_sha256(scan_file)
+    with journal.locked(wait):
+        state, entry_layer = journal.continue_from(nxt, redo, scan_sha256)
+        return _update(folder, journal, cell, scan_file, scan, scan_sha256, nxt, state, entry_layer,
+                       LoopSettings(acceleration=acceleration, tracking=tracking, adapt=adapt), strategy)
+
+
+def _update(folder: PlanFolder, journal: Journal, cell, scan_file: Path, scan, scan_sha256: str, nxt: int, state: dict,
+            entry_layer: Optional[int], settings: LoopSettings, strategy: str) -> Update:
+    """The update of layer `nxt` from `scan` continuing the region `state` (under the journal's lock)."""
+    summary, layers = folder.summary, journal.layers
+    scanned, layer = layers[scan.layer], layers[nxt]
     v_min, v_max = (v * MM for v in summary["speed_caps_mm_s"])
     model, nominal, plan_caps = for_pass(deposition_model(summary["material"], summary["feed_ipm"]), layer,
-                                         summary["nominal_speed_mm_s"] * MM, SpeedCaps(v_min, v_max, acceleration))
+                                         summary["nominal_speed_mm_s"] * MM, SpeedCaps(v_min, v_max, settings.acceleration))
     law = make_strategy(strategy, model, nominal, plan_caps, settings)
-    state_path = plan_dir / "updates" / "state.json"
-    stored = json.loads(state_path.read_text()) if state_path.is_file() else {}
-    regions = stored.get("regions", {"0": stored} if "layer" in stored else {})  # (a plan of one region: flat)
-    state = regions.get(str(scanned.region), {})
     notes = []
-    if state.get("layer") != previous_pass(layers, scanned) or state.get("layer") is None:
-        state = {}  # the region's first update, or the last one was of another layer: nothing continues
-    elif state.get("strategy") == strategy and "law" in state:
-        law.restore(state["law"])
-    else:  # written by another law (or before laws were kept): only the carry continues
-        law.carry = float(state.get("law", state).get("carry_m", 0.0))
-        notes.append(f"the last update used {state.get('strategy', 'qp')!r}: only its carry continues")
+    if state and state.get("layer") != previous_pass(layers, scanned):
+        notes.append(f"the last update of this region (layer {entry_layer}) was from the scan of layer {state.get('layer')}, "
+                     f"not of layer {previous_pass(layers, scanned)}: the law starts afresh")
+        state = {}  # the last one was of another layer: nothing continues
+    elif state and state.get("strategy") == strategy:
+        try:
+            law.restore(state["law"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InvalidInput(f"{journal.dir / f'L{entry_layer:03d}' / 'state.json'}: key 'state.law': not the state of "
+                               f"{strategy!r} ({exc}); nothing was written. To go on: move its folder away") from None
+    elif state:  # written by another law: only the carry continues
+        law.carry = float(state["law"].get("carry_m", 0.0))
+        notes.append(f"the last update used {state['strategy']!r}: only its carry continues")
     # what layer `scan.layer` was welded with: the last update's command, else the plan's nominal speeds
     welded = state.get("command")
     if welded is not None and welded.get("layer") == scan.layer:
@@ -110,28 +144,32 @@ def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: f
                         f"and what was welded on it; layers are {thickness / MM:.2f} mm): is this a scan of another "
                         "layer? Nothing was written")
     law.observe(scanned, command, achieved, before, after)
-    path = folder.weld_path(nxt, cell)
-    new = law.command(layer, float(path.s[-1]), after)
-    trajectory = retime(path, cell, new.profile)
-    new_achieved = achieved_speeds(new, trajectory.shortfall)
-    target = plan_dir / "updates" / f"L{nxt:03d}"
-    with atomic_directory(target, force=True) as tmp:
+    step = next_layer(law, LayerMotions.of_folder(folder, nxt, cell, layers), after, cell)
+    new, trajectory, new_achieved = step.command, step.weld, step.achieved
+    record = dict(update_json(new), scan=str(Path(scan_file).resolve()), scanned_layer=scan.layer, layer=nxt,
+                  strategy=strategy, tracking=law.tracking, valid_bins=int(profile.valid.sum()), bins=len(profile.valid),
+                  expected_offset_mm=round(expected / MM, 4),
+                  measured_offset_mm=None if measured is None else round(measured / MM, 4), notes=notes, **law.summary())
+    written = {}
+
+    def write(tmp: Path) -> None:
+        jobs = write_layer_jobs(step, tmp / "jobs", cell)  # first: refused jobs leave nothing
+        written["jobs"] = jobs
+        record.update(jobs=[f"jobs/{path.name}" for path in jobs.files], start_job=jobs.parent)
         write_command_csv(tmp / "speeds.csv", new, new_achieved)
-        data = dict(update_json(new), scan=str(Path(scan_file).resolve()), scanned_layer=scan.layer, layer=nxt,
-                    strategy=strategy, tracking=law.tracking,
-                    valid_bins=int(profile.valid.sum()), bins=len(profile.valid),
-                    expected_offset_mm=round(expected / MM, 4),
-                    measured_offset_mm=None if measured is None else round(measured / MM, 4), notes=notes, **law.summary())
-        (tmp / "update.json").write_text(json.dumps(data, indent=1) + "\n")
+        (tmp / "update.json").write_text(json.dumps(record, indent=1) + "\n")
         write_trajectory_csv(tmp / "weld_trajectory.csv", trajectory, cell, summary.get("sample_period_s", 0.02))
-    regions[str(scanned.region)] = {
-        "layer": scan.layer, "strategy": strategy, "tracking": tracking, "adapt": adapt, "law": law.state(),
-        "top_points_m": after.tolist(), "top_offset_m": expected if measured is None else measured,
+        (tmp / "replay.json").write_text(json.dumps(jobs.replay, indent=1) + "\n")
+
+    region_state = {
+        "layer": scan.layer, "strategy": strategy, "tracking": settings.tracking, "adapt": settings.adapt,
+        "law": law.state(), "top_points_m": after.tolist(), "top_offset_m": expected if measured is None else measured,
         "command": {"layer": nxt, "kind": new.kind, "breaks_m": new.profile.breaks.tolist(),
                     "speeds_m_s": new.profile.speeds.tolist(), "achieved_m_s": new_achieved.tolist(),
                     "desired_m": None if new.desired is None else np.asarray(new.desired).tolist()}}
-    write_atomically(state_path, json.dumps({"regions": regions}) + "\n")
-    return target
+    target = journal.write(nxt, write, scan_file, scan_sha256, scan.layer, region_state)
+    jobs = written["jobs"]
+    return Update(target, nxt, scan.layer, record, tuple(target / "jobs" / path.name for path in jobs.files), jobs.replay)
 
 
 def next_pass(layers: dict, layer) -> Optional[int]:

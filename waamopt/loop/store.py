@@ -2,9 +2,12 @@
 
     OUT/run.json             problem, strategy, seed, scenario, settings, plan fingerprint, versions
     OUT/layers/L###/         one folder per complete layer, each renamed into place whole (atomic):
+        jobs/*.JBI           the layer's INFORM jobs, as `waamopt update` writes them (next_layer.py), the
+                             parent <P>_L###_MAIN first; replay.json: their replay against the layer's motions
         command.csv          the speed command per segment (mm, mm/s), the speed reached, measured heights
-        update.json          the SpeedUpdate behind it (mm), or its kind (nominal / replay)
-        weld_trajectory.csv  the retimed weld (output.write_trajectory_csv)
+        update.json          the command's speeds (mm/s) and the SpeedUpdate behind it (mm), or its kind
+                             (nominal / replay)
+        weld_trajectory.csv  the retimed weld (plan.folder.write_trajectory_csv)
         scan.npz             the scan used (waamopt-scan format); scan_failed_<a>.npz for refused attempts
         height_profile.csv   the HeightProfile of that scan
         state.json           what the next layer needs: the plant's new layer (arrays), the strategy's state
@@ -140,15 +143,18 @@ def write_command_csv(path: Path, command, achieved: np.ndarray) -> None:
 
 
 def update_json(command) -> dict:
-    u = command.update
-    if u is None:
-        return {"kind": command.kind}
+    """update.json: the command's kind and speeds (mm, mm/s) and, for a closed-loop one, the SpeedUpdate behind it."""
 
     def mm(values):
         return [round(float(v) / MM, 6) for v in values]
 
-    return {"kind": command.kind, "method": u.method, "status": u.status, "breaks_mm": mm(u.breaks),
-            "speeds_mm_s": mm(u.speeds), "desired_mm": mm(u.desired), "predicted_mm": mm(u.predicted),
+    u = command.update
+    welded = {"kind": command.kind, "breaks_mm": mm(command.profile.breaks), "speeds_mm_s": mm(command.profile.speeds)}
+    if u is None:  # nominal or replayed: the speeds alone
+        return welded
+
+    return {**welded, "method": u.method, "status": u.status, "update_speeds_mm_s": mm(u.speeds),
+            "desired_mm": mm(u.desired), "predicted_mm": mm(u.predicted),
             "residual_mm": mm(u.residual), "carry_mm": round(u.carry / MM, 6), "flags": [int(f) for f in u.flags],
             "reference_height_mm": None if not np.isfinite(u.reference_height) else round(u.reference_height / MM, 6),
             "target_height_mm": None if not np.isfinite(u.target_height) else round(u.target_height / MM, 6)}
