@@ -23,6 +23,7 @@ import pytest
 from planning import fast_problem
 
 from waamopt.cli import main
+from waamopt.errors import JobsNotClean
 from waamopt.export import ReplaySettings, read_job, replay_jobs
 from waamopt.export.replay import replayed_scene
 from waamopt.loop import next_layer, runtime
@@ -358,20 +359,41 @@ STEPWISE_SCANNING = sorted(p.stem for p in data_path("problems").glob("*.yaml")
                            if p.stem not in ("cylinder_er4043", "wall_er4043_weld_only"))
 
 
+def first_two_levels(tmp_path: Path, name: str):
+    """The problem planned far enough for its first pass's region to have a pass one level up."""
+    for passes in (2, 4, 6):
+        problem = load_problem(fast_problem(tmp_path, name, max_layers=passes, simulation__scanner=FAST_SCANNER))
+        plan = plan_part(problem)
+        first = plan.layers[plan.welds()[0].layer]
+        if any(plan.layers[s.layer].region == first.region and plan.layers[s.layer].level == first.level + 1
+               for s in plan.welds()):
+            return problem, plan
+    raise AssertionError(f"{name}: no second level of its first region in {passes} passes")
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", STEPWISE_SCANNING)
 def test_the_first_update_of_every_bundled_stepwise_problem_works(name, tmp_path):
-    """Two levels planned; the first pass welded as planned and scanned; its update writes the next pass of
-    its region (a base layer on most parts) with jobs that replay clean."""
-    problem = load_problem(fast_problem(tmp_path, name, max_layers=2, simulation__scanner=FAST_SCANNER))
-    plan = plan_part(problem)
+    """The first pass welded as planned and scanned; its update writes the next pass of its region (a base
+    layer on most parts) with jobs that replay clean - or, where the plan's own jobs of that layer do not
+    replay clean either (corners and scans the controller cannot follow within the replay's tolerances yet:
+    issue 24), refuses its jobs (JobsNotClean: exit 1) and writes nothing."""
+    problem, plan = first_two_levels(tmp_path, name)
     out = write_plan(plan, tmp_path / "plan", plots=False, view=False)
     cell = SimulatedCell(PlanFolder.open(out), problem)
     first = plan.welds()[0].layer
     cell.weld(first, out / "jobs")
     scan = cell.scan(first, tmp_path / "scan.npz")
-    done = update_from_scan(scan, out)
-    above = plan.layers[done.layer]
-    assert above.region == plan.layers[first].region and above.level == plan.layers[first].level + 1
-    assert done.replay["ok"] and done.jobs[0].name.endswith(f"L{done.layer:03d}_MAIN.JBI")
+    above = next(l.index for l in plan.layers if l.region == plan.layers[first].region
+                 and l.level == plan.layers[first].level + 1)
+    planned = json.loads((out / "summary.json").read_text())["replay"]["problems"]
+    own = {p.split(": ")[0] for p in planned if f"_L{above:03d}_" in p.split(": ")[0]}
+    try:
+        done = update_from_scan(scan, out)
+    except JobsNotClean as exc:
+        assert own, f"{name}: the update's jobs of layer {above} are refused, the plan's replay clean: {exc}"
+        assert not (out / "updates").exists() or not any((out / "updates").iterdir())
+        return
+    assert done.layer == above and done.replay["ok"] and not own
+    assert done.jobs[0].name.endswith(f"L{above:03d}_MAIN.JBI")
     assert main(["validate", "--cell", str(plan.cell.source), *map(str, done.jobs)]) == 0

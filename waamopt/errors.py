@@ -68,6 +68,14 @@ class ExportError(WaamError):
     """A motion cannot be written as a controller job safely; the message names the job and the line."""
 
 
+class JobsNotClean(ExportError):
+    """Written jobs whose replay is not clean; `problems`: every finding, `FILE:LINE: message`."""
+
+    def __init__(self, message: str, problems=()):
+        super().__init__(message)
+        self.problems = tuple(problems)
+
+
 class ScanError(InvalidInput):
     """A scan is empty, malformed or does not fit its layer; the message names the file or the profile."""
 

@@ -20,7 +20,7 @@ from typing import Optional
 
 import numpy as np
 
-from ..errors import ExportError
+from ..errors import JobsNotClean
 from ..export import ExportSettings, ReplaySettings, layer_jobs, replay_jobs, speed_step, write_job_files
 from ..export.replay import PlanReference
 from ..paths import MotionKind, SpeedProfile
@@ -144,8 +144,8 @@ class LayerJobs:
 def write_layer_jobs(step: NextLayer, folder: Path, cell, settings: ExportSettings = ExportSettings(),
                      replay: ReplaySettings = ReplaySettings()) -> LayerJobs:
     """The layer's jobs into `folder` (a new folder, whole or not at all), replayed against the layer's
-    motions (collisions with the layers below included); ExportError naming the problems if the replay is
-    not clean (the folder is then removed)."""
+    motions (collisions with the layers below included); JobsNotClean (an ExportError) naming the problems if
+    the replay is not clean (the folder is then removed)."""
     motions = step.motions
     index = motions.layer.index
     jobs = layer_jobs(motions.name, index, motions.trajectories, cell, motions.feed_ipm, settings,
@@ -158,7 +158,7 @@ def write_layer_jobs(step: NextLayer, folder: Path, cell, settings: ExportSettin
         if not report.ok:
             shown = "; ".join(report.problems[:SHOWN_PROBLEMS])
             more = f" (and {len(report.problems) - SHOWN_PROBLEMS} more)" if len(report.problems) > SHOWN_PROBLEMS else ""
-            raise ExportError(f"layer {index}: the replay of its jobs is not clean: {shown}{more}")
+            raise JobsNotClean(f"layer {index}: the replay of its jobs is not clean: {shown}{more}", report.problems)
     except BaseException:
         for file in files:
             file.unlink(missing_ok=True)
