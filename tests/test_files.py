@@ -13,15 +13,20 @@ from waamopt.errors import InvalidInput
 from waamopt.files import atomic_directory, write_atomically
 
 
+def _another(code: str, ready: str) -> subprocess.Popen:
+    """Another process running `code`, which prints `ready` once it is at work; returns then."""
+    process = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True,
+                               env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    assert process.stdout.readline().strip() == ready
+    return process
+
+
 def _writer(out, name: str, seconds: float) -> subprocess.Popen:
     """Another process writing `out` (a file `name` in it) for `seconds`; returns once it is writing."""
-    process = subprocess.Popen([sys.executable, "-c", (
-        "import time; from waamopt.files import atomic_directory\n"
-        f"with atomic_directory({str(out)!r}) as tmp:\n"
-        f"    (tmp / {name!r}).write_text('x'); print('writing', flush=True); time.sleep({seconds})\n")],
-        stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
-    assert process.stdout.readline().strip() == "writing"
-    return process
+    return _another("import time; from waamopt.files import atomic_directory\n"
+                    f"with atomic_directory({str(out)!r}) as tmp:\n"
+                    f"    (tmp / {name!r}).write_text('x'); print('writing', flush=True); time.sleep({seconds})\n",
+                    "writing")
 
 
 def test_a_second_writer_of_the_same_folder_is_refused(tmp_path):
@@ -66,13 +71,9 @@ def test_folders_and_files_get_the_users_permissions(tmp_path):
 
 def _holder(lock, seconds: float) -> subprocess.Popen:
     """Another process holding `exclusive(lock)` for `seconds`; returns once it holds it."""
-    process = subprocess.Popen([sys.executable, "-c", (
-        "import time; from waamopt.files import exclusive\n"
-        f"with exclusive({str(lock)!r}, 'busy'):\n"
-        f"    print('holding', flush=True); time.sleep({seconds})\n")],
-        stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
-    assert process.stdout.readline().strip() == "holding"
-    return process
+    return _another("import time; from waamopt.files import exclusive\n"
+                    f"with exclusive({str(lock)!r}, 'busy'):\n"
+                    f"    print('holding', flush=True); time.sleep({seconds})\n", "holding")
 
 
 def test_an_exclusive_lock_refuses_or_waits_and_leaves_no_file(tmp_path):
