@@ -114,6 +114,48 @@ def test_summary_has_the_contract_keys(runs):
         assert key in s and s[key] is not None and math.isfinite(s[key])
 
 
+def test_the_simulation_writes_each_layers_jobs_and_they_replay_clean(runs):
+    """simulate walks the real path: every stored layer holds the jobs `waamopt update` would write for it
+    (next_layer.py), valid, replayed clean, the weld at the commanded per-segment speeds."""
+    from waamopt.export import read_job, validate_file
+
+    run = runs["qp"]
+    for k, profile in enumerate(run.commands):
+        folder = run.out / "layers" / f"L{k:03d}"
+        files = sorted((folder / "jobs").glob("*.JBI"))
+        assert [f.name for f in files] == [f"WALL_ER4043_L{k:03d}_{n}.JBI" for n in ("MAIN", "SCAN", "WELD")]
+        assert all(validate_file(f) == [] for f in files)
+        assert json.loads((folder / "replay.json").read_text())["ok"], k
+        job = read_job(folder / "jobs" / f"WALL_ER4043_L{k:03d}_WELD.JBI")
+        arc, written = False, []
+        for instruction in job.instructions:
+            if isinstance(instruction, str):
+                arc = {"ARCON": True, "ARCOF": False}.get(instruction.split(" ")[0], arc)
+            elif arc:
+                written.append(instruction.moves[0].v)
+        if np.ptp(profile.speeds) > 0:  # closed loop: one line per speed at least, each at a commanded speed
+            assert len(written) >= np.count_nonzero(np.diff(profile.speeds)) + 1
+            assert set(np.round(written[1:-1], 1)) <= set(np.round(profile.speeds / 1e-3, 1))
+    assert not run.unclean_jobs
+
+
+def test_jobs_that_do_not_replay_clean_are_a_warning_of_the_simulation(short, tmp_path, monkeypatch):
+    from waamopt.export import ReplaySettings
+    from waamopt.loop import next_layer, run as run_module
+
+    problem, plan = short
+
+    def strictly(step, folder, cell, refuse=True):
+        return next_layer.write_layer_jobs(step, folder, cell, replay=ReplaySettings(path_mm=1e-6), refuse=refuse)
+
+    monkeypatch.setattr(run_module, "write_layer_jobs", strictly)
+    result = simulate(problem, "qp", plan=plan, out=tmp_path / "run", settings=FAST)
+    assert len(result.unclean_jobs) == 6 and "`waamopt update` would refuse them" in result.unclean_jobs[0]
+    assert any("do not replay clean" in w for w in result.summary()["warnings"])
+    stored = json.loads((tmp_path / "run" / "layers" / "L002" / "state.json").read_text())
+    assert any("do not replay clean" in n for n in stored["notes"])  # (kept for a resumed run)
+
+
 def test_resume_after_a_kill_equals_the_uninterrupted_run(short, runs, tmp_path):
     problem, plan = short
     whole = runs["edge_learning"]

@@ -500,8 +500,9 @@ def build_parser() -> argparse.ArgumentParser:
                           help="inversion, qp and edge_learning use the online estimate of the deposition model "
                                "(re-fitted from every layer's measured deposition; adaptive always does)")
     simulate.add_argument("--strict", action="store_true",
-                          help="exit 1 if a run refused a scan, welded a layer without feedback or drifted more "
-                               "than 1 mm from the plan (the warnings on stderr and in summary.json say which)")
+                          help="exit 1 if a run refused a scan, welded a layer without feedback, wrote a layer's "
+                               "jobs that do not replay clean or drifted more than 1 mm from the plan (the warnings "
+                               "on stderr and in summary.json say which)")
     simulate.add_argument("--quiet", action="store_true", help="no progress bars")
     simulate.set_defaults(run=cmd_simulate)
 

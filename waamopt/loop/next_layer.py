@@ -142,10 +142,11 @@ class LayerJobs:
 
 
 def write_layer_jobs(step: NextLayer, folder: Path, cell, settings: ExportSettings = ExportSettings(),
-                     replay: ReplaySettings = ReplaySettings()) -> LayerJobs:
+                     replay: ReplaySettings = ReplaySettings(), refuse: bool = True) -> LayerJobs:
     """The layer's jobs into `folder` (a new folder, whole or not at all), replayed against the layer's
     motions (collisions with the layers below included); JobsNotClean (an ExportError) naming the problems if
-    the replay is not clean (the folder is then removed)."""
+    the replay is not clean (the folder is then removed), unless refuse=False (the simulation: its record
+    keeps them, `LayerJobs.replay["ok"]` false)."""
     motions = step.motions
     index = motions.layer.index
     jobs = layer_jobs(motions.name, index, motions.trajectories, cell, motions.feed_ipm, settings,
@@ -155,7 +156,7 @@ def write_layer_jobs(step: NextLayer, folder: Path, cell, settings: ExportSettin
                                                 motions.bead_width, motions.scan_standoff, below=motions.below)
     try:
         report = replay_jobs(folder, cell, reference, replay)
-        if not report.ok:
+        if refuse and not report.ok:
             shown = "; ".join(report.problems[:SHOWN_PROBLEMS])
             more = f" (and {len(report.problems) - SHOWN_PROBLEMS} more)" if len(report.problems) > SHOWN_PROBLEMS else ""
             raise JobsNotClean(f"layer {index}: the replay of its jobs is not clean: {shown}{more}", report.problems)

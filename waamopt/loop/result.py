@@ -65,15 +65,23 @@ class LoopResult:
         """The notes of layers whose next layer is welded without feedback (nominal speeds)."""
         return [n for n in self.notes if n.endswith("keeps nominal speeds")]
 
+    @property
+    def unclean_jobs(self) -> list[str]:
+        """The notes of layers whose jobs do not replay clean (a real cell's update would refuse them)."""
+        return [n for n in self.notes if "do not replay clean" in n]
+
     def warnings(self, drift_tolerance: float = DRIFT_TOLERANCE) -> list[str]:
         """What a process engineer must hear about this run: scans refused (or chunks lost), layers welded
-        without feedback, layers farther than `drift_tolerance` (m) from their planned top."""
+        without feedback, layers whose jobs do not replay clean, layers farther than `drift_tolerance` (m)
+        from their planned top."""
         out = []
-        refused, blind = self.refused_scans, self.blind_layers
+        refused, blind, unclean = self.refused_scans, self.blind_layers, self.unclean_jobs
         if refused:
             out.append(f"{len(refused)} scan(s) refused or lost (first: {refused[0]})")
         if blind:
             out.append(f"{len(blind)} layer(s) welded without feedback (first: {blind[0]})")
+        if unclean:
+            out.append(f"{len(unclean)} layer(s) with jobs that do not replay clean (first: {unclean[0]})")
         off = [m for m in self.metrics if not m.base and math.isfinite(m.mean) and abs(m.mean) > drift_tolerance]
         if off:
             worst = max(off, key=lambda m: abs(m.mean))

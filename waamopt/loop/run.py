@@ -148,10 +148,10 @@ class _Stepwise:
             elapsed += layer_elapsed
             metrics.append(m)
             commands.append(command.profile)
-            notes.extend(layer_notes)
             references[r] = m.mean
             if self.store is not None:
-                self._write(layer, command, tops[r], m, layer_notes, layer_elapsed)
+                self._write(layer, command, tops[r], m, layer_notes, layer_elapsed)  # (may note its jobs)
+            notes.extend(layer_notes)
             if self.progress:
                 self.progress(k + 1, total)
         t0 = time.perf_counter()
@@ -226,8 +226,12 @@ class _Stepwise:
                  "top_points_m": None if top is None else np.asarray(top).tolist()}
 
         def write(tmp: Path):
-            jobs = write_layer_jobs(last["step"], tmp / "jobs", self.cell)  # the jobs a real cell would run
+            jobs = write_layer_jobs(last["step"], tmp / "jobs", self.cell, refuse=False)  # what a real cell would run
             (tmp / "replay.json").write_text(json.dumps(jobs.replay, indent=1) + "\n")
+            if not jobs.replay["ok"]:
+                problems = jobs.replay["problems"]
+                notes.append(f"layer {layer.index}: its jobs do not replay clean ({len(problems)} problem(s), the first: "
+                             f"{problems[0]}); `waamopt update` would refuse them")
             write_command_csv(tmp / "command.csv", command, achieved)
             (tmp / "update.json").write_text(json.dumps(update_json(command), indent=1) + "\n")
             write_trajectory_csv(tmp / "weld_trajectory.csv", trajectory, self.cell, settings.sample_period)
