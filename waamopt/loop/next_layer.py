@@ -8,12 +8,14 @@ motion is never re-solved, and the moves and the scan of the layer stay as plann
 writes the layer's jobs with export's writer, fitting and validation (`export.layer_jobs`,
 `export.write_job_files`: named as `waamopt plan` names them, with a parent job that calls them in order)
 and replays them against the layer's motions (`export.replay_jobs`, the part deposited below the layer an
-obstacle); jobs whose replay is not clean are refused (ExportError) and nothing of them is kept.
+obstacle); jobs whose replay is not clean are refused (JobsNotClean) and nothing of them is kept, or, in the
+simulation, kept with their replay as a warning of the run.
 """
 
 from __future__ import annotations
 
 import math
+import shutil
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Optional
@@ -161,8 +163,6 @@ def write_layer_jobs(step: NextLayer, folder: Path, cell, settings: ExportSettin
             more = f" (and {len(report.problems) - SHOWN_PROBLEMS} more)" if len(report.problems) > SHOWN_PROBLEMS else ""
             raise JobsNotClean(f"layer {index}: the replay of its jobs is not clean: {shown}{more}", report.problems)
     except BaseException:
-        for file in files:
-            file.unlink(missing_ok=True)
-        Path(folder).rmdir()
+        shutil.rmtree(folder, ignore_errors=True)
         raise
     return LayerJobs(tuple(files), report.summary())

@@ -63,8 +63,8 @@ def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: f
     state before it; wait: s to wait for another update of the plan folder. The law's state (carry, learned
     error, model estimate), the command and the measured top are kept per layer in the journal, so each
     update continues the last of its region. NoScanner for the plan of a weld-only cell; InvalidInput
-    (nothing written) for a refused scan or state; ExportError (nothing written) for jobs whose replay is not
-    clean."""
+    (nothing written) for a refused scan or state; JobsNotClean, an ExportError (nothing written), for jobs
+    whose replay is not clean."""
     if strategy not in CLOSED_LOOP:
         raise InvalidInput(f"update: strategy {strategy!r} is not a closed-loop law; one of {', '.join(CLOSED_LOOP)}")
     folder = PlanFolder.open(plan_dir)
