@@ -397,3 +397,11 @@ def test_the_first_update_of_every_bundled_stepwise_problem_works(name, tmp_path
     assert done.layer == above and done.replay["ok"] and not own
     assert done.jobs[0].name.endswith(f"L{above:03d}_MAIN.JBI")
     assert main(["validate", "--cell", str(plan.cell.source), *map(str, done.jobs)]) == 0
+
+
+def test_a_plan_folder_without_its_exact_motions_is_refused(updated, capsys):
+    """A plan folder written before motions.npz (only the sampled trajectory CSVs) cannot be updated: the
+    next layer's jobs need the motions as planned."""
+    out, scans = updated
+    (out / "motions.npz").unlink()
+    refused(["update", str(scans[2]), "--plan", str(out)], out, capsys, str(out), "no motions.npz", "plan it again")
