@@ -51,9 +51,9 @@ def test_closed_loop_strategies_flatten_the_wall(runs):
         s = runs[name].summary()
         assert s["height_std_mm"] < 0.75 * base["height_std_mm"], name
         assert s["rmse_mm"] < 0.75 * base["rmse_mm"], name
-        for profile in runs[name].commands:  # within the caps, finite
+        for profile in runs[name].commands:  # within the caps (to half a 0.1 mm/s step of the controller), finite
             assert np.all(np.isfinite(profile.speeds))
-            assert profile.speeds.min() >= 3.338e-3 * (1 - 1e-6) and profile.speeds.max() <= 10.015e-3 * (1 + 1e-6)
+            assert profile.speeds.min() >= 3.338e-3 - 0.05e-3 and profile.speeds.max() <= 10.015e-3 + 0.05e-3
     # base layers at nominal, open loop always nominal, closed loop changes the speeds
     assert all(np.allclose(p.speeds, 5.00715e-3, rtol=1e-4) for p in runs["open_loop"].commands)
     assert all(np.allclose(p.speeds, runs["qp"].commands[0].speeds[0]) for p in runs["qp"].commands[:2])

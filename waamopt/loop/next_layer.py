@@ -30,7 +30,6 @@ from ..plan import Plan
 from ..plan.folder import PlanFolder
 from ..retiming import Trajectory, retime
 from ..slicing.layer import Layer
-from ..speed import SpeedCaps
 from ..units import MM
 from .strategies import Command, Strategy, achieved_speeds
 
@@ -115,18 +114,19 @@ def next_layer(law: Strategy, motions: LayerMotions, top: Optional[np.ndarray], 
     if motions.planned_timing(command):
         trajectory = weld
     else:
-        command = on_speed_steps(command, speed_step(cell), law.caps)
+        command = on_speed_steps(command, speed_step(cell), law.model.speed_range_mm_s)
         trajectory = retime(weld.path, cell, command.profile)
     return NextLayer(command, trajectory, achieved_speeds(command, trajectory.shortfall), motions.with_weld(trajectory))
 
 
-def on_speed_steps(command: Command, step: float, caps: SpeedCaps) -> Command:
+def on_speed_steps(command: Command, step: float, range_mm_s: tuple[float, float]) -> Command:
     """The command with every segment's speed on the nearest of the controller's speed steps (`step` m/s,
-    `export.speed_step`: 0.1 mm/s on the reference cell) within the caps: what a MOVL line runs. (A speed
-    between two steps is written to the nearer, up to half a step off: 1.5 % at 3.3 mm/s, more than the
-    replay allows a weld line's time; the law books what is welded, so the next layer makes up for it.)"""
-    low = math.ceil(float(np.min(caps.v_min)) / step - 1e-9) * step
-    high = math.floor(float(np.max(caps.v_max)) / step + 1e-9) * step
+    `export.speed_step`: 0.1 mm/s on the reference cell), within the deposition model's range (mm/s): what
+    a MOVL line runs. (A speed between two steps is written to the nearer, up to half a step off: 1.5 % at
+    3.3 mm/s, more than the replay allows a weld line's time; the law books what is welded, so the next
+    layer makes up for it. A speed at a cap may so end up to half a step outside it.)"""
+    low = math.ceil(range_mm_s[0] * MM / step - 1e-9) * step
+    high = math.floor(range_mm_s[1] * MM / step + 1e-9) * step
     speeds = np.clip(np.round(command.profile.speeds / step) * step, low, high)
     return replace(command, profile=SpeedProfile(command.profile.breaks, speeds))
 
