@@ -51,9 +51,9 @@ def test_closed_loop_strategies_flatten_the_wall(runs):
         s = runs[name].summary()
         assert s["height_std_mm"] < 0.75 * base["height_std_mm"], name
         assert s["rmse_mm"] < 0.75 * base["rmse_mm"], name
-        for profile in runs[name].commands:  # within the caps, finite
+        for profile in runs[name].commands:  # within the caps (to half a 0.1 mm/s step of the controller), finite
             assert np.all(np.isfinite(profile.speeds))
-            assert profile.speeds.min() >= 3.338e-3 * (1 - 1e-6) and profile.speeds.max() <= 10.015e-3 * (1 + 1e-6)
+            assert profile.speeds.min() >= 3.338e-3 - 0.05e-3 and profile.speeds.max() <= 10.015e-3 + 0.05e-3
     # base layers at nominal, open loop always nominal, closed loop changes the speeds
     assert all(np.allclose(p.speeds, 5.00715e-3, rtol=1e-4) for p in runs["open_loop"].commands)
     assert all(np.allclose(p.speeds, runs["qp"].commands[0].speeds[0]) for p in runs["qp"].commands[:2])
@@ -112,6 +112,48 @@ def test_summary_has_the_contract_keys(runs):
     s = runs["qp"].summary()
     for key in ("height_std_mm", "height_std_no_edges_mm", "rmse_mm", "cad_mean_mm", "cad_max_mm", "layers", "time_s"):
         assert key in s and s[key] is not None and math.isfinite(s[key])
+
+
+def test_the_simulation_writes_each_layers_jobs_and_they_replay_clean(runs):
+    """simulate walks the real path: every stored layer holds the jobs `waamopt update` would write for it
+    (next_layer.py), valid, replayed clean, the weld at the commanded per-segment speeds."""
+    from waamopt.export import read_job, validate_file
+
+    run = runs["qp"]
+    for k, profile in enumerate(run.commands):
+        folder = run.out / "layers" / f"L{k:03d}"
+        files = sorted((folder / "jobs").glob("*.JBI"))
+        assert [f.name for f in files] == [f"WALL_ER4043_L{k:03d}_{n}.JBI" for n in ("MAIN", "SCAN", "WELD")]
+        assert all(validate_file(f) == [] for f in files)
+        assert json.loads((folder / "replay.json").read_text())["ok"], k
+        job = read_job(folder / "jobs" / f"WALL_ER4043_L{k:03d}_WELD.JBI")
+        arc, written = False, []
+        for instruction in job.instructions:
+            if isinstance(instruction, str):
+                arc = {"ARCON": True, "ARCOF": False}.get(instruction.split(" ")[0], arc)
+            elif arc:
+                written.append(instruction.moves[0].v)
+        if np.ptp(profile.speeds) > 0:  # closed loop: one line per speed at least, each at a commanded speed
+            assert len(written) >= np.count_nonzero(np.diff(profile.speeds)) + 1
+            assert set(np.round(written[1:-1], 1)) <= set(np.round(profile.speeds / 1e-3, 1))
+    assert not run.unclean_jobs
+
+
+def test_jobs_that_do_not_replay_clean_are_a_warning_of_the_simulation(short, tmp_path, monkeypatch):
+    from waamopt.export import FollowTolerance, ReplaySettings
+    from waamopt.loop import next_layer, run as run_module
+
+    problem, plan = short
+
+    def strictly(step, folder, cell, refuse=True):
+        return next_layer.write_layer_jobs(step, folder, cell, replay=ReplaySettings(tolerance=FollowTolerance(path_mm=1e-6)), refuse=refuse)
+
+    monkeypatch.setattr(run_module, "write_layer_jobs", strictly)
+    result = simulate(problem, "qp", plan=plan, out=tmp_path / "run", settings=FAST)
+    assert len(result.unclean_jobs) == 6 and "`waamopt update` would refuse them" in result.unclean_jobs[0]
+    assert any("do not replay clean" in w for w in result.summary()["warnings"])
+    stored = json.loads((tmp_path / "run" / "layers" / "L002" / "state.json").read_text())
+    assert any("do not replay clean" in n for n in stored["notes"])  # (kept for a resumed run)
 
 
 def test_resume_after_a_kill_equals_the_uninterrupted_run(short, runs, tmp_path):
@@ -257,23 +299,27 @@ def test_update_command_on_a_plan_folder(short, runs, tmp_path, capsys):
     target = folder / "updates" / "L003"
     update = json.loads((target / "update.json").read_text())
     assert update["layer"] == 3 and update["scanned_layer"] == 2
-    # the runtime step computes what the loop commanded for layer 3 (same scan, same law; bins of the CSV path)
-    np.testing.assert_allclose(np.array(update["speeds_mm_s"]) * 1e-3, run.commands[3].speeds, rtol=0.02)
+    # the runtime step computes what the loop commanded for layer 3 (same scan, same law, same step: on the
+    # controller's 0.1 mm/s steps; the update reads the plan's caps and nominal speed to 4 decimals, so a speed
+    # halfway between two steps may go to the other)
+    np.testing.assert_allclose(np.array(update["speeds_mm_s"]) * 1e-3, run.commands[3].speeds, rtol=0, atol=1.0001e-4)
+    assert np.mean(np.isclose(np.array(update["speeds_mm_s"]) * 1e-3, run.commands[3].speeds)) > 0.9
     rows = (target / "weld_trajectory.csv").read_text().splitlines()
     assert rows[0].startswith("t_s,s_mm,speed_mm_s") and len(rows) > 100
-    assert json.loads((folder / "updates" / "state.json").read_text())["regions"]["0"]["layer"] == 2
-    capsys.readouterr()
-    assert main(["update", str(scan), "--plan", str(folder), "--json"]) == 0  # update.json's figures, for a script
+    assert json.loads((target / "state.json").read_text())["state"]["layer"] == 2
+    capsys.readouterr()  # the same layer again, asked for, as JSON for a script
+    assert main(["update", str(scan), "--plan", str(folder), "--json", "--redo"]) == 0
     printed = json.loads(capsys.readouterr().out)
     assert printed["out"] == str(target) and printed["layer"] == 3 and printed["speeds_mm_s"] == update["speeds_mm_s"]
+    assert printed["jobs"] and printed["replay"]["ok"] in (True, False)
     last = run.out / "layers" / "L005" / "scan.npz"
     assert main(["update", str(last), "--plan", str(folder)]) == 2  # the last planned layer: nothing to update
     # absolute tracking: the target is the planned top (0 from it), nothing carried; the relative one differs
-    assert main(["update", str(scan), "--plan", str(folder), "--tracking", "absolute"]) == 0
+    assert main(["update", str(scan), "--plan", str(folder), "--tracking", "absolute", "--redo"]) == 0
     absolute = json.loads((target / "update.json").read_text())
     assert absolute["target_height_mm"] == 0.0 and update["target_height_mm"] != 0.0
     assert absolute["speeds_mm_s"] != update["speeds_mm_s"]
-    state = json.loads((folder / "updates" / "state.json").read_text())["regions"]["0"]
+    state = json.loads((target / "state.json").read_text())["state"]
     assert state["tracking"] == "absolute" and state["law"]["carry_m"] == 0.0
 
 
@@ -329,8 +375,8 @@ def test_update_goes_to_the_next_pass_of_the_scanned_region(tmp_path):
     update = json.loads((folder / "updates" / f"L{above:03d}" / "update.json").read_text())
     assert update["layer"] == above and update["scanned_layer"] == 0
     np.testing.assert_allclose(np.array(update["speeds_mm_s"]) * 1e-3, run.commands[above].speeds, rtol=0.02)
-    state = json.loads((folder / "updates" / "state.json").read_text())
-    assert state["regions"][str(first.region)]["layer"] == 0
+    entry = json.loads((folder / "updates" / f"L{above:03d}" / "state.json").read_text())
+    assert entry["region"] == first.region and entry["state"]["layer"] == 0
 
 
 @pytest.mark.slow
@@ -430,7 +476,7 @@ def test_update_runs_any_closed_loop_law_and_keeps_its_state(short, runs, tmp_pa
     assert main(["update", str(scans / "L003" / "scan.npz"), "--plan", str(folder), "--strategy", "adaptive"]) == 0
     second = json.loads((folder / "updates" / "L004" / "update.json").read_text())
     assert second["model_estimate"]["layers"] == 1 and second["expected_offset_mm"] is not None
-    state = json.loads((folder / "updates" / "state.json").read_text())["regions"]["0"]
+    state = json.loads((folder / "updates" / "L004" / "state.json").read_text())["state"]
     assert state["strategy"] == "adaptive" and state["law"]["model_estimate"]["layers"] == 1
     assert state["command"]["layer"] == 4 and len(state["top_points_m"]) > 50
     from waamopt.loop.runtime import update_from_scan

@@ -9,8 +9,8 @@ from .reader import Issue, job_angles, parse_job, read_job, validate, validate_f
 from .replay import ReplayReport, ReplaySettings, read_jobs, replay_jobs, write_replay_view
 from .fitting import FitSettings
 from .interpolation import FollowTolerance
-from .writer import (ArcRestartWarning, ExportSettings, SpeedRoundingWarning, arc_condition, plan_jobs, times_at,
-                     trajectory_jobs, write_jobs)
+from .writer import (ArcRestartWarning, ExportSettings, SpeedRoundingWarning, arc_condition, layer_jobs, plan_jobs,
+                     speed_step, times_at, trajectory_jobs, write_job_files, write_jobs)
 
 __all__ = [
     "ArcRestartWarning",
@@ -26,6 +26,7 @@ __all__ = [
     "arc_condition",
     "from_pulses",
     "job_angles",
+    "layer_jobs",
     "parse_job",
     "plan_jobs",
     "pulse_ratios",
@@ -35,11 +36,13 @@ __all__ = [
     "ReplayReport",
     "ReplaySettings",
     "soft_limits",
+    "speed_step",
     "times_at",
     "to_pulses",
     "trajectory_jobs",
     "validate",
     "validate_file",
+    "write_job_files",
     "write_jobs",
     "write_replay_view",
 ]

@@ -193,8 +193,8 @@ def fit_points(trajectory, controller: Controller, variants: Sequence[Sequence[U
         return np.array(samples, dtype=float)
     plateaus = steady_plateaus(trajectory, settings.tolerance.speed, settings.min_line_mm * MM)
     ends = plateaus.ravel()
-    t_ends, t_last = times_at(trajectory, ends), times_at(trajectory, samples[-1:])[0]
-    ends = ends[(t_ends > settings.min_ramp_s) & (t_last - t_ends > settings.min_ramp_s)]  # a start or stop
+    t_ends, (t_first, t_last) = times_at(trajectory, ends), times_at(trajectory, samples[[0, -1]])
+    ends = ends[(t_ends - t_first > settings.min_ramp_s) & (t_last - t_ends > settings.min_ramp_s)]  # a start or stop
     short = settings.min_line_mm * MM  # quicker than min_ramp_s is written as part of the plateau's line
     near = (np.abs(samples[:, None] - ends[None, :]) < short).any(axis=1)
     near[[0, -1]] = False  # a path sample within a short line of a plateau's end gives way to it
@@ -270,6 +270,8 @@ def steady_plateaus(trajectory, steady: float, shortest: float) -> np.ndarray:
     than `steady` (relative), each as long as it goes from where it starts. A line across a plateau's end
     would run at the mean of the change of speed and the plateau, which the replay judges inside the plateau."""
     s, sd = np.asarray(trajectory.s, dtype=float), np.asarray(trajectory.sd, dtype=float)
+    inside = (s >= trajectory.path.s[0]) & (s <= trajectory.path.s[-1])  # (a piece of a motion: its own stretch)
+    s, sd = s[inside], sd[inside]
     out, a = [], 0
     while a < len(s) - 1:
         lo = np.minimum.accumulate(sd[a:])
@@ -279,5 +281,4 @@ def steady_plateaus(trajectory, steady: float, shortest: float) -> np.ndarray:
         if s[b] - s[a] >= shortest:
             out.append((s[a], s[b]))
         a = max(b, a + 1)
-    inside = (np.asarray(out) if out else np.zeros((0, 2))).clip(trajectory.path.s[0], trajectory.path.s[-1])
-    return inside
+    return np.asarray(out) if out else np.zeros((0, 2))

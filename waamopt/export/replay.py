@@ -46,7 +46,7 @@ from .interpolation import (CARTESIAN, IK_ANGLE_TOL, IK_POSITION_TOL, Controller
                             project)
 from .job import ARC_CONTINUED, Motion, cell_group_name
 from .reader import ReadJob, job_files, parse_job
-from .timing import job_line_times, job_rows, tool_frame_of, tool_points
+from .timing import job_line_times, job_rows, planned_line_time, tool_frame_of, tool_points
 from .writer import WELD_FORMS
 
 CIRCULAR = ("MOVC", "SMOVC")
@@ -188,18 +188,31 @@ class PlannedStep:
     s: np.ndarray
     sd: np.ndarray
     q: np.ndarray
+    trajectory: object = None  # the timed motion itself, when known (its speeds and times between the rows)
+
+    def speed_at(self, s) -> np.ndarray:
+        """Planned path speed at path positions s (m/s): exact from the trajectory, else between the rows."""
+        return speeds_at(self.trajectory, s) if self.trajectory is not None else np.interp(s, self.s, self.sd)
+
+    def time_at(self, s) -> np.ndarray:
+        """Planned time (s, on the plan clock) at path positions s: exact from the trajectory, else between the rows."""
+        if self.trajectory is None:
+            return np.interp(s, self.s, self.t)
+        return self.t[0] + times_at(self.trajectory, s) - times_at(self.trajectory, [self.s[0]])[0]
 
 
 @dataclass(frozen=True, eq=False)
 class PlanReference:
     """What the replay compares with: the planned motions in order, the layers (index -> Layer, part frame),
-    the bead width (m, None: unknown) and the scan standoff (m) for the part as deposited and the view."""
+    the bead width (m, None: unknown) and the scan standoff (m) for the part as deposited and the view;
+    `below`: the layers deposited before the first motion (motions of one layer of a part: the layers under it)."""
 
     steps: tuple[PlannedStep, ...]
     layers: dict
     bead_width: Optional[float]
     scan_standoff: float
     plan: object = None  # the Plan, when replayed against one (its part is drawn by the view)
+    below: tuple = ()
 
     @property
     def cycle_time(self) -> float:
@@ -207,9 +220,10 @@ class PlanReference:
 
     @classmethod
     def from_trajectories(cls, trajectories, layers=None, bead_width: Optional[float] = None,
-                          scan_standoff: float = 95 * MM, plan=None) -> "PlanReference":
+                          scan_standoff: float = 95 * MM, plan=None, below=()) -> "PlanReference":
         """Timed motions in order (one after the other): every path sample and REFINE - 1 points between
-        each pair, with the exact times and speeds of the parametrization."""
+        each pair, with the exact times and speeds of the parametrization; `below`: the layers deposited
+        before them."""
         steps, start = [], 0.0
         u = np.arange(REFINE) / REFINE
         for i, tr in enumerate(trajectories):
@@ -217,9 +231,12 @@ class PlanReference:
             s = np.append((path.s[:-1, None] + u[None, :] * np.diff(path.s)[:, None]).ravel(), path.s[-1])
             q = tr.geometry(s)
             q[::REFINE] = path.q
-            steps.append(PlannedStep(i, path.kind, path.layer, start + times_at(tr, s), s, speeds_at(tr, s), q))
+            if tr.speeds is not None and len(tr.speeds.speeds) > 1:  # and where the planned speed changes
+                s = np.union1d(s, path.s[0] + tr.speeds.breaks[1:-1])
+                q = tr.geometry(s)
+            steps.append(PlannedStep(i, path.kind, path.layer, start + times_at(tr, s), s, speeds_at(tr, s), q, tr))
             start += tr.duration
-        return cls(tuple(steps), dict(layers or {}), bead_width, scan_standoff, plan)
+        return cls(tuple(steps), dict(layers or {}), bead_width, scan_standoff, plan, tuple(below))
 
     @classmethod
     def from_plan(cls, plan: Plan) -> "PlanReference":
@@ -661,7 +678,19 @@ def _follow_run(members, lines: list[Line], checks: list, step: PlannedStep, too
         checks[k] = replace(checks[k], deviation=float(following.deviation[mine].max()),
                             speed_error=float(windowed[n]),
                             line_speed_error=covered / lines[k].time - 1.0 if steady else math.nan,
+                            planned_time=_found_time(following.planned_t[[first, mine[-1]]], step,
+                                                     checks[k].planned_time),
                             within_error=_worst(following.speed_error[own]), steady=bool(share >= STEADY_SHARE))
+
+
+def _found_time(ends_t: np.ndarray, step: PlannedStep, in_joint_space: float) -> float:
+    """The planned time of a linear motion's line whose tool was found on the planned path at planned times
+    `ends_t` (start, end), by the writer's rule (`timing.planned_line_time`); where that gives none, the time
+    between its points found in joint space."""
+    s = np.interp(ends_t, step.t, step.s)
+    time = planned_line_time(float(s[0]), float(s[1]), 0.0, 0.0, step.speed_at,
+                             lambda a, b: float(np.diff(step.time_at(np.array([a, b])))[0]))
+    return in_joint_space if time is None else time
 
 
 def _worst(errors: np.ndarray) -> float:
@@ -723,7 +752,7 @@ def _collisions(lines: list[Line], steps: list, reference: Optional[PlanReferenc
     deposits = None
     if reference is not None and reference.bead_width is not None and units.part_frame is not None:
         deposits = Deposits(reference.bead_width, units.part_frame)
-    done: list = []
+    done: list = [] if reference is None else list(reference.below)
     chunks, current, last_weld = [], [], None
     for k, line in enumerate(lines):
         step = None if steps[k] is None else reference.steps[steps[k]]
