@@ -49,7 +49,7 @@ class FitSettings:
     max_split: how often an interval between two neighbouring samples that does not pass is halved on the
       planned path (3: into at most 8 lines), while the pieces stay at least min_line_mm long (the written
       pulses place the torch to ~0.01 mm, 2 % of a 0.5 mm line).
-    min_ramp_s: a start from or stop to rest quicker than this (s, a few of the controller's interpolation
+    min_ramp_s: a start from or stop to rest quicker than this (s, some of the controller's interpolation
       periods; a weld's takes ~3 ms) is written as part of its plateau's first or last line, not as a line of
       its own whose V could not be written closer than its own size.
     max_turn_deg: the most any axis turns in one line (a multi-turn rotate axis could turn the part several
@@ -64,7 +64,7 @@ class FitSettings:
     max_split: int = 3
     min_line_mm: float = 0.5
     max_turn_deg: float = 90.0
-    min_ramp_s: float = 0.02
+    min_ramp_s: float = 0.05
 
     def __post_init__(self):
         if not isinstance(self.tolerance, FollowTolerance):
@@ -110,13 +110,14 @@ class _Fit:
     def rows(self, s: np.ndarray, q=None) -> _Rows:
         return _Rows(self.trajectory, self.controller, [tool for _, tool in self.tools], s, q)
 
-    def check(self, q: np.ndarray, t: np.ndarray, paths: Sequence[PlannedPath], before=None) -> tuple[float, object]:
+    def check(self, q: np.ndarray, t: np.ndarray, paths: Sequence[PlannedPath], before=None,
+              speed: bool = True) -> tuple[float, object]:
         """A line from q[0] to q[-1] over the planned time t[0]..t[-1], checked at the rows between: every
         tool's distance from its path, and the motion's own tool's speed over windows of path (the line
         before it, one window's length of them, so that windows across their common points count).
         Returns its score, the worst error over its tolerance (the line passes at <= 1; inf: it takes no time or turns an axis too far),
         and what the next line needs as `before` (the interpolated samples of the motion's tool and their
-        planned rows)."""
+        planned rows). speed=False: the path alone."""
         tau = t - t[0]
         if tau[-1] <= 0 or np.abs(q[-1] - q[0]).max() > self.turn:
             return math.inf, None
@@ -139,7 +140,8 @@ class _Fit:
                 skip = len(t) - len(tau)  # samples of the lines before
                 record = record or self.history(t, p, planned)
                 following = settings.tolerance.follow(t, p, planned)
-                windows = following.window_error[following.window_last >= skip] if self.holds_speed else np.zeros(0)
+                windows = following.window_error[following.window_last >= skip] if self.holds_speed and speed \
+                    else np.zeros(0)
                 score = max(score, following.deviation[skip:].max() / self.tolerance[0],
                             np.abs(windows[np.isfinite(windows)]).max(initial=0.0) / self.speed_tolerance,
                             self.shortcut(p[skip:], planned.p[skip:]))
@@ -210,8 +212,8 @@ def fit_points(trajectory, controller: Controller, variants: Sequence[Sequence[U
     rows = fit.rows(grid, q)
     breaks = np.unique(np.concatenate([[0, n - 1], np.searchsorted(s, ends)]))
 
-    def line(a: int, b: int, before=None) -> tuple[float, object]:
-        return fit.check(*rows.window(a * k, b * k), before)
+    def line(a: int, b: int, before=None, speed: bool = True) -> tuple[float, object]:
+        return fit.check(*rows.window(a * k, b * k), before, speed)
 
     def reach(a: int, limit: int, before, every: bool = False, backwards: bool = False) -> tuple[int, float, object]:
         """The farthest end b <= limit of a passing line from a (backwards: the earliest start of a passing
@@ -234,9 +236,10 @@ def fit_points(trajectory, controller: Controller, variants: Sequence[Sequence[U
                 mid = (good + bad) // 2
                 tried[mid] = evaluate(mid)
                 good, bad = (mid, bad) if tried[mid][0] <= 1.0 else (good, mid)
-        else:  # the least bad that takes no time or turns no axis too far (inf), else the single interval
-            finite = [d for d in tried if math.isfinite(tried[d][0])]
-            good = min(finite, key=lambda d: (tried[d][0], -d)) if every and finite else 1
+        else:  # the least bad in speed that keeps the path (never the path for the speed), else one interval
+            keeps = [d for d in tried if math.isfinite(tried[d][0]) and every and
+                     (line(limit - d, limit, speed=False) if backwards else line(a, a + d, before, speed=False))[0] <= 1.0]
+            good = min(keeps, key=lambda d: (tried[d][0], -d)) if keeps else 1
         score, record = tried[good]
         return (limit - good if backwards else a + good), score, record
 
