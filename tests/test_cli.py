@@ -159,7 +159,7 @@ def test_bundled_names_wherever_a_file_is_taken(capsys):
     from waamopt.part import load_part
     from waamopt.problem import load_problem
     from waamopt.resources import bundled_names
-    from waamopt.sim.scenario import load_scenario
+    from waamopt.scenario import load_scenario
 
     assert main(["cell", "rpi_testbed_weld_only"]) == 0
     assert capsys.readouterr().out.startswith("cell rpi_testbed_weld_only  (")

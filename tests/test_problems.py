@@ -12,7 +12,7 @@ from waamopt.part import load_part
 from waamopt.plan import plan_part, speed_settings
 from waamopt.problem import PlanningSpec, load_problem
 from waamopt.resources import data_path
-from waamopt.sim.scenario import problem_scenario
+from waamopt.scenario import problem_scenario
 from waamopt.specfile import read_mapping
 
 from plan_checks import assert_limits_hold_densely, assert_welds_follow_the_plan

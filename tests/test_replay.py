@@ -20,7 +20,7 @@ from waamopt.errors import InvalidInput
 from waamopt.export import (ArcRestartWarning, ExportSettings, FitSettings, plan_jobs, read_job, replay_jobs,
                             trajectory_jobs, validate_file, write_jobs)
 from waamopt.export.interpolation import Controller, FollowTolerance, PlannedPath, UnitMove, follow
-from waamopt.export.pulses import from_pulses, to_pulses
+from waamopt.cell.pulses import from_pulses, to_pulses
 from waamopt.export.replay import PlanReference, ReplaySettings
 from waamopt.export.timing import job_line_times, tool_points
 from waamopt.output import write_plan

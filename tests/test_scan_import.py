@@ -13,7 +13,7 @@ import pytest
 from waamopt.cell import load_cell
 from waamopt.cli import main
 from waamopt.errors import InvalidInput
-from waamopt.export.pulses import from_pulses, to_pulses
+from waamopt.cell.pulses import from_pulses, to_pulses
 from waamopt.resources import data_path
 from waamopt.scanning import JointLog, Scan, height_profile, read_scan, register, write_scan
 from waamopt.scanning.exporter import export_scan

@@ -16,7 +16,7 @@ from waamopt.cli import main
 from waamopt.errors import CellFileError, NoScanner
 from waamopt.export import ExportSettings, job_angles, plan_jobs, read_job, validate_file
 from waamopt.export.reader import validate
-from waamopt.export.pulses import pulse_ratios
+from waamopt.cell.pulses import pulse_ratios
 from waamopt.export.writer import times_at
 from waamopt.loop import simulate
 from waamopt.output import write_plan

@@ -11,7 +11,7 @@ from pydantic import Field
 from .redundancy.settings import ResolutionSettings
 from .errors import SpecFileError
 from .resources import bundled_names, resolve_file
-from .sim.scenario import problem_scenario
+from .scenario import problem_scenario
 from .specfile import StrictModel, read_mapping, validate
 
 

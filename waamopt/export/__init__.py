@@ -4,7 +4,7 @@ the replay (`export.replay`: jobs read back and interpolated as the controller w
 INFORM units live only here."""
 
 from .job import InformJob, Motion, Move, Position
-from .pulses import from_pulses, pulse_ratios, soft_limits, to_pulses
+from ..cell.pulses import from_pulses, pulse_ratios, soft_limits, to_pulses
 from .reader import Issue, job_angles, parse_job, read_job, validate, validate_file
 from .replay import ReplayReport, ReplaySettings, read_jobs, replay_jobs, write_replay_view
 from .fitting import FitSettings

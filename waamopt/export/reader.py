@@ -23,7 +23,7 @@ from ..cell.schema import IO_SIGNAL_MAX, TIMER_MAX_S
 from ..errors import ExportError, InvalidInput
 from .job import (ARC_CONTINUED, ARC_CONTINUES, NAME_RULE, POSITION_KINDS as POSITION_ORDER, UNIT_RULE, InformJob,
                   Motion, Move, Position, cell_group_name, position_kind)
-from .pulses import from_pulses, soft_limits
+from ..cell.pulses import from_pulses, soft_limits
 
 MAX_LISTED = 10  # line-ending / encoding issues listed one by one before they are summarised
 COMMENT_CHARS = 32

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..errors import ExportError
 from .job import InformJob, cell_group_name, position_kind
-from .pulses import from_pulses
+from ..cell.pulses import from_pulses
 
 SPEED_UNITS = {"mm/s": 1e3, "cm/min": 6e3}  # cell setting speed_unit -> factor from m/s
 AT_SPEED = 0.25  # an end of a line planned slower than this fraction of the line's speed halfway along is in

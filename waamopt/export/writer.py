@@ -42,7 +42,7 @@ from .job import (
     position_kind,
     position_name,
 )
-from .pulses import from_pulses, pulse_ratios, to_pulses
+from ..cell.pulses import from_pulses, pulse_ratios, to_pulses
 from .reader import validate, validate_file
 from .timing import joint_travel, linear_travel, planned_line_time, speed_unit, tool_points
 

@@ -18,7 +18,7 @@ from ..errors import CollisionFound, InvalidInput, Unreachable
 from ..part import Part
 from ..problem import Problem
 from ..process import DepositionModel, deposition_model
-from ..sim.scenario import problem_scenario
+from ..scenario import problem_scenario
 from ..slicing.layer import Layer
 from ..units import MM
 from .planner import load_inputs, no_placement, placed_layers, planned, plate_radius, reach_check, speed_settings

@@ -14,7 +14,7 @@ import numpy as np
 
 from ..cell.model import Cell
 from ..errors import InvalidInput
-from ..export.pulses import from_pulses, to_pulses
+from ..cell.pulses import from_pulses, to_pulses
 from ..units import MM
 
 PathLike = Union[str, Path]

@@ -8,7 +8,7 @@ from .plant import (DepositedLayer, EdgeScales, PartSurface, SimulatedPlant, Tor
                     edge_scales, edge_shape, travel_direction)
 from ..paths import JointSamples
 from .scanner import SimulatedScanner
-from .scenario import PlantSpec, PoseErrorSpec, ScannerSpec, ScenarioSpec, load_scenario, problem_scenario
+from ..scenario import PlantSpec, PoseErrorSpec, ScannerSpec, ScenarioSpec, load_scenario, problem_scenario
 
 __all__ = [
     "DepositedLayer",

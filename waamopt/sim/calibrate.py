@@ -18,7 +18,7 @@ from ..process.deposition import DepositionModel
 from ..slicing.layer import Layer
 from ..units import MM
 from .plant import SimulatedPlant, TorchMotion
-from .scenario import ScenarioSpec
+from ..scenario import ScenarioSpec
 
 
 def wall_layers(n_layers: int, layer_height: float, length: float = 0.065, base_layers: int = 2,

@@ -31,7 +31,7 @@ from ..process.deposition import DepositionModel
 from ..scanning.profile import HeightProfile, PathFrame
 from ..slicing.layer import Layer
 from ..units import MM, frozen_array
-from .scenario import EDGE_SHAPES, PlantSpec, ScenarioSpec
+from ..scenario import EDGE_SHAPES, PlantSpec, ScenarioSpec
 
 
 @dataclass(frozen=True, eq=False)

@@ -24,7 +24,7 @@ from ..scanning.register import needed_groups
 from ..scanning.scan import JointLog, LaserSensor, Scan
 from ..units import MM
 from .plant import PartSurface
-from .scenario import ScannerSpec
+from ..scenario import ScannerSpec
 
 
 class SimulatedScanner:

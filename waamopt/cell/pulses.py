@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from ..cell.model import Cell
+from .model import Cell
 from ..errors import InvalidInput
 
 LIMIT_EPS = 1e-6  # pulses: float noise allowed when a limit times its ratio is a whole number

@@ -14,9 +14,9 @@ from typing import ClassVar, Literal, Optional, Union
 
 from pydantic import Field, field_validator, model_serializer
 
-from ..errors import InvalidInput
-from ..resources import resolve_file
-from ..specfile import StrictModel, read_mapping, validate
+from .errors import InvalidInput
+from .resources import resolve_file
+from .specfile import StrictModel, read_mapping, validate
 
 BUNDLED = {"ER4043": "aluminium", "ER70S-6": "steel"}
 EDGE_SHAPES = ("raised_cosine", "linear", "exponential")  # sim.plant.edge_shape defines them
