@@ -99,3 +99,15 @@ def test_motion_kinds_are_asked_not_spelt(path):
     offending = [f"{path.name}:{i}: {line.strip()}" for i, line in enumerate(path.read_text().splitlines(), 1)
                  if KIND_FILTER.search(line)]
     assert not offending, offending
+
+
+def test_the_stages_import_each_other_without_a_circle():
+    """The same one floor up: each stage (a folder of the package, or a module at its top) imports only stages
+    below it (problem.py once imported the simulator's scenario files, whose stage imported the plan's)."""
+    stage = lambda name: ".".join(name.split(".")[:2])
+    graph = nx.DiGraph()
+    for a, b in import_graph().edges:
+        if stage(a) != stage(b):
+            graph.add_edge(stage(a), stage(b))
+    circles = list(nx.simple_cycles(graph))
+    assert not circles, "stage circles: " + "; ".join(" -> ".join(c + [c[0]]) for c in circles[:5])
