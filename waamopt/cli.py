@@ -265,7 +265,8 @@ def format_replay(s: dict) -> str:
             if k.get(key) is not None:
                 figures.append(f"{label} {scale * k[key]:.3f}{unit} ({k[key.replace('max_', 'worst_')]})")
         lines.append(f"  {kind:>8}: " + ", ".join(figures))
-    clearance = "not checked" if s["min_clearance_mm"] is None else f"{s['min_clearance_mm']:.1f} mm ({s['closest_pair']})"
+    clearance = ("not checked" if s["min_clearance_mm"] is None else f"{s['min_clearance_mm']:.1f} mm ({s['closest_pair']})"
+                 if s["closest_pair"] else f"nothing that matters within {s['min_clearance_mm']:.0f} mm")
     lines.append(f"  joints {s['min_joint_limit_margin_deg']:.1f} deg inside their limits; clearance {clearance}")
     if s["dwell_s"] or s["waits_for_input"]:
         lines.append(f"  waits: {s['dwell_s']:.1f} s of TIMER, {s['waits_for_input']} WAIT for an input (not timed)")

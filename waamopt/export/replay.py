@@ -776,10 +776,11 @@ def _collisions(lines: list[Line], steps: list, reference: Optional[PlanReferenc
                                           distance_every=settings.clearance_every)
         for p in report.collisions:
             problems.append(f"{lines[int(owner[p.sample])].where}: collision {p.a} vs {p.b} ({p.distance / MM:+.1f} mm)")
-        if report.closest is not None and (closest is None or report.closest.distance < closest.distance):
-            closest, where = report.closest, lines[int(owner[report.closest.sample])].where
-    if closest is None:
-        return None, None
+        near = report.headline  # the clearance that matters (a tool or a robot to the part, robot to robot, ...)
+        if near is not None and (closest is None or near.distance < closest.distance):
+            closest, where = near, lines[int(owner[near.sample])].where
+    if closest is None:  # nothing that matters within the clearance window: at least that far
+        return (settings.clearance_mm * MM if chunks else None), None
     return float(closest.distance), f"{closest.a} vs {closest.b} at {where}"
 
 
