@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import yaml
 
+from waamopt.deps import open3d
 from waamopt.errors import InvalidInput, SpecFileError
 from waamopt.process import deposition_model
 from waamopt.resources import data_path
@@ -250,6 +251,14 @@ def test_each_region_lands_on_its_own_previous_layer_and_the_scanner_sees_every_
     crest = vertices[:, 2].max()
     assert np.any(np.abs(vertices[:, 1] - 0.03) < 3e-3) and np.any(np.abs(vertices[:, 1]) < 3e-3)  # both walls
     assert crest == pytest.approx(max(d.top_points()[:, 2].max() for d in done[2:]), abs=1e-9)
+    # the scanner sees each region's crest (a ray straight down hits it, not the plate under it): every
+    # region's triangles index its own vertices
+    o3d = open3d()
+    for top in done[2:]:
+        crest_points = top.top_points()[5:-5:10]
+        rays = np.column_stack([crest_points + [0.0, 0.0, 0.05], np.tile([0.0, 0.0, -1.0], (len(crest_points), 1))])
+        hit = plant.surface.raycasting_scene.cast_rays(o3d.core.Tensor(rays.astype(np.float32)))["t_hit"].numpy()
+        assert np.allclose(0.05 - hit, 0.0, atol=1e-5), top.index
 
 
 # ----- edges that vary from layer to layer -------------------------------------------------------------

@@ -154,6 +154,7 @@ class PartSurface:
                     first = base + row * m
                     ring = np.arange(first, first + m)
                     tris.append(np.stack([np.full(m - 2, ring[0]), ring[1:-1], ring[2:]], -1))
+            base += n * m  # the next region's vertices follow this one's
         return np.concatenate(verts), np.concatenate(tris)
 
     @cached_property
