@@ -261,6 +261,25 @@ def test_each_region_lands_on_its_own_previous_layer_and_the_scanner_sees_every_
         assert np.allclose(0.05 - hit, 0.0, atol=1e-5), top.index
 
 
+
+def test_a_closed_loop_is_laid_once_around_its_seam():
+    """Arc on and arc off meet at a loop's seam: the first and the last grid point are one place (one value),
+    the pool blends the crater before the seam with the hump after it (no step), and alternating loops laid
+    on each other do not grow a one-point spike there (the seam once grew 0.5-1 mm a layer)."""
+    plant = SimulatedPlant.from_scenario(quiet(arc_start_mm=0.74, arc_stop_mm=-1.67), ALUMINIUM)
+    angle = np.linspace(0.0, 2 * np.pi, 220, endpoint=False)
+    ring = np.column_stack([0.035 * np.cos(angle), 0.035 * np.sin(angle), np.zeros(220)])
+    up = np.tile([0.0, 0.0, 1.0], (220, 1))
+    for k in range(6):
+        points = ring[::-1] if k % 2 else ring  # alternating directions
+        layer = Layer(k, points + [0.0, 0.0, (k + 1) * 2.34e-3], up, np.full(220, 2.34e-3), closed=True, level=k)
+        done = plant.deposit(layer, TorchMotion.constant_speed(layer.length, 5e-3))
+        assert done.deviation[0] == done.deviation[-1] and done.deposited[0] == done.deposited[-1]
+        e = done.deviation[:-1]  # once around (periodic): no point off the mean of its two neighbours
+        kink = np.abs(e - 0.5 * (np.roll(e, 1) + np.roll(e, -1)))
+        assert kink.max() < 0.05e-3, (k, kink.max())  # (0.5 mm grid; the seam's spike was 1-3 mm)
+
+
 # ----- edges that vary from layer to layer -------------------------------------------------------------
 
 

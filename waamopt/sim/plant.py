@@ -303,15 +303,27 @@ class SimulatedPlant:
             raise InvalidInput(f"plant: layer {layer.index} is shorter than three grid cells")
         speed = self._cell_speeds(layer, motion, s)
         e_prev = self._support(frame, layer.region)
+        # a closed loop's last grid point is its first (the seam, where arc on and arc off meet): the layer is
+        # laid on the periodic grid without it (so the pool smooths across the seam and the hump and the crater
+        # meet there once) and the seam's values are repeated at the end
+        m = n - 1 if layer.closed else n
+        if layer.closed:
+            speed = speed.copy()
+            speed[0] = speed[-1] = 0.5 * (speed[0] + speed[-1])  # the seam cell is both half cells
         drift_layers = layer.level if spec.drift_layers is None else min(layer.level, spec.drift_layers)
-        dh = self.true_height_mm(speed / MM) * MM * (1.0 + spec.drift_per_layer * drift_layers) / layer.stepover
+        dh = self.true_height_mm(speed[:m] / MM) * MM * (1.0 + spec.drift_per_layer * drift_layers) / layer.stepover
         pool = self.width / grid / 2  # the weld pool spreads the deposit over about a bead width
         dh = gaussian_filter1d(dh, pool, mode="wrap" if layer.closed else "nearest")
-        edge = edge_profile(spec, s, frame.length, self.edge_scales(layer))
+        edge = edge_profile(spec, s[:m], frame.length, self.edge_scales(layer))
+        if layer.closed:  # the crater before the seam and the hump after it are one weld pool
+            edge = gaussian_filter1d(edge, pool, mode="wrap")
         rng = np.random.default_rng([self.seed, layer.index])
-        noise = correlated_noise(rng, n, grid, spec.noise_mm * MM, spec.noise_correlation_mm * MM)
-        levelling = spec.levelling * (e_prev.mean() - e_prev)
+        noise = correlated_noise(rng, n, grid, spec.noise_mm * MM, spec.noise_correlation_mm * MM)[:m]
+        levelling = spec.levelling * (e_prev[:m].mean() - e_prev[:m])
         deposited = np.maximum(dh + edge + noise + levelling, 0.0)  # a bead cannot take material away
+        if layer.closed:
+            deposited = np.append(deposited, deposited[0])
+            e_prev = np.append(e_prev[:m], e_prev[0])
         done = DepositedLayer(layer, frozen_array(s), frozen_array(e_prev + deposited), frozen_array(deposited),
                               frozen_array(speed), self.width, spec.bead_crown_mm * MM, frame)
         self.surface = PartSurface(self.surface.layers + (done,), self.surface.plate_half_size)
