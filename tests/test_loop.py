@@ -453,8 +453,126 @@ def test_update_refuses_a_scan_of_another_layer_and_a_degenerate_scan(short, run
     later = read_scan(layers / "L004" / "scan.npz")  # layer 4's top, labelled as layer 3
     write_scan(dataclasses.replace(later, layer=3), tmp_path / "mislabelled.npz")
     before = sorted(p.name for p in (folder / "updates").iterdir())
-    assert main(["update", str(tmp_path / "mislabelled.npz"), "--plan", str(folder)]) == 2
+    assert main(["update", str(tmp_path / "mislabelled.npz"), "--plan", str(folder)]) == 1  # refused: a check failed
     write_scan(scan_faults.one_range(read_scan(layers / "L003" / "scan.npz")), tmp_path / "stuck.npz")
     assert main(["update", str(tmp_path / "stuck.npz"), "--plan", str(folder)]) == 2
     assert sorted(p.name for p in (folder / "updates").iterdir()) == before  # no L004 written
     assert main(["update", str(layers / "L003" / "scan.npz"), "--plan", str(folder)]) == 0  # the right scan passes
+
+
+# ----- scans that cannot be trusted (issue 22) ---------------------------------------------------------
+
+
+def _wall_pass(index=3, level=3):
+    from waamopt.slicing.layer import Layer
+
+    x = np.linspace(-0.0325, 0.0325, 66)
+    z = (level + 1) * 2.34e-3
+    return Layer(index, np.c_[x, 0 * x, z + 0 * x], np.tile([0.0, 0.0, 1.0], (66, 1)), np.full(66, 2.34e-3), level=level)
+
+
+def _top(layer, offset, rough=0.1e-3, keep=None, seed=0):
+    """Top points of `layer` `offset` m off its planned top (+ noise of STD `rough`), on the fraction `keep` of it."""
+    s = np.linspace(0.0, layer.length, 400)
+    if keep is not None:
+        s = s[s <= keep * layer.length]
+    x = layer.points[0, 0] + s
+    e = offset + np.random.default_rng(seed).normal(0.0, rough, len(s)) if rough else np.full(len(s), offset)
+    return np.c_[x, 0 * x, layer.points[0, 2] + e]
+
+
+def test_a_scan_that_cannot_be_the_fresh_top_of_its_pass_is_refused():
+    from waamopt.errors import ScanRefused
+    from waamopt.loop.heights import check_measurement, segments_of
+
+    layer = _wall_pass()
+    segments = segments_of(layer.length)
+    below = _top(layer, -2.34e-3, seed=1)  # the layer beneath as measured, one layer down
+    check_measurement(layer, segments, _top(layer, 0.0), below, 0.0)  # a fresh bead where expected: accepted
+    check_measurement(layer, segments, _top(layer, 0.6e-3), below, 0.2e-3)  # 20 % off the model: accepted
+    cases = {"sees the plate": (_top(layer, -layer.points[0, 2]), None, 0.0),
+             "sees a lower layer": (_top(layer, -2.2e-3), below, 0.0),
+             "flat to": (_top(layer, 0.0, rough=0.0), below, 0.0),
+             "does not cover its pass": (_top(layer, 0.0, keep=0.6), below, 0.0),
+             "another pass": (_top(layer, 2.4e-3), below, 0.0)}
+    for message, (after, before, expected) in cases.items():
+        with pytest.raises(ScanRefused, match=message):
+            check_measurement(layer, segments, after, before, expected)
+
+
+def test_a_scan_of_the_plate_is_refused_loudly(short):
+    """The issue's failure: the scan reads the plate under the bead (pass 1), or the top of the layer beneath
+    (pass 3: the scan of pass 2 again). Each is refused, rescanned and refused again; the next pass of the
+    region keeps the feed-forward speeds, and the run says so."""
+    from waamopt.sim import PartSurface, SimulatedScanner, problem_scenario
+
+    problem, plan = short
+    scanner = SimulatedScanner(plan.cell, problem_scenario(problem).scanner, 0)
+    plate = scanner.scan(plan.scan_of(1).trajectory, PartSurface(), 1)
+
+    seen = {}
+
+    def inject(scan, layer, attempt):
+        seen.setdefault(layer, scan)
+        if layer == 1:
+            return plate
+        if layer == 3:  # the scan of the pass beneath, labelled as this one's
+            return dataclasses.replace(seen[2], layer=3)
+        return scan
+
+    result = simulate(problem, "adaptive_learning", plan=plan, settings=FAST, faults=inject)
+    notes = " ".join(result.notes)
+    assert "layer 1: scan attempt 2 refused" in notes and "sees the plate" in notes
+    assert "layer 3: scan attempt 2 refused" in notes and "sees a lower layer" in notes
+    summary = result.summary()
+    assert summary["scans_refused"] == 4 and summary["layers_without_feedback"] == 2
+    assert np.allclose(result.commands[4].speeds, plan.nominal_speed)  # the pass after: feed-forward
+    assert any("refused" in w for w in summary["warnings"])
+
+
+def test_passes_share_the_model_estimate_and_keep_their_own_carry_and_edges():
+    """Physics: the deposition model is the wire's, at its feed (one estimate, shared); the carry, the learned
+    edge error and the expected top belong to where a pass is welded (per pass). A pass of a multi-bead
+    layer books its measured deposition x stepover into the shared single-bead estimate."""
+    from waamopt.loop.adaptation import ModelEstimate
+    from waamopt.loop.strategies import achieved_speeds, make_strategy
+    from waamopt.process import deposition_model
+    from waamopt.speed import SpeedCaps
+
+    model = deposition_model("ER4043", 100)
+    shared = ModelEstimate(model)
+    caps = SpeedCaps(3.34e-3, 10e-3, 0.05)
+    single = make_strategy("adaptive_learning", model, 5e-3, caps, estimate=shared, share=0.5)
+    bead = make_strategy("adaptive_learning", model.overlapped(0.7), 8.9e-3, caps, estimate=shared, stepover=0.7,
+                         share=0.5)
+    assert single.estimate is bead.estimate is shared
+    layer = _wall_pass()
+    command = single.command(layer, layer.length, _top(_wall_pass(2, 2), 0.0))
+    deposited = 1.2 * 2.34e-3  # the plant lays 20 % more than planned
+    single.observe(layer, command, achieved_speeds(command, np.zeros(0)), _top(layer, -2.34e-3),
+                   _top(layer, deposited - 2.34e-3, seed=2))
+    assert shared.updates == 1 and shared.layers == 0.5  # one pass of a level of two
+    # the other pass inverts the same (updated) estimate, for its stepover; its own state is untouched
+    assert bead.model.b == pytest.approx(shared.model.b - math.log(0.7))
+    assert shared.model.height_mm(5.0) > 1.02 * model.height_mm(5.0)
+    assert bead.learned_layers == 0 and single.learned_layers == 1 and bead.carry == 0.0
+    state = bead.state()
+    assert state["model_estimate"] == shared.state() and "learned_start_m" in state
+
+
+def test_a_law_whose_speeds_sit_on_a_cap_says_so():
+    from waamopt.loop.strategies import CAP_LAYERS, make_strategy
+    from waamopt.process import deposition_model
+    from waamopt.speed import SpeedCaps
+
+    law = make_strategy("qp", deposition_model("ER4043", 100), 5e-3, SpeedCaps(3.34e-3, 10e-3, 0.05),
+                        LoopSettings(tracking="absolute"))
+    notes = []
+    for k in range(2, 2 + CAP_LAYERS + 1):  # the part 1.5 mm low every layer: more than the lower cap lays
+        layer = _wall_pass(k, k)
+        law.command(layer, layer.length, _top(_wall_pass(k - 1, k - 1), -1.5e-3))
+        notes += law.take_notes()
+    assert len(notes) == 1 and "lower speed cap" in notes[0] and f"layers 2, 3, 4" in notes[0]
+    assert law.state()["capped"][0] == [2, "lower"]
+    law.command(_wall_pass(9, 9), _wall_pass(9, 9).length, _top(_wall_pass(8, 8), 0.0))  # on its plan again
+    assert law.take_notes() == [] and "capped" not in law.state()

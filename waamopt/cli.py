@@ -15,8 +15,8 @@ from .units import MM
 
 # the control laws' names (waamopt.loop.strategies builds them; kept here so that --help imports nothing heavy;
 # tests/test_loop.py checks the two agree)
-STRATEGY_NAMES = ("open_loop", "inversion", "qp", "edge_learning", "adaptive", "replay")
-CLOSED_LOOP_NAMES = ("inversion", "qp", "edge_learning", "adaptive")
+STRATEGY_NAMES = ("open_loop", "inversion", "qp", "edge_learning", "adaptive", "adaptive_learning", "replay")
+CLOSED_LOOP_NAMES = ("inversion", "qp", "edge_learning", "adaptive", "adaptive_learning")
 
 EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a Ctrl-C

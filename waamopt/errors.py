@@ -69,6 +69,18 @@ class ScanError(InvalidInput):
     """A scan is empty, malformed or does not fit its layer; the message names the file or the profile."""
 
 
+class ScanRefused(WaamError):
+    """A scan that was processed but cannot be trusted as the measurement of its pass (it reads the plate or
+    a top below the layer beneath, is implausibly flat for a fresh bead, covers too little of the pass, or
+    lies where another pass's top would); the message names the pass and the figure. Not bad input: a check
+    of the loop failed (exit 1)."""
+
+
+class SpeedsOnCap(WaamError):
+    """A control law's speeds sat on a cap over most of a pass for several layers: the plant deposits more or
+    less than the law can make up within its caps; the message names the pass, the layers and the cap."""
+
+
 # ----- Ctrl-C -------------------------------------------------------------------------------------------
 # CasADi catches SIGINT inside an IPOPT solve and returns a failed solve instead of raising, so the planner
 # would go on. `on_interrupt` (the CLI's SIGINT handler) remembers the signal; a solver call that comes back

@@ -63,21 +63,28 @@ class ModelEstimate:
         self.prior_covariance = np.diag([settings.prior_std_a ** 2, settings.prior_std_b ** 2])
         self.theta = np.array([prior.a, prior.b])
         self.covariance = self.prior_covariance.copy()
-        self.layers = 0  # layers that contributed
+        self.layers = 0.0  # layers that contributed (the sum of the updates' weights)
+        self.updates = 0  # updates booked
         self.log_speed = math.nan  # ln(mm/s): the mean of the last layer's speeds (where the height is known best)
 
     @property
     def model(self) -> DepositionModel:
         """The current estimate as a DepositionModel (the prior's range; covariance_ab: the estimate's)."""
-        if self.layers == 0:
+        if self.updates == 0:
             return self.prior
         return replace(self.prior, a=float(self.theta[0]), b=float(self.theta[1]), covariance_ab=self.covariance.copy(),
-                       rmse_mm=None, n_points=None, source=f"{self.prior.source} (adapted online over {self.layers} layers)")
+                       rmse_mm=None, n_points=None, source=f"{self.prior.source} (adapted online over {self.layers:.3g} layers)")
 
-    def update(self, speeds: np.ndarray, heights: np.ndarray, centres: np.ndarray, length: float) -> bool:
+    def update(self, speeds: np.ndarray, heights: np.ndarray, centres: np.ndarray, length: float,
+               weight: float = 1.0) -> bool:
         """Book one layer: the speeds reached (m/s) and heights deposited (m, NaN: not measured) at its
-        segments' centres (m from arc on) on a weld path `length` (m) long. False if it had no usable
-        interior segment (nothing changes)."""
+        segments' centres (m from arc on) on a weld path `length` (m) long. `weight` (0, 1]: the share of a
+        layer the observations are (one pass of a level of several, a stretch of a helix turn): the
+        forgetting is lambda^weight and the information weight x a layer's, so a level welded in several
+        passes (or a helix turn in several updates) counts as one layer. False if it had no usable interior
+        segment (nothing changes)."""
+        if not (math.isfinite(weight) and 0 < weight <= 1):
+            raise InvalidInput(f"model estimate: weight = {weight} must lie in (0, 1]")
         s = self.settings
         v, dh, c = (np.asarray(x, dtype=float) for x in (speeds, heights, centres))
         use = np.isfinite(dh) & (dh > s.min_height) & np.isfinite(v) & (v > 0)
@@ -87,19 +94,20 @@ class ModelEstimate:
             return False
         X = np.column_stack([np.log(v[use] / MM), np.ones(int(use.sum()))])
         y = np.log(dh[use] / MM)
-        lam = s.forgetting
+        lam = s.forgetting ** weight
         prior_info = np.linalg.inv(self.prior_covariance)
         prior_theta = np.array([self.prior.a, self.prior.b])
         info = lam * np.linalg.inv(self.covariance) + (1.0 - lam) * prior_info  # forgetting towards the prior
         vector = lam * np.linalg.solve(self.covariance, self.theta) + (1.0 - lam) * prior_info @ prior_theta
-        weight = s.effective_samples / (len(y) * s.observation_std ** 2)  # the layer is worth that many
-        info = info + weight * X.T @ X
-        theta = np.linalg.solve(info, vector + weight * X.T @ y)
+        worth = weight * s.effective_samples / (len(y) * s.observation_std ** 2)  # the layer is worth that many
+        info = info + worth * X.T @ X
+        theta = np.linalg.solve(info, vector + worth * X.T @ y)
         theta[0] = float(np.clip(theta[0], *A_BOUNDS))
         self.theta = theta
         covariance = np.linalg.inv(info)
         self.covariance = 0.5 * (covariance + covariance.T)
-        self.layers += 1
+        self.layers += weight
+        self.updates += 1
         self.log_speed = float(np.mean(X[:, 0]))
         return True
 
@@ -109,7 +117,8 @@ class ModelEstimate:
         at the speeds welded is known far better than either)."""
         se = np.sqrt(np.diag(self.covariance))
         out = {"a": round(float(self.theta[0]), 6), "b": round(float(self.theta[1]), 6),
-               "std_a": round(float(se[0]), 6), "std_b": round(float(se[1]), 6), "layers": self.layers,
+               "std_a": round(float(se[0]), 6), "std_b": round(float(se[1]), 6),
+               "layers": round(self.layers, 3), "updates": self.updates,
                "prior_a": self.prior.a, "prior_b": self.prior.b}
         if math.isfinite(self.log_speed):
             x = np.array([self.log_speed, 1.0])
@@ -121,6 +130,7 @@ class ModelEstimate:
     # ----- state --------------------------------------------------------------------------------------
     def state(self) -> dict:
         return {"theta": self.theta.tolist(), "covariance": self.covariance.tolist(), "layers": self.layers,
+                "updates": self.updates,
                 "log_speed": None if not math.isfinite(self.log_speed) else self.log_speed}
 
     def restore(self, state: Optional[dict]) -> None:
@@ -129,5 +139,6 @@ class ModelEstimate:
         theta, cov = np.array(state["theta"], dtype=float), np.array(state["covariance"], dtype=float)
         if theta.shape != (2,) or cov.shape != (2, 2) or not (np.isfinite(theta).all() and np.isfinite(cov).all()):
             raise InvalidInput(f"model estimate: stored state {state!r} is not (a, b) with a 2 x 2 covariance")
-        self.theta, self.covariance, self.layers = theta, cov, int(state["layers"])
+        self.theta, self.covariance, self.layers = theta, cov, float(state["layers"])
+        self.updates = int(state.get("updates", round(self.layers)))
         self.log_speed = math.nan if state.get("log_speed") is None else float(state["log_speed"])

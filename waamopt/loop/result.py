@@ -24,6 +24,7 @@ from ..units import MM
 from .metrics import LayerMetrics, RunFigures
 from .settings import LoopSettings
 from .store import FORMAT, VERSION, plan_fingerprint, versions
+from .strategies import CAP_NOTE
 
 DRIFT_TOLERANCE = 1e-3  # m: a layer whose interior mean is farther from its planned top is reported
 
@@ -65,15 +66,23 @@ class LoopResult:
         """The notes of layers whose next layer is welded without feedback (nominal speeds)."""
         return [n for n in self.notes if n.endswith("keeps nominal speeds")]
 
+    @property
+    def capped(self) -> list[str]:
+        """The notes of a law whose speeds sat on a cap over most of a pass for several layers in a row."""
+        return [n for n in self.notes if CAP_NOTE in n]
+
     def warnings(self, drift_tolerance: float = DRIFT_TOLERANCE) -> list[str]:
         """What a process engineer must hear about this run: scans refused (or chunks lost), layers welded
-        without feedback, layers farther than `drift_tolerance` (m) from their planned top."""
+        without feedback, speeds on a cap for several layers, layers farther than `drift_tolerance` (m) from
+        their planned top."""
         out = []
-        refused, blind = self.refused_scans, self.blind_layers
+        refused, blind, capped = self.refused_scans, self.blind_layers, self.capped
         if refused:
             out.append(f"{len(refused)} scan(s) refused or lost (first: {refused[0]})")
         if blind:
             out.append(f"{len(blind)} layer(s) welded without feedback (first: {blind[0]})")
+        if capped:
+            out.append(f"{len(capped)} time(s) {CAP_NOTE} same speed cap for several layers (first: {capped[0]})")
         off = [m for m in self.metrics if not m.base and math.isfinite(m.mean) and abs(m.mean) > drift_tolerance]
         if off:
             worst = max(off, key=lambda m: abs(m.mean))
@@ -95,6 +104,7 @@ class LoopResult:
                 "cad_max_mm": mm(self.cad.max) if self.cad is not None else None,
                 "layers": f.layers, "time_s": round(self.time_s, 3), "plan_time_s": round(self.plan_time_s, 3),
                 "scans_refused": len(self.refused_scans), "layers_without_feedback": len(self.blind_layers),
+                "speeds_on_cap": len(self.capped),
                 "warnings": self.warnings(), "notes": list(self.notes), **self.extra}
 
 

@@ -23,7 +23,7 @@ from typing import Callable, Optional, Sequence, Union
 import numpy as np
 
 from ..cell import load_cell
-from ..errors import InvalidInput, ScanError
+from ..errors import InvalidInput, ScanError, ScanRefused
 from ..paths import SpeedProfile
 from ..plan import Plan, plan_part
 from ..plan.folder import write_trajectory_csv
@@ -34,7 +34,8 @@ from ..scanning.profile import PathFrame
 from ..sim import DepositedLayer, PartSurface, SimulatedScanner
 from ..units import MM
 from .continuous import simulate_continuous
-from .heights import expected_offset, segment_heights, top_offset
+from .adaptation import ModelEstimate
+from .heights import check_measurement, expected_offset, level_shares, pass_scan_settings, segment_heights, top_offset
 from .metrics import LayerMetrics, deviation_metrics, truth_metrics
 from .result import LoopResult, cad_distance, loop_context, run_meta, speed_caps
 from .settings import LoopSettings
@@ -94,6 +95,9 @@ class _Stepwise:
             raise InvalidInput(f"simulate {problem.name}: the plan has no weld")
         self.scenario, self.model, self.plant = loop_context(problem, plan, self.seed)
         self.strategies: dict[int, Strategy] = {}  # one control law per region (its own residual and learning)
+        # one online model estimate per material and feed, shared by the passes that adapt
+        self.estimate = ModelEstimate(self.model, settings.adaptation)
+        self.shares = level_shares(self.layers)
         self.offsets: dict[int, float] = {}  # per region: m, its top's offset from the plan (measured or expected)
         self.strategy(self.layers[0])  # made now: a strategy that cannot run (replay without a run) says so first
         self.store = RunStore(out) if out is not None else None
@@ -106,7 +110,8 @@ class _Stepwise:
         if layer.region not in self.strategies:
             model, nominal, caps = for_pass(self.model, layer, self.plan.nominal_speed, speed_caps(self.plan, self.settings))
             self.strategies[layer.region] = make_strategy(self.name, model, nominal, caps, self.settings,
-                                                          self.replay_from)
+                                                          self.replay_from, estimate=self.estimate,
+                                                          stepover=layer.stepover, share=self.shares[layer.region])
         return self.strategies[layer.region]
 
     def run(self) -> LoopResult:
@@ -155,8 +160,13 @@ class _Stepwise:
         t0 = time.perf_counter()
         cad = self._cad()
         elapsed += time.perf_counter() - t0
-        laws = {r: law.summary() for r, law in sorted(self.strategies.items()) if law.summary()}
+        shared = any(law.estimate is self.estimate for law in self.strategies.values())
+        laws = {r: {k: v for k, v in law.summary().items() if not (shared and k == "model_estimate")}
+                for r, law in sorted(self.strategies.items())}
+        laws = {r: v for r, v in laws.items() if v}
         extra = {} if not laws else next(iter(laws.values())) if len(laws) == 1 else {"regions": laws}
+        if shared:
+            extra["model_estimate"] = self.estimate.summary()
         return LoopResult(self.problem.name, self.name, self.seed, "stepwise", tuple(metrics), tuple(commands),
                           self.plant.surface.layers, cad, elapsed, 0.0, None if self.store is None else self.store.out,
                           tuple(notes), extra)
@@ -178,7 +188,8 @@ class _Stepwise:
         # where the scan should find the top: on what was measured below, plus what the speeds welded lay
         expected = expected_offset(strategy.model, layer, command.segments, achieved, self.offsets.get(layer.region, 0.0))
         if strategy.scans and self.measures:
-            profile, notes = self._measure(layer, expected)
+            profile, notes = self._measure(layer, expected, command.segments, top)
+        notes = strategy.take_notes() + notes
         after = None if profile is None else profile.top_points[profile.valid]
         strategy.observe(layer, command, achieved, top, after)
         measured = None if after is None else top_offset(segment_heights(after, layer, command.segments), command.segments)
@@ -191,9 +202,10 @@ class _Stepwise:
         self._last.update(command=command, profile=profile)
         return m, command, after, notes
 
-    def _measure(self, layer, expected: float):
+    def _measure(self, layer, expected: float, segments, before):
         """Scan the layer (rescanning a refused scan up to scan_attempts times), looking for its top `expected`
-        (m) off its planned top: (HeightProfile or None, notes)."""
+        (m) off its planned top, refusing a scan that cannot be the fresh top of the pass welded on `segments`
+        over the top measured `before` (heights.check_measurement): (HeightProfile or None, notes)."""
         step = self.scans.get(layer.index)
         if step is None:
             return None, [f"layer {layer.index}: the plan has no scan; the next layer keeps nominal speeds"]
@@ -204,8 +216,10 @@ class _Stepwise:
             if self.faults is not None:
                 scan = self.faults(scan, layer.index, attempt)
             try:
-                profile = height_profile(scan, self.cell, layer, settings=self.scan_settings, expected=expected)
-            except ScanError as exc:
+                settings = pass_scan_settings(self.scan_settings, layer, self.plan.part.bead_width)
+                profile = height_profile(scan, self.cell, layer, settings=settings, expected=expected)
+                check_measurement(layer, segments, profile.top_points[profile.valid], before, expected)
+            except (ScanError, ScanRefused) as exc:
                 self._last["scans"].append((f"scan_failed_{attempt}.npz", scan))
                 notes.append(f"layer {layer.index}: scan attempt {attempt + 1} refused ({exc})"
                              + ("; rescanning" if attempt + 1 < self.settings.scan_attempts

@@ -17,7 +17,7 @@ from typing import Optional
 
 import numpy as np
 
-from ..errors import InvalidInput, NoScanner, ScanError
+from ..errors import InvalidInput, NoScanner, ScanError, ScanRefused, SpeedsOnCap
 from ..files import atomic_directory, write_atomically
 from ..paths import SpeedProfile
 from ..plan.folder import PlanFolder, write_trajectory_csv
@@ -26,14 +26,13 @@ from ..retiming import retime
 from ..scanning import ScanSettings, height_profile, read_scan
 from ..speed import SegmentedLayer, SpeedCaps
 from ..units import MM
-from .heights import expected_offset, segment_heights, top_offset
+from .adaptation import ModelEstimate
+from .heights import check_measurement, expected_offset, level_shares, pass_scan_settings, segment_heights, top_offset
 from .settings import LoopSettings
 from .store import update_json, write_command_csv
 from .strategies import CLOSED_LOOP, Command, achieved_speeds, for_pass, make_strategy
 
 NEEDS = "`waamopt update` (the runtime step reads the last layer's scan)"
-LAYER_FIT = 0.5  # a scan whose top is farther than this many layer thicknesses (at least 1 mm) from where its
-# layer's top is expected is refused: a scan labelled with the wrong layer
 
 
 def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: float = 0.05,
@@ -68,9 +67,12 @@ def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: f
     layer = layers[nxt]
     settings = LoopSettings(acceleration=acceleration, tracking=tracking, adapt=adapt)
     v_min, v_max = (v * MM for v in summary["speed_caps_mm_s"])
-    model, nominal, plan_caps = for_pass(deposition_model(summary["material"], summary["feed_ipm"]), layer,
-                                         summary["nominal_speed_mm_s"] * MM, SpeedCaps(v_min, v_max, acceleration))
-    law = make_strategy(strategy, model, nominal, plan_caps, settings)
+    library = deposition_model(summary["material"], summary["feed_ipm"])
+    model, nominal, plan_caps = for_pass(library, layer, summary["nominal_speed_mm_s"] * MM,
+                                         SpeedCaps(v_min, v_max, acceleration))
+    estimate = ModelEstimate(library, settings.adaptation)  # one per material and feed, shared by the regions
+    law = make_strategy(strategy, model, nominal, plan_caps, settings, estimate=estimate, stepover=layer.stepover,
+                        share=level_shares(layers.values())[layer.region])
     state_path = plan_dir / "updates" / "state.json"
     stored = json.loads(state_path.read_text()) if state_path.is_file() else {}
     regions = stored.get("regions", {"0": stored} if "layer" in stored else {})  # (a plan of one region: flat)
@@ -83,6 +85,8 @@ def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: f
     else:  # written by another law (or before laws were kept): only the carry continues
         law.carry = float(state.get("law", state).get("carry_m", 0.0))
         notes.append(f"the last update used {state.get('strategy', 'qp')!r}: only its carry continues")
+    if law.estimate is estimate and stored.get("model_estimate"):
+        estimate.restore(stored["model_estimate"])  # the latest, whichever region's update it came from
     # what layer `scan.layer` was welded with: the last update's command, else the plan's nominal speeds
     welded = state.get("command")
     if welded is not None and welded.get("layer") == scan.layer:
@@ -97,21 +101,23 @@ def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: f
         achieved = command.profile.speeds
     expected = expected_offset(law.model, scanned, command.segments, achieved, float(state.get("top_offset_m", 0.0)))
     try:
-        profile = height_profile(scan, cell, scanned, settings=ScanSettings(bin_width=0.5e-3), expected=expected)
+        scan_settings = pass_scan_settings(ScanSettings(bin_width=0.5e-3), scanned, summary.get("bead_width_mm", 4.0) * MM)
+        profile = height_profile(scan, cell, scanned, settings=scan_settings, expected=expected)
     except ScanError as exc:
         raise ScanError(f"{scan_file}: {exc}; nothing was written") from None
     before = None if state.get("top_points_m") is None else np.array(state["top_points_m"])
     after = profile.top_points[profile.valid]
     measured = top_offset(segment_heights(after, scanned, command.segments), command.segments)
-    thickness = float(np.mean(scanned.thickness))
-    if measured is not None and abs(measured - expected) > max(LAYER_FIT * thickness, 1e-3):
-        raise ScanError(f"{scan_file}: the scanned top is {(measured - expected) / MM:+.2f} mm from where the top of layer "
-                        f"{scan.layer} is expected ({expected / MM:+.2f} mm from its plan: the layer below as measured "
-                        f"and what was welded on it; layers are {thickness / MM:.2f} mm): is this a scan of another "
-                        "layer? Nothing was written")
+    try:  # the loop's own criterion (heights.check_measurement)
+        check_measurement(scanned, command.segments, after, before, expected)
+    except ScanRefused as exc:
+        raise ScanRefused(f"{scan_file}: {exc}; nothing was written") from None
     law.observe(scanned, command, achieved, before, after)
     path = folder.weld_path(nxt, cell)
     new = law.command(layer, float(path.s[-1]), after)
+    capped = law.take_notes()
+    if capped:
+        raise SpeedsOnCap(f"{scan_file}: {'; '.join(capped)}; nothing was written")
     trajectory = retime(path, cell, new.profile)
     new_achieved = achieved_speeds(new, trajectory.shortfall)
     target = plan_dir / "updates" / f"L{nxt:03d}"
@@ -130,7 +136,8 @@ def update_from_scan(scan_file: Path, plan_dir: Path, cell=None, acceleration: f
         "command": {"layer": nxt, "kind": new.kind, "breaks_m": new.profile.breaks.tolist(),
                     "speeds_m_s": new.profile.speeds.tolist(), "achieved_m_s": new_achieved.tolist(),
                     "desired_m": None if new.desired is None else np.asarray(new.desired).tolist()}}
-    write_atomically(state_path, json.dumps({"regions": regions}) + "\n")
+    shared = estimate.state() if law.estimate is estimate else stored.get("model_estimate")
+    write_atomically(state_path, json.dumps({"regions": regions, **({"model_estimate": shared} if shared else {})}) + "\n")
     return target
 
 

@@ -71,6 +71,10 @@ from .store import RunStore, recorded_command, recorded_run
 
 LEARN_GRID = 0.5e-3  # m: resolution of the learned edge error
 LEARN_ZONE = 15e-3  # m: the error is learned point by point this close to arc on / off, as one mean elsewhere
+EDGE_ZONE = LEARN_ZONE  # m: a law with an edge_slowdown may go slower this close to arc on / off
+CAP_SHARE, CAP_LAYERS = 0.5, 3  # a law whose speeds sit on a cap over this share of a pass this many layers says so
+CAP_TOLERANCE = 0.01  # a speed this close (relative) to a cap sits on it
+CAP_NOTE = "the speeds sat on the"  # the notes that say so begin with this
 
 # the target of a closed-loop layer: "relative", the paper's (the measured mean of the layer below + the layer
 # height + the carried residual), or "absolute" (the planned top: a drift from the plan is made up)
@@ -116,12 +120,21 @@ def update_input(segments: SegmentedLayer, heights: np.ndarray, layer: Layer, ca
 
 
 def layer_caps(model: DepositionModel, layer: Layer, segments: SegmentedLayer, caps: SpeedCaps,
-               nominal: float) -> SpeedCaps:
+               nominal: float, edge_slowdown: Optional[float] = None) -> SpeedCaps:
     """The caps of each segment: `caps` (set around the `nominal` speed, m/s) moved to the segment's
     feed-forward speed, as the paper caps its blade at [v_d / 1.5, min(2 v_d, 20)] with v_d varying along a
-    fan layer; on planar layers v_d is the nominal speed and the caps are `caps`."""
+    fan layer; on planar layers v_d is the nominal speed and the caps are `caps`. `edge_slowdown`: within
+    EDGE_ZONE of arc on and arc off the lower cap is v_d / edge_slowdown (within the model's range), room to
+    fill an arc-off crater (and the one the layer below left there) as a welder's crater fill does."""
     limits = tuple(v * MM for v in model.speed_range_mm_s)
-    return caps.around(feedforward_speeds(model, layer, segments), nominal, limits)
+    v_d = feedforward_speeds(model, layer, segments)
+    out = caps.around(v_d, nominal, limits)
+    if edge_slowdown is None:
+        return out
+    c, length = segments.centres, float(segments.breaks[-1])
+    ends = (c < EDGE_ZONE) | (c > length - EDGE_ZONE)
+    lo = np.where(ends, np.maximum(np.minimum(out.v_min, v_d / edge_slowdown), limits[0]), out.v_min)
+    return SpeedCaps(lo, out.v_max, out.acceleration)
 
 
 def achieved_speeds(command: "Command", shortfall: np.ndarray) -> np.ndarray:
@@ -155,15 +168,21 @@ class Command:
 class Strategy:
     """A step-wise control law (module docstring); this base is the open loop. `model`: the pass's deposition
     model, `nominal` m/s its speed, `caps` the plan's caps, `settings` the run's, `replay_from` the recorded
-    run folder (replay)."""
+    run folder (replay). `estimate`: the online model estimate this law shares with the other passes of its
+    material and feed (a ModelEstimate of the single-bead model; None: a law that adapts makes its own, of
+    `model`); `stepover`: the pass's bead spacing in bead widths (the pass deposits the shared model's height
+    / stepover, `DepositionModel.overlapped`); `share` (0, 1]: the pass's share of its level's length, the
+    weight of its observations in the shared estimate (a level of several passes counts as one layer)."""
 
     name = "open_loop"
     scans = True  # scans every layer (open_loop to measure; the closed laws to close the loop)
     closed = False  # needs the last layer's scan for its command
     adapting = False  # uses the online model estimate whatever the settings say
+    edge_slowdown: Optional[float] = None  # the lower cap near arc on / off is v_d / this (layer_caps); None: the plan's
 
     def __init__(self, model: DepositionModel, nominal: float, caps: SpeedCaps, settings: LoopSettings = LoopSettings(),
-                 replay_from: Optional[Path] = None):
+                 replay_from: Optional[Path] = None, *, estimate: Optional[ModelEstimate] = None, stepover: float = 1.0,
+                 share: float = 1.0):
         if not 0 < settings.learning_rate <= 1:
             raise InvalidInput(f"strategy {self.name!r}: learning_rate = {settings.learning_rate} must lie in (0, 1]")
         if not 0 < settings.forgetting <= 1:
@@ -173,13 +192,23 @@ class Strategy:
         self.prior, self.nominal, self.caps, self.settings = model, nominal, caps, settings
         self.replay_from = None if replay_from is None else Path(replay_from)
         adapt = self.adapting or (settings.adapt and self.closed)
-        self.estimate = ModelEstimate(model, settings.adaptation) if adapt else None
+        self.stepover, self.share = (float(stepover), float(share)) if adapt and estimate is not None else (1.0, 1.0)
+        if not adapt:
+            estimate = None
+        elif estimate is None:
+            estimate = ModelEstimate(model, settings.adaptation)  # its own, of this pass's model
+        self.estimate = estimate
         self.carry = 0.0
+        self.capped: list[tuple[int, str]] = []  # the current streak on a cap: (layer index, "lower" / "upper")
+        self.pending: list[str] = []  # notes not yet taken
 
     @property
     def model(self) -> DepositionModel:
-        """The deposition model the law inverts: the online estimate when it adapts, else the prior."""
-        return self.estimate.model if self.estimate is not None else self.prior
+        """The deposition model the law inverts: the online estimate (for this pass's stepover) when it
+        adapts, else the prior."""
+        if self.estimate is None:
+            return self.prior
+        return self.estimate.model.overlapped(self.stepover) if self.stepover != 1 else self.estimate.model
 
     @property
     def tracking(self) -> str:
@@ -204,8 +233,36 @@ class Strategy:
             return self.nominal_command(layer, length, "nominal_no_scan")
         segments = segments_of(length)
         heights = segment_heights(top_points, layer, segments)
-        caps = layer_caps(self.model, layer, segments, self.caps, self.nominal)
-        return self.speed_update(layer, segments, heights, caps)
+        caps = layer_caps(self.model, layer, segments, self.caps, self.nominal, self.edge_slowdown)
+        command = self.speed_update(layer, segments, heights, caps)
+        self._book_caps(layer, command, caps)
+        return command
+
+    def _book_caps(self, layer: Layer, command: Command, caps: SpeedCaps) -> None:
+        """Follow how much of each closed-loop command sits on a cap: where over CAP_SHARE of the interior
+        segments are welded within 1 % of the same cap for CAP_LAYERS layers in a row, say so (`take_notes`)."""
+        v = command.profile.speeds
+        lo, hi = caps.bounds(len(v))
+        interior = ~command.segments.edges if (~command.segments.edges).any() else np.ones(len(v), dtype=bool)
+        side = None
+        for name, on in (("lower", v <= lo * (1 + CAP_TOLERANCE)), ("upper", v >= hi * (1 - CAP_TOLERANCE))):
+            if np.mean(on[interior]) >= CAP_SHARE:
+                side = name
+        if side is None or (self.capped and self.capped[-1][1] != side):
+            self.capped = []
+        if side is not None:
+            self.capped.append((layer.index, side))
+        if len(self.capped) == CAP_LAYERS:
+            more = "less" if side == "lower" else "more"
+            self.pending.append(f"layer {layer.index}: {CAP_NOTE} {side} speed cap on over {100 * CAP_SHARE:.0f} % of the pass for "
+                                f"{CAP_LAYERS} layers in a row (layers {', '.join(str(i) for i, _ in self.capped)}, "
+                                f"region {layer.region}): the plant deposits {more} than the law's model can make up "
+                                "within the caps")
+
+    def take_notes(self) -> list[str]:
+        """What the law has to say since it was last asked (a streak on a cap), once."""
+        out, self.pending = self.pending, []
+        return out
 
     def speed_update(self, layer: Layer, segments: SegmentedLayer, heights: np.ndarray, caps: SpeedCaps) -> Command:
         """The closed-loop command from measured segment heights (m, from the layer's planned top)."""
@@ -229,8 +286,9 @@ class Strategy:
             return
         measured = segment_heights(after, layer, command.segments) - segment_heights(before, layer, command.segments)
         self.learn(command.segments, measured - predicted)
-        if self.estimate is not None and not layer.base:
-            self.estimate.update(achieved, measured, command.segments.centres, float(command.segments.breaks[-1]))
+        if self.estimate is not None and not layer.base:  # the shared estimate is of the single bead
+            self.estimate.update(achieved, measured * self.stepover, command.segments.centres,
+                                 float(command.segments.breaks[-1]), self.share)
 
     def learn(self, segments: SegmentedLayer, error: np.ndarray) -> None:
         """Learn from the error (m, NaN: not measured) between the measured and the predicted deposition."""
@@ -238,12 +296,15 @@ class Strategy:
     # ----- state ----------------------------------------------------------------------------------------
     def state(self) -> dict:
         out = {"carry_m": self.carry}
+        if self.capped:
+            out["capped"] = [list(c) for c in self.capped]
         if self.estimate is not None:
             out["model_estimate"] = self.estimate.state()
         return out
 
     def restore(self, state: dict) -> None:
         self.carry = float(state["carry_m"])
+        self.capped = [(int(i), str(side)) for i, side in state.get("capped", [])]
         if self.estimate is not None:
             self.estimate.restore(state.get("model_estimate"))
 
@@ -339,6 +400,15 @@ class EdgeLearning(QP):
         self.learned_end = np.array(state["learned_end_m"], dtype=float)
 
 
+class AdaptiveLearning(EdgeLearning):
+    """Edge learning on the online model estimate, tracking the planned top: the estimate carries the model's
+    bias (shared by the passes of a material and feed), the learned error the repeatable edges of each pass;
+    near arc on / off the torch may slow to v_d / 2.5 (within the model's range) to fill the craters it
+    anticipates."""
+
+    name, adapting, edge_slowdown = "adaptive_learning", True, 2.5
+
+
 class Replay(Strategy):
     """The speed profiles a recorded closed-loop run welded, open loop, without scanning."""
 
@@ -371,18 +441,19 @@ def _blend(old: np.ndarray, new: np.ndarray, gamma: float) -> np.ndarray:
     return out
 
 
-LAWS = {law.name: law for law in (OpenLoop, Inversion, QP, EdgeLearning, Adaptive, Replay)}
+LAWS = {law.name: law for law in (OpenLoop, Inversion, QP, EdgeLearning, Adaptive, AdaptiveLearning, Replay)}
 STEPWISE = tuple(LAWS)
 SCANNING = tuple(name for name, law in LAWS.items() if law.scans)
 CLOSED_LOOP = tuple(name for name, law in LAWS.items() if law.closed)  # need the last layer's scan
 
 
 def make_strategy(name: str, model: DepositionModel, nominal: float, caps: SpeedCaps,
-                  settings: LoopSettings = LoopSettings(), replay_from: Optional[Path] = None) -> Strategy:
-    """The step-wise law `name` (STEPWISE) for one pass / region."""
+                  settings: LoopSettings = LoopSettings(), replay_from: Optional[Path] = None, *,
+                  estimate: Optional[ModelEstimate] = None, stepover: float = 1.0, share: float = 1.0) -> Strategy:
+    """The step-wise law `name` (STEPWISE) for one pass / region (`estimate`, `stepover`, `share`: Strategy)."""
     if name not in LAWS:
         raise InvalidInput(f"strategy {name!r}: unknown; known: {', '.join(STEPWISE)}")
-    return LAWS[name](model, nominal, caps, settings, replay_from)
+    return LAWS[name](model, nominal, caps, settings, replay_from, estimate=estimate, stepover=stepover, share=share)
 
 
 # ----------------------------------------------------------------------------------------------------------
