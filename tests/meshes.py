@@ -189,6 +189,34 @@ def funnel_mesh(radius: float = 0.025, wall: float = 0.004, height: float = 0.03
 BUNDLED["funnel"] = funnel_mesh  # parts/funnel.yaml: 30 mm tall, 30 deg overhang (the planning-scale benchmark)
 
 
+# ----- shapes the loop benchmark checks beyond the bundled parts (benchmarks/bench_loop.py) ---------------------
+
+
+def rect_tube_mesh(width: float = 0.040, depth: float = 0.030, wall: float = 0.003, height: float = 0.014) -> trimesh.Trimesh:
+    """A rectangular tube (m), `width` x `depth` outside, `wall` thick, sharp corners, centred at the origin."""
+    outer = shapely.box(-width / 2, -depth / 2, width / 2, depth / 2)
+    return prism_mesh(outer.difference(outer.buffer(-wall, join_style="mitre", mitre_limit=10.0)), height)
+
+
+def branched_wall_mesh(bar: float = 0.050, stem: float = 0.030, thickness: float = 0.004,
+                       height: float = 0.014) -> trimesh.Trimesh:
+    """A T-shaped wall (m): a bar `bar` long along x and a stem `stem` long along -y from its middle, both
+    `thickness` thick (a section that branches)."""
+    t = thickness / 2
+    return prism_mesh(shapely.box(-bar / 2, -t, bar / 2, t).union(shapely.box(-t, -stem, t, 0.0)), height)
+
+
+def vase_mesh(radius: float = 0.022, wall: float = 0.004, height: float = 0.016, bulge: float = 0.004,
+              sections: int = 256) -> trimesh.Trimesh:
+    """A thin wall of revolution (m) whose centre-line radius swells from `radius` at the plate and the top to
+    `radius` + `bulge` half way up (a vase): every vertex of `tube_mesh` moved radially."""
+    mesh = tube_mesh(radius=radius, wall=wall, height=height, sections=sections)
+    v = mesh.vertices.copy()
+    r = np.hypot(v[:, 0], v[:, 1])
+    v[:, :2] *= (1.0 + bulge * np.sin(np.pi * v[:, 2] / height) / r)[:, None]
+    return trimesh.Trimesh(v, mesh.faces, process=True)
+
+
 if __name__ == "__main__":
     for written_path in write_bundled_meshes(sys.argv[1] if len(sys.argv) > 1 else "parts"):
         print(written_path)

@@ -253,12 +253,60 @@ def test_replay_welds_the_recorded_continuous_speeds_blind(plan, problem, stored
         simulate(problem, "replay", plan=plan, replay_from=tmp_path / "rep" / "turns")
 
 
-def test_the_step_wise_only_options_are_refused_in_continuous_mode(plan, problem):
+@pytest.fixture(scope="module")
+def longer(tmp_path_factory):
+    """A tube of 2 base layers + 8 helix turns: long enough for a biased plant to drift."""
+    return plan_part(load_problem(short_tube_problem(tmp_path_factory.mktemp("tube10"), 10)))
+
+
+def _biased(plan, folder, plant):
+    import yaml
+
+    data = yaml.safe_load(plan.problem.source.read_text())
+    data["simulation"] = {"scenario": "aluminium", "plant": plant, "scanner": {"points_per_profile": 150}}
+    path = folder / "biased.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return load_problem(path)
+
+
+def test_the_continuous_adaptive_law_converges_on_a_biased_plant(longer, tmp_path):
+    """A plant laying ~20 % less than the model: the look-ahead controller tracking the measured reference
+    (the paper's) keeps the part flat but lets it sink a turn after turn; the adaptive law (the step-wise
+    laws' ModelEstimate, booked from what each turn laid over the one below, tracking the planned top)
+    ends on the plan, its estimate at the plant's true deposition, and flatter."""
+    from waamopt.loop.result import loop_context
+
+    problem = _biased(longer, tmp_path, {"a_scale": 1.1, "b_offset": -0.1})
+    runs = {name: simulate(problem, name, plan=longer) for name in ("open_loop", "inversion", "adaptive")}
+    base, relative, adaptive = (runs[n].summary() for n in ("open_loop", "inversion", "adaptive"))
+    assert relative["final_mean_deviation_mm"] < -2.0 and abs(adaptive["final_mean_deviation_mm"]) < 0.5
+    assert adaptive["height_std_mm"] < 0.5 * base["height_std_mm"] and adaptive["scans_refused"] == 0
+    estimate = adaptive["model_estimate"]
+    _, model, truth = loop_context(problem, longer, 0)
+    true_height = float(truth.true_height_mm(estimate["speed_mm_s"]))
+    assert estimate["height_mm"] == pytest.approx(true_height, rel=0.05)
+    assert abs(model.height_mm(estimate["speed_mm_s"]) / true_height - 1) > 0.12  # the library model is off
+    assert adaptive["tracking"] == "absolute" and estimate["layers"] > 5  # booked turn by turn
+
+
+def test_the_chunks_window_follows_a_part_that_drifts_off_its_plan(longer, tmp_path):
+    """A plant laying ~65 % more, welded open loop: the helix ends ~8 mm over its plan, past the 6 mm a window
+    fixed on the plan allows (every chunk of the last turns was a gap); the window follows what the chunks
+    before measured, so none is lost and the scanned STD is the true one."""
+    problem = _biased(longer, tmp_path, {"b_offset": 0.5})
+    result = simulate(problem, "open_loop", plan=longer)
+    s = result.summary()
+    assert s["final_mean_deviation_mm"] > 6.5 and s["scans_refused"] == 0 and result.extra["scan_gaps"] == 0
+    for m in result.metrics[-4:-1]:  # (the last turn is scanned only in part)
+        assert m.measured_std == pytest.approx(m.std, rel=0.25, abs=0.03e-3)
+
+
+def test_every_law_runs_in_continuous_mode_with_its_options(plan, problem):
     from waamopt.loop import LoopSettings
 
-    with pytest.raises(InvalidInput, match="adaptive.*step-wise only"):
-        simulate(problem, "adaptive", plan=plan)
-    with pytest.raises(InvalidInput, match="adapt .*step-wise only"):
-        simulate(problem, "qp", plan=plan, settings=LoopSettings(adapt=True))
-    with pytest.raises(InvalidInput, match="tracking 'absolute' is step-wise only"):
-        simulate(problem, "qp", plan=plan, settings=LoopSettings(tracking="absolute"))
+    for name, settings in (("adaptive", LoopSettings()), ("adaptive_learning", LoopSettings()),
+                           ("qp", LoopSettings(adapt=True)), ("inversion", LoopSettings(tracking="absolute"))):
+        result = simulate(problem, name, plan=plan, settings=dataclasses.replace(settings, save_scans=False))
+        assert np.all(np.isfinite(result.commands[0].speeds)), name
+        assert result.extra["tracking"] == ("absolute" if name.startswith("adaptive") else settings.tracking)
+        assert ("model_estimate" in result.extra) == (name.startswith("adaptive") or settings.adapt)

@@ -229,13 +229,13 @@ def test_simulate_command_writes_summary_and_plots(short, tmp_path, monkeypatch,
     assert main(["simulate", str(problem), "--out", str(out), "--quiet"]) == 0
     assert planned == [problem]
     summary = json.loads((out / "summary.json").read_text())
-    assert set(summary["strategies"]) == {"open_loop", "inversion", "qp", "edge_learning"}
+    assert set(summary["strategies"]) == {"open_loop", "adaptive_learning"}  # the baseline and the recommended law
     for entry in summary["strategies"].values():
         for key in ("height_std_mm", "height_std_no_edges_mm", "rmse_mm"):
             assert isinstance(entry[key], float) and entry[key] > 0
     for name in ("heights.png", "layer_std.png", "speeds.png"):
         assert (out / "plots" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert (out / "qp" / "layers" / "L002" / "state.json").is_file()
+    assert (out / "adaptive_learning" / "layers" / "L002" / "state.json").is_file()
     assert main(["simulate", str(problem), "--out", str(out), "--quiet"]) == 2  # not empty, no --resume
     # resumed: qp is complete (nothing re-run), replay runs from it
     assert main(["simulate", str(problem), "--out", str(out), "--quiet", "--resume", "--strategy", "qp",
@@ -403,10 +403,6 @@ def test_the_adaptive_law_learns_a_biased_plant_and_keeps_the_part_on_its_plan(t
     assert abs(model.height_mm(estimate["speed_mm_s"]) / true_height - 1) > 0.15  # the library model is off
     stored = json.loads((tmp_path / "adaptive" / "layers" / f"L{adaptive.metrics[-1].index:03d}" / "state.json").read_text())
     assert stored["strategy"]["model_estimate"]["layers"] == 8  # the estimate is stored with the run
-    with pytest.raises(InvalidInput, match="step-wise only"):
-        from waamopt.loop.strategies import make_tick_law
-
-        make_tick_law("adaptive", model, 5e-3, None, 1e-3, 0.2, 1e-3)
 
 
 def test_update_runs_any_closed_loop_law_and_keeps_its_state(short, runs, tmp_path):
@@ -576,3 +572,28 @@ def test_a_law_whose_speeds_sit_on_a_cap_says_so():
     assert law.state()["capped"][0] == [2, "lower"]
     law.command(_wall_pass(9, 9), _wall_pass(9, 9).length, _top(_wall_pass(8, 8), 0.0))  # on its plan again
     assert law.take_notes() == [] and "capped" not in law.state()
+
+
+def test_the_plots_show_what_the_loop_saw_beside_the_truth(short, runs):
+    """Per layer the measured top beside the true one, every layer's speeds with the caps they were chosen
+    within, the problem's name in every title."""
+    from waamopt.loop.plots import heights_figure, layer_std_figure, plot_data, speeds_figure
+
+    problem, plan = short
+    data = plot_data({name: runs[name] for name in ("open_loop", "qp")})
+    assert data["problem"] == problem.name
+    for name, run in data["strategies"].items():
+        assert len(run["layers"]) == len(run["commands"]) == 6
+        for layer in run["layers"]:  # every layer scanned: the measured top beside the true one
+            assert layer["measured"] is not None and layer["true"] is not None
+            assert abs(layer["measured_mean_mm"] - layer["mean_mm"]) < 0.1
+            s, e = layer["measured"]
+            truth = np.interp(s, *layer["true"])
+            assert np.median(np.abs(e - truth)) < 0.1  # mm: what the loop saw is the top
+        for c in run["commands"]:  # each layer's speeds within the caps they were chosen within
+            assert c["v_min_mm_s"] is not None
+            assert np.all(c["speeds_mm_s"] >= c["v_min_mm_s"] * (1 - 1e-6))
+            assert np.all(c["speeds_mm_s"] <= c["v_max_mm_s"] * (1 + 1e-6))
+    for figure in (heights_figure(data), layer_std_figure(data), speeds_figure(data)):
+        titles = [ax.get_title() for ax in figure.axes]
+        assert titles and all(problem.name in t for t in titles)

@@ -17,6 +17,7 @@ from .units import MM
 # tests/test_loop.py checks the two agree)
 STRATEGY_NAMES = ("open_loop", "inversion", "qp", "edge_learning", "adaptive", "adaptive_learning", "replay")
 CLOSED_LOOP_NAMES = ("inversion", "qp", "edge_learning", "adaptive", "adaptive_learning")
+RECOMMENDED_STRATEGY = "adaptive_learning"  # what `simulate` runs beside open_loop by default (loop.DEFAULT_STRATEGIES)
 
 EXIT_OK, EXIT_CHECK_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports a Ctrl-C
@@ -474,14 +475,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     simulate = sub.add_parser("simulate", help="closed loop (scan-n-print) on the simulated process, per strategy",
                               description="Plan a problem once, then weld, scan and update it layer by layer on the "
-                                          "simulated plant and scanner for each strategy (open_loop, inversion, qp, "
-                                          "edge_learning; replay replays a closed-loop run's speeds open loop). Writes "
+                                          "simulated plant and scanner for each strategy (default: open_loop and the "
+                                          f"recommended {RECOMMENDED_STRATEGY}; replay replays a closed-loop run's speeds "
+                                          "open loop; docs/loop.md says which law to use when). Writes "
                                           "OUT/<strategy>/ (per layer, resumable), OUT/plots/*.png, OUT/summary.json.")
     simulate.add_argument("problem", help="problem YAML file, or the name of a bundled problem")
     simulate.add_argument("--out", required=True, type=Path, help="output folder")
     simulate.add_argument("--strategy", action="append", choices=STRATEGY_NAMES,
-                          help="a strategy to run (repeatable; default open_loop, inversion, qp, edge_learning; "
-                               "adaptive: the QP tracking the planned top on the online model estimate)")
+                          help=f"a strategy to run (repeatable; default open_loop and {RECOMMENDED_STRATEGY}: edge learning "
+                               "on the online model estimate, tracking the planned top; adaptive: the QP so; inversion: "
+                               "the paper's law; qp, edge_learning: on the library model)")
     simulate.add_argument("--seed", type=int, default=0, help="added to the scenario's seed (default 0)")
     simulate.add_argument("--resume", action="store_true", help="continue the runs stored in OUT after their last complete layer")
     simulate.add_argument("--replay-from", default=None, help="recorded run folder for --strategy replay (default: this run's closed loop)")
@@ -492,8 +495,9 @@ def build_parser() -> argparse.ArgumentParser:
                           help="inversion, qp and edge_learning use the online estimate of the deposition model "
                                "(re-fitted from every layer's measured deposition; adaptive always does)")
     simulate.add_argument("--strict", action="store_true",
-                          help="exit 1 if a run refused a scan, welded a layer without feedback or drifted more "
-                               "than 1 mm from the plan (the warnings on stderr and in summary.json say which)")
+                          help="exit 1 if a run refused a scan, welded a layer without feedback, sat on a speed cap "
+                               "for several layers or drifted more than 1 mm from the plan (the warnings on stderr and "
+                               "in summary.json say which)")
     simulate.add_argument("--quiet", action="store_true", help="no progress bars")
     simulate.set_defaults(run=cmd_simulate)
 
@@ -564,8 +568,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--planners", nargs="+", default=None, metavar="NAME",
                        help="nlp, nlp_optimised, baseline (default: each problem's own planning keys)")
     bench.add_argument("--strategies", nargs="+", default=["plan"], metavar="NAME",
-                       help="closed-loop speed updates: open_loop, inversion, qp, edge_learning; 'plan' = planning "
-                            "only (default)")
+                       help=f"loop strategies (the speed update): {', '.join(n for n in STRATEGY_NAMES if n != 'replay')}"
+                            f" (docs/loop.md says which to use when; {RECOMMENDED_STRATEGY} is recommended); 'plan' = "
+                            "planning only (default)")
     bench.add_argument("--seeds", type=int, default=1, help="seeds 0..N-1 per combination (default 1)")
     bench.add_argument("--workers", type=int, default=None, help="local worker processes (default: one per core)")
     bench.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="run on this Dask scheduler's workers")

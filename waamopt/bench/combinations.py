@@ -21,7 +21,7 @@ from typing import Iterable, Optional, Sequence
 from .. import __version__
 from ..cell import load_cell
 from ..errors import InvalidInput
-from ..loop.strategies import CLOSED_LOOP, require_scanner
+from ..loop.strategies import CLOSED_LOOP, STEPWISE, require_scanner
 from ..problem import PlanningSpec, Problem, load_problem
 from ..specfile import read_mapping
 
@@ -31,9 +31,9 @@ PLANNERS: dict[str, dict] = {
     "nlp_optimised": {"resolver": "nlp", "positioner_mode": "optimised"},  # ours: the 8-axis NLP
     "baseline": {"resolver": "baseline"},  # the published point-by-point IK, fixed torch orientation
 }
-# closed-loop speed updates (waamopt.loop): the paper's open loop, direct inversion per segment, the speed QP,
-# and the strategy beyond the paper (learning the arc on / off edges)
-STRATEGIES: tuple[str, ...] = ("open_loop", "inversion", "qp", "edge_learning")
+# loop strategies (waamopt.loop.strategies, every step-wise law but replay): the paper's open loop and inversion, the
+# speed QP, edge learning, and the laws on the online model estimate (adaptive, adaptive_learning)
+STRATEGIES: tuple[str, ...] = tuple(name for name in STEPWISE if name != "replay")  # replay needs a recorded run
 PLAN_ONLY = "plan"  # how a combination without a strategy is named in keys and tables
 
 

@@ -145,9 +145,10 @@ class _Continuous:
         if self.store is not None:
             self._write_summary(log, metrics)
         profile = SpeedProfile(np.append(log[:, 1], hp.length), log[:, 2])
+        caps = np.array(self.tick_caps).T
         return LoopResult(self.problem.name, self.name, self.seed, "continuous", tuple(metrics), (profile,),
                           (hp.deposited_layer(),), cad, elapsed, 0.0, None if self.store is None else self.store.out,
-                          tuple(notes), extra)
+                          tuple(notes), extra, tuple(self.seen), ((caps[0], caps[1]),))
 
     def _start_helix(self) -> None:
         """The helix plant on the base as deposited, the controller, the scanner and the run's state at the
@@ -165,6 +166,7 @@ class _Continuous:
             self.base_mesh = PartSurface((base,) if base is not None else (), self.plant.surface.plate_half_size).mesh()
         # the run's state: the tick log (t, s, speed, desired, flags), the tick boundaries, the chunks
         self.rows: list[tuple] = []
+        self.tick_caps: list[tuple[float, float]] = []  # per tick: the caps (v_min, v_max) m/s it was chosen within
         self.T, self.S = [0.0], [0.0]
         self.processed = 0
         self.chunk_s: list[np.ndarray] = []  # per processed chunk: bin positions, measured deviation, counts
@@ -173,6 +175,7 @@ class _Continuous:
         self.chunk_ids: list[int] = []
         self.notes: list[str] = []
         self.gaps = 0
+        self.expected = 0.0  # m: where the next chunk should find the top, from the helix target (the last chunk's)
         self.pending_scans: list[tuple[int, object]] = []
         self.elapsed = 0.0
 
@@ -185,6 +188,7 @@ class _Continuous:
             s1 = min(hp.length, s + TICK)
             dt = (s1 - s) / v
             self.rows.append((t, s, v, desired, flags))
+            self.tick_caps.append(law.caps_now())
             hp.travel(s, s1, v)
             s, t = s1, t + dt
             self.T.append(t)
@@ -240,7 +244,10 @@ class _Continuous:
                                            "looks_at_s_m": [lo, hi]})
         if self.faults is not None:
             scan = self.faults(scan, self.helix.index, c)
-        samples = chunk_heights(scan, self.plan.cell, hp.frame, positions, self.helix.index, self.scan_settings)
+        samples = chunk_heights(scan, self.plan.cell, hp.frame, positions, self.helix.index, self.scan_settings,
+                                expected=self.expected)
+        if samples.gap is None and np.isfinite(samples.deviation).any():  # the next chunk looks on from here
+            self.expected = float(np.nanmedian(samples.deviation))
         if samples.gap is not None:
             self.gaps += 1
             self.notes.append(f"helix chunk {c} (looking at {lo / MM:.1f}-{hi / MM:.1f} mm): a gap ({samples.gap}); "
@@ -275,6 +282,7 @@ class _Continuous:
         ok = np.isfinite(e_meas)
         s_meas, e_meas = s_meas[ok], e_meas[ok]
         out = []
+        self.seen = [None] * len(self.base_layers)  # what the loop measured of each entry (the base: not scanned)
         for k in range(self.n_turns):
             sel = (hp.s >= k * hp.turn) & (hp.s < (k + 1) * hp.turn)
             s_turn = hp.s[sel] - k * hp.turn
@@ -291,7 +299,11 @@ class _Continuous:
                 centres, e = binned(below - k * hp.turn, e_meas[seen], hp.turn)
                 inner = (below >= 7.5e-3) & (below <= hp.length - 7.5e-3)
                 _, e_core = binned(below[inner] - k * hp.turn, e_meas[seen][inner], hp.turn) if inner.any() else (0, e)
-                m = dataclasses.replace(m, measured_std=float(e.std()), measured_std_core=float(e_core.std()))
+                m = dataclasses.replace(m, measured_std=float(e.std()), measured_std_core=float(e_core.std()),
+                                        measured_mean=float(e_core.mean()) + self.rise * hp.turn)
+                self.seen.append((centres, e + self.rise * hp.turn))  # from the turn's target (one rise below)
+            else:
+                self.seen.append(None)
             out.append(m)
             reference = m.mean
         return out
@@ -314,7 +326,8 @@ class _Continuous:
                  "gaps": self.gaps, "notes": self.notes[marks["notes"]:],
                  "end": {"t_s": self.T[-1], "s_m": self.S[-1]},
                  "commands": {"t_s": [r[0] for r in rows], "s_m": [r[1] for r in rows], "speed_m_s": [r[2] for r in rows],
-                              "desired_m": [optional(r[3]) for r in rows], "flags": [int(r[4]) for r in rows]},
+                              "desired_m": [optional(r[3]) for r in rows], "flags": [int(r[4]) for r in rows],
+                              "caps_m_s": [list(c) for c in self.tick_caps[marks["rows"]:]]},
                  "plant": {"laid": [marks["laid"], hp.laid], "top_m": hp.top[marks["laid"]:hp.laid].tolist(),
                            "support_m": hp.support[marks["laid"]:hp.laid].tolist(),
                            "travelled": [marks["travelled"], hp.travelled],
@@ -352,6 +365,7 @@ class _Continuous:
         for k in turns:
             state = self.store.turn_state(k)
             cmd = state["commands"]
+            self.tick_caps.extend(tuple(c) for c in cmd.get("caps_m_s", [self.law.caps_now()] * len(cmd["t_s"])))
             self.rows.extend(zip(cmd["t_s"], cmd["s_m"], cmd["speed_m_s"],
                                  [math.nan if d is None else d for d in cmd["desired_m"]], cmd["flags"]))
             p = state["plant"]
@@ -370,6 +384,8 @@ class _Continuous:
                 self.chunk_n.append(np.array(n, dtype=np.int64))
                 ok = np.isfinite(e)
                 history.append((s[ok], e[ok] + self.rise * s[ok]))
+                if ok.any():  # as the run went: the next chunk's window on the last chunk that saw the top
+                    self.expected = float(np.nanmedian(e))
             self.notes.extend(state["notes"])
             self.elapsed += state["elapsed_s"]
         if state is None:

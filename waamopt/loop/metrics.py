@@ -39,6 +39,7 @@ class LayerMetrics:
     measured_std: Optional[float] = None  # the same STD from the scan's height profile (None: not scanned)
     measured_std_core: Optional[float] = None
     plan_rmse: float = math.nan  # RMSE of e against the planned top (stored runs of earlier versions: NaN)
+    measured_mean: Optional[float] = None  # the interior mean deviation the scan measured (None: not scanned)
 
     def as_json(self) -> dict:
         return {k: (v if not isinstance(v, float) or math.isfinite(v) else None) for k, v in asdict(self).items()}

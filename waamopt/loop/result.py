@@ -36,7 +36,8 @@ class StopRun(Exception):
 @dataclass(frozen=True, eq=False)
 class LoopResult:
     """A finished run: per-layer metrics (truth), the commands each layer was welded with, the plant's
-    deposited layers, the distance of the final part to CAD, times (s) and notes (rescans, gaps)."""
+    deposited layers, the distance of the final part to CAD, times (s), notes (rescans, gaps), what the
+    loop measured of each layer and each command's caps (the plots show them beside the truth)."""
 
     problem: str
     strategy: str
@@ -51,6 +52,8 @@ class LoopResult:
     out: Optional[Path] = None
     notes: tuple[str, ...] = ()
     extra: dict = field(default_factory=dict)
+    measured: tuple = ()  # per metrics entry: (s, deviation) m the scans gave (None: not measured)
+    caps: tuple = ()  # per command: (v_min, v_max) m/s per segment of its caps (None: replayed)
 
     @property
     def figures(self) -> RunFigures:

@@ -18,7 +18,7 @@ import math
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Callable, Optional, Sequence, Union
+from typing import Callable, Optional, Union
 
 import numpy as np
 
@@ -43,7 +43,7 @@ from .store import RunStore, update_json, write_command_csv, write_profile_csv
 from .strategies import STEPWISE, Strategy, achieved_speeds, for_pass, make_strategy, require_scanner
 
 STRATEGIES = STEPWISE
-DEFAULT_STRATEGIES = ("open_loop", "inversion", "qp", "edge_learning")
+DEFAULT_STRATEGIES = ("open_loop", "adaptive_learning")  # the baseline and the recommended law (docs/loop.md)
 
 
 def simulate(problem: Union[Problem, str, Path], strategy: str, seed: int = 0, out: Optional[Path] = None,
@@ -67,13 +67,6 @@ def simulate(problem: Union[Problem, str, Path], strategy: str, seed: int = 0, o
         plan = plan_part(problem)
         plan_time = time.perf_counter() - t0
     if any(layer.helical for layer in plan.layers):
-        if settings.tracking != "relative":
-            raise InvalidInput(f"simulate {problem.name}: tracking {settings.tracking!r} is step-wise only; the "
-                               "continuous look-ahead keeps its own carry (use tracking 'relative')")
-        if settings.adapt:
-            raise InvalidInput(f"simulate {problem.name}: adapt (the online model estimate) is step-wise only; in "
-                               "continuous mode edge_learning learns the model's bias")
-
         result = simulate_continuous(problem, plan, strategy, seed, out, progress, resume=resume,
                                      replay_from=replay_from, settings=settings, faults=faults)
     else:
@@ -116,6 +109,7 @@ class _Stepwise:
 
     def run(self) -> LoopResult:
         metrics, commands, notes, elapsed = [], [], [], 0.0
+        seen, caps = [], []  # per layer: what the scan measured (s, deviation) and the command's caps (lo, hi)
         tops, references, start = {}, {}, 0  # per region: the last layer's measured top and true mean
         done_layers: list[int] = []
         if self.store is not None:
@@ -132,6 +126,8 @@ class _Stepwise:
                 deposited.append(self._deposited_from(state["truth"], self.plan.layers[index]))
                 metrics.append(LayerMetrics.from_json(state["metrics"]))
                 commands.append(SpeedProfile(np.array(state["command"]["breaks_m"]), np.array(state["command"]["speeds_m_s"])))
+                seen.append(_pair(state.get("measured"), "s_m", "deviation_m"))
+                caps.append(_pair(state.get("caps"), "v_min_m_s", "v_max_m_s"))
                 notes.extend(state["notes"])
                 elapsed += state["elapsed_s"]
                 region = self.plan.layers[index].region  # the last stored layer of each region carries it on
@@ -151,6 +147,8 @@ class _Stepwise:
             elapsed += layer_elapsed
             metrics.append(m)
             commands.append(command.profile)
+            seen.append(measured_profile(self._last["profile"]))
+            caps.append(command_caps(command))
             notes.extend(layer_notes)
             references[r] = m.mean
             if self.store is not None:
@@ -169,7 +167,7 @@ class _Stepwise:
             extra["model_estimate"] = self.estimate.summary()
         return LoopResult(self.problem.name, self.name, self.seed, "stepwise", tuple(metrics), tuple(commands),
                           self.plant.surface.layers, cad, elapsed, 0.0, None if self.store is None else self.store.out,
-                          tuple(notes), extra)
+                          tuple(notes), extra, tuple(seen), tuple(caps))
 
     # ----- one layer -----------------------------------------------------------------------------------
     def _layer(self, layer, top, reference):
@@ -198,7 +196,7 @@ class _Stepwise:
         if profile is not None:
             mp = deviation_metrics(layer.index, layer.base, profile.s[profile.valid], profile.deviation[profile.valid],
                                    float(done.frame.length), math.nan)
-            m = replace(m, measured_std=mp.std, measured_std_core=mp.std_core)
+            m = replace(m, measured_std=mp.std, measured_std_core=mp.std_core, measured_mean=mp.mean)
         self._last.update(command=command, profile=profile)
         return m, command, after, notes
 
@@ -240,7 +238,9 @@ class _Stepwise:
                            "deposited_m": done.deposited.tolist(), "speed_m_s": done.speed.tolist(),
                            "width_m": done.width, "crown_m": done.crown},
                  "strategy": self.strategy(layer).state(), "top_offset_m": self.offsets[layer.region],
-                 "top_points_m": None if top is None else np.asarray(top).tolist()}
+                 "top_points_m": None if top is None else np.asarray(top).tolist(),
+                 "measured": _plain(measured_profile(profile), "s_m", "deviation_m"),
+                 "caps": _plain(command_caps(command), "v_min_m_s", "v_max_m_s")}
 
         def write(tmp: Path):
             write_command_csv(tmp / "command.csv", command, achieved)
@@ -266,5 +266,22 @@ class _Stepwise:
         return cad_distance(self.plan, self.plant.surface, self.layers[-1])
 
 
-def strategies_for(mode: str, names: Optional[Sequence[str]] = None) -> tuple[str, ...]:
-    return tuple(names) if names else DEFAULT_STRATEGIES
+
+def measured_profile(profile) -> Optional[tuple[np.ndarray, np.ndarray]]:
+    """What the loop saw of a layer: (s, deviation) m of its height profile's valid bins (None: not scanned)."""
+    if profile is None:
+        return None
+    return np.asarray(profile.s[profile.valid]), np.asarray(profile.deviation[profile.valid])
+
+
+def command_caps(command) -> Optional[tuple[np.ndarray, np.ndarray]]:
+    """(v_min, v_max) m/s per segment of the caps a command was chosen within (None: replayed)."""
+    return None if command.caps is None else command.caps.bounds(command.segments.n)
+
+
+def _plain(pair, a: str, b: str) -> Optional[dict]:
+    return None if pair is None else {a: pair[0].tolist(), b: pair[1].tolist()}
+
+
+def _pair(data: Optional[dict], a: str, b: str) -> Optional[tuple[np.ndarray, np.ndarray]]:
+    return None if not data else (np.array(data[a], dtype=float), np.array(data[b], dtype=float))

@@ -43,7 +43,7 @@ controller plus a learned model bias fed into its target), `replay` (a recorded 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Optional
 
@@ -147,7 +147,7 @@ def achieved_speeds(command: "Command", shortfall: np.ndarray) -> np.ndarray:
 class Command:
     """The speeds to weld a layer with: the profile (m, m/s), the speed update behind it (None: nominal or
     replayed), what it is ('nominal', 'closed_loop', 'replay', 'nominal_no_scan'), its segments, the measured
-    heights it answered (m, the layer's frame) and the deposition it asked for (m; None: nominal)."""
+    heights it answered (m, the layer's frame), the deposition it asked for (m; None: nominal) and its caps."""
 
     profile: SpeedProfile
     update: Optional[SpeedUpdate]
@@ -155,6 +155,7 @@ class Command:
     segments: SegmentedLayer
     heights: Optional[np.ndarray] = None
     desired: Optional[np.ndarray] = None
+    caps: Optional[SpeedCaps] = None  # the caps the speeds were chosen within (None: replayed)
 
     def __post_init__(self):
         if self.desired is None and self.update is not None:
@@ -222,7 +223,8 @@ class Strategy:
         speeds = feedforward_speeds(self.model, layer, segments)
         if np.allclose(speeds, self.nominal, rtol=1e-6, atol=0):
             speeds = np.full(segments.n, self.nominal)
-        return Command(SpeedProfile(segments.breaks, speeds), None, kind, segments)
+        return Command(SpeedProfile(segments.breaks, speeds), None, kind, segments,
+                       caps=layer_caps(self.model, layer, segments, self.caps, self.nominal))
 
     def command(self, layer: Layer, length: float, top_points: Optional[np.ndarray]) -> Command:
         """The speeds for `layer` (weld path `length` m) from the measured top points (k, 3) m of the layer
@@ -234,7 +236,7 @@ class Strategy:
         segments = segments_of(length)
         heights = segment_heights(top_points, layer, segments)
         caps = layer_caps(self.model, layer, segments, self.caps, self.nominal, self.edge_slowdown)
-        command = self.speed_update(layer, segments, heights, caps)
+        command = replace(self.speed_update(layer, segments, heights, caps), caps=caps)
         self._book_caps(layer, command, caps)
         return command
 
@@ -467,13 +469,29 @@ class TickLaw:
 
     name = "open_loop"
     scans = True
+    closed = False
+    adapting = False  # uses the online model estimate whatever the settings say
 
     def __init__(self, model: DepositionModel, nominal: float, caps: SpeedCaps, layer_height: float, turn: float,
                  tick: float, settings: LoopSettings = LoopSettings(), replay_from: Optional[Path] = None):
-        self.model, self.nominal, self.caps, self.settings = model, nominal, caps, settings
+        if settings.tracking not in TRACKING:
+            raise InvalidInput(f"strategy {self.name!r}: tracking {settings.tracking!r}: one of {', '.join(TRACKING)}")
+        self.prior, self.nominal, self.caps, self.settings = model, nominal, caps, settings
         self.layer_height, self.turn, self.tick = layer_height, turn, tick
         self.rise = layer_height / turn
         self.replay_from = None if replay_from is None else Path(replay_from)
+        adapt = self.adapting or (settings.adapt and self.closed)
+        self.estimate = ModelEstimate(model, settings.adaptation) if adapt else None
+
+    @property
+    def model(self) -> DepositionModel:
+        """The deposition model the law inverts: the online estimate when it adapts, else the prior."""
+        return self.estimate.model if self.estimate is not None else self.prior
+
+    @property
+    def tracking(self) -> str:
+        """The target: the settings' ("relative" or "absolute"); the adaptive laws always track the plan."""
+        return "absolute" if self.adapting else self.settings.tracking
 
     def command(self, s: float) -> tuple[float, float, int]:
         """(speed m/s, desired deposition m (NaN: none), flags) for the torch at path position `s` (m)."""
@@ -484,6 +502,10 @@ class TickLaw:
 
     def learn(self, tick: int, travelled) -> None:
         """After tick `tick`; `travelled`: the helix plant's record of the speeds the torch travelled."""
+
+    def caps_now(self) -> tuple[float, float]:
+        """(v_min, v_max) m/s: the caps of the last command (the plan's)."""
+        return float(self.caps.v_min), float(self.caps.v_max)
 
     def state(self) -> dict:
         return {}
@@ -499,31 +521,75 @@ class TickLaw:
 
 
 class LookAhead(TickLaw):
-    """The ContinuousSpeedController: a per-position inversion of the look-ahead heights."""
+    """The ContinuousSpeedController: a per-position inversion of the look-ahead heights (tracking the measured
+    reference, or the helix's planned top). When it adapts, every LEARN_TICKS ticks the deposition measured
+    since (the surface one turn after minus the one under the torch there, at the speed travelled) is booked
+    into the online model estimate (`ModelEstimate`, the step-wise laws' own; a turn counts as a layer), and
+    the controller inverts the estimate within caps moved with its feed-forward speed."""
 
-    name = "inversion"
+    name, closed = "inversion", True
+    LEARN_TICKS = 50
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
+        settings = ContinuousSettings(window=self.tick, absolute=self.tracking == "absolute")
         self.controller = ContinuousSpeedController(self.model, self.caps, self.layer_height, self.turn,
-                                                    settings=ContinuousSettings(window=self.tick),
-                                                    start_speed=self.nominal)
+                                                    settings=settings, start_speed=self.nominal)
+        self.observed: list[tuple[np.ndarray, np.ndarray]] = []
+        self.booked = -math.inf  # m: the look-ahead position up to which the deposition went into the estimate
 
     def command(self, s):
         c = self.controller.command(s)
         return c.speed, c.desired, c.flags
 
+    def caps_now(self):
+        return self.controller.v_min, self.controller.v_max
+
     def observe(self, key, heights):
         self.controller.buffer.insert(key, heights)
+        if len(key):
+            self.observed.append((key, heights))
+
+    def learn(self, tick, travelled):
+        if self.estimate is None or not self.observed or tick % self.LEARN_TICKS:
+            return
+        x, v, dh = helix_deposition(self.observed, travelled, self.rise)
+        new = x + travelled.turn > self.booked
+        if new.sum() < 50:
+            return
+        span = float(x[new].max() - max(x[new].min(), self.booked - travelled.turn))
+        if self.estimate.update(v[new], dh[new], x[new], travelled.length, min(1.0, max(span, 1e-3) / travelled.turn)):
+            self.booked = float(x[new].max() + travelled.turn)
+            self._follow_estimate()
+
+    def _follow_estimate(self) -> None:
+        """The controller on the current estimate, its caps around the estimate's feed-forward speed."""
+        model = self.model
+        limits = tuple(v * MM for v in model.speed_range_mm_s)
+        v_d = np.clip(model.speed_mm_s(self.layer_height / MM, extrapolate=True), *model.speed_range_mm_s) * MM
+        caps = self.caps.around(np.array([v_d]), self.nominal, limits)
+        self.controller.set_model(model, SpeedCaps(float(caps.v_min[0]), float(caps.v_max[0]), caps.acceleration))
 
     def state(self):
-        return {"controller": self.controller.state()}
+        out = {"controller": self.controller.state()}
+        if self.estimate is not None:
+            out.update(model_estimate=self.estimate.state(), booked_m=None if not math.isfinite(self.booked) else self.booked)
+        return out
 
     def restore(self, state, history):
+        if self.estimate is not None:
+            self.estimate.restore(state.get("model_estimate"))
+            self.booked = -math.inf if state.get("booked_m") is None else float(state["booked_m"])
+            if self.estimate.updates:
+                self._follow_estimate()
         self.controller.restore(state["controller"])
+        self.observed = [(k, h) for k, h in history if len(k)]
 
     def summary(self):
-        return {"controller": "ContinuousSpeedController"}
+        out = {"controller": "ContinuousSpeedController", "tracking": self.tracking}
+        if self.estimate is not None:
+            out["model_estimate"] = self.estimate.summary()
+        return out
 
 
 class LookAheadQP(LookAhead):
@@ -533,28 +599,36 @@ class LookAheadQP(LookAhead):
         return ["continuous mode: 'qp' runs the continuous look-ahead controller (same as 'inversion')"]
 
 
+class LookAheadAdaptive(LookAhead):
+    """The look-ahead controller tracking the helix's planned top on the online model estimate."""
+
+    name, adapting = "adaptive", True
+
+
+class LookAheadAdaptiveLearning(LookAheadAdaptive):
+    name = "adaptive_learning"
+
+    def notes(self):
+        return ["continuous mode: the helix has no arc on / off inside the build to learn; 'adaptive_learning' "
+                "runs 'adaptive' (the look-ahead controller on the online estimate, tracking the planned top)"]
+
+
 class LookAheadLearning(LookAhead):
     """The controller plus the learned model bias: the measured deposition one turn back minus the model's
     prediction, blended in every LEARN_TICKS ticks and taken off the controller's target."""
 
     name = "edge_learning"
-    LEARN_TICKS = 50
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
-        self.observed: list[tuple[np.ndarray, np.ndarray]] = []
         self.learned_bias = 0.0
 
     def command(self, s):
         self.controller.layer_height = self.layer_height - self.learned_bias
         return super().command(s)
 
-    def observe(self, key, heights):
-        super().observe(key, heights)
-        if len(key):
-            self.observed.append((key, heights))
-
     def learn(self, tick, travelled):
+        super().learn(tick, travelled)
         if self.observed and tick % self.LEARN_TICKS == 0:
             self.learned_bias = _bias(self.observed, travelled, self.model, self.rise, self.learned_bias,
                                       self.settings.learning_rate)
@@ -565,7 +639,6 @@ class LookAheadLearning(LookAhead):
     def restore(self, state, history):
         super().restore(state, history)
         self.learned_bias = state["learned_bias_m"]
-        self.observed = [(k, h) for k, h in history if len(k)]
 
     def summary(self):
         return dict(super().summary(), learned_bias_mm=round(self.learned_bias / MM, 4))
@@ -598,34 +671,46 @@ class TickReplay(TickLaw):
         return {"controller": "replay"}
 
 
-def _bias(observed, travelled, model, rise, current: float, gamma: float) -> float:
-    """The model's bias (m): measured deposition (the surface one turn after minus the one under the torch
-    there) minus the model at the speed travelled (`travelled.speed` per cell of `travelled.grid` m, a turn
-    `travelled.turn` m), over the last turn of cells measured on both, blended into `current`."""
+def helix_deposition(observed, travelled, rise) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What the helix laid, from the look-ahead samples `observed` ((key, heights) chunks, m): at each sample
+    position x measured on both turns (x and x - turn), the deposition of the cell the torch laid at x - turn
+    (the surface one turn after minus the one under it, e(x) - e(x - turn) + the rise of a turn) and the
+    speed travelled there (`travelled.speed` per cell of `travelled.grid` m, a turn `travelled.turn` m):
+    (positions x - turn, speeds m/s, depositions m), over the samples after the first turn measured."""
+    empty = (np.zeros(0), np.zeros(0), np.zeros(0))
     keys = np.concatenate([k for k, _ in observed])
     heights = np.concatenate([h for _, h in observed])
     if len(keys) < 100:
-        return current
+        return empty
     order = np.argsort(keys, kind="stable")
     keys, heights = keys[order], heights[order]
     turn = travelled.turn
     later = keys[keys >= keys[0] + turn]
-    if len(later) < 50:
-        return current
-    later = later[later >= later[-1] - turn]
+    if not len(later):
+        return empty
     after = np.interp(later, keys, heights) - rise * later
     before = np.interp(later - turn, keys, heights) - rise * (later - turn)
     cells = np.clip(np.rint((later - turn) / travelled.grid).astype(np.int64), 0, travelled.n - 1)
     v = travelled.speed[cells]
     ok = np.isfinite(v)
-    if ok.sum() < 50:
+    return later[ok] - turn, v[ok], (after - before)[ok] + turn * rise
+
+
+def _bias(observed, travelled, model, rise, current: float, gamma: float) -> float:
+    """The model's bias (m): measured deposition (`helix_deposition`) minus the model at the speed travelled,
+    over the last turn of cells measured on both, blended into `current`."""
+    x, v, dh = helix_deposition(observed, travelled, rise)
+    if len(x) < 50:
         return current
-    predicted = deposited(model, v[ok])
-    error = float(np.mean((after - before)[ok] + turn * rise - predicted))
+    last = x >= x[-1] - travelled.turn
+    if last.sum() < 50:
+        return current
+    error = float(np.mean(dh[last] - deposited(model, v[last])))
     return current + gamma * (error - current)
 
 
-TICK_LAWS = {law.name: law for law in (TickLaw, LookAhead, LookAheadQP, LookAheadLearning, TickReplay)}
+TICK_LAWS = {law.name: law for law in (TickLaw, LookAhead, LookAheadQP, LookAheadLearning, LookAheadAdaptive,
+                                          LookAheadAdaptiveLearning, TickReplay)}
 CONTINUOUS = tuple(TICK_LAWS)
 
 

@@ -79,10 +79,12 @@ def curve_section(curve: PathFrame, start: float, end: float, index: int) -> tup
 
 def chunk_heights(scan: Scan, cell: Cell, curve: PathFrame, positions, layer: Optional[int] = None,
                   settings: ScanSettings = STREAM_SETTINGS, sensor: LaserSensor = LaserSensor(),
-                  part_frame: str = "S1.tcp") -> HeightSamples:
+                  part_frame: str = "S1.tcp", expected: float = 0.0) -> HeightSamples:
     """Heights (module docstring) of the chunk `scan` at `positions` (n,) m along `curve` (increasing; each
     bin reaches halfway to its neighbours), `layer` the index the chunk must be labelled with (default: the
-    scan's own). A bad chunk is a gap, never an exception; InvalidInput only for bad positions."""
+    scan's own); `expected` m: where the top should lie from the curve along its build direction (the search
+    window and the offset check are centred on it: what the last chunk measured, so the window follows a part
+    that drifts from its plan). A bad chunk is a gap, never an exception; InvalidInput only for bad positions."""
     s = np.asarray(positions, dtype=float)
     if s.ndim != 1 or not np.all(np.isfinite(s)) or np.any(np.diff(s) <= 0):
         raise InvalidInput("chunk heights: positions must be an increasing 1-d array of finite path positions (m)")
@@ -100,7 +102,7 @@ def chunk_heights(scan: Scan, cell: Cell, curve: PathFrame, positions, layer: Op
         reach = half + settings.cross_window
         section, start = curve_section(curve, s[0] - reach, s[-1] + reach, layer)
         local = np.clip(s - start, 0.0, section.length)
-        profile = profile_from_points(cloud.points, section, local, settings)
+        profile = profile_from_points(cloud.points, section, local, settings, expected=expected)
     except ScanError as exc:
         return HeightSamples(layer, s, nan, np.zeros(len(s)), str(exc), {"profiles": scan.n_profiles})
     deviation = np.where(profile.valid, profile.deviation, np.nan)

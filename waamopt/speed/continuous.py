@@ -15,6 +15,15 @@ for torch position s (m):
 The carry window is where the torch deposited the surface that `ref` averages, so what the caps kept back there
 (and the re-referencing to the measured mean would lose) is put back exactly once, as in step-wise mode; the
 base the first turn welds on has no residual.
+
+With `ContinuousSettings(absolute=True)` the target is the helix's planned top (the heights are measured from
+it: e = 0 there): offset = ref + layer_height is how far the surface the reference averages lies from its plan,
+and target = ref + rise s + layer_height - offset, i.e. D = -e(s), the planned top, with no carry: what the
+caps keep back shows in the next turn's look-ahead and is asked for again, so the part keeps to its plan under
+a biased model (as step-wise "absolute" tracking). The correction -offset is clipped to half of the deposition
+the caps leave above and below the layer height, so that far from the plan (the helix's first turn starts on
+a flat base under a rising target) the per-position correction keeps the other half: the part closes the gap
+over a few turns and stays flat meanwhile.
 """
 
 from __future__ import annotations
@@ -31,6 +40,8 @@ from ..process import DepositionModel
 from ..units import MM
 from .targets import cap_bounds
 from .values import SegmentFlag, SpeedCaps
+
+CLOSING = 0.5  # absolute tracking: the share of the caps' room a turn that may close a gap to the plan
 
 
 class LookAheadBuffer:
@@ -124,11 +135,13 @@ class ContinuousSettings:
     """window m: heights averaged around the torch (the published implementation updates every 0.8 mm);
     fill_factor: with no sample in the window, look this many windows wide before keeping the nominal
     deposition; reference_length m: look-ahead averaged for the reference height (None: half a turn, where the
-    scanner rides)."""
+    scanner rides); absolute: track the helix's planned top instead of the measured reference (module
+    docstring)."""
 
     window: float = 0.8e-3
     fill_factor: float = 4.0
     reference_length: Optional[float] = None
+    absolute: bool = False
 
     def __post_init__(self):
         if not (math.isfinite(self.window) and self.window > 0) or not (math.isfinite(self.fill_factor) and self.fill_factor >= 1):
@@ -204,6 +217,11 @@ class ContinuousSpeedController:
         self._history_start = int(state["history_start"])
         self.buffer.restore(state["buffer"])
 
+    def set_model(self, model: DepositionModel, caps: SpeedCaps) -> None:
+        """Invert `model` within `caps` from the next command on (an online estimate of the model)."""
+        self.model = model
+        self.set_caps(caps)
+
     def set_caps(self, caps: SpeedCaps) -> None:
         """Change the caps from the next command on (e.g. tighter ones for the first turns). If the last speed
         lies outside the new caps, the commands move toward them as fast as the acceleration cap allows."""
@@ -251,8 +269,15 @@ class ContinuousSpeedController:
         if len(x):  # the reference and the path the torch deposited it along, one turn back
             self.reference = float(np.mean(heights - self.rise * x))
             self._carry_window = (x[0] - self.turn_length, max(x[-1], x[0] + self.settings.window) - self.turn_length)
-        carry = self.carry_over(*self._carry_window) if self._carry_window else 0.0
-        if count and self.reference is not None:
+        carry = self.carry_over(*self._carry_window) if self._carry_window and not self.settings.absolute else 0.0
+        if count and self.reference is not None and self.settings.absolute:
+            # the planned top: the measured reference's offset from the plan taken off, at most half of what
+            # the caps leave around the layer height a turn, so the part stays flat while it closes a gap
+            planned = self.rise * self.turn_length
+            lo, hi = (v * MM - self.layer_height for v in self._dh_range_mm)
+            correction = min(max(-(self.reference + planned), CLOSING * lo), CLOSING * hi)
+            desired = self.reference + self.rise * s + self.layer_height + correction - h
+        elif count and self.reference is not None:
             desired = self.reference + self.rise * s + self.layer_height + carry - h
         else:
             desired = self.layer_height + carry
