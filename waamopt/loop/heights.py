@@ -118,9 +118,10 @@ class Plausibility:
     """When a processed scan is refused as the measurement of its pass (`check_measurement`). Over the pass's
     interior segments (farther than `zone` m from arc on / off): the fresh top must stand at least
     `min_deposit` planned thicknesses above the top measured beneath it (the layer beneath, or the plate for
-    a region's first pass) - a scan of the plate, or of a lower layer, does not; its STD along the pass must
-    be at least `min_std` m (a fresh bead is never flatter: the plate reads 0.001-0.006 mm, a bead's top
-    0.05-0.3 mm); at least `min_coverage` of all the pass's segments must be measured; and its mean must lie
+    a region's first pass) - a scan of the plate, or of a lower layer, does not; its STD along the whole pass
+    must be at least `min_std` m (a fresh bead, its arc-on hump and arc-off crater included, is never flatter:
+    the plate reads 0.001-0.006 mm, a bead 0.1-1 mm; the interior of a short pass alone can be 0.01 mm flat);
+    at least `min_coverage` of all the pass's segments must be measured; and its mean must lie
     within `offset_layers` planned thicknesses (at least `min_offset` m) of where the pass's top is expected
     (`expected_offset`: the layer beneath as measured plus what the speeds welded lay) - farther, it is
     another pass's top (a scan labelled with the wrong layer)."""
@@ -174,7 +175,7 @@ def check_measurement(layer: Layer, segments: SegmentedLayer, after: Optional[np
             if fresh < checks.min_deposit * thickness:
                 raise ScanRefused(f"{where} reads a top {fresh / MM:+.2f} mm above the one measured beneath it (a "
                                   f"{thickness / MM:.2f} mm layer was welded): it sees a lower layer, not the fresh bead")
-    spread = float(np.std(heights[inside]))
+    spread = float(np.std(heights[measured]))  # the whole pass: a bead's arc on / off ends are never flat
     if spread < checks.min_std:
         raise ScanRefused(f"{where} is flat to {spread / MM:.4f} mm along the pass (a fresh bead is rougher than "
                           f"{checks.min_std / MM:g} mm): is it the plate or a stuck sensor?")
@@ -184,3 +185,4 @@ def check_measurement(layer: Layer, segments: SegmentedLayer, after: Optional[np
         raise ScanRefused(f"{where} reads its top {(offset - expected) / MM:+.2f} mm from where it is expected "
                           f"({expected / MM:+.2f} mm from its plan: the layer beneath as measured and what was welded on "
                           f"it; limit {limit / MM:.2f} mm): is this a scan of another pass?")
+

@@ -349,6 +349,7 @@ class EdgeLearning(QP):
     """The QP plus the learned repeatable error of the edges (and the bias), fed forward."""
 
     name = "edge_learning"
+    learns_bias = True  # the interior mean of the error is learned too (the library model's bias)
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
@@ -379,8 +380,9 @@ class EdgeLearning(QP):
         start, end = _blend(self.learned_start, start, gamma), _blend(self.learned_end, end, gamma)
         bias = start[-1]  # beyond LEARN_ZONE: the interior mean (the model's bias persists: not forgotten)
         beta = self.settings.forgetting
-        self.learned_start = bias + beta * (start - bias)
-        self.learned_end = bias + beta * (end - bias)
+        keep = bias if self.learns_bias else 0.0  # on the online estimate the bias is the estimate's to carry
+        self.learned_start = keep + beta * (start - bias)
+        self.learned_end = keep + beta * (end - bias)
         self.learned_layers += 1
 
     def learned(self, segments: SegmentedLayer) -> np.ndarray:
@@ -404,11 +406,12 @@ class EdgeLearning(QP):
 
 class AdaptiveLearning(EdgeLearning):
     """Edge learning on the online model estimate, tracking the planned top: the estimate carries the model's
-    bias (shared by the passes of a material and feed), the learned error the repeatable edges of each pass;
-    near arc on / off the torch may slow to v_d / 2.5 (within the model's range) to fill the craters it
-    anticipates."""
+    bias (shared by the passes of a material and feed), the learned error only the repeatable edges of each
+    pass (their departure from the interior: learning the bias too would count it twice, the estimate's and
+    the learned one, and the learned one stays while the estimate converges); near arc on / off the torch may
+    slow to v_d / 2.5 (within the model's range) to fill the craters it anticipates."""
 
-    name, adapting, edge_slowdown = "adaptive_learning", True, 2.5
+    name, adapting, edge_slowdown, learns_bias = "adaptive_learning", True, 2.5, False
 
 
 class Replay(Strategy):
