@@ -104,7 +104,12 @@ def for_pass(model: DepositionModel, layer: Layer, nominal: float, caps: SpeedCa
 
 def feedforward_speeds(model: DepositionModel, layer: Layer, segments: SegmentedLayer) -> np.ndarray:
     """(n,) m/s: v_d,k = f^-1(planned thickness_k), the model's speed for the planned layer, within its range."""
-    v = model.speed_mm_s(planned_thickness(layer, segments) / MM, extrapolate=True)
+    return feedforward(model, planned_thickness(layer, segments))
+
+
+def feedforward(model: DepositionModel, thickness) -> np.ndarray:
+    """m/s: f^-1(thickness) (m, array), the model's speed for it, within the model's identified range."""
+    v = model.speed_mm_s(np.asarray(thickness, dtype=float) / MM, extrapolate=True)
     return np.clip(v, *model.speed_range_mm_s) * MM
 
 
@@ -569,8 +574,7 @@ class LookAhead(TickLaw):
         """The controller on the current estimate, its caps around the estimate's feed-forward speed."""
         model = self.model
         limits = tuple(v * MM for v in model.speed_range_mm_s)
-        v_d = np.clip(model.speed_mm_s(self.layer_height / MM, extrapolate=True), *model.speed_range_mm_s) * MM
-        caps = self.caps.around(np.array([v_d]), self.nominal, limits)
+        caps = self.caps.around(feedforward(model, [self.layer_height]), self.nominal, limits)
         self.controller.set_model(model, SpeedCaps(float(caps.v_min[0]), float(caps.v_max[0]), caps.acceleration))
 
     def state(self):
