@@ -369,28 +369,21 @@ def _run(strategy, speeds_mm_s, problem="wall_er4043"):
 
 def test_speeds_png_draws_every_layer_without_an_axis_offset(monkeypatch):
     """speeds.png drew 4 layers of the run with a '+4.299' offset on its speed axis (commands a few thousandths
-    apart read as a flat line of thousandths); now every layer, coloured by layer, speeds in plain mm/s, the
-    problem in the title."""
+    apart read as a flat line of thousandths); now every layer, speeds in plain mm/s, the problem in the title."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
     from waamopt.loop import plots as loop_plots
 
     layers = [[4.299 + 0.001 * k, 4.3, 4.301 - 0.0005 * k] for k in range(9)]
-    results = {"open_loop": _run("open_loop", layers[:1] * 9), "qp": _run("qp", layers)}
-    runs = loop_plots.speed_commands(results)
-    assert [(r.strategy, r.layers) for r in runs] == [("qp", tuple(range(9)))]
-    for profile, wanted in zip(runs[0].profiles, layers):
-        np.testing.assert_allclose(profile.speeds, np.asarray(wanted) * 1e-3)
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-
-    fig = loop_plots.speeds_figure(results)
+    data = loop_plots.plot_data({"open_loop": _run("open_loop", layers[:1] * 9), "qp": _run("qp", layers)})
+    fig = loop_plots.speeds_figure(data)
     FigureCanvasAgg(fig).draw()
-    ax = fig.axes[0]
-    assert len(ax.get_lines()) == 9
+    ax = next(a for a in fig.axes if a.get_title().startswith("wall_er4043: qp"))
+    assert len([line for line in ax.get_lines() if len(line.get_xdata()) > 1]) >= 9  # every layer's command
     assert ax.yaxis.get_major_formatter().get_offset() == ""
     low, high = ax.get_ylim()
     assert high - low >= 1.0  # thousandths of a mm/s are not blown up to fill the axis
-    assert fig._suptitle.get_text().startswith("wall_er4043: ")
-    for figure in (loop_plots.heights_figure, loop_plots.layer_std_figure):
-        assert figure({"qp": _run("qp", layers)})._suptitle.get_text().startswith("wall_er4043: ")
+    assert all(a.get_title().startswith("wall_er4043: ") for a in fig.axes if a.get_title())
 
 
 def scene_messages(html: str) -> list[dict]:

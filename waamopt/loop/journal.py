@@ -126,6 +126,15 @@ class Journal:
         last = max(below, key=lambda k: self.layers[k].level)
         return self.read(last)["state"], last
 
+    def latest_estimate(self, layer: int) -> Optional[dict]:
+        """The shared model estimate (one per material and feed) of the latest update before `layer`, of any
+        region; None if none kept one."""
+        for k in sorted((k for k in self.entries() if k < layer), reverse=True):
+            estimate = self.read(k)["state"].get("model_estimate")
+            if estimate:
+                return estimate
+        return None
+
     def read(self, layer: int) -> dict:
         """The entry of `layer`, checked (`check_entry`)."""
         path = self.dir / f"L{layer:03d}" / ENTRY

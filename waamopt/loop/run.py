@@ -20,12 +20,12 @@ import math
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Callable, Optional, Sequence, Union
+from typing import Callable, Optional, Union
 
 import numpy as np
 
 from ..cell import load_cell
-from ..errors import InvalidInput, ScanError
+from ..errors import InvalidInput, ScanError, ScanRefused
 from ..paths import SpeedProfile
 from ..plan import Plan, plan_part
 from ..plan.folder import write_trajectory_csv
@@ -35,7 +35,8 @@ from ..scanning.profile import PathFrame
 from ..sim import DepositedLayer, PartSurface, SimulatedScanner
 from ..units import MM
 from .continuous import simulate_continuous
-from .heights import expected_offset, segment_heights, top_offset
+from .adaptation import ModelEstimate
+from .heights import check_measurement, expected_offset, level_shares, pass_scan_settings, segment_heights, top_offset
 from .metrics import LayerMetrics, deviation_metrics, truth_metrics
 from .next_layer import LayerMotions, next_layer, write_layer_jobs
 from .result import LoopResult, cad_distance, loop_context, run_meta, speed_caps
@@ -44,7 +45,7 @@ from .store import RunStore, update_json, write_command_csv, write_profile_csv
 from .strategies import STEPWISE, Strategy, for_pass, make_strategy, require_scanner
 
 STRATEGIES = STEPWISE
-DEFAULT_STRATEGIES = ("open_loop", "inversion", "qp", "edge_learning")
+DEFAULT_STRATEGIES = ("open_loop", "adaptive_learning")  # the baseline and the recommended law (docs/loop.md)
 
 
 def simulate(problem: Union[Problem, str, Path], strategy: str, seed: int = 0, out: Optional[Path] = None,
@@ -68,13 +69,6 @@ def simulate(problem: Union[Problem, str, Path], strategy: str, seed: int = 0, o
         plan = plan_part(problem)
         plan_time = time.perf_counter() - t0
     if any(layer.helical for layer in plan.layers):
-        if settings.tracking != "relative":
-            raise InvalidInput(f"simulate {problem.name}: tracking {settings.tracking!r} is step-wise only; the "
-                               "continuous look-ahead keeps its own carry (use tracking 'relative')")
-        if settings.adapt:
-            raise InvalidInput(f"simulate {problem.name}: adapt (the online model estimate) is step-wise only; in "
-                               "continuous mode edge_learning learns the model's bias")
-
         result = simulate_continuous(problem, plan, strategy, seed, out, progress, resume=resume,
                                      replay_from=replay_from, settings=settings, faults=faults)
     else:
@@ -96,6 +90,9 @@ class _Stepwise:
             raise InvalidInput(f"simulate {problem.name}: the plan has no weld")
         self.scenario, self.model, self.plant = loop_context(problem, plan, self.seed)
         self.strategies: dict[int, Strategy] = {}  # one control law per region (its own residual and learning)
+        # one online model estimate per material and feed, shared by the passes that adapt
+        self.estimate = ModelEstimate(self.model, settings.adaptation)
+        self.shares = level_shares(self.layers)
         self.offsets: dict[int, float] = {}  # per region: m, its top's offset from the plan (measured or expected)
         self.strategy(self.layers[0])  # made now: a strategy that cannot run (replay without a run) says so first
         self.store = RunStore(out) if out is not None else None
@@ -108,11 +105,13 @@ class _Stepwise:
         if layer.region not in self.strategies:
             model, nominal, caps = for_pass(self.model, layer, self.plan.nominal_speed, speed_caps(self.plan, self.settings))
             self.strategies[layer.region] = make_strategy(self.name, model, nominal, caps, self.settings,
-                                                          self.replay_from)
+                                                          self.replay_from, estimate=self.estimate,
+                                                          stepover=layer.stepover, share=self.shares[layer.region])
         return self.strategies[layer.region]
 
     def run(self) -> LoopResult:
         metrics, commands, notes, elapsed = [], [], [], 0.0
+        seen, caps = [], []  # per layer: what the scan measured (s, deviation) and the command's caps (lo, hi)
         tops, references, start = {}, {}, 0  # per region: the last layer's measured top and true mean
         done_layers: list[int] = []
         if self.store is not None:
@@ -129,6 +128,8 @@ class _Stepwise:
                 deposited.append(self._deposited_from(state["truth"], self.plan.layers[index]))
                 metrics.append(LayerMetrics.from_json(state["metrics"]))
                 commands.append(SpeedProfile(np.array(state["command"]["breaks_m"]), np.array(state["command"]["speeds_m_s"])))
+                seen.append(_pair(state.get("measured"), "s_m", "deviation_m"))
+                caps.append(_pair(state.get("caps"), "v_min_m_s", "v_max_m_s"))
                 notes.extend(state["notes"])
                 elapsed += state["elapsed_s"]
                 region = self.plan.layers[index].region  # the last stored layer of each region carries it on
@@ -148,6 +149,8 @@ class _Stepwise:
             elapsed += layer_elapsed
             metrics.append(m)
             commands.append(command.profile)
+            seen.append(measured_profile(self._last["profile"]))
+            caps.append(command_caps(command))
             references[r] = m.mean
             if self.store is not None:
                 self._write(layer, command, tops[r], m, layer_notes, layer_elapsed)  # (may note its jobs)
@@ -157,11 +160,16 @@ class _Stepwise:
         t0 = time.perf_counter()
         cad = self._cad()
         elapsed += time.perf_counter() - t0
-        laws = {r: law.summary() for r, law in sorted(self.strategies.items()) if law.summary()}
+        shared = any(law.estimate is self.estimate for law in self.strategies.values())
+        laws = {r: {k: v for k, v in law.summary().items() if not (shared and k == "model_estimate")}
+                for r, law in sorted(self.strategies.items())}
+        laws = {r: v for r, v in laws.items() if v}
         extra = {} if not laws else next(iter(laws.values())) if len(laws) == 1 else {"regions": laws}
+        if shared:
+            extra["model_estimate"] = self.estimate.summary()
         return LoopResult(self.problem.name, self.name, self.seed, "stepwise", tuple(metrics), tuple(commands),
                           self.plant.surface.layers, cad, elapsed, 0.0, None if self.store is None else self.store.out,
-                          tuple(notes), extra)
+                          tuple(notes), extra, tuple(seen), tuple(caps))
 
     # ----- one layer -----------------------------------------------------------------------------------
     def _layer(self, layer, top, reference):
@@ -175,7 +183,8 @@ class _Stepwise:
         # where the scan should find the top: on what was measured below, plus what the speeds welded lay
         expected = expected_offset(strategy.model, layer, command.segments, achieved, self.offsets.get(layer.region, 0.0))
         if strategy.scans and self.measures:
-            profile, notes = self._measure(layer, expected)
+            profile, notes = self._measure(layer, expected, command.segments, top)
+        notes = strategy.take_notes() + notes
         after = None if profile is None else profile.top_points[profile.valid]
         strategy.observe(layer, command, achieved, top, after)
         measured = None if after is None else top_offset(segment_heights(after, layer, command.segments), command.segments)
@@ -184,13 +193,14 @@ class _Stepwise:
         if profile is not None:
             mp = deviation_metrics(layer.index, layer.base, profile.s[profile.valid], profile.deviation[profile.valid],
                                    float(done.frame.length), math.nan)
-            m = replace(m, measured_std=mp.std, measured_std_core=mp.std_core)
+            m = replace(m, measured_std=mp.std, measured_std_core=mp.std_core, measured_mean=mp.mean)
         self._last.update(command=command, profile=profile)
         return m, command, after, notes
 
-    def _measure(self, layer, expected: float):
+    def _measure(self, layer, expected: float, segments, before):
         """Scan the layer (rescanning a refused scan up to scan_attempts times), looking for its top `expected`
-        (m) off its planned top: (HeightProfile or None, notes)."""
+        (m) off its planned top, refusing a scan that cannot be the fresh top of the pass welded on `segments`
+        over the top measured `before` (heights.check_measurement): (HeightProfile or None, notes)."""
         step = self.scans.get(layer.index)
         if step is None:
             return None, [f"layer {layer.index}: the plan has no scan; the next layer keeps nominal speeds"]
@@ -201,8 +211,10 @@ class _Stepwise:
             if self.faults is not None:
                 scan = self.faults(scan, layer.index, attempt)
             try:
-                profile = height_profile(scan, self.cell, layer, settings=self.scan_settings, expected=expected)
-            except ScanError as exc:
+                settings = pass_scan_settings(self.scan_settings, layer, self.plan.part.bead_width)
+                profile = height_profile(scan, self.cell, layer, settings=settings, expected=expected)
+                check_measurement(layer, segments, profile.top_points[profile.valid], before, expected)
+            except (ScanError, ScanRefused) as exc:
                 self._last["scans"].append((f"scan_failed_{attempt}.npz", scan))
                 notes.append(f"layer {layer.index}: scan attempt {attempt + 1} refused ({exc})"
                              + ("; rescanning" if attempt + 1 < self.settings.scan_attempts
@@ -223,7 +235,9 @@ class _Stepwise:
                            "deposited_m": done.deposited.tolist(), "speed_m_s": done.speed.tolist(),
                            "width_m": done.width, "crown_m": done.crown},
                  "strategy": self.strategy(layer).state(), "top_offset_m": self.offsets[layer.region],
-                 "top_points_m": None if top is None else np.asarray(top).tolist()}
+                 "top_points_m": None if top is None else np.asarray(top).tolist(),
+                 "measured": _plain(measured_profile(profile), "s_m", "deviation_m"),
+                 "caps": _plain(command_caps(command), "v_min_m_s", "v_max_m_s")}
 
         def write(tmp: Path):
             jobs = write_layer_jobs(last["step"], tmp / "jobs", self.cell, refuse=False)  # what a real cell would run
@@ -255,5 +269,22 @@ class _Stepwise:
         return cad_distance(self.plan, self.plant.surface, self.layers[-1])
 
 
-def strategies_for(mode: str, names: Optional[Sequence[str]] = None) -> tuple[str, ...]:
-    return tuple(names) if names else DEFAULT_STRATEGIES
+
+def measured_profile(profile) -> Optional[tuple[np.ndarray, np.ndarray]]:
+    """What the loop saw of a layer: (s, deviation) m of its height profile's valid bins (None: not scanned)."""
+    if profile is None:
+        return None
+    return np.asarray(profile.s[profile.valid]), np.asarray(profile.deviation[profile.valid])
+
+
+def command_caps(command) -> Optional[tuple[np.ndarray, np.ndarray]]:
+    """(v_min, v_max) m/s per segment of the caps a command was chosen within (None: replayed)."""
+    return None if command.caps is None else command.caps.bounds(command.segments.n)
+
+
+def _plain(pair, a: str, b: str) -> Optional[dict]:
+    return None if pair is None else {a: pair[0].tolist(), b: pair[1].tolist()}
+
+
+def _pair(data: Optional[dict], a: str, b: str) -> Optional[tuple[np.ndarray, np.ndarray]]:
+    return None if not data else (np.array(data[a], dtype=float), np.array(data[b], dtype=float))

@@ -21,14 +21,15 @@ from typing import Optional
 
 import numpy as np
 
-from ..errors import InvalidInput, NoScanner, ScanError
+from ..errors import InvalidInput, NoScanner, ScanError, ScanRefused, SpeedsOnCap
 from ..paths import SpeedProfile
 from ..plan.folder import PlanFolder, write_trajectory_csv
 from ..process import deposition_model
 from ..scanning import ScanSettings, height_profile, read_scan
 from ..speed import SegmentedLayer, SpeedCaps
 from ..units import MM
-from .heights import expected_offset, segment_heights, top_offset
+from .adaptation import ModelEstimate
+from .heights import check_measurement, expected_offset, level_shares, pass_scan_settings, segment_heights, top_offset
 from .journal import LOCK_WAIT_S, Journal, file_sha256
 from .next_layer import LayerMotions, next_layer, write_layer_jobs
 from .settings import LoopSettings
@@ -36,8 +37,6 @@ from .store import update_json, write_command_csv
 from .strategies import CLOSED_LOOP, Command, for_pass, make_strategy
 
 NEEDS = "`waamopt update` (the runtime step reads the last layer's scan)"
-LAYER_FIT = 0.5  # a scan whose top is farther than this many layer thicknesses (at least 1 mm) from where its
-# layer's top is expected is refused: a scan labelled with the wrong layer
 
 
 @dataclass(frozen=True)
@@ -102,9 +101,12 @@ def _update(folder: PlanFolder, journal: Journal, cell, scan_file: Path, scan, s
     summary, layers = folder.summary, journal.layers
     scanned, layer = layers[scan.layer], layers[nxt]
     v_min, v_max = (v * MM for v in summary["speed_caps_mm_s"])
-    model, nominal, plan_caps = for_pass(deposition_model(summary["material"], summary["feed_ipm"]), layer,
-                                         summary["nominal_speed_mm_s"] * MM, SpeedCaps(v_min, v_max, settings.acceleration))
-    law = make_strategy(strategy, model, nominal, plan_caps, settings)
+    library = deposition_model(summary["material"], summary["feed_ipm"])
+    model, nominal, plan_caps = for_pass(library, layer, summary["nominal_speed_mm_s"] * MM,
+                                         SpeedCaps(v_min, v_max, settings.acceleration))
+    estimate = ModelEstimate(library, settings.adaptation)  # one per material and feed, shared by the regions
+    law = make_strategy(strategy, model, nominal, plan_caps, settings, estimate=estimate, stepover=layer.stepover,
+                        share=level_shares(layers.values())[layer.region])
     notes = []
     if state and state.get("layer") != previous_pass(layers, scanned):
         notes.append(f"the last update of this region (layer {entry_layer}) was from the scan of layer {state.get('layer')}, "
@@ -119,6 +121,9 @@ def _update(folder: PlanFolder, journal: Journal, cell, scan_file: Path, scan, s
     elif state:  # written by another law: only the carry continues
         law.carry = float(state["law"].get("carry_m", 0.0))
         notes.append(f"the last update used {state['strategy']!r}: only its carry continues")
+    shared = journal.latest_estimate(nxt)
+    if law.estimate is estimate and shared:
+        estimate.restore(shared)  # the latest, whichever region's update it came from
     # what layer `scan.layer` was welded with: the last update's command, else the plan's nominal speeds
     welded = state.get("command")
     if welded is not None and welded.get("layer") == scan.layer:
@@ -133,21 +138,23 @@ def _update(folder: PlanFolder, journal: Journal, cell, scan_file: Path, scan, s
         achieved = command.profile.speeds
     expected = expected_offset(law.model, scanned, command.segments, achieved, float(state.get("top_offset_m", 0.0)))
     try:
-        profile = height_profile(scan, cell, scanned, settings=ScanSettings(bin_width=0.5e-3), expected=expected)
+        scan_settings = pass_scan_settings(ScanSettings(bin_width=0.5e-3), scanned, summary.get("bead_width_mm", 4.0) * MM)
+        profile = height_profile(scan, cell, scanned, settings=scan_settings, expected=expected)
     except ScanError as exc:
         raise ScanError(f"{scan_file}: {exc}; nothing was written") from None
     before = None if state.get("top_points_m") is None else np.array(state["top_points_m"])
     after = profile.top_points[profile.valid]
     measured = top_offset(segment_heights(after, scanned, command.segments), command.segments)
-    thickness = float(np.mean(scanned.thickness))
-    if measured is not None and abs(measured - expected) > max(LAYER_FIT * thickness, 1e-3):
-        raise ScanError(f"{scan_file}: the scanned top is {(measured - expected) / MM:+.2f} mm from where the top of layer "
-                        f"{scan.layer} is expected ({expected / MM:+.2f} mm from its plan: the layer below as measured "
-                        f"and what was welded on it; layers are {thickness / MM:.2f} mm): is this a scan of another "
-                        "layer? Nothing was written")
+    try:  # the loop's own criterion (heights.check_measurement)
+        check_measurement(scanned, command.segments, after, before, expected)
+    except ScanRefused as exc:
+        raise ScanRefused(f"{scan_file}: {exc}; nothing was written") from None
     law.observe(scanned, command, achieved, before, after)
     step = next_layer(law, LayerMotions.of_folder(folder, nxt, cell, layers), after, cell)
     new, trajectory, new_achieved = step.command, step.weld, step.achieved
+    capped = law.take_notes()
+    if capped:
+        raise SpeedsOnCap(f"{scan_file}: {'; '.join(capped)}; nothing was written")
     record = dict(update_json(new), scan=str(Path(scan_file).resolve()), scanned_layer=scan.layer, layer=nxt,
                   strategy=strategy, tracking=law.tracking, valid_bins=int(profile.valid.sum()), bins=len(profile.valid),
                   expected_offset_mm=round(expected / MM, 4),
@@ -168,7 +175,8 @@ def _update(folder: PlanFolder, journal: Journal, cell, scan_file: Path, scan, s
         "law": law.state(), "top_points_m": after.tolist(), "top_offset_m": expected if measured is None else measured,
         "command": {"layer": nxt, "kind": new.kind, "breaks_m": new.profile.breaks.tolist(),
                     "speeds_m_s": new.profile.speeds.tolist(), "achieved_m_s": new_achieved.tolist(),
-                    "desired_m": None if new.desired is None else np.asarray(new.desired).tolist()}}
+                    "desired_m": None if new.desired is None else np.asarray(new.desired).tolist()},
+        **({"model_estimate": estimate.state()} if law.estimate is estimate else {})}
     target = journal.write(nxt, write, scan_file, scan_sha256, scan.layer, region_state)
     jobs = written["jobs"]
     return Update(target, nxt, scan.layer, record, tuple(target / "jobs" / path.name for path in jobs.files), jobs.replay)

@@ -43,7 +43,7 @@ controller plus a learned model bias fed into its target), `replay` (a recorded 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Optional
 
@@ -71,6 +71,10 @@ from .store import RunStore, recorded_command, recorded_run
 
 LEARN_GRID = 0.5e-3  # m: resolution of the learned edge error
 LEARN_ZONE = 15e-3  # m: the error is learned point by point this close to arc on / off, as one mean elsewhere
+EDGE_ZONE = LEARN_ZONE  # m: a law with an edge_slowdown may go slower this close to arc on / off
+CAP_SHARE, CAP_LAYERS = 0.5, 3  # a law whose speeds sit on a cap over this share of a pass this many layers says so
+CAP_TOLERANCE = 0.01  # a speed this close (relative) to a cap sits on it
+CAP_NOTE = "the speeds sat on the"  # the notes that say so begin with this
 
 # the target of a closed-loop layer: "relative", the paper's (the measured mean of the layer below + the layer
 # height + the carried residual), or "absolute" (the planned top: a drift from the plan is made up)
@@ -100,7 +104,12 @@ def for_pass(model: DepositionModel, layer: Layer, nominal: float, caps: SpeedCa
 
 def feedforward_speeds(model: DepositionModel, layer: Layer, segments: SegmentedLayer) -> np.ndarray:
     """(n,) m/s: v_d,k = f^-1(planned thickness_k), the model's speed for the planned layer, within its range."""
-    v = model.speed_mm_s(planned_thickness(layer, segments) / MM, extrapolate=True)
+    return feedforward(model, planned_thickness(layer, segments))
+
+
+def feedforward(model: DepositionModel, thickness) -> np.ndarray:
+    """m/s: f^-1(thickness) (m, array), the model's speed for it, within the model's identified range."""
+    v = model.speed_mm_s(np.asarray(thickness, dtype=float) / MM, extrapolate=True)
     return np.clip(v, *model.speed_range_mm_s) * MM
 
 
@@ -116,12 +125,21 @@ def update_input(segments: SegmentedLayer, heights: np.ndarray, layer: Layer, ca
 
 
 def layer_caps(model: DepositionModel, layer: Layer, segments: SegmentedLayer, caps: SpeedCaps,
-               nominal: float) -> SpeedCaps:
+               nominal: float, edge_slowdown: Optional[float] = None) -> SpeedCaps:
     """The caps of each segment: `caps` (set around the `nominal` speed, m/s) moved to the segment's
     feed-forward speed, as the paper caps its blade at [v_d / 1.5, min(2 v_d, 20)] with v_d varying along a
-    fan layer; on planar layers v_d is the nominal speed and the caps are `caps`."""
+    fan layer; on planar layers v_d is the nominal speed and the caps are `caps`. `edge_slowdown`: within
+    EDGE_ZONE of arc on and arc off the lower cap is v_d / edge_slowdown (within the model's range), room to
+    fill an arc-off crater (and the one the layer below left there) as a welder's crater fill does."""
     limits = tuple(v * MM for v in model.speed_range_mm_s)
-    return caps.around(feedforward_speeds(model, layer, segments), nominal, limits)
+    v_d = feedforward_speeds(model, layer, segments)
+    out = caps.around(v_d, nominal, limits)
+    if edge_slowdown is None:
+        return out
+    c, length = segments.centres, float(segments.breaks[-1])
+    ends = (c < EDGE_ZONE) | (c > length - EDGE_ZONE)
+    lo = np.where(ends, np.maximum(np.minimum(out.v_min, v_d / edge_slowdown), limits[0]), out.v_min)
+    return SpeedCaps(lo, out.v_max, out.acceleration)
 
 
 def achieved_speeds(command: "Command", shortfall: np.ndarray) -> np.ndarray:
@@ -134,7 +152,7 @@ def achieved_speeds(command: "Command", shortfall: np.ndarray) -> np.ndarray:
 class Command:
     """The speeds to weld a layer with: the profile (m, m/s), the speed update behind it (None: nominal or
     replayed), what it is ('nominal', 'closed_loop', 'replay', 'nominal_no_scan'), its segments, the measured
-    heights it answered (m, the layer's frame) and the deposition it asked for (m; None: nominal)."""
+    heights it answered (m, the layer's frame), the deposition it asked for (m; None: nominal) and its caps."""
 
     profile: SpeedProfile
     update: Optional[SpeedUpdate]
@@ -142,6 +160,7 @@ class Command:
     segments: SegmentedLayer
     heights: Optional[np.ndarray] = None
     desired: Optional[np.ndarray] = None
+    caps: Optional[SpeedCaps] = None  # the caps the speeds were chosen within (None: replayed)
 
     def __post_init__(self):
         if self.desired is None and self.update is not None:
@@ -155,15 +174,21 @@ class Command:
 class Strategy:
     """A step-wise control law (module docstring); this base is the open loop. `model`: the pass's deposition
     model, `nominal` m/s its speed, `caps` the plan's caps, `settings` the run's, `replay_from` the recorded
-    run folder (replay)."""
+    run folder (replay). `estimate`: the online model estimate this law shares with the other passes of its
+    material and feed (a ModelEstimate of the single-bead model; None: a law that adapts makes its own, of
+    `model`); `stepover`: the pass's bead spacing in bead widths (the pass deposits the shared model's height
+    / stepover, `DepositionModel.overlapped`); `share` (0, 1]: the pass's share of its level's length, the
+    weight of its observations in the shared estimate (a level of several passes counts as one layer)."""
 
     name = "open_loop"
     scans = True  # scans every layer (open_loop to measure; the closed laws to close the loop)
     closed = False  # needs the last layer's scan for its command
     adapting = False  # uses the online model estimate whatever the settings say
+    edge_slowdown: Optional[float] = None  # the lower cap near arc on / off is v_d / this (layer_caps); None: the plan's
 
     def __init__(self, model: DepositionModel, nominal: float, caps: SpeedCaps, settings: LoopSettings = LoopSettings(),
-                 replay_from: Optional[Path] = None):
+                 replay_from: Optional[Path] = None, *, estimate: Optional[ModelEstimate] = None, stepover: float = 1.0,
+                 share: float = 1.0):
         if not 0 < settings.learning_rate <= 1:
             raise InvalidInput(f"strategy {self.name!r}: learning_rate = {settings.learning_rate} must lie in (0, 1]")
         if not 0 < settings.forgetting <= 1:
@@ -173,13 +198,23 @@ class Strategy:
         self.prior, self.nominal, self.caps, self.settings = model, nominal, caps, settings
         self.replay_from = None if replay_from is None else Path(replay_from)
         adapt = self.adapting or (settings.adapt and self.closed)
-        self.estimate = ModelEstimate(model, settings.adaptation) if adapt else None
+        self.stepover, self.share = (float(stepover), float(share)) if adapt and estimate is not None else (1.0, 1.0)
+        if not adapt:
+            estimate = None
+        elif estimate is None:
+            estimate = ModelEstimate(model, settings.adaptation)  # its own, of this pass's model
+        self.estimate = estimate
         self.carry = 0.0
+        self.capped: list[tuple[int, str]] = []  # the current streak on a cap: (layer index, "lower" / "upper")
+        self.pending: list[str] = []  # notes not yet taken
 
     @property
     def model(self) -> DepositionModel:
-        """The deposition model the law inverts: the online estimate when it adapts, else the prior."""
-        return self.estimate.model if self.estimate is not None else self.prior
+        """The deposition model the law inverts: the online estimate (for this pass's stepover) when it
+        adapts, else the prior."""
+        if self.estimate is None:
+            return self.prior
+        return self.estimate.model.overlapped(self.stepover) if self.stepover != 1 else self.estimate.model
 
     @property
     def tracking(self) -> str:
@@ -193,7 +228,8 @@ class Strategy:
         speeds = feedforward_speeds(self.model, layer, segments)
         if np.allclose(speeds, self.nominal, rtol=1e-6, atol=0):
             speeds = np.full(segments.n, self.nominal)
-        return Command(SpeedProfile(segments.breaks, speeds), None, kind, segments)
+        return Command(SpeedProfile(segments.breaks, speeds), None, kind, segments,
+                       caps=layer_caps(self.model, layer, segments, self.caps, self.nominal))
 
     def command(self, layer: Layer, length: float, top_points: Optional[np.ndarray]) -> Command:
         """The speeds for `layer` (weld path `length` m) from the measured top points (k, 3) m of the layer
@@ -204,8 +240,36 @@ class Strategy:
             return self.nominal_command(layer, length, "nominal_no_scan")
         segments = segments_of(length)
         heights = segment_heights(top_points, layer, segments)
-        caps = layer_caps(self.model, layer, segments, self.caps, self.nominal)
-        return self.speed_update(layer, segments, heights, caps)
+        caps = layer_caps(self.model, layer, segments, self.caps, self.nominal, self.edge_slowdown)
+        command = replace(self.speed_update(layer, segments, heights, caps), caps=caps)
+        self._book_caps(layer, command, caps)
+        return command
+
+    def _book_caps(self, layer: Layer, command: Command, caps: SpeedCaps) -> None:
+        """Follow how much of each closed-loop command sits on a cap: where over CAP_SHARE of the interior
+        segments are welded within 1 % of the same cap for CAP_LAYERS layers in a row, say so (`take_notes`)."""
+        v = command.profile.speeds
+        lo, hi = caps.bounds(len(v))
+        interior = ~command.segments.edges if (~command.segments.edges).any() else np.ones(len(v), dtype=bool)
+        side = None
+        for name, on in (("lower", v <= lo * (1 + CAP_TOLERANCE)), ("upper", v >= hi * (1 - CAP_TOLERANCE))):
+            if np.mean(on[interior]) >= CAP_SHARE:
+                side = name
+        if side is None or (self.capped and self.capped[-1][1] != side):
+            self.capped = []
+        if side is not None:
+            self.capped.append((layer.index, side))
+        if len(self.capped) == CAP_LAYERS:
+            more = "less" if side == "lower" else "more"
+            self.pending.append(f"layer {layer.index}: {CAP_NOTE} {side} speed cap on over {100 * CAP_SHARE:.0f} % of the pass for "
+                                f"{CAP_LAYERS} layers in a row (layers {', '.join(str(i) for i, _ in self.capped)}, "
+                                f"region {layer.region}): the plant deposits {more} than the law's model can make up "
+                                "within the caps")
+
+    def take_notes(self) -> list[str]:
+        """What the law has to say since it was last asked (a streak on a cap), once."""
+        out, self.pending = self.pending, []
+        return out
 
     def speed_update(self, layer: Layer, segments: SegmentedLayer, heights: np.ndarray, caps: SpeedCaps) -> Command:
         """The closed-loop command from measured segment heights (m, from the layer's planned top)."""
@@ -229,8 +293,9 @@ class Strategy:
             return
         measured = segment_heights(after, layer, command.segments) - segment_heights(before, layer, command.segments)
         self.learn(command.segments, measured - predicted)
-        if self.estimate is not None and not layer.base:
-            self.estimate.update(achieved, measured, command.segments.centres, float(command.segments.breaks[-1]))
+        if self.estimate is not None and not layer.base:  # the shared estimate is of the single bead
+            self.estimate.update(achieved, measured * self.stepover, command.segments.centres,
+                                 float(command.segments.breaks[-1]), self.share)
 
     def learn(self, segments: SegmentedLayer, error: np.ndarray) -> None:
         """Learn from the error (m, NaN: not measured) between the measured and the predicted deposition."""
@@ -238,12 +303,15 @@ class Strategy:
     # ----- state ----------------------------------------------------------------------------------------
     def state(self) -> dict:
         out = {"carry_m": self.carry}
+        if self.capped:
+            out["capped"] = [list(c) for c in self.capped]
         if self.estimate is not None:
             out["model_estimate"] = self.estimate.state()
         return out
 
     def restore(self, state: dict) -> None:
         self.carry = float(state["carry_m"])
+        self.capped = [(int(i), str(side)) for i, side in state.get("capped", [])]
         if self.estimate is not None:
             self.estimate.restore(state.get("model_estimate"))
 
@@ -286,6 +354,7 @@ class EdgeLearning(QP):
     """The QP plus the learned repeatable error of the edges (and the bias), fed forward."""
 
     name = "edge_learning"
+    learns_bias = True  # the interior mean of the error is learned too (the library model's bias)
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
@@ -316,8 +385,9 @@ class EdgeLearning(QP):
         start, end = _blend(self.learned_start, start, gamma), _blend(self.learned_end, end, gamma)
         bias = start[-1]  # beyond LEARN_ZONE: the interior mean (the model's bias persists: not forgotten)
         beta = self.settings.forgetting
-        self.learned_start = bias + beta * (start - bias)
-        self.learned_end = bias + beta * (end - bias)
+        keep = bias if self.learns_bias else 0.0  # on the online estimate the bias is the estimate's to carry
+        self.learned_start = keep + beta * (start - bias)
+        self.learned_end = keep + beta * (end - bias)
         self.learned_layers += 1
 
     def learned(self, segments: SegmentedLayer) -> np.ndarray:
@@ -337,6 +407,16 @@ class EdgeLearning(QP):
         self.learned_layers = int(state["learned_layers"])
         self.learned_start = np.array(state["learned_start_m"], dtype=float)
         self.learned_end = np.array(state["learned_end_m"], dtype=float)
+
+
+class AdaptiveLearning(EdgeLearning):
+    """Edge learning on the online model estimate, tracking the planned top: the estimate carries the model's
+    bias (shared by the passes of a material and feed), the learned error only the repeatable edges of each
+    pass (their departure from the interior: learning the bias too would count it twice, the estimate's and
+    the learned one, and the learned one stays while the estimate converges); near arc on / off the torch may
+    slow to v_d / 2.5 (within the model's range) to fill the craters it anticipates."""
+
+    name, adapting, edge_slowdown, learns_bias = "adaptive_learning", True, 2.5, False
 
 
 class Replay(Strategy):
@@ -371,18 +451,19 @@ def _blend(old: np.ndarray, new: np.ndarray, gamma: float) -> np.ndarray:
     return out
 
 
-LAWS = {law.name: law for law in (OpenLoop, Inversion, QP, EdgeLearning, Adaptive, Replay)}
+LAWS = {law.name: law for law in (OpenLoop, Inversion, QP, EdgeLearning, Adaptive, AdaptiveLearning, Replay)}
 STEPWISE = tuple(LAWS)
 SCANNING = tuple(name for name, law in LAWS.items() if law.scans)
 CLOSED_LOOP = tuple(name for name, law in LAWS.items() if law.closed)  # need the last layer's scan
 
 
 def make_strategy(name: str, model: DepositionModel, nominal: float, caps: SpeedCaps,
-                  settings: LoopSettings = LoopSettings(), replay_from: Optional[Path] = None) -> Strategy:
-    """The step-wise law `name` (STEPWISE) for one pass / region."""
+                  settings: LoopSettings = LoopSettings(), replay_from: Optional[Path] = None, *,
+                  estimate: Optional[ModelEstimate] = None, stepover: float = 1.0, share: float = 1.0) -> Strategy:
+    """The step-wise law `name` (STEPWISE) for one pass / region (`estimate`, `stepover`, `share`: Strategy)."""
     if name not in LAWS:
         raise InvalidInput(f"strategy {name!r}: unknown; known: {', '.join(STEPWISE)}")
-    return LAWS[name](model, nominal, caps, settings, replay_from)
+    return LAWS[name](model, nominal, caps, settings, replay_from, estimate=estimate, stepover=stepover, share=share)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -396,13 +477,29 @@ class TickLaw:
 
     name = "open_loop"
     scans = True
+    closed = False
+    adapting = False  # uses the online model estimate whatever the settings say
 
     def __init__(self, model: DepositionModel, nominal: float, caps: SpeedCaps, layer_height: float, turn: float,
                  tick: float, settings: LoopSettings = LoopSettings(), replay_from: Optional[Path] = None):
-        self.model, self.nominal, self.caps, self.settings = model, nominal, caps, settings
+        if settings.tracking not in TRACKING:
+            raise InvalidInput(f"strategy {self.name!r}: tracking {settings.tracking!r}: one of {', '.join(TRACKING)}")
+        self.prior, self.nominal, self.caps, self.settings = model, nominal, caps, settings
         self.layer_height, self.turn, self.tick = layer_height, turn, tick
         self.rise = layer_height / turn
         self.replay_from = None if replay_from is None else Path(replay_from)
+        adapt = self.adapting or (settings.adapt and self.closed)
+        self.estimate = ModelEstimate(model, settings.adaptation) if adapt else None
+
+    @property
+    def model(self) -> DepositionModel:
+        """The deposition model the law inverts: the online estimate when it adapts, else the prior."""
+        return self.estimate.model if self.estimate is not None else self.prior
+
+    @property
+    def tracking(self) -> str:
+        """The target: the settings' ("relative" or "absolute"); the adaptive laws always track the plan."""
+        return "absolute" if self.adapting else self.settings.tracking
 
     def command(self, s: float) -> tuple[float, float, int]:
         """(speed m/s, desired deposition m (NaN: none), flags) for the torch at path position `s` (m)."""
@@ -413,6 +510,10 @@ class TickLaw:
 
     def learn(self, tick: int, travelled) -> None:
         """After tick `tick`; `travelled`: the helix plant's record of the speeds the torch travelled."""
+
+    def caps_now(self) -> tuple[float, float]:
+        """(v_min, v_max) m/s: the caps of the last command (the plan's)."""
+        return float(self.caps.v_min), float(self.caps.v_max)
 
     def state(self) -> dict:
         return {}
@@ -428,31 +529,74 @@ class TickLaw:
 
 
 class LookAhead(TickLaw):
-    """The ContinuousSpeedController: a per-position inversion of the look-ahead heights."""
+    """The ContinuousSpeedController: a per-position inversion of the look-ahead heights (tracking the measured
+    reference, or the helix's planned top). When it adapts, every LEARN_TICKS ticks the deposition measured
+    since (the surface one turn after minus the one under the torch there, at the speed travelled) is booked
+    into the online model estimate (`ModelEstimate`, the step-wise laws' own; a turn counts as a layer), and
+    the controller inverts the estimate within caps moved with its feed-forward speed."""
 
-    name = "inversion"
+    name, closed = "inversion", True
+    LEARN_TICKS = 50
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
+        settings = ContinuousSettings(window=self.tick, absolute=self.tracking == "absolute")
         self.controller = ContinuousSpeedController(self.model, self.caps, self.layer_height, self.turn,
-                                                    settings=ContinuousSettings(window=self.tick),
-                                                    start_speed=self.nominal)
+                                                    settings=settings, start_speed=self.nominal)
+        self.observed: list[tuple[np.ndarray, np.ndarray]] = []
+        self.booked = -math.inf  # m: the look-ahead position up to which the deposition went into the estimate
 
     def command(self, s):
         c = self.controller.command(s)
         return c.speed, c.desired, c.flags
 
+    def caps_now(self):
+        return self.controller.v_min, self.controller.v_max
+
     def observe(self, key, heights):
         self.controller.buffer.insert(key, heights)
+        if len(key):
+            self.observed.append((key, heights))
+
+    def learn(self, tick, travelled):
+        if self.estimate is None or not self.observed or tick % self.LEARN_TICKS:
+            return
+        x, v, dh = helix_deposition(self.observed, travelled, self.rise)
+        new = x + travelled.turn > self.booked
+        if new.sum() < 50:
+            return
+        span = float(x[new].max() - max(x[new].min(), self.booked - travelled.turn))
+        if self.estimate.update(v[new], dh[new], x[new], travelled.length, min(1.0, max(span, 1e-3) / travelled.turn)):
+            self.booked = float(x[new].max() + travelled.turn)
+            self._follow_estimate()
+
+    def _follow_estimate(self) -> None:
+        """The controller on the current estimate, its caps around the estimate's feed-forward speed."""
+        model = self.model
+        limits = tuple(v * MM for v in model.speed_range_mm_s)
+        caps = self.caps.around(feedforward(model, [self.layer_height]), self.nominal, limits)
+        self.controller.set_model(model, SpeedCaps(float(caps.v_min[0]), float(caps.v_max[0]), caps.acceleration))
 
     def state(self):
-        return {"controller": self.controller.state()}
+        out = {"controller": self.controller.state()}
+        if self.estimate is not None:
+            out.update(model_estimate=self.estimate.state(), booked_m=None if not math.isfinite(self.booked) else self.booked)
+        return out
 
     def restore(self, state, history):
+        if self.estimate is not None:
+            self.estimate.restore(state.get("model_estimate"))
+            self.booked = -math.inf if state.get("booked_m") is None else float(state["booked_m"])
+            if self.estimate.updates:
+                self._follow_estimate()
         self.controller.restore(state["controller"])
+        self.observed = [(k, h) for k, h in history if len(k)]
 
     def summary(self):
-        return {"controller": "ContinuousSpeedController"}
+        out = {"controller": "ContinuousSpeedController", "tracking": self.tracking}
+        if self.estimate is not None:
+            out["model_estimate"] = self.estimate.summary()
+        return out
 
 
 class LookAheadQP(LookAhead):
@@ -462,28 +606,36 @@ class LookAheadQP(LookAhead):
         return ["continuous mode: 'qp' runs the continuous look-ahead controller (same as 'inversion')"]
 
 
+class LookAheadAdaptive(LookAhead):
+    """The look-ahead controller tracking the helix's planned top on the online model estimate."""
+
+    name, adapting = "adaptive", True
+
+
+class LookAheadAdaptiveLearning(LookAheadAdaptive):
+    name = "adaptive_learning"
+
+    def notes(self):
+        return ["continuous mode: the helix has no arc on / off inside the build to learn; 'adaptive_learning' "
+                "runs 'adaptive' (the look-ahead controller on the online estimate, tracking the planned top)"]
+
+
 class LookAheadLearning(LookAhead):
     """The controller plus the learned model bias: the measured deposition one turn back minus the model's
     prediction, blended in every LEARN_TICKS ticks and taken off the controller's target."""
 
     name = "edge_learning"
-    LEARN_TICKS = 50
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
-        self.observed: list[tuple[np.ndarray, np.ndarray]] = []
         self.learned_bias = 0.0
 
     def command(self, s):
         self.controller.layer_height = self.layer_height - self.learned_bias
         return super().command(s)
 
-    def observe(self, key, heights):
-        super().observe(key, heights)
-        if len(key):
-            self.observed.append((key, heights))
-
     def learn(self, tick, travelled):
+        super().learn(tick, travelled)
         if self.observed and tick % self.LEARN_TICKS == 0:
             self.learned_bias = _bias(self.observed, travelled, self.model, self.rise, self.learned_bias,
                                       self.settings.learning_rate)
@@ -494,7 +646,6 @@ class LookAheadLearning(LookAhead):
     def restore(self, state, history):
         super().restore(state, history)
         self.learned_bias = state["learned_bias_m"]
-        self.observed = [(k, h) for k, h in history if len(k)]
 
     def summary(self):
         return dict(super().summary(), learned_bias_mm=round(self.learned_bias / MM, 4))
@@ -527,34 +678,46 @@ class TickReplay(TickLaw):
         return {"controller": "replay"}
 
 
-def _bias(observed, travelled, model, rise, current: float, gamma: float) -> float:
-    """The model's bias (m): measured deposition (the surface one turn after minus the one under the torch
-    there) minus the model at the speed travelled (`travelled.speed` per cell of `travelled.grid` m, a turn
-    `travelled.turn` m), over the last turn of cells measured on both, blended into `current`."""
+def helix_deposition(observed, travelled, rise) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What the helix laid, from the look-ahead samples `observed` ((key, heights) chunks, m): at each sample
+    position x measured on both turns (x and x - turn), the deposition of the cell the torch laid at x - turn
+    (the surface one turn after minus the one under it, e(x) - e(x - turn) + the rise of a turn) and the
+    speed travelled there (`travelled.speed` per cell of `travelled.grid` m, a turn `travelled.turn` m):
+    (positions x - turn, speeds m/s, depositions m), over the samples after the first turn measured."""
+    empty = (np.zeros(0), np.zeros(0), np.zeros(0))
     keys = np.concatenate([k for k, _ in observed])
     heights = np.concatenate([h for _, h in observed])
     if len(keys) < 100:
-        return current
+        return empty
     order = np.argsort(keys, kind="stable")
     keys, heights = keys[order], heights[order]
     turn = travelled.turn
     later = keys[keys >= keys[0] + turn]
-    if len(later) < 50:
-        return current
-    later = later[later >= later[-1] - turn]
+    if not len(later):
+        return empty
     after = np.interp(later, keys, heights) - rise * later
     before = np.interp(later - turn, keys, heights) - rise * (later - turn)
     cells = np.clip(np.rint((later - turn) / travelled.grid).astype(np.int64), 0, travelled.n - 1)
     v = travelled.speed[cells]
     ok = np.isfinite(v)
-    if ok.sum() < 50:
+    return later[ok] - turn, v[ok], (after - before)[ok] + turn * rise
+
+
+def _bias(observed, travelled, model, rise, current: float, gamma: float) -> float:
+    """The model's bias (m): measured deposition (`helix_deposition`) minus the model at the speed travelled,
+    over the last turn of cells measured on both, blended into `current`."""
+    x, v, dh = helix_deposition(observed, travelled, rise)
+    if len(x) < 50:
         return current
-    predicted = deposited(model, v[ok])
-    error = float(np.mean((after - before)[ok] + turn * rise - predicted))
+    last = x >= x[-1] - travelled.turn
+    if last.sum() < 50:
+        return current
+    error = float(np.mean(dh[last] - deposited(model, v[last])))
     return current + gamma * (error - current)
 
 
-TICK_LAWS = {law.name: law for law in (TickLaw, LookAhead, LookAheadQP, LookAheadLearning, TickReplay)}
+TICK_LAWS = {law.name: law for law in (TickLaw, LookAhead, LookAheadQP, LookAheadLearning, LookAheadAdaptive,
+                                          LookAheadAdaptiveLearning, TickReplay)}
 CONTINUOUS = tuple(TICK_LAWS)
 
 
