@@ -174,7 +174,7 @@ def test_simulate_refuses_with_exit_2(problem_file, tmp_path, capsys, no_plannin
     assert main(["simulate", str(problem_file), "--out", str(tmp_path / "sim"), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert_refusal(err, WELD_ONLY)
-    assert "'qp'" in err and not (tmp_path / "sim").exists()
+    assert "'adaptive_learning'" in err and not (tmp_path / "sim").exists()
     with pytest.raises(NoScanner):
         simulate(problem_file, "edge_learning")
 
