@@ -190,6 +190,8 @@ def test_fitted_points_keep_the_controllers_motion_on_the_plan(cell, tmp_path):
         FitSettings(FollowTolerance(path_mm=0.0))
     with pytest.raises(InvalidInput, match="margin"):
         FitSettings(margin=1.5)
+    with pytest.raises(InvalidInput, match="min_ramp_s"):
+        FitSettings(min_ramp_s=-0.01)
 
 
 # ----- replay of a plan -----

@@ -9,8 +9,7 @@ planned times of these check points (every unit list spread over the line's plan
 measures how far each lies from the planned path and the planned time at its nearest point, from which the
 speed error of each interval follows. Where even the line between two neighbouring samples does not
 pass (the blade's tip, where the table turns fast under a torch that barely moves), the interval is
-halved on the planned path until its pieces pass (or `max_split` is reached); not where the plan starts
-from or stops to rest (no cut makes that constant-speed). Another robot moving in the same motion (the scanner riding ahead
+halved on the planned path until its pieces pass (or `max_split` is reached). Another robot moving in the same motion (the scanner riding ahead
 of the torch in continuous mode) has its tool kept within `rider_mm` of its own planned path (its speed is
 not held: a scan is registered from the recorded joints, and the scanner only has to look where planned).
 No axis turns more than `max_turn_deg` in one line. Every plateau of the planned speed starts and ends at a
@@ -71,6 +70,8 @@ class FitSettings:
             raise InvalidInput(f"fit settings: tolerance must be a FollowTolerance, got {self.tolerance!r}")
         if not 0 < self.margin <= 1:
             raise InvalidInput(f"fit settings: margin must be in (0, 1], got {self.margin!r}")
+        if not (isinstance(self.min_ramp_s, (int, float)) and self.min_ramp_s >= 0):
+            raise InvalidInput(f"fit settings: min_ramp_s must be a number >= 0 s, got {self.min_ramp_s!r}")
         for name in ("rider_mm", "min_line_mm", "max_turn_deg"):
             if not getattr(self, name) > 0:
                 raise InvalidInput(f"fit settings: {name} must be > 0, got {getattr(self, name)!r}")
